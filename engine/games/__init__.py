@@ -1,0 +1,1 @@
+"""Games behind one interface (`engine.games.base.Game`) and a registry to build them by name."""

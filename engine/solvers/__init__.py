@@ -1,0 +1,1 @@
+"""Solvers share one shape (`engine.solvers.base.Solver`): `step()` -> metrics, `strategy()`."""

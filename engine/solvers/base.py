@@ -1,0 +1,119 @@
+"""The solver interface and the one loop that drives every solver.
+
+The loop owns budgets (iterations, wall clock), progress reporting, cooperative cancellation and
+the convergence curve, so each algorithm only says how to take one step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, runtime_checkable
+
+from engine.games.base import MixedStrategy
+
+StopReason = Literal["converged", "iterations", "time", "canceled"]
+
+
+@runtime_checkable
+class Solver(Protocol):
+    """One algorithm, advanced one iteration at a time."""
+
+    @property
+    def done(self) -> bool:
+        """True once the solver has converged (an exact solver after its one step)."""
+        ...
+
+    def step(self) -> dict[str, float]:
+        """Run one iteration; return its metrics (e.g. {'duality_gap': ...})."""
+        ...
+
+    def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
+        """The current (defender, attacker) mixed strategies."""
+        ...
+
+
+@dataclass(frozen=True)
+class Budget:
+    max_iterations: int
+    """stop after this many iterations"""
+    max_seconds: float | None = None
+    """stop once this much wall-clock time has passed (the strategy so far is still returned)"""
+
+
+ProgressCallback = Callable[[int, float, dict[str, float]], None]
+"""(iteration, fraction of the budget done, latest metrics)"""
+
+
+@dataclass
+class RunResult:
+    iterations: int
+    elapsed_s: float
+    stop_reason: StopReason
+    metrics: dict[str, float]
+    curve: list[dict[str, float]] = field(default_factory=list)
+    """metrics at roughly log-spaced iterations, each with its 'iteration'"""
+
+
+def run(
+    solver: Solver,
+    budget: Budget,
+    on_progress: ProgressCallback | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    progress_interval_s: float = 0.5,
+    curve_points: int = 200,
+) -> RunResult:
+    """Step `solver` until it converges, the budget is spent or `should_stop()` says so.
+
+    `should_stop` and `on_progress` are called between iterations at most every
+    `progress_interval_s` (they may touch the network), and always after the last iteration.
+    """
+    if budget.max_iterations < 1:
+        raise ValueError("the iteration budget must be at least 1")
+    started = time.monotonic()
+    next_report = started + progress_interval_s
+    # Log-spaced recording keeps both the early transient and the tail of a long run in ~curve_points rows.
+    growth = math.exp(math.log(max(budget.max_iterations, 2)) / max(curve_points - 1, 1))
+    next_record = 1.0
+    curve: list[dict[str, float]] = []
+    metrics: dict[str, float] = {}
+    stop_reason: StopReason = "iterations"
+    iteration = 0
+    while iteration < budget.max_iterations:
+        metrics = solver.step()
+        iteration += 1
+        if iteration >= next_record or solver.done:
+            curve.append({"iteration": float(iteration), **metrics})
+            while next_record <= iteration:
+                next_record = max(next_record * growth, next_record + 1)
+        if solver.done:
+            stop_reason = "converged"
+            break
+        now = time.monotonic()
+        if budget.max_seconds is not None and now - started >= budget.max_seconds:
+            stop_reason = "time"
+            break
+        if now >= next_report:
+            next_report = now + progress_interval_s
+            if should_stop is not None and should_stop():
+                stop_reason = "canceled"
+                break
+            if on_progress is not None:
+                on_progress(iteration, _fraction(iteration, now - started, budget), metrics)
+    if curve and curve[-1]["iteration"] != iteration:
+        curve.append({"iteration": float(iteration), **metrics})
+    elapsed = time.monotonic() - started
+    if on_progress is not None and stop_reason != "canceled":
+        on_progress(iteration, 1.0, metrics)
+    return RunResult(
+        iterations=iteration, elapsed_s=elapsed, stop_reason=stop_reason, metrics=metrics, curve=curve
+    )
+
+
+def _fraction(iteration: int, elapsed_s: float, budget: Budget) -> float:
+    fraction = iteration / budget.max_iterations
+    if budget.max_seconds:
+        fraction = max(fraction, elapsed_s / budget.max_seconds)
+    return min(fraction, 1.0)

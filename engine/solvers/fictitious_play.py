@@ -1,0 +1,101 @@
+"""Fictitious play (Brown 1951; Robinson 1951) with exact best responses.
+
+Each iteration both players best-respond, simultaneously, to the opponent's empirical mixture of
+past actions (its belief); the averages converge to a Nash equilibrium in two-player zero-sum
+games (Robinson) and in the continuous games of SPEC §1, whose best responses depend only on the
+opponent's mean action (dissertation §3.3.2–3.3.3).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from engine.games.base import MixedStrategy, Player
+from engine.games.continuous import ScalarActionGame
+from engine.games.matrix import MatrixGame
+
+
+class MatrixFictitiousPlay:
+    """Fictitious play on a zero-sum matrix game; metrics carry the exact duality gap."""
+
+    def __init__(self, game: MatrixGame, target_gap: float | None = None) -> None:
+        self.game = game
+        self.target_gap = target_gap
+        rows, cols = game.shape
+        self.row_counts = torch.zeros(rows, dtype=torch.float64)
+        self.column_counts = torch.zeros(cols, dtype=torch.float64)
+        # Running sums of the payoff vectors each side faces: A·counts_col and counts_rowᵀ·A.
+        self._row_payoff_sum = torch.zeros(rows, dtype=torch.float64)
+        self._column_payoff_sum = torch.zeros(cols, dtype=torch.float64)
+        self.iterations = 0
+        self._gap = float("inf")
+
+    @property
+    def done(self) -> bool:
+        return self.target_gap is not None and self._gap <= self.target_gap
+
+    def step(self) -> dict[str, float]:
+        if self.iterations == 0:
+            row, column = 0, 0  # a fixed opening keeps runs reproducible
+        else:
+            row = int(torch.argmax(self._row_payoff_sum))
+            column = int(torch.argmin(self._column_payoff_sum))
+        payoff = self.game.payoff
+        self.row_counts[row] += 1
+        self.column_counts[column] += 1
+        self._row_payoff_sum += payoff[:, column]
+        self._column_payoff_sum += payoff[row, :]
+        self.iterations += 1
+        best_row_value = float(self._row_payoff_sum.max()) / self.iterations
+        worst_column_value = float(self._column_payoff_sum.min()) / self.iterations
+        self._gap = best_row_value - worst_column_value
+        return {"duality_gap": self._gap, "lower_value": worst_column_value, "upper_value": best_row_value}
+
+    def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
+        total = max(self.iterations, 1)
+        return (
+            self.game.mixed(self.row_counts / total, Player.DEFENDER),
+            self.game.mixed(self.column_counts / total, Player.ATTACKER),
+        )
+
+
+class ContinuousFictitiousPlay:
+    """Fictitious play on a scalar-action game with closed-form best responses to the mean.
+
+    The belief of each player is the full history of its actions (the strategy returned); the
+    best response needs only its running mean.
+    """
+
+    def __init__(self, game: ScalarActionGame, initial: tuple[float, float] | None = None) -> None:
+        self.game = game
+        if initial is None:
+            initial = tuple(0.5 * (low + high) for low, high in game.bounds)  # type: ignore[assignment]
+        self._initial = (game.clip(Player.DEFENDER, initial[0]), game.clip(Player.ATTACKER, initial[1]))
+        self._history: list[tuple[float, float]] = []
+        self._sums = [0.0, 0.0]
+
+    @property
+    def done(self) -> bool:
+        return False
+
+    def step(self) -> dict[str, float]:
+        if not self._history:
+            actions = self._initial
+        else:
+            count = len(self._history)
+            mean_d, mean_a = self._sums[0] / count, self._sums[1] / count
+            actions = (
+                self.game.best_response_to_mean(Player.DEFENDER, mean_a),
+                self.game.best_response_to_mean(Player.ATTACKER, mean_d),
+            )
+        self._history.append(actions)
+        self._sums[0] += actions[0]
+        self._sums[1] += actions[1]
+        count = len(self._history)
+        return {"mean_defender": self._sums[0] / count, "mean_attacker": self._sums[1] / count}
+
+    def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
+        if not self._history:
+            raise RuntimeError("call step() first")
+        history = torch.tensor(self._history, dtype=torch.float64)  # [T, 2]
+        return MixedStrategy(history[:, 0]), MixedStrategy(history[:, 1])

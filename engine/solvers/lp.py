@@ -1,0 +1,71 @@
+"""Exact solution of two-player zero-sum matrix games by linear programming (HiGHS via scipy).
+
+The row player maximises v subject to xᵀA_j >= v for every column j, Σx = 1, x >= 0 (von Neumann's
+minimax theorem); the column strategy is the same LP for -Aᵀ. The discretised-LP baseline of the
+forest game (SPEC §2.2) reuses `solve_zero_sum`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.optimize import linprog
+
+from engine.games.base import MixedStrategy, Player
+from engine.games.matrix import MatrixGame
+
+
+def maximin(payoff: np.ndarray) -> tuple[np.ndarray, float]:
+    """The row player's maximin mixed strategy of `payoff` [rows, cols] and the game value."""
+    rows, cols = payoff.shape
+    # Variables (x_1..x_rows, v); minimise -v.
+    cost = np.zeros(rows + 1)
+    cost[-1] = -1.0
+    # v - Σ_i x_i A_ij <= 0 for every column j.
+    a_ub = np.hstack([-payoff.T, np.ones((cols, 1))])
+    b_ub = np.zeros(cols)
+    a_eq = np.hstack([np.ones((1, rows)), np.zeros((1, 1))])
+    bounds = [(0.0, None)] * rows + [(None, None)]
+    result = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=[1.0], bounds=bounds, method="highs")
+    if result.status != 0:
+        raise RuntimeError(f"the LP solver failed: {result.message}")
+    strategy = np.clip(result.x[:rows], 0.0, None)
+    return strategy / strategy.sum(), float(result.x[-1])
+
+
+def solve_zero_sum(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(row strategy, column strategy, value) of the zero-sum game with row payoffs `payoff`."""
+    row_strategy, value = maximin(payoff)
+    column_strategy, _ = maximin(-payoff.T)
+    return row_strategy, column_strategy, value
+
+
+class MatrixLPSolver:
+    """Solves a matrix game exactly in one `step()`."""
+
+    def __init__(self, game: MatrixGame) -> None:
+        self.game = game
+        self._solution: tuple[np.ndarray, np.ndarray, float] | None = None
+
+    @property
+    def done(self) -> bool:
+        return self._solution is not None
+
+    def step(self) -> dict[str, float]:
+        self._solution = solve_zero_sum(self.game.payoff.numpy())
+        return {"value": self._solution[2]}
+
+    @property
+    def value(self) -> float:
+        if self._solution is None:
+            raise RuntimeError("call step() first")
+        return self._solution[2]
+
+    def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
+        if self._solution is None:
+            raise RuntimeError("call step() first")
+        row, column, _ = self._solution
+        return (
+            self.game.mixed(torch.from_numpy(row), Player.DEFENDER),
+            self.game.mixed(torch.from_numpy(column), Player.ATTACKER),
+        )

@@ -1,0 +1,141 @@
+"""Inputs and outputs of the classic-game job types: `matrix.solve` and `continuous.solve`."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationInfo, field_validator
+
+MAX_MATRIX_SIDE = 1000
+
+
+class StrictInput(BaseModel):
+    """Base of every job input: unknown fields and non-finite numbers are errors, not ignored."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class MatrixSolveInput(StrictInput):
+    payoff: list[list[FiniteFloat]] = Field(
+        min_length=1,
+        max_length=MAX_MATRIX_SIDE,
+        description="The row player's payoffs A[i][j] (zero-sum: the column player gets -A[i][j]); "
+        f"rectangular, at most {MAX_MATRIX_SIDE}×{MAX_MATRIX_SIDE}.",
+        examples=[[[0, -1, 1], [1, 0, -1], [-1, 1, 0]]],
+    )
+    algorithm: Literal["lp", "fictitious_play"] = Field(
+        default="lp", description="'lp': exact (HiGHS); 'fictitious_play': Brown's iterative method."
+    )
+    iterations: int = Field(
+        default=20_000, ge=1, le=2_000_000, description="Fictitious play: the iteration budget."
+    )
+    target_gap: FiniteFloat | None = Field(
+        default=None, gt=0, description="Fictitious play: stop early once the duality gap is this small."
+    )
+    max_seconds: FiniteFloat | None = Field(
+        default=None, gt=0, description="Wall-clock budget; a run stopped by it still returns its strategy."
+    )
+
+    @field_validator("payoff")
+    @classmethod
+    def _rectangular(cls, payoff: list[list[float]]) -> list[list[float]]:
+        width = len(payoff[0])
+        if not 1 <= width <= MAX_MATRIX_SIDE:
+            raise ValueError(f"row 0 has {width} entries; rows need 1 to {MAX_MATRIX_SIDE} entries")
+        for index, row in enumerate(payoff):
+            if len(row) != width:
+                raise ValueError(
+                    f"row {index} has {len(row)} entries but row 0 has {width}: rows must be equal"
+                )
+        return payoff
+
+
+class ConvergencePoint(BaseModel):
+    iteration: int
+    metrics: dict[str, float]
+
+
+class MatrixSolveOutput(BaseModel):
+    algorithm: str
+    row_strategy: list[float]
+    column_strategy: list[float]
+    value: float = Field(description="The game value (LP) or the row player's expected payoff (FP).")
+    duality_gap: float = Field(description="row_exploitability + column_exploitability; 0 at equilibrium.")
+    row_exploitability: float = Field(description="ε_D: the column player's best-response reward.")
+    column_exploitability: float = Field(description="ε_A: the row player's best-response reward.")
+    row_best_response: int
+    column_best_response: int
+    iterations: int
+    wall_time_s: float
+    stop_reason: str
+    convergence: list[ConvergencePoint] = Field(default_factory=list)
+
+
+CONTINUOUS_PARAMS: dict[str, dict[str, float]] = {"concave_convex": {}, "cournot": {"a": 2.0, "c": 1.0}}
+
+
+class ContinuousSolveInput(StrictInput):
+    game: Literal["concave_convex", "cournot"] = Field(description="Which game of SPEC §1.")
+    params: dict[str, FiniteFloat] = Field(
+        default_factory=dict,
+        description="Game parameters: cournot takes a (price intercept, default 2) and c (unit cost, "
+        "default 1) with a > 0 and 0 <= c < a; concave_convex takes none.",
+    )
+    algorithm: Literal["fictitious_play"] = Field(
+        default="fictitious_play", description="Fictitious play with exact best responses."
+    )
+    iterations: int = Field(default=20_000, ge=1, le=2_000_000, description="The iteration budget.")
+    max_seconds: FiniteFloat | None = Field(default=None, gt=0, description="Wall-clock budget.")
+    initial: tuple[FiniteFloat, FiniteFloat] | None = Field(
+        default=None, description="Both players' first actions (default: the middle of each range)."
+    )
+
+    @field_validator("params")
+    @classmethod
+    def _params_for_game(cls, params: dict[str, float], info: ValidationInfo) -> dict[str, float]:
+        game = info.data.get("game")
+        if game is None:  # the game itself was invalid; that error is reported on its own
+            return params
+        allowed = CONTINUOUS_PARAMS[game]
+        unknown = sorted(set(params) - set(allowed))
+        if unknown:
+            names = ", ".join(allowed) or "none"
+            raise ValueError(f"unknown parameter(s) {unknown} for {game}; it takes: {names}")
+        merged = {**allowed, **params}
+        if game == "cournot":
+            if not merged["a"] > 0:
+                raise ValueError("params.a (the price intercept) must be > 0")
+            if not 0 <= merged["c"] < merged["a"]:
+                raise ValueError("params.c (the unit cost) must satisfy 0 <= c < a")
+        return merged
+
+
+class ContinuousSolveOutput(BaseModel):
+    game: str
+    params: dict[str, float]
+    algorithm: str
+    equilibrium: list[float] = Field(description="The mean action of each player's final strategy.")
+    analytic_equilibrium: list[float]
+    distance: float = Field(description="Euclidean distance of `equilibrium` to the analytic equilibrium.")
+    value: list[float] = Field(description="[E r_1, E r_2] under the final mixed strategies.")
+    exploitability: float = Field(description="NashConv: the sum of both players' best-response gains.")
+    best_response_gains: list[float]
+    iterations: int
+    wall_time_s: float
+    stop_reason: str
+    convergence: list[ConvergencePoint] = Field(default_factory=list)
+
+
+class SleepInput(StrictInput):
+    """Debug job: sleeps in `steps` equal slices, reporting progress and honouring cancellation."""
+
+    seconds: FiniteFloat = Field(default=1.0, ge=0, le=60)
+    steps: int = Field(default=10, ge=1, le=10_000)
+
+
+class CrashInput(StrictInput):
+    """Debug job: kills the worker process that runs it (a SIGKILL of itself), every attempt."""
+
+
+class DebugOutput(BaseModel):
+    detail: dict[str, Any] = Field(default_factory=dict)

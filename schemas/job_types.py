@@ -1,0 +1,87 @@
+"""The registry of job types: name -> input/output schema, time limits, Celery task name.
+
+The API validates inputs against these models and sends tasks by name, so it never needs the
+engine; the workers map the same names to engine entry points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pydantic import BaseModel
+
+from schemas.games import (
+    ContinuousSolveInput,
+    ContinuousSolveOutput,
+    CrashInput,
+    DebugOutput,
+    MatrixSolveInput,
+    MatrixSolveOutput,
+    SleepInput,
+)
+
+
+@dataclass(frozen=True)
+class JobTypeSpec:
+    name: str
+    description: str
+    input_model: type[BaseModel]
+    output_model: type[BaseModel]
+    soft_time_limit_s: float
+    """the task gets SoftTimeLimitExceeded here and fails cleanly"""
+    time_limit_s: float
+    """the worker process is killed here"""
+    debug: bool = False
+    """only offered when INTERPLAY_DEBUG_JOBS is on (tests and fault drills)"""
+
+    @property
+    def task_name(self) -> str:
+        return f"interplay.{self.name}"
+
+
+JOB_TYPES: dict[str, JobTypeSpec] = {
+    spec.name: spec
+    for spec in [
+        JobTypeSpec(
+            "matrix.solve",
+            "Solve a two-player zero-sum matrix game (up to 1000×1000) by LP or fictitious play.",
+            MatrixSolveInput,
+            MatrixSolveOutput,
+            soft_time_limit_s=600,
+            time_limit_s=630,
+        ),
+        JobTypeSpec(
+            "continuous.solve",
+            "Solve the concave-convex or Cournot game by fictitious play; compare to the analytic NE.",
+            ContinuousSolveInput,
+            ContinuousSolveOutput,
+            soft_time_limit_s=600,
+            time_limit_s=630,
+        ),
+        JobTypeSpec(
+            "debug.sleep",
+            "Sleep with progress and cooperative cancellation (fault drills).",
+            SleepInput,
+            DebugOutput,
+            soft_time_limit_s=120,
+            time_limit_s=130,
+            debug=True,
+        ),
+        JobTypeSpec(
+            "debug.crash",
+            "Kill the worker process running it, every attempt (fault drills).",
+            CrashInput,
+            DebugOutput,
+            soft_time_limit_s=60,
+            time_limit_s=70,
+            debug=True,
+        ),
+    ]
+}
+
+
+def time_limits(spec: JobTypeSpec, max_job_seconds: float) -> tuple[float, float]:
+    """(soft, hard) limits of `spec`, capped by the deployment's `max_job_seconds`."""
+    hard = min(spec.time_limit_s, max_job_seconds)
+    soft = min(spec.soft_time_limit_s, hard * 0.95)
+    return soft, hard

@@ -1,0 +1,98 @@
+"""Jobs, their progress, events and listings, as they travel over HTTP."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.problems import Problem
+
+JobStatus = Literal["queued", "running", "canceling", "succeeded", "failed", "canceled"]
+FINISHED_STATUSES: frozenset[str] = frozenset({"succeeded", "failed", "canceled"})
+EventLevel = Literal["debug", "info", "warning", "error"]
+
+
+class JobCreate(BaseModel):
+    """Body of `POST /v1/jobs`. `input` is validated against the schema of `type`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: str = Field(description="A job type from `GET /v1/job-types`, e.g. 'matrix.solve'.", max_length=100)
+    input: dict[str, Any] = Field(description="The job type's input; see its schema in `GET /v1/job-types`.")
+    metadata: dict[str, Any] | None = Field(
+        default=None, description="Free-form labels kept with the job and returned unchanged."
+    )
+
+
+class Progress(BaseModel):
+    fraction: float = Field(default=0.0, ge=0.0, le=1.0, description="Share of the budget done, 0..1.")
+    message: str = Field(default="", description="What the job is doing now.")
+
+
+class Job(BaseModel):
+    """A job, the unit of every long computation."""
+
+    id: str
+    type: str
+    status: JobStatus
+    input: dict[str, Any]
+    output: dict[str, Any] | None = Field(default=None, description="Set only once the job succeeded.")
+    error: Problem | None = Field(default=None, description="Set when the job failed.")
+    progress: Progress = Field(default_factory=Progress)
+    metrics: dict[str, Any] = Field(default_factory=dict, description="The solver's latest metrics.")
+    metadata: dict[str, Any] | None = None
+    attempt: int = Field(default=0, description="How many times a worker has started this job.")
+    created_at: datetime
+    started_at: datetime | None = None
+    completed_at: datetime | None = None
+    artifacts: list[str] = Field(default_factory=list, description="Names under `urls.artifacts`.")
+    urls: dict[str, str] = Field(default_factory=dict, description="Links: self, cancel, events, artifacts.")
+
+    @property
+    def finished(self) -> bool:
+        return self.status in FINISHED_STATUSES
+
+
+class JobList(BaseModel):
+    data: list[Job]
+    next_cursor: str | None = Field(description="Pass as `cursor` for the next page; null on the last.")
+
+
+class Event(BaseModel):
+    """One entry of a job's log: lifecycle changes, progress and messages from the solver."""
+
+    seq: int = Field(description="1-based position in the job's log; pass the last seen as `after`.")
+    created_at: datetime
+    level: EventLevel
+    type: str = Field(description="'created', 'started', 'progress', 'log', 'succeeded', 'failed', ...")
+    message: str
+    data: dict[str, Any] = Field(default_factory=dict)
+
+
+class JobTypeInfo(BaseModel):
+    """One entry of `GET /v1/job-types`."""
+
+    name: str
+    description: str
+    input_schema: dict[str, Any]
+    output_schema: dict[str, Any]
+    soft_time_limit_s: float
+    time_limit_s: float
+
+
+class JobTypeList(BaseModel):
+    data: list[JobTypeInfo]
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    version: str
+
+
+class Readiness(BaseModel):
+    status: Literal["ready", "unready"]
+    store: bool = Field(description="The job store (Redis) answered.")
+    workers: int = Field(description="Workers that sent a heartbeat recently.")
+    detail: str = ""

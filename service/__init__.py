@@ -1,0 +1,3 @@
+"""The FastAPI front end: validates, stores jobs, enqueues them by task name. Never imports torch."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,92 @@
+"""The FastAPI application: `create_app()` builds it; `uvicorn service.app:app` serves it."""
+
+from __future__ import annotations
+
+import logging
+import time
+import uuid
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import redis.asyncio as aioredis
+from fastapi import FastAPI, Request, Response
+
+from service import __version__
+from service.config import Settings, get_settings
+from service.limits import BodySizeLimitMiddleware
+from service.logs import configure_logging
+from service.problems import install_handlers
+from service.queue import Publisher
+from service.routes import jobs, system
+from service.store import JobStore
+
+log = logging.getLogger("service.access")
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if not settings.redis_url:
+            raise RuntimeError(
+                "INTERPLAY_REDIS_URL is not set: run `interplay serve` for the embedded default"
+            )
+        client = aioredis.Redis.from_url(
+            settings.redis_url,
+            socket_timeout=settings.redis_timeout_s,
+            socket_connect_timeout=settings.redis_timeout_s,
+            max_connections=256,
+        )
+        app.state.store = JobStore(client)
+        app.state.publisher = Publisher(settings, settings.redis_url)
+        log.info("api started", extra={"version": __version__})
+        try:
+            yield
+        finally:
+            app.state.publisher.close()
+            await client.aclose()
+
+    app = FastAPI(
+        title="Interplay",
+        version=__version__,
+        description="Game solving and trajectory prediction for interacting multi-agent systems. "
+        "Every long computation is a job: POST /v1/jobs, then poll, wait or stream its events.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    install_handlers(app)
+    app.include_router(jobs.router)
+    app.include_router(system.router)
+
+    @app.middleware("http")
+    async def access_log(request: Request, call_next) -> Response:
+        started = time.perf_counter()
+        request_id = request.headers.get("x-request-id") or uuid.uuid4().hex[:16]
+        response = await call_next(request)
+        response.headers["X-Request-Id"] = request_id
+        log.info(
+            "%s %s %s",
+            request.method,
+            request.url.path,
+            response.status_code,
+            extra={
+                "request_id": request_id,
+                "status": response.status_code,
+                "duration_ms": round((time.perf_counter() - started) * 1000, 2),
+            },
+        )
+        return response
+
+    # Outermost, so an oversized body is refused before any other work.
+    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    return app
+
+
+def _app_from_env() -> FastAPI:
+    settings = get_settings()
+    configure_logging("api", settings.log_format, settings.log_level)
+    return create_app(settings)
+
+
+app = _app_from_env()

@@ -1,0 +1,51 @@
+"""Deployment settings, read from INTERPLAY_* environment variables (pydantic-settings)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="INTERPLAY_", extra="ignore")
+
+    redis_url: str | None = None
+    """Redis (or Valkey) URL of the job store and the queue; unset = start an embedded one"""
+    data_dir: Path = Path(".data")
+    """where the embedded Redis keeps its append-only file, and other local state"""
+    host: str = "127.0.0.1"
+    port: int = 8000
+    api_keys: str = ""
+    """comma-separated API keys; empty = open (the embedded localhost default)"""
+    max_body_bytes: int = 20 * 1024 * 1024
+    """request bodies above this are refused with 413 while they stream in"""
+    max_job_seconds: float = 3600.0
+    """cap on every job type's hard time limit; the broker's visibility timeout is derived from it"""
+    max_attempts: int = 3
+    """a job whose worker dies this many times is failed instead of re-run again"""
+    debug_jobs: bool = False
+    """offer the debug.* job types (fault drills, tests)"""
+    worker_concurrency: int = Field(default=2, ge=1)
+    """processes per worker (Celery prefork pool)"""
+    redis_timeout_s: float = 2.0
+    """socket timeout towards Redis: a down store answers 503 quickly instead of hanging"""
+    log_format: str = "json"
+    """'json' (one object per line) or 'text'"""
+    log_level: str = "INFO"
+
+    @property
+    def api_key_list(self) -> list[str]:
+        return [key.strip() for key in self.api_keys.split(",") if key.strip()]
+
+    @property
+    def visibility_timeout_s(self) -> int:
+        """Longer than the longest job may run, so a running job is never redelivered to a second worker."""
+        return int(self.max_job_seconds * 1.25 + 10)
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

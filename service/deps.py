@@ -1,0 +1,62 @@
+"""Request dependencies as `Annotated` aliases: the store, the publisher, the caller's identity."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, Header, Request
+
+from service.config import Settings
+from service.problems import ProblemError
+from service.queue import Publisher
+from service.store import JobStore, owner_of
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_store(request: Request) -> JobStore:
+    return request.app.state.store
+
+
+def get_publisher(request: Request) -> Publisher:
+    return request.app.state.publisher
+
+
+def get_owner(
+    request: Request,
+    authorization: Annotated[str | None, Header(include_in_schema=False)] = None,
+    x_api_key: Annotated[str | None, Header(include_in_schema=False)] = None,
+) -> str:
+    """The caller's owner id: 'public' when no keys are configured, else derived from a valid key."""
+    keys: list[str] = request.app.state.settings.api_key_list
+    if not keys:
+        return owner_of(None)
+    presented = x_api_key
+    if authorization and authorization.lower().startswith("bearer "):
+        presented = authorization[7:].strip()
+    if presented and any(hmac.compare_digest(presented.encode(), key.encode()) for key in keys):
+        return owner_of(presented)
+    raise ProblemError(
+        401,
+        "a valid API key is required: send 'Authorization: Bearer <key>'",
+        code="invalid_api_key",
+        headers={"WWW-Authenticate": "Bearer"},
+    )
+
+
+def require_json(content_type: Annotated[str | None, Header(include_in_schema=False)] = None) -> None:
+    if content_type is None:
+        return
+    media = content_type.split(";", 1)[0].strip().lower()
+    if media != "application/json" and not media.endswith("+json"):
+        raise ProblemError(415, f"send the body as application/json, not {media or 'nothing'}")
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StoreDep = Annotated[JobStore, Depends(get_store)]
+PublisherDep = Annotated[Publisher, Depends(get_publisher)]
+OwnerDep = Annotated[str, Depends(get_owner)]
+JsonBody = Depends(require_json)

@@ -1,0 +1,71 @@
+"""Structured logging: one JSON object per line, carrying the job id wherever one is in scope.
+
+`job_context(job_id)` binds the id for everything logged inside it (a request handler, a Celery
+task), so one job can be followed from the API through the worker with `grep <job id>`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import json
+import logging
+import sys
+from collections.abc import Iterator
+from datetime import UTC, datetime
+
+current_job_id: contextvars.ContextVar[str | None] = contextvars.ContextVar("job_id", default=None)
+_STANDARD_ATTRS = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {"message", "asctime"}
+
+
+@contextlib.contextmanager
+def job_context(job_id: str) -> Iterator[None]:
+    token = current_job_id.set(job_id)
+    try:
+        yield
+    finally:
+        current_job_id.reset(token)
+
+
+class JsonFormatter(logging.Formatter):
+    def __init__(self, component: str) -> None:
+        super().__init__()
+        self.component = component
+
+    def format(self, record: logging.LogRecord) -> str:
+        entry: dict[str, object] = {
+            "ts": datetime.fromtimestamp(record.created, UTC).isoformat(),
+            "level": record.levelname.lower(),
+            "component": self.component,
+            "logger": record.name,
+            "message": record.getMessage(),
+        }
+        job_id = getattr(record, "job_id", None) or current_job_id.get()
+        if job_id:
+            entry["job_id"] = job_id
+        for key, value in vars(record).items():
+            if key not in _STANDARD_ATTRS and key not in entry and not key.startswith("_"):
+                entry[key] = value
+        if record.exc_info:
+            entry["exception"] = self.formatException(record.exc_info)
+        return json.dumps(entry, default=str)
+
+
+class TextFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        job_id = getattr(record, "job_id", None) or current_job_id.get()
+        prefix = f"[{job_id}] " if job_id else ""
+        record.msg = prefix + str(record.msg)
+        return super().format(record)
+
+
+def configure_logging(component: str, fmt: str = "json", level: str = "INFO") -> None:
+    """Route the root logger to stderr in the chosen format (idempotent)."""
+    handler = logging.StreamHandler(sys.stderr)
+    if fmt == "json":
+        handler.setFormatter(JsonFormatter(component))
+    else:
+        handler.setFormatter(TextFormatter(f"%(asctime)s %(levelname)s {component} %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())

@@ -1,0 +1,162 @@
+"""Every error the API returns is RFC 9457 problem+json: exceptions and handlers live here."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+from redis.exceptions import ConnectionError as RedisConnectionError
+from redis.exceptions import TimeoutError as RedisTimeoutError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from schemas.problems import PROBLEM_CONTENT_TYPE, FieldError, Problem
+
+log = logging.getLogger(__name__)
+
+TITLES = {
+    400: "Bad request",
+    401: "Unauthorized",
+    404: "Not found",
+    405: "Method not allowed",
+    409: "Conflict",
+    413: "Request body too large",
+    415: "Unsupported media type",
+    422: "Invalid request",
+    429: "Too many requests",
+    500: "Internal error",
+    503: "Service unavailable",
+}
+CODES = {
+    400: "bad_request",
+    401: "unauthorized",
+    404: "not_found",
+    405: "method_not_allowed",
+    409: "conflict",
+    413: "body_too_large",
+    415: "unsupported_media_type",
+    422: "validation_error",
+    429: "rate_limited",
+    500: "internal_error",
+    503: "unavailable",
+}
+
+
+class ProblemError(Exception):
+    """Raise anywhere in a request to answer with this problem."""
+
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        code: str | None = None,
+        errors: list[FieldError] | None = None,
+        headers: dict[str, str] | None = None,
+    ) -> None:
+        super().__init__(detail)
+        self.status, self.detail, self.code = status, detail, code or CODES.get(status, "error")
+        self.errors, self.headers = errors, headers
+
+
+def problem_response(
+    status: int,
+    detail: str,
+    instance: str | None,
+    code: str | None = None,
+    errors: list[FieldError] | None = None,
+    headers: dict[str, str] | None = None,
+) -> JSONResponse:
+    problem = Problem.make(
+        status, code or CODES.get(status, "error"), TITLES.get(status, "Error"), detail, instance, errors
+    )
+    return JSONResponse(
+        problem.model_dump(exclude_none=True),
+        status_code=status,
+        media_type=PROBLEM_CONTENT_TYPE,
+        headers=headers,
+    )
+
+
+def json_pointer(location: Sequence[Any]) -> str:
+    return "/" + "/".join(str(part).replace("~", "~0").replace("/", "~1") for part in location)
+
+
+def field_errors(errors: Sequence[dict[str, Any]], prefix: Sequence[Any] = ()) -> list[FieldError]:
+    """Pydantic errors as (pointer, message) pairs; request locations ('body', 'query') are folded in."""
+    result = []
+    for error in errors:
+        location = list(prefix) + list(error.get("loc", ()))
+        if location and location[0] == "body":
+            location = location[1:]
+        message = error.get("msg", "invalid value")
+        if location and location[0] in ("query", "path", "header"):
+            message = f"{location[0]} parameter '{location[1] if len(location) > 1 else ''}': {message}"
+        result.append(FieldError(pointer=json_pointer(location), message=message))
+    return result
+
+
+def validation_problem(error: ValidationError, prefix: Sequence[Any]) -> ProblemError:
+    errors = field_errors(error.errors(include_url=False), prefix)
+    summary = "; ".join(f"{e.pointer}: {e.message}" for e in errors[:5])
+    return ProblemError(422, f"the request is invalid: {summary}", errors=errors)
+
+
+def install_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ProblemError)
+    async def _problem(request: Request, exc: ProblemError) -> JSONResponse:
+        return problem_response(exc.status, exc.detail, request.url.path, exc.code, exc.errors, exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        raw = list(exc.errors())
+        if any(e.get("type") == "json_invalid" for e in raw):
+            context = next(e for e in raw if e.get("type") == "json_invalid").get("ctx", {})
+            return problem_response(
+                400,
+                f"the body is not valid JSON: {context.get('error', 'parse error')}",
+                request.url.path,
+                "malformed_json",
+            )
+        errors = field_errors(raw)
+        summary = "; ".join(f"{e.pointer}: {e.message}" for e in errors[:5])
+        return problem_response(422, f"the request is invalid: {summary}", request.url.path, errors=errors)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        detail = exc.detail if isinstance(exc.detail, str) else TITLES.get(exc.status_code, "error")
+        return problem_response(
+            exc.status_code, detail, request.url.path, headers=getattr(exc, "headers", None)
+        )
+
+    @app.exception_handler(RedisConnectionError)
+    @app.exception_handler(RedisTimeoutError)
+    async def _store_down(request: Request, exc: Exception) -> JSONResponse:
+        log.warning("job store unreachable: %s", exc)
+        return problem_response(
+            503,
+            "the job store is unreachable; retry shortly",
+            request.url.path,
+            "store_unavailable",
+            headers={"Retry-After": "2"},
+        )
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return problem_response(500, "an unexpected error occurred; it has been logged", request.url.path)
+
+
+def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI entries for the problem responses a route really returns."""
+    return {
+        status: {
+            "model": Problem,
+            "description": TITLES.get(status, "Error"),
+            "content": {PROBLEM_CONTENT_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}},
+        }
+        for status in statuses
+    }

@@ -1,0 +1,268 @@
+"""/v1/jobs: create, read, list, cancel, events, artifacts, delete."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import logging
+import math
+import re
+import time
+import uuid
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Header, Path, Query, Response
+from pydantic import ValidationError
+
+from schemas.job_types import JOB_TYPES, JobTypeSpec
+from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
+from schemas.problems import FieldError
+from service.config import Settings
+from service.deps import JsonBody, OwnerDep, PublisherDep, SettingsDep, StoreDep
+from service.jobstore import dumps
+from service.logs import job_context
+from service.problems import ProblemError, problem_responses, validation_problem
+from service.queue import QueueUnavailableError
+from service.store import InvalidCursorError, JobStore
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+
+MAX_WAIT_S = 60.0
+JobId = Annotated[str, Path(max_length=100, description="The job id returned at creation.")]
+PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
+AUTH = (401,)
+STORE = (503,)
+
+
+def _job_type(name: str, settings: Settings) -> JobTypeSpec:
+    spec = JOB_TYPES.get(name)
+    if spec is None or (spec.debug and not settings.debug_jobs):
+        known = ", ".join(n for n, s in JOB_TYPES.items() if settings.debug_jobs or not s.debug)
+        raise ProblemError(
+            422,
+            f"unknown job type {name!r}; known types: {known}",
+            code="unknown_job_type",
+            errors=[FieldError(pointer="/type", message=f"must be one of: {known}")],
+        )
+    return spec
+
+
+def _non_finite_pointer(value: Any, path: str) -> str | None:
+    if isinstance(value, float) and not math.isfinite(value):
+        return path
+    children = (
+        value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    )
+    for key, child in children:
+        found = _non_finite_pointer(child, f"{path}/{key}")
+        if found:
+            return found
+    return None
+
+
+def _wait_seconds(prefer: str | None) -> float:
+    match = PREFER_WAIT.search(prefer or "")
+    return min(float(match.group(1)), MAX_WAIT_S) if match else 0.0
+
+
+async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: float) -> Job:
+    deadline = time.monotonic() + seconds
+    delay = 0.02
+    while not job.finished and time.monotonic() < deadline:
+        await asyncio.sleep(min(delay, max(deadline - time.monotonic(), 0)))
+        delay = min(delay * 1.5, 0.25)
+        job = await store.get(job.id, owner) or job
+    return job
+
+
+async def _existing_job(store: JobStore, job_id: str, owner: str) -> Job:
+    # The first request with this key may still be writing its job: give it a moment.
+    for _ in range(40):
+        job = await store.get(job_id, owner)
+        if job is not None:
+            return job
+        await asyncio.sleep(0.05)
+    raise ProblemError(
+        409,
+        "a request with this Idempotency-Key is still being processed; retry",
+        code="idempotency_in_progress",
+    )
+
+
+@router.post(
+    "",
+    status_code=202,
+    response_model=Job,
+    dependencies=[JsonBody],
+    responses={
+        200: {"model": Job, "description": "The job finished within the `Prefer: wait` time."},
+        **problem_responses(400, 401, 409, 413, 415, 422, 503),
+    },
+)
+async def create_job(
+    body: JobCreate,
+    response: Response,
+    store: StoreDep,
+    publisher: PublisherDep,
+    owner: OwnerDep,
+    settings: SettingsDep,
+    prefer: Annotated[
+        str | None, Header(max_length=200, description="`wait=N`: hold up to N <= 60 s.")
+    ] = None,
+    idempotency_key: Annotated[
+        str | None, Header(min_length=1, max_length=200, description="Makes retries of this POST safe.")
+    ] = None,
+) -> Job:
+    """Create a job; it is queued at once and run by the next free worker."""
+    spec = _job_type(body.type, settings)
+    try:
+        validated = spec.input_model.model_validate(body.input)
+    except ValidationError as error:
+        raise validation_problem(error, ("input",)) from error
+    bad = _non_finite_pointer(body.metadata, "/metadata")
+    if bad:
+        raise ProblemError(
+            422, f"{bad}: numbers must be finite", errors=[FieldError(pointer=bad, message="not finite")]
+        )
+    job_id = str(uuid.uuid4())
+    if idempotency_key is not None:
+        body_hash = hashlib.sha256(dumps(body.model_dump(mode="json")).encode()).hexdigest()
+        claim = await store.claim_idempotency_key(owner, idempotency_key, job_id, body_hash)
+        if claim is not None:
+            if claim["body_hash"] != body_hash:
+                raise ProblemError(
+                    422,
+                    "this Idempotency-Key was used with a different body",
+                    code="idempotency_key_reused",
+                    errors=[FieldError(pointer="", message="body differs from the first use")],
+                )
+            job = await _existing_job(store, claim["job_id"], owner)
+            return await _respond(store, job, owner, response, _wait_seconds(prefer))
+    with job_context(job_id):
+        job = await store.create(job_id, spec.name, validated.model_dump(mode="json"), body.metadata, owner)
+        try:
+            await publisher.publish(spec, job_id)
+        except QueueUnavailableError as error:
+            await store.discard(job_id, owner)
+            if idempotency_key is not None:
+                await store.release_idempotency_key(owner, idempotency_key)
+            raise ProblemError(
+                503,
+                "the job queue is unreachable; nothing was queued, retry shortly",
+                code="queue_unavailable",
+                headers={"Retry-After": "2"},
+            ) from error
+        log.info("job created", extra={"job_type": spec.name})
+    return await _respond(store, job, owner, response, _wait_seconds(prefer))
+
+
+async def _respond(store: JobStore, job: Job, owner: str, response: Response, wait_s: float) -> Job:
+    if wait_s > 0:
+        job = await _wait_until_finished(store, job, owner, wait_s)
+        response.headers["Preference-Applied"] = f"wait={wait_s:g}"
+    response.headers["Location"] = job.urls["self"]
+    if job.finished:
+        response.status_code = 200
+    return job
+
+
+@router.get("", response_model=JobList, responses=problem_responses(401, 422, 503))
+async def list_jobs(
+    store: StoreDep,
+    owner: OwnerDep,
+    status: Annotated[JobStatus | None, Query(description="Only jobs in this status.")] = None,
+    type: Annotated[str | None, Query(max_length=100, description="Only jobs of this type.")] = None,
+    limit: Annotated[int, Query(ge=1, le=100)] = 20,
+    cursor: Annotated[
+        str | None, Query(max_length=200, description="`next_cursor` of the previous page.")
+    ] = None,
+) -> JobList:
+    """List your jobs, newest first."""
+    try:
+        jobs, next_cursor = await store.list(owner, status, type, limit, cursor)
+    except InvalidCursorError as error:
+        raise ProblemError(
+            422, str(error), errors=[FieldError(pointer="/query/cursor", message=str(error))]
+        ) from error
+    return JobList(data=jobs, next_cursor=next_cursor)
+
+
+async def _owned(store: JobStore, job_id: str, owner: str) -> Job:
+    job = await store.get(job_id, owner)
+    if job is None:
+        raise ProblemError(404, f"no job {job_id!r}", code="job_not_found")
+    return job
+
+
+@router.get("/{job_id}", response_model=Job, responses=problem_responses(401, 404, 422, 503))
+async def get_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Job:
+    """One job: status, progress, output or error."""
+    return await _owned(store, job_id, owner)
+
+
+@router.post("/{job_id}/cancel", response_model=Job, responses=problem_responses(401, 404, 409, 422, 503))
+async def cancel_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Job:
+    """Cancel: a queued job at once, a running one at its solver's next check (status `canceling`)."""
+    job = await _owned(store, job_id, owner)
+    with job_context(job_id):
+        outcome = await store.cancel(job_id)
+        if outcome in ("succeeded", "failed"):
+            raise ProblemError(409, f"the job already {outcome}; nothing to cancel", code="job_finished")
+        log.info("cancel requested", extra={"outcome": outcome})
+    return await _owned(store, job.id, owner)
+
+
+@router.get("/{job_id}/events", response_model=list[Event], responses=problem_responses(401, 404, 422, 503))
+async def job_events(
+    job_id: JobId,
+    store: StoreDep,
+    owner: OwnerDep,
+    after: Annotated[int, Query(ge=0, le=10_000_000, description="Only events with seq > after.")] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 1000,
+) -> list[Event]:
+    """The job's log: lifecycle, progress and solver messages, oldest first."""
+    await _owned(store, job_id, owner)
+    return await store.events(job_id, after, limit)
+
+
+@router.get(
+    "/{job_id}/artifacts/{name}",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "The file, with its media type.",
+            "content": {"application/octet-stream": {}, "image/png": {}, "application/json": {}},
+        },
+        **problem_responses(401, 404, 422, 503),
+    },
+)
+async def job_artifact(
+    job_id: JobId, name: Annotated[str, Path(max_length=200)], store: StoreDep, owner: OwnerDep
+) -> Response:
+    """A file the job produced (plots as PNG, large JSON)."""
+    await _owned(store, job_id, owner)
+    found = await store.artifact(job_id, name)
+    if found is None:
+        raise ProblemError(404, f"job {job_id!r} has no artifact {name!r}", code="artifact_not_found")
+    data, content_type = found
+    return Response(content=data, media_type=content_type)
+
+
+@router.delete(
+    "/{job_id}",
+    status_code=204,
+    response_class=Response,
+    responses=problem_responses(401, 404, 409, 422, 503),
+)
+async def delete_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Response:
+    """Delete a finished job with its events and artifacts."""
+    job = await _owned(store, job_id, owner)
+    outcome = await store.delete(job, owner)
+    if outcome == "missing":
+        raise ProblemError(404, f"no job {job_id!r}", code="job_not_found")
+    if outcome != "deleted":
+        raise ProblemError(
+            409, f"the job is {outcome}; cancel it or wait until it finishes", code="job_not_finished"
+        )
+    return Response(status_code=204)

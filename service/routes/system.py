@@ -1,0 +1,64 @@
+"""/v1/health, /v1/ready and /v1/job-types."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from schemas.job_types import JOB_TYPES, time_limits
+from schemas.jobs import Health, JobTypeInfo, JobTypeList, Readiness
+from service import __version__
+from service.deps import OwnerDep, SettingsDep, StoreDep
+from service.problems import ProblemError, problem_responses
+
+router = APIRouter(prefix="/v1", tags=["system"])
+HEARTBEAT_WINDOW_S = 15.0
+
+
+@router.get("/health", response_model=Health)
+async def health() -> Health:
+    """Liveness: the API process answers."""
+    return Health(status="ok", version=__version__)
+
+
+@router.get("/ready", response_model=Readiness, responses=problem_responses(503))
+async def ready(store: StoreDep) -> Readiness:
+    """Readiness: the job store answers and at least one worker sent a heartbeat recently."""
+    try:
+        await store.ping()
+        workers = await store.workers_alive(HEARTBEAT_WINDOW_S)
+    except Exception as error:
+        raise ProblemError(
+            503,
+            f"the job store is unreachable: {error}",
+            code="store_unavailable",
+            headers={"Retry-After": "2"},
+        ) from error
+    if workers == 0:
+        raise ProblemError(
+            503,
+            "no worker has sent a heartbeat in the last 15 s",
+            code="no_workers",
+            headers={"Retry-After": "5"},
+        )
+    return Readiness(status="ready", store=True, workers=workers)
+
+
+@router.get("/job-types", response_model=JobTypeList, responses=problem_responses(401))
+async def job_types(settings: SettingsDep, _owner: OwnerDep) -> JobTypeList:
+    """Every job type with its input and output JSON schemas and time limits."""
+    entries = []
+    for spec in JOB_TYPES.values():
+        if spec.debug and not settings.debug_jobs:
+            continue
+        soft, hard = time_limits(spec, settings.max_job_seconds)
+        entries.append(
+            JobTypeInfo(
+                name=spec.name,
+                description=spec.description,
+                input_schema=spec.input_model.model_json_schema(),
+                output_schema=spec.output_model.model_json_schema(),
+                soft_time_limit_s=soft,
+                time_limit_s=hard,
+            )
+        )
+    return JobTypeList(data=entries)

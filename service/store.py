@@ -1,0 +1,179 @@
+"""The API's side of the job store (async Redis client); layout and scripts in `service.jobstore`."""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import hashlib
+import json
+import time
+from typing import Any
+
+import redis.asyncio as aioredis
+
+from schemas.jobs import FINISHED_STATUSES, Event, Job
+from service import jobstore as js
+
+
+class InvalidCursorError(ValueError):
+    pass
+
+
+def owner_of(api_key: str | None) -> str:
+    """The owner id stored with a job: a hash of its API key (never the key itself)."""
+    if api_key is None:
+        return "public"
+    return hashlib.sha256(api_key.encode()).hexdigest()[:24]
+
+
+def encode_cursor(member: str) -> str:
+    return base64.urlsafe_b64encode(member.encode()).decode().rstrip("=")
+
+
+def decode_cursor(cursor: str) -> str:
+    try:
+        member = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
+    except (binascii.Error, UnicodeDecodeError, ValueError) as error:
+        raise InvalidCursorError("cursor is not one this API returned") from error
+    head, _, tail = member.partition(":")
+    if not (head.isdigit() and len(head) == 20 and tail):
+        raise InvalidCursorError("cursor is not one this API returned")
+    return member
+
+
+class JobStore:
+    def __init__(self, client: aioredis.Redis) -> None:
+        self.redis = client
+        self._cancel = client.register_script(js.CANCEL_SCRIPT)
+        self._delete = client.register_script(js.DELETE_SCRIPT)
+
+    async def ping(self) -> bool:
+        return bool(await self.redis.ping())
+
+    async def create(
+        self, job_id: str, job_type: str, input_: dict[str, Any], metadata: dict[str, Any] | None, owner: str
+    ) -> Job:
+        member = js.index_member(job_id)
+        fields = js.new_job_fields(job_id, job_type, input_, metadata, owner, member)
+        async with self.redis.pipeline(transaction=True) as pipe:
+            pipe.hset(js.job_key(job_id), mapping=fields)
+            pipe.rpush(js.events_key(job_id), js.make_event("created", f"job created ({job_type})"))
+            pipe.zadd(js.index_key(owner), {member: 0})
+            await pipe.execute()
+        return js.decode_job(fields)
+
+    async def discard(self, job_id: str, owner: str) -> None:
+        """Remove a job whose message could not be published (the client got a 503, nothing ran)."""
+        member = await self.redis.hget(js.job_key(job_id), "index_member")
+        async with self.redis.pipeline(transaction=True) as pipe:
+            pipe.delete(js.job_key(job_id), js.events_key(job_id))
+            if member:
+                pipe.zrem(js.index_key(owner), member)
+            await pipe.execute()
+
+    async def get(self, job_id: str, owner: str) -> Job | None:
+        raw = await self.redis.hgetall(js.job_key(job_id))
+        if not raw or raw.get(b"owner", b"").decode() != owner:
+            return None
+        return js.decode_job(raw)
+
+    async def get_many(self, job_ids: list[str]) -> list[dict[bytes, bytes]]:
+        async with self.redis.pipeline(transaction=False) as pipe:
+            for job_id in job_ids:
+                pipe.hgetall(js.job_key(job_id))
+            return await pipe.execute()
+
+    async def list(
+        self,
+        owner: str,
+        status: str | None,
+        job_type: str | None,
+        limit: int,
+        cursor: str | None,
+        scan_limit: int = 2000,
+    ) -> tuple[list[Job], str | None]:
+        """Newest first. Filters scan at most `scan_limit` entries per call, then hand back a cursor."""
+        upper = f"({decode_cursor(cursor)}" if cursor else "+"
+        found: list[Job] = []
+        scanned = 0
+        last_member: str | None = None
+        while len(found) < limit and scanned < scan_limit:
+            batch = min(max(limit * 2, 50), scan_limit - scanned)
+            members = await self.redis.zrevrangebylex(js.index_key(owner), upper, "-", start=0, num=batch)
+            if not members:
+                return found, None
+            decoded = [m.decode() for m in members]
+            raws = await self.get_many([m.split(":", 1)[1] for m in decoded])
+            for member, raw in zip(decoded, raws, strict=True):
+                scanned += 1
+                last_member = member
+                if not raw:
+                    continue
+                job = js.decode_job(raw)
+                if (status is None or job.status == status) and (job_type is None or job.type == job_type):
+                    found.append(job)
+                    if len(found) == limit:
+                        break
+            upper = f"({last_member}"
+            if len(members) < batch and len(found) < limit:
+                return found, None
+        return found, (encode_cursor(last_member) if last_member else None)
+
+    async def cancel(self, job_id: str) -> str:
+        return (
+            await self._cancel(
+                keys=[js.job_key(job_id), js.events_key(job_id)],
+                args=[
+                    js.now_iso(),
+                    js.make_event("canceled", "canceled before it started"),
+                    js.make_event("canceling", "cancellation requested; the worker stops at its next check"),
+                ],
+            )
+        ).decode()
+
+    async def delete(self, job: Job, owner: str) -> str:
+        member = await self.redis.hget(js.job_key(job.id), "index_member")
+        return (
+            await self._delete(
+                keys=[
+                    js.job_key(job.id),
+                    js.events_key(job.id),
+                    js.artifacts_key(job.id),
+                    js.artifact_types_key(job.id),
+                    js.index_key(owner),
+                ],
+                args=[member or b""],
+            )
+        ).decode()
+
+    async def events(self, job_id: str, after: int, limit: int) -> list[Event]:
+        raw = await self.redis.lrange(js.events_key(job_id), after, after + limit - 1)
+        return js.decode_events(raw, first_seq=after + 1)
+
+    async def artifact(self, job_id: str, name: str) -> tuple[bytes, str] | None:
+        async with self.redis.pipeline(transaction=False) as pipe:
+            pipe.hget(js.artifacts_key(job_id), name)
+            pipe.hget(js.artifact_types_key(job_id), name)
+            data, content_type = await pipe.execute()
+        if data is None:
+            return None
+        return data, (content_type or b"application/octet-stream").decode()
+
+    async def claim_idempotency_key(self, owner: str, key: str, job_id: str, body_hash: str) -> dict | None:
+        """Claim `key` for `job_id`; if it was claimed before, return that claim instead."""
+        redis_key = js.idempotency_key(owner, key)
+        claim = js.dumps({"job_id": job_id, "body_hash": body_hash})
+        if await self.redis.set(redis_key, claim, nx=True, ex=js.IDEMPOTENCY_TTL_S):
+            return None
+        existing = await self.redis.get(redis_key)
+        return json.loads(existing) if existing else None
+
+    async def release_idempotency_key(self, owner: str, key: str) -> None:
+        await self.redis.delete(js.idempotency_key(owner, key))
+
+    async def workers_alive(self, window_s: float) -> int:
+        return int(await self.redis.zcount(js.WORKERS_KEY, time.time() - window_s, "+inf"))
+
+
+def is_finished(status: str) -> bool:
+    return status in FINISHED_STATUSES

@@ -1,0 +1,1 @@
+"""Celery workers: thin tasks that run engine handlers with progress and cooperative cancellation."""

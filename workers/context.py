@@ -1,0 +1,41 @@
+"""`TaskContext`: the engine's `JobContext` backed by the job store (progress, cancel, logs)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+from workers.store import WorkerStore
+
+log = logging.getLogger(__name__)
+EVENT_INTERVAL_S = 2.0
+CANCEL_STATUSES = frozenset({"canceling", "canceled", "missing"})
+
+
+class TaskContext:
+    def __init__(self, store: WorkerStore, job_id: str, attempt: int) -> None:
+        self.store, self.job_id, self.attempt = store, job_id, attempt
+        self._last_event = 0.0
+        self._status = "running"
+
+    def progress(self, fraction: float, message: str, metrics: dict[str, float]) -> None:
+        now = time.monotonic()
+        event = now - self._last_event >= EVENT_INTERVAL_S or fraction >= 1.0
+        if event:
+            self._last_event = now
+        self._status = self.store.progress(self.job_id, self.attempt, fraction, message, metrics, event)
+
+    def should_stop(self) -> bool:
+        """True once the job was canceled, deleted, or taken over by a newer attempt."""
+        status = self.store.status(self.job_id) or "missing"
+        if status in CANCEL_STATUSES:
+            return True
+        return self.store.attempt(self.job_id) != self.attempt
+
+    def log(self, message: str, level: str = "info", data: dict[str, Any] | None = None) -> None:
+        log.log(logging.getLevelName(level.upper()), message)
+        self.store.log(self.job_id, message, level, data)
+
+    def save_artifact(self, name: str, data: bytes, content_type: str) -> None:
+        self.store.save_artifact(self.job_id, name, data, content_type)

@@ -1,0 +1,115 @@
+"""The workers' side of the job store (sync Redis client); layout and scripts in `service.jobstore`."""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+import redis
+
+from schemas.problems import Problem
+from service import jobstore as js
+
+
+class WorkerStore:
+    def __init__(self, client: redis.Redis) -> None:
+        self.redis = client
+        self._start = client.register_script(js.START_SCRIPT)
+        self._finish = client.register_script(js.FINISH_SCRIPT)
+        self._progress = client.register_script(js.PROGRESS_SCRIPT)
+        self._artifact = client.register_script(js.ARTIFACT_SCRIPT)
+
+    def start(self, job_id: str, worker: str, pid: int, max_attempts: int) -> tuple[str, int]:
+        """Claim the job for a new attempt: ('run', attempt) or why not ('finished', 'canceled', ...)."""
+        exhausted = Problem.make(
+            500,
+            "worker_lost",
+            "Worker lost",
+            f"the worker running this job died {max_attempts} times; it is not retried again",
+        )
+        outcome, detail = self._start(
+            keys=[js.job_key(job_id), js.events_key(job_id)],
+            args=[
+                js.now_iso(),
+                worker,
+                pid,
+                max_attempts,
+                js.dumps(exhausted.model_dump(exclude_none=True)),
+                js.make_event("started", f"attempt started on {worker}", data={"worker": worker}),
+                js.make_event("failed", exhausted.detail, level="error"),
+            ],
+        )
+        outcome, detail = outcome.decode(), detail.decode()
+        return outcome, int(detail) if detail.isdigit() else 0
+
+    def input(self, job_id: str) -> dict[str, Any]:
+        raw = self.redis.hget(js.job_key(job_id), "input")
+        return json.loads(raw) if raw else {}
+
+    def attempt(self, job_id: str) -> int:
+        return int(self.redis.hget(js.job_key(job_id), "attempt") or 0)
+
+    def status(self, job_id: str) -> str | None:
+        raw = self.redis.hget(js.job_key(job_id), "status")
+        return raw.decode() if raw else None
+
+    def progress(
+        self, job_id: str, attempt: int, fraction: float, message: str, metrics: dict[str, float], event: bool
+    ) -> str:
+        progress = js.dumps({"fraction": round(min(max(fraction, 0.0), 1.0), 6), "message": message})
+        clean = {
+            k: float(v) for k, v in metrics.items() if isinstance(v, int | float) and abs(v) < float("inf")
+        }
+        event_json = js.make_event("progress", message, data={"fraction": fraction, **clean}) if event else ""
+        result = self._progress(
+            keys=[js.job_key(job_id), js.events_key(job_id)],
+            args=[progress, js.dumps(clean), event_json, attempt],
+        )
+        return result.decode()
+
+    def log(self, job_id: str, message: str, level: str, data: dict[str, Any] | None) -> None:
+        if self.redis.exists(js.job_key(job_id)):
+            self.redis.rpush(js.events_key(job_id), js.make_event("log", message, level=level, data=data))
+
+    def finish(
+        self,
+        job_id: str,
+        attempt: int,
+        status: str,
+        output: dict[str, Any] | None = None,
+        error: Problem | None = None,
+        message: str = "",
+    ) -> bool:
+        event = js.make_event(status, message or status, level="error" if status == "failed" else "info")
+        fraction = 1.0 if status == "succeeded" else None
+        progress = {"fraction": 1.0, "message": status} if fraction else {"fraction": 0.0, "message": status}
+        if fraction is None:  # keep how far it got
+            current = self.redis.hget(js.job_key(job_id), "progress")
+            progress = {**(json.loads(current) if current else {}), "message": status}
+        return bool(
+            self._finish(
+                keys=[js.job_key(job_id), js.events_key(job_id)],
+                args=[
+                    status,
+                    js.dumps(output) if output is not None else "",
+                    js.dumps(error.model_dump(exclude_none=True)) if error else "",
+                    js.now_iso(),
+                    event,
+                    attempt,
+                    js.dumps(progress),
+                ],
+            )
+        )
+
+    def save_artifact(self, job_id: str, name: str, data: bytes, content_type: str) -> None:
+        self._artifact(
+            keys=[js.job_key(job_id), js.artifacts_key(job_id), js.artifact_types_key(job_id)],
+            args=[name, content_type, data],
+        )
+
+    def heartbeat(self, worker: str) -> None:
+        self.redis.zadd(js.WORKERS_KEY, {worker: time.time()})
+
+    def leave(self, worker: str) -> None:
+        self.redis.zrem(js.WORKERS_KEY, worker)
