@@ -3,24 +3,22 @@
 from __future__ import annotations
 
 import logging
-import time
-import uuid
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import redis.asyncio as aioredis
-from fastapi import FastAPI, Request, Response
+from fastapi import FastAPI
 
 from service import __version__
 from service.config import Settings, get_settings
-from service.limits import BodySizeLimitMiddleware
 from service.logs import configure_logging
+from service.middleware import AccessLogMiddleware, BodySizeLimitMiddleware
 from service.problems import install_handlers
 from service.queue import Publisher
 from service.routes import jobs, system
 from service.store import JobStore
 
-log = logging.getLogger("service.access")
+log = logging.getLogger(__name__)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -59,25 +57,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(jobs.router)
     app.include_router(system.router)
 
-    @app.middleware("http")
-    async def access_log(request: Request, call_next) -> Response:
-        started = time.perf_counter()
-        request_id = request.headers.get("x-request-id") or uuid.uuid4().hex[:16]
-        response = await call_next(request)
-        response.headers["X-Request-Id"] = request_id
-        log.info(
-            "%s %s %s",
-            request.method,
-            request.url.path,
-            response.status_code,
-            extra={
-                "request_id": request_id,
-                "status": response.status_code,
-                "duration_ms": round((time.perf_counter() - started) * 1000, 2),
-            },
-        )
-        return response
-
+    app.add_middleware(AccessLogMiddleware)
     # Outermost, so an oversized body is refused before any other work.
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
     return app

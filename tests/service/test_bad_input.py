@@ -1,0 +1,136 @@
+"""Bad input answers 4xx problem+json naming the field — never a 5xx."""
+
+from __future__ import annotations
+
+import socket
+
+import httpx
+import pytest
+
+from tests.stack import Stack
+
+PROBLEM = "application/problem+json"
+
+
+def post_raw(stack: Stack, content: bytes, content_type: str = "application/json") -> httpx.Response:
+    return httpx.post(
+        f"{stack.url}/v1/jobs", content=content, headers={"content-type": content_type}, timeout=30
+    )
+
+
+def assert_problem(response: httpx.Response, status: int, pointer: str | None = None) -> dict:
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"] == PROBLEM
+    problem = response.json()
+    assert problem["status"] == status and problem["code"] and problem["detail"]
+    if pointer is not None:
+        pointers = [error["pointer"] for error in problem.get("errors", [])]
+        assert any(p == pointer or p.startswith(pointer + "/") for p in pointers), pointers
+    return problem
+
+
+def test_malformed_json_is_400(stack: Stack) -> None:
+    problem = assert_problem(post_raw(stack, b'{"type": "matrix.solve", "input": {'), 400)
+    assert problem["code"] == "malformed_json"
+
+
+@pytest.mark.parametrize("literal", [b"NaN", b"Infinity", b"-Infinity"])
+def test_non_finite_numbers_are_422_naming_the_entry(stack: Stack, literal: bytes) -> None:
+    body = b'{"type": "matrix.solve", "input": {"payoff": [[0, 1], [' + literal + b", 0]]}}"
+    assert_problem(post_raw(stack, body), 422, "/input/payoff/1/0")
+
+
+def test_non_finite_metadata_is_422(stack: Stack) -> None:
+    body = b'{"type": "matrix.solve", "input": {"payoff": [[1]]}, "metadata": {"x": [1, NaN]}}'
+    assert_problem(post_raw(stack, body), 422, "/metadata/x/1")
+
+
+def test_wrong_types_name_the_field(stack: Stack) -> None:
+    response = httpx.post(f"{stack.url}/v1/jobs", json={"type": "matrix.solve", "input": {"payoff": "rock"}})
+    assert_problem(response, 422, "/input/payoff")
+    response = httpx.post(f"{stack.url}/v1/jobs", json={"type": 5, "input": {}})
+    assert_problem(response, 422, "/type")
+    response = httpx.post(f"{stack.url}/v1/jobs", json=[1, 2])
+    assert_problem(response, 422)
+
+
+def test_ragged_payoff_names_the_row(stack: Stack) -> None:
+    response = httpx.post(
+        f"{stack.url}/v1/jobs", json={"type": "matrix.solve", "input": {"payoff": [[1, 2], [3]]}}
+    )
+    problem = assert_problem(response, 422, "/input/payoff")
+    assert "row 1" in problem["errors"][0]["message"]
+
+
+def test_unknown_job_type_lists_the_known_ones(stack: Stack) -> None:
+    response = httpx.post(f"{stack.url}/v1/jobs", json={"type": "chess.solve", "input": {}})
+    problem = assert_problem(response, 422, "/type")
+    assert "matrix.solve" in problem["detail"]
+
+
+@pytest.mark.parametrize(
+    ("input_", "pointer"),
+    [
+        ({"payoff": [[1]], "iterations": 0}, "/input/iterations"),
+        ({"payoff": [[1]], "iterations": 10**9}, "/input/iterations"),
+        ({"payoff": [[1]], "algorithm": "simplex"}, "/input/algorithm"),
+        ({"payoff": []}, "/input/payoff"),
+        ({"payoff": [[1]], "bogus": 1}, "/input/bogus"),
+        ({"payoff": [[0.0] * 1001]}, "/input/payoff"),
+    ],
+)
+def test_out_of_range_matrix_parameters(stack: Stack, input_: dict, pointer: str) -> None:
+    response = httpx.post(f"{stack.url}/v1/jobs", json={"type": "matrix.solve", "input": input_})
+    assert_problem(response, 422, pointer)
+
+
+@pytest.mark.parametrize(
+    ("input_", "pointer"),
+    [
+        ({"game": "poker"}, "/input/game"),
+        ({"game": "cournot", "params": {"a": 1, "c": 2}}, "/input/params"),
+        ({"game": "cournot", "params": {"a": -1}}, "/input/params"),
+        ({"game": "cournot", "params": {"b": 1}}, "/input/params"),
+        ({"game": "concave_convex", "params": {"a": 1}}, "/input/params"),
+        ({"game": "cournot", "initial": [1]}, "/input/initial"),
+    ],
+)
+def test_out_of_range_continuous_parameters(stack: Stack, input_: dict, pointer: str) -> None:
+    response = httpx.post(f"{stack.url}/v1/jobs", json={"type": "continuous.solve", "input": input_})
+    assert_problem(response, 422, pointer)
+
+
+def test_non_json_content_type_is_415(stack: Stack) -> None:
+    assert_problem(post_raw(stack, b"type=matrix.solve", "application/x-www-form-urlencoded"), 415)
+
+
+def test_oversized_body_is_413_from_content_length(stack: Stack) -> None:
+    big = b'{"type": "matrix.solve", "input": {"payoff": [[' + b"0," * 11_000_000 + b"0]]}}"
+    assert len(big) > 20 * 1024 * 1024
+    assert_problem(post_raw(stack, big), 413)
+
+
+def test_oversized_chunked_body_is_cut_off_while_streaming(stack: Stack) -> None:
+    """No Content-Length and a body that never ends: the 413 must come once the limit is passed."""
+    host, port = "127.0.0.1", int(stack.url.rsplit(":", 1)[1])
+    chunk = b"0," * 512 * 1024  # 1 MiB
+    with socket.create_connection((host, port), timeout=10) as sock:
+        sock.sendall(
+            b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            b"Transfer-Encoding: chunked\r\n\r\n"
+        )
+        for _ in range(21):  # just past the 20 MiB default, and no terminating chunk
+            sock.sendall(b"%x\r\n%s\r\n" % (len(chunk), chunk))
+        reply = sock.recv(65536)  # a server that buffered the whole body would never answer
+    assert reply.startswith(b"HTTP/1.1 413")
+    assert b"problem+json" in reply
+
+
+def test_bad_query_parameters_are_422(stack: Stack) -> None:
+    assert_problem(httpx.get(f"{stack.url}/v1/jobs", params={"limit": 0}), 422, "/query/limit")
+    assert_problem(httpx.get(f"{stack.url}/v1/jobs", params={"status": "sleeping"}), 422, "/query/status")
+    assert_problem(httpx.get(f"{stack.url}/v1/jobs", params={"cursor": "not-a-cursor"}), 422, "/query/cursor")
+
+
+def test_unknown_route_is_a_problem(stack: Stack) -> None:
+    assert_problem(httpx.get(f"{stack.url}/v1/nothing-here"), 404)

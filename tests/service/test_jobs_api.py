@@ -1,0 +1,176 @@
+"""The jobs API over real HTTP, against a real Redis and a real worker process."""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+
+import httpx
+import numpy as np
+import pytest
+
+from clients import Client
+from tests.stack import Stack
+
+RPS = [[0, -1, 1], [1, 0, -1], [-1, 1, 0]]
+
+
+def post_job(stack: Stack, body: dict, **headers: str) -> httpx.Response:
+    return httpx.post(f"{stack.url}/v1/jobs", json=body, headers=headers, timeout=70)
+
+
+def test_rps_solves_through_the_api_with_prefer_wait(stack: Stack) -> None:
+    response = post_job(stack, {"type": "matrix.solve", "input": {"payoff": RPS}}, Prefer="wait=30")
+    assert response.status_code == 200
+    job = response.json()
+    assert job["status"] == "succeeded"
+    assert job["attempt"] == 1
+    assert response.headers["Location"] == f"/v1/jobs/{job['id']}"
+    output = job["output"]
+    assert output["row_strategy"] == pytest.approx([1 / 3] * 3, abs=1e-6)
+    assert output["column_strategy"] == pytest.approx([1 / 3] * 3, abs=1e-6)
+    assert abs(output["value"]) <= 1e-6
+    assert output["duality_gap"] <= 1e-6
+
+
+def test_create_without_wait_answers_202_and_the_job_completes(stack: Stack, client: Client) -> None:
+    response = post_job(
+        stack, {"type": "matrix.solve", "input": {"payoff": RPS, "algorithm": "fictitious_play"}}
+    )
+    assert response.status_code == 202
+    assert response.json()["status"] in ("queued", "running", "succeeded")
+    job = client.jobs.wait(response.json()["id"], timeout=60)
+    assert job.output["duality_gap"] < 0.01
+    assert job.started_at is not None and job.completed_at >= job.started_at >= job.created_at
+
+
+def test_random_zero_sum_game_value_matches_nashpy(client: Client) -> None:
+    import nashpy
+
+    payoff = np.random.default_rng(42).normal(size=(20, 15))
+    output = client.solve("matrix.solve", {"payoff": payoff.tolist()}, timeout=60)
+    row, column = nashpy.Game(payoff).linear_program()
+    assert output["value"] == pytest.approx(float(row @ payoff @ column), abs=1e-6)
+
+
+def test_continuous_solve_reports_distance_and_curve(client: Client) -> None:
+    output = client.solve("continuous.solve", {"game": "cournot", "params": {"a": 4, "c": 1}}, timeout=60)
+    assert output["analytic_equilibrium"] == pytest.approx([1.0, 1.0])
+    assert output["equilibrium"] == pytest.approx([1.0, 1.0], abs=1e-3)
+    assert output["distance"] < 1e-3
+    assert len(output["convergence"]) > 10
+
+
+def test_prefer_wait_returns_202_when_the_job_is_not_done(stack: Stack) -> None:
+    started = time.monotonic()
+    response = post_job(stack, {"type": "debug.sleep", "input": {"seconds": 5}}, Prefer="wait=1")
+    assert response.status_code == 202
+    assert 0.9 < time.monotonic() - started < 4
+    httpx.post(f"{stack.url}/v1/jobs/{response.json()['id']}/cancel")
+
+
+def test_idempotency_key_returns_the_same_job(stack: Stack) -> None:
+    key = str(uuid.uuid4())
+    body = {"type": "matrix.solve", "input": {"payoff": RPS}}
+    first = post_job(stack, body, **{"Idempotency-Key": key})
+    second = post_job(stack, body, **{"Idempotency-Key": key})
+    assert first.json()["id"] == second.json()["id"]
+    other = post_job(
+        stack, {"type": "matrix.solve", "input": {"payoff": [[1.0]]}}, **{"Idempotency-Key": key}
+    )
+    assert other.status_code == 422
+    assert other.json()["code"] == "idempotency_key_reused"
+
+
+def test_list_paginates_with_cursor_and_filters(stack: Stack, client: Client) -> None:
+    tag = str(uuid.uuid4())
+    ids = [
+        client.jobs.create("matrix.solve", {"payoff": [[float(i)]]}, metadata={"tag": tag}).id
+        for i in range(7)
+    ]
+    for job_id in ids:
+        client.jobs.wait(job_id, timeout=60)
+    seen: list[str] = []
+    cursor = None
+    while True:
+        page = client.jobs.list(type="matrix.solve", status="succeeded", limit=3, cursor=cursor)
+        assert len(page.data) <= 3
+        seen.extend(job.id for job in page.data)
+        cursor = page.next_cursor
+        if cursor is None:
+            break
+    assert len(seen) == len(set(seen))  # no job twice across pages
+    ours = [job_id for job_id in seen if job_id in ids]
+    assert ours == list(reversed(ids))  # newest first
+    none = client.jobs.list(type="continuous.solve", status="canceled", limit=100)
+    assert all(job.type == "continuous.solve" and job.status == "canceled" for job in none.data)
+
+
+def test_events_record_the_lifecycle_in_order(stack: Stack, client: Client) -> None:
+    job = client.jobs.create("debug.sleep", {"seconds": 2.5, "steps": 50})
+    client.jobs.wait(job.id, timeout=60)
+    events = client.jobs.events(job.id)
+    kinds = [event.type for event in events]
+    assert kinds[0] == "created" and kinds[1] == "started" and kinds[-1] == "succeeded"
+    assert "progress" in kinds
+    assert [event.seq for event in events] == list(range(1, len(events) + 1))
+    later = client.jobs.events(job.id, after=2)
+    assert [event.seq for event in later] == list(range(3, len(events) + 1))
+
+
+def test_cancel_a_queued_job_is_immediate(stack: Stack, client: Client) -> None:
+    blockers = [client.jobs.create("debug.sleep", {"seconds": 3, "steps": 30}) for _ in range(2)]
+    queued = client.jobs.create("debug.sleep", {"seconds": 3})
+    canceled = client.jobs.cancel(queued.id)
+    assert canceled.status == "canceled"
+    for blocker in blockers:
+        client.jobs.cancel(blocker.id)
+    time.sleep(0.5)
+    assert client.jobs.get(queued.id).attempt == 0  # it never ran
+
+
+def test_delete_only_once_finished(stack: Stack, client: Client) -> None:
+    running = client.jobs.create("debug.sleep", {"seconds": 10, "steps": 100})
+    response = httpx.delete(f"{stack.url}/v1/jobs/{running.id}")
+    assert response.status_code == 409
+    assert response.headers["content-type"] == "application/problem+json"
+    client.jobs.cancel(running.id)
+    with pytest.raises(Exception, match="canceled"):
+        client.jobs.wait(running.id, timeout=30)
+    assert httpx.delete(f"{stack.url}/v1/jobs/{running.id}").status_code == 204
+    assert httpx.get(f"{stack.url}/v1/jobs/{running.id}").status_code == 404
+
+
+def test_unknown_job_and_artifact_are_404_problems(stack: Stack, client: Client) -> None:
+    response = httpx.get(f"{stack.url}/v1/jobs/{uuid.uuid4()}")
+    assert response.status_code == 404
+    problem = response.json()
+    assert set(problem) >= {"type", "title", "status", "detail", "instance", "code"}
+    job = client.solve("matrix.solve", {"payoff": [[1.0]]})
+    assert job["value"] == 1.0
+    last = client.jobs.list(limit=1).data[0]
+    assert httpx.get(f"{stack.url}/v1/jobs/{last.id}/artifacts/nothing.png").status_code == 404
+
+
+def test_job_types_lists_schemas(stack: Stack) -> None:
+    data = httpx.get(f"{stack.url}/v1/job-types").json()["data"]
+    names = {entry["name"] for entry in data}
+    assert {"matrix.solve", "continuous.solve"} <= names
+    matrix = next(entry for entry in data if entry["name"] == "matrix.solve")
+    assert "payoff" in matrix["input_schema"]["properties"]
+    assert matrix["time_limit_s"] >= matrix["soft_time_limit_s"]
+
+
+def test_health_and_ready(stack: Stack) -> None:
+    assert httpx.get(f"{stack.url}/v1/health").json()["status"] == "ok"
+    ready = httpx.get(f"{stack.url}/v1/ready").json()
+    assert ready["status"] == "ready" and ready["workers"] >= 1
+
+
+def test_output_is_plain_json_numbers(stack: Stack, client: Client) -> None:
+    response = post_job(
+        stack, {"type": "continuous.solve", "input": {"game": "concave_convex"}}, Prefer="wait=30"
+    )
+    json.loads(response.text)  # strict JSON: no NaN/Infinity literals
+    assert "NaN" not in response.text and "Infinity" not in response.text

@@ -1,0 +1,106 @@
+"""Real processes for tests: an embedded Redis, Celery worker processes and a uvicorn API server.
+
+Nothing is mocked: tests talk HTTP to a real server that queues on a real Redis, and real worker
+processes run the jobs. Each `Stack` owns its processes and can kill or restart any of them.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import redis
+
+from service.embedded import EmbeddedRedis, api_command, free_port, stop_process, worker_command
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Stack:
+    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, concurrency: int = 2) -> None:
+        self.data_dir = data_dir
+        self.redis = EmbeddedRedis(data_dir)
+        self.api_port = free_port()
+        self.concurrency = concurrency
+        self.env = {
+            **os.environ,
+            "INTERPLAY_REDIS_URL": self.redis.url,
+            "INTERPLAY_DEBUG_JOBS": "1",
+            "INTERPLAY_LOG_FORMAT": "json",
+            "INTERPLAY_LOG_LEVEL": "WARNING",
+            "PYTHONPATH": str(ROOT),
+            **(env or {}),
+        }
+        self.workers: list[subprocess.Popen[bytes]] = []
+        self.api: subprocess.Popen[bytes] | None = None
+        self._logs = data_dir / "logs"
+        self._logs.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.api_port}"
+
+    def redis_client(self) -> redis.Redis:
+        return redis.Redis.from_url(self.redis.url)
+
+    def _spawn(self, command: list[str], name: str) -> subprocess.Popen[bytes]:
+        log = open(self._logs / f"{name}-{time.time_ns()}.log", "wb")  # noqa: SIM115 - lives with the process
+        return subprocess.Popen(command, env=self.env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+
+    def start(self, workers: int = 1) -> Stack:
+        self.redis.start()
+        self.start_api()
+        for _ in range(workers):
+            self.start_worker()
+        self.wait_ready()
+        return self
+
+    def start_api(self) -> None:
+        self.api = self._spawn(api_command("127.0.0.1", self.api_port), "api")
+        self._wait_http("/v1/health")
+
+    def stop_api(self) -> None:
+        stop_process(self.api)
+        self.api = None
+
+    def start_worker(self) -> subprocess.Popen[bytes]:
+        process = self._spawn(worker_command(self.concurrency), "worker")
+        self.workers.append(process)
+        return process
+
+    def wait_ready(self, timeout_s: float = 60) -> None:
+        self._wait_http("/v1/ready", timeout_s)
+
+    def _wait_http(self, path: str, timeout_s: float = 60) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(self.url + path, timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        raise TimeoutError(f"{self.url}{path} not OK after {timeout_s} s; logs in {self._logs}")
+
+    def stop(self) -> None:
+        self.stop_api()
+        for process in self.workers:
+            stop_process(process, timeout_s=10)
+        self.workers.clear()
+        self.redis.stop()
+
+
+def worker_children(worker: subprocess.Popen[bytes]) -> list[int]:
+    """PIDs of a Celery worker's pool processes (its direct children)."""
+    path = Path(f"/proc/{worker.pid}/task/{worker.pid}/children")
+    return [int(pid) for pid in path.read_text().split()] if path.exists() else []
+
+
+def run_python(args: list[str], env: dict[str, str], timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, *args], env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
