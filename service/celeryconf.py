@@ -19,6 +19,9 @@ def celery_config(settings: Settings, redis_url: str) -> dict[str, Any]:
     transport = {
         # Longer than the longest job may run, or a running job is redelivered to a second worker.
         "visibility_timeout": settings.visibility_timeout_s,
+        # Sweep for messages of dead workers every 10 s (kombu's default sweep is every 100 s).
+        "unacked_restore_interval": 10,
+        "unacked_restore_throttle": 1,
         "socket_timeout": settings.redis_timeout_s,
         "socket_connect_timeout": settings.redis_timeout_s,
     }

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -23,8 +24,23 @@ def client(stack: Stack) -> Iterator[Client]:
 
 
 @pytest.fixture
-def fresh_stack(tmp_path) -> Iterator[Stack]:
-    """A private service for fault tests that kill or restart its parts (started by the test)."""
-    service = Stack(tmp_path, env={"INTERPLAY_MAX_JOB_SECONDS": "16"})
-    yield service
-    service.stop()
+def make_stack(tmp_path: Path) -> Iterator[Callable[..., Stack]]:
+    """Private services for fault tests that kill or restart their parts; stopped afterwards.
+
+    Job limits are capped at 16 s by default, so the broker's visibility timeout (derived from
+    the cap) is 30 s and a lost message comes back within a test's patience.
+    """
+    stacks: list[Stack] = []
+
+    def make(env: dict[str, str] | None = None, concurrency: int = 2) -> Stack:
+        service = Stack(
+            tmp_path / f"stack{len(stacks)}",
+            {"INTERPLAY_MAX_JOB_SECONDS": "16", **(env or {})},
+            concurrency=concurrency,
+        )
+        stacks.append(service)
+        return service
+
+    yield make
+    for service in stacks:
+        service.stop()
