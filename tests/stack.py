@@ -37,8 +37,8 @@ class Stack:
         }
         self.workers: list[subprocess.Popen[bytes]] = []
         self.api: subprocess.Popen[bytes] | None = None
-        self._logs = data_dir / "logs"
-        self._logs.mkdir(parents=True, exist_ok=True)
+        self.log_dir = data_dir / "logs"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
 
     @property
     def url(self) -> str:
@@ -48,7 +48,7 @@ class Stack:
         return redis.Redis.from_url(self.redis.url)
 
     def _spawn(self, command: list[str], name: str) -> subprocess.Popen[bytes]:
-        log = open(self._logs / f"{name}-{time.time_ns()}.log", "wb")  # noqa: SIM115 - lives with the process
+        log = open(self.log_dir / f"{name}-{time.time_ns()}.log", "wb")  # noqa: SIM115 - lives with the process
         return subprocess.Popen(command, env=self.env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
 
     def start(self, workers: int = 1) -> Stack:
@@ -84,7 +84,7 @@ class Stack:
             except httpx.HTTPError:
                 pass
             time.sleep(0.1)
-        raise TimeoutError(f"{self.url}{path} not OK after {timeout_s} s; logs in {self._logs}")
+        raise TimeoutError(f"{self.url}{path} not OK after {timeout_s} s; logs in {self.log_dir}")
 
     def stop(self) -> None:
         self.stop_api()

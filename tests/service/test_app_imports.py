@@ -7,7 +7,9 @@ from tests.stack import run_python
 
 def test_importing_the_app_does_not_import_torch_or_the_engine() -> None:
     probe = "import sys, service.app; print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'engine')))"
-    result = run_python(["-c", probe], env={"INTERPLAY_REDIS_URL": "redis://127.0.0.1:1/0", "PATH": "/usr/bin"})
+    result = run_python(
+        ["-c", probe], env={"INTERPLAY_REDIS_URL": "redis://127.0.0.1:1/0", "PATH": "/usr/bin"}
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"
 

@@ -28,9 +28,10 @@ def test_requests_without_a_valid_key_are_401(keyed_stack: Stack) -> None:
 
 
 def test_a_key_never_sees_another_keys_jobs(keyed_stack: Stack) -> None:
-    with Client(keyed_stack.url, api_key="alice-key", poll_interval=0.05) as alice, Client(
-        keyed_stack.url, api_key="bob-key", poll_interval=0.05
-    ) as bob:
+    with (
+        Client(keyed_stack.url, api_key="alice-key", poll_interval=0.05) as alice,
+        Client(keyed_stack.url, api_key="bob-key", poll_interval=0.05) as bob,
+    ):
         job = alice.jobs.create("matrix.solve", {"payoff": [[1.0, 2.0]]})
         alice.jobs.wait(job.id, timeout=60)
         for call in (bob.jobs.get, bob.jobs.cancel, bob.jobs.events, bob.jobs.delete):
@@ -52,5 +53,3 @@ def test_cancel_of_a_finished_job_is_409(client: Client, stack: Stack) -> None:
     client.jobs.wait(job.id, timeout=60)
     response = httpx.post(f"{stack.url}/v1/jobs/{job.id}/cancel")
     assert response.status_code == 409
-
-

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable
 
@@ -124,3 +126,32 @@ def test_soft_time_limit_fails_the_job_cleanly(make_stack: Callable[..., Stack])
             client.jobs.wait(job.id, timeout=30)
         assert failure.value.job.error.code == "time_limit_exceeded"
         assert failure.value.job.attempt == 1
+
+
+def test_client_create_rides_out_a_redis_restart(make_stack: Callable[..., Stack]) -> None:
+    """The client retries a create on 503 with one Idempotency-Key; the job runs exactly once."""
+    stack = make_stack().start()
+    stack.redis.stop()
+    threading.Timer(1.5, stack.redis.start).start()
+    with Client(stack.url, poll_interval=0.05, max_retries=8) as client:
+        job = client.jobs.create("matrix.solve", {"payoff": [[3.0]]})
+        assert client.jobs.wait(job.id, timeout=60).output["value"] == 3.0
+        assert len([j for j in client.jobs.list(limit=100).data if j.type == "matrix.solve"]) == 1
+
+
+def test_one_job_can_be_followed_through_the_logs(make_stack: Callable[..., Stack]) -> None:
+    stack = make_stack(env={"INTERPLAY_LOG_LEVEL": "INFO"}).start()
+    with Client(stack.url, poll_interval=0.05) as client:
+        job_id = client.jobs.create("matrix.solve", {"payoff": [[1.0]]}).id
+        client.jobs.wait(job_id, timeout=60)
+    time.sleep(0.5)
+    lines = [
+        json.loads(line)
+        for path in stack.log_dir.glob("*.log")
+        for line in path.read_text().splitlines()
+        if line.startswith("{")
+    ]
+    ours = [line for line in lines if line.get("job_id") == job_id]
+    components = {line["component"] for line in ours}
+    assert components >= {"api", "worker"}
+    assert {"job created", "job started", "job succeeded"} <= {line["message"] for line in ours}
