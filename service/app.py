@@ -14,7 +14,7 @@ from service.config import Settings, get_settings
 from service.logs import configure_logging
 from service.middleware import AccessLogMiddleware, BodySizeLimitMiddleware
 from service.problems import install_handlers
-from service.queue import Publisher
+from service.queue import TaskMessages
 from service.routes import jobs, system
 from service.store import JobStore
 
@@ -37,12 +37,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             max_connections=256,
         )
         app.state.store = JobStore(client)
-        app.state.publisher = Publisher(settings, settings.redis_url)
+        app.state.messages = TaskMessages(settings, settings.redis_url)
         log.info("api started", extra={"version": __version__})
         try:
             yield
         finally:
-            app.state.publisher.close()
             await client.aclose()
 
     app = FastAPI(

@@ -1,4 +1,4 @@
-"""Request dependencies as `Annotated` aliases: the store, the publisher, the caller's identity."""
+"""Request dependencies as `Annotated` aliases: the store, the task messages, the caller's identity."""
 
 from __future__ import annotations
 
@@ -9,23 +9,23 @@ from fastapi import Depends, Header, Request
 
 from service.config import Settings
 from service.problems import ProblemError
-from service.queue import Publisher
+from service.queue import TaskMessages
 from service.store import JobStore, owner_of
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_store(request: Request) -> JobStore:
+async def get_store(request: Request) -> JobStore:
     return request.app.state.store
 
 
-def get_publisher(request: Request) -> Publisher:
-    return request.app.state.publisher
+async def get_messages(request: Request) -> TaskMessages:
+    return request.app.state.messages
 
 
-def get_owner(
+async def get_owner(
     request: Request,
     authorization: Annotated[str | None, Header(include_in_schema=False)] = None,
     x_api_key: Annotated[str | None, Header(include_in_schema=False)] = None,
@@ -47,7 +47,7 @@ def get_owner(
     )
 
 
-def require_json(content_type: Annotated[str | None, Header(include_in_schema=False)] = None) -> None:
+async def require_json(content_type: Annotated[str | None, Header(include_in_schema=False)] = None) -> None:
     if content_type is None:
         return
     media = content_type.split(";", 1)[0].strip().lower()
@@ -57,6 +57,6 @@ def require_json(content_type: Annotated[str | None, Header(include_in_schema=Fa
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
-PublisherDep = Annotated[Publisher, Depends(get_publisher)]
+MessagesDep = Annotated[TaskMessages, Depends(get_messages)]
 OwnerDep = Annotated[str, Depends(get_owner)]
 JsonBody = Depends(require_json)

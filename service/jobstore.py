@@ -139,6 +139,23 @@ def index_member(job_id: str) -> str:
 
 # --- status transitions (Lua, atomic) -----------------------------------------------------------
 
+# Create a job and enqueue its Celery message in one step, honouring an Idempotency-Key.
+# KEYS: job, events, index, queue, idempotency ('' = none).
+# ARGV: claim_json, created_event, index_member, message, ttl_s, then the job's field/value pairs.
+# Returns the earlier claim when the key was used before (nothing is written then), else false.
+CREATE_SCRIPT = """
+if KEYS[5] ~= '' then
+  local existing = redis.call('GET', KEYS[5])
+  if existing then return existing end
+  redis.call('SET', KEYS[5], ARGV[1], 'EX', ARGV[5])
+end
+redis.call('HSET', KEYS[1], unpack(ARGV, 6))
+redis.call('RPUSH', KEYS[2], ARGV[2])
+redis.call('ZADD', KEYS[3], 0, ARGV[3])
+redis.call('LPUSH', KEYS[4], ARGV[4])
+return false
+"""
+
 # KEYS: job, events. ARGV: now, worker, pid, max_attempts, exhausted_error_json, started_event, failed_event
 START_SCRIPT = """
 local status = redis.call('HGET', KEYS[1], 'status')

@@ -1,52 +1,67 @@
-"""Publishing jobs to Celery by task name, off the event loop and failing fast when Redis is down."""
+"""Celery task messages, built without I/O so the job store can enqueue them atomically.
+
+Instead of publishing through kombu (blocking I/O, a thread pool, a second round trip), the API
+builds the exact Celery protocol-2 message kombu's Redis transport would write — headers from
+Celery's own `as_task_v2`, the envelope of `kombu.transport.virtual.Channel.basic_publish` — and
+the job store LPUSHes it in the same Lua script that writes the job. A job therefore exists
+exactly when its message does; a down Redis fails the whole create with 503 and nothing is left
+behind. `tests/service/test_queue.py` pins the format against a real `send_task`.
+"""
 
 from __future__ import annotations
 
-import asyncio
-import logging
-from concurrent.futures import ThreadPoolExecutor
+import base64
+import json
+import os
+import socket
 
 from celery import Celery
+from kombu.serialization import dumps as kombu_dumps
 
 from schemas.job_types import JobTypeSpec, time_limits
-from service.celeryconf import make_celery
+from service.celeryconf import QUEUE, make_celery
 from service.config import Settings
 
-log = logging.getLogger(__name__)
 
-
-class QueueUnavailableError(Exception):
-    pass
-
-
-class Publisher:
+class TaskMessages:
     def __init__(self, settings: Settings, redis_url: str) -> None:
         self.settings = settings
         self.celery: Celery = make_celery(settings, redis_url)
-        # Publishing is blocking kombu I/O: a small dedicated pool keeps it off the event loop.
-        self._pool = ThreadPoolExecutor(max_workers=8, thread_name_prefix="publish")
+        self.origin = f"{os.getpid()}@{socket.gethostname()}"
 
-    def _send(self, spec: JobTypeSpec, job_id: str) -> None:
+    @property
+    def queue(self) -> str:
+        return QUEUE
+
+    def build(self, spec: JobTypeSpec, job_id: str) -> str:
+        """The JSON string kombu's Redis transport stores for `send_task(spec.task_name, [job_id])`."""
         soft, hard = time_limits(spec, self.settings.max_job_seconds)
-        self.celery.send_task(
+        message = self.celery.amqp.as_task_v2(
+            job_id,
             spec.task_name,
             args=[job_id],
-            task_id=job_id,
-            soft_time_limit=soft,
+            kwargs={},
             time_limit=hard,
-            retry=False,  # fail fast: the caller answers 503 and the client retries
+            soft_time_limit=soft,
+            origin=self.origin,
+            ignore_result=True,
         )
-
-    async def publish(self, spec: JobTypeSpec, job_id: str) -> None:
-        loop = asyncio.get_running_loop()
-        try:
-            await asyncio.wait_for(
-                loop.run_in_executor(self._pool, self._send, spec, job_id),
-                timeout=self.settings.redis_timeout_s * 2,
-            )
-        except Exception as error:  # kombu raises several types for "broker down"
-            log.warning("could not publish job: %s", error, extra={"job_id": job_id})
-            raise QueueUnavailableError(str(error)) from error
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        content_type, content_encoding, body = kombu_dumps(message.body, serializer="json")
+        body_bytes = body.encode() if isinstance(body, str) else body
+        properties = {
+            **message.properties,
+            "delivery_mode": 2,  # persistent
+            "delivery_info": {"exchange": "", "routing_key": QUEUE},
+            "priority": 0,
+            "body_encoding": "base64",
+            "delivery_tag": job_id,  # one message per job, so the job id is unique (uuid4 costs a syscall)
+        }
+        return json.dumps(
+            {
+                "body": base64.b64encode(body_bytes).decode(),
+                "content-encoding": content_encoding,
+                "content-type": content_type,
+                "headers": message.headers,
+                "properties": properties,
+            }
+        )

@@ -44,6 +44,7 @@ def decode_cursor(cursor: str) -> str:
 class JobStore:
     def __init__(self, client: aioredis.Redis) -> None:
         self.redis = client
+        self._create = client.register_script(js.CREATE_SCRIPT)
         self._cancel = client.register_script(js.CANCEL_SCRIPT)
         self._delete = client.register_script(js.DELETE_SCRIPT)
 
@@ -51,25 +52,40 @@ class JobStore:
         return bool(await self.redis.ping())
 
     async def create(
-        self, job_id: str, job_type: str, input_: dict[str, Any], metadata: dict[str, Any] | None, owner: str
-    ) -> Job:
+        self,
+        job_id: str,
+        job_type: str,
+        input_: dict[str, Any],
+        metadata: dict[str, Any] | None,
+        owner: str,
+        queue: str,
+        message: str,
+        idempotency: tuple[str, str] | None = None,
+    ) -> tuple[Job, dict[str, str] | None]:
+        """Write the job and enqueue its message atomically.
+
+        With `idempotency=(key, body_hash)`, a key seen before writes nothing and returns the
+        earlier claim `{"job_id", "body_hash"}` instead.
+        """
         member = js.index_member(job_id)
         fields = js.new_job_fields(job_id, job_type, input_, metadata, owner, member)
-        async with self.redis.pipeline(transaction=True) as pipe:
-            pipe.hset(js.job_key(job_id), mapping=fields)
-            pipe.rpush(js.events_key(job_id), js.make_event("created", f"job created ({job_type})"))
-            pipe.zadd(js.index_key(owner), {member: 0})
-            await pipe.execute()
-        return js.decode_job(fields)
-
-    async def discard(self, job_id: str, owner: str) -> None:
-        """Remove a job whose message could not be published (the client got a 503, nothing ran)."""
-        member = await self.redis.hget(js.job_key(job_id), "index_member")
-        async with self.redis.pipeline(transaction=True) as pipe:
-            pipe.delete(js.job_key(job_id), js.events_key(job_id))
-            if member:
-                pipe.zrem(js.index_key(owner), member)
-            await pipe.execute()
+        claim_key = js.idempotency_key(owner, idempotency[0]) if idempotency else ""
+        claim = js.dumps({"job_id": job_id, "body_hash": idempotency[1]}) if idempotency else ""
+        flat = [item for pair in fields.items() for item in pair]
+        earlier = await self._create(
+            keys=[js.job_key(job_id), js.events_key(job_id), js.index_key(owner), queue, claim_key],
+            args=[
+                claim,
+                js.make_event("created", f"job created ({job_type})"),
+                member,
+                message,
+                js.IDEMPOTENCY_TTL_S,
+                *flat,
+            ],
+        )
+        if earlier:
+            return js.decode_job(fields), json.loads(earlier)
+        return js.decode_job(fields), None
 
     async def get(self, job_id: str, owner: str) -> Job | None:
         raw = await self.redis.hgetall(js.job_key(job_id))
@@ -158,18 +174,6 @@ class JobStore:
         if data is None:
             return None
         return data, (content_type or b"application/octet-stream").decode()
-
-    async def claim_idempotency_key(self, owner: str, key: str, job_id: str, body_hash: str) -> dict | None:
-        """Claim `key` for `job_id`; if it was claimed before, return that claim instead."""
-        redis_key = js.idempotency_key(owner, key)
-        claim = js.dumps({"job_id": job_id, "body_hash": body_hash})
-        if await self.redis.set(redis_key, claim, nx=True, ex=js.IDEMPOTENCY_TTL_S):
-            return None
-        existing = await self.redis.get(redis_key)
-        return json.loads(existing) if existing else None
-
-    async def release_idempotency_key(self, owner: str, key: str) -> None:
-        await self.redis.delete(js.idempotency_key(owner, key))
 
     async def workers_alive(self, window_s: float) -> int:
         return int(await self.redis.zcount(js.WORKERS_KEY, time.time() - window_s, "+inf"))

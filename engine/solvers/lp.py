@@ -1,8 +1,9 @@
 """Exact solution of two-player zero-sum matrix games by linear programming (HiGHS via scipy).
 
 The row player maximises v subject to xᵀA_j >= v for every column j, Σx = 1, x >= 0 (von Neumann's
-minimax theorem); the column strategy is the same LP for -Aᵀ. The discretised-LP baseline of the
-forest game (SPEC §2.2) reuses `solve_zero_sum`.
+minimax theorem). The duals of the column constraints are a minimax strategy of the column player
+(LP duality), so one solve gives both sides. The discretised-LP baseline of the forest game
+(SPEC §2.2) reuses `solve_zero_sum`.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from engine.games.base import MixedStrategy, Player
 from engine.games.matrix import MatrixGame
 
 
-def maximin(payoff: np.ndarray) -> tuple[np.ndarray, float]:
-    """The row player's maximin mixed strategy of `payoff` [rows, cols] and the game value."""
+def solve_zero_sum(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(row strategy, column strategy, value) of the zero-sum game with row payoffs `payoff` [rows, cols]."""
     rows, cols = payoff.shape
     # Variables (x_1..x_rows, v); minimise -v.
     cost = np.zeros(rows + 1)
@@ -29,15 +30,14 @@ def maximin(payoff: np.ndarray) -> tuple[np.ndarray, float]:
     result = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=[1.0], bounds=bounds, method="highs")
     if result.status != 0:
         raise RuntimeError(f"the LP solver failed: {result.message}")
-    strategy = np.clip(result.x[:rows], 0.0, None)
-    return strategy / strategy.sum(), float(result.x[-1])
-
-
-def solve_zero_sum(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(row strategy, column strategy, value) of the zero-sum game with row payoffs `payoff`."""
-    row_strategy, value = maximin(payoff)
-    column_strategy, _ = maximin(-payoff.T)
-    return row_strategy, column_strategy, value
+    row_strategy = np.clip(result.x[:rows], 0.0, None)
+    # HiGHS reports the multipliers of A_ub x <= b_ub as <= 0 for a minimisation.
+    column_strategy = np.clip(-result.ineqlin.marginals, 0.0, None)
+    return (
+        row_strategy / row_strategy.sum(),
+        column_strategy / column_strategy.sum(),
+        float(result.x[-1]) + 0.0,
+    )
 
 
 class MatrixLPSolver:

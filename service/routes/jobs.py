@@ -18,11 +18,10 @@ from schemas.job_types import JOB_TYPES, JobTypeSpec
 from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
 from schemas.problems import FieldError
 from service.config import Settings
-from service.deps import JsonBody, OwnerDep, PublisherDep, SettingsDep, StoreDep
+from service.deps import JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.jobstore import dumps
 from service.logs import job_context
 from service.problems import ProblemError, problem_responses, validation_problem
-from service.queue import QueueUnavailableError
 from service.store import InvalidCursorError, JobStore
 
 log = logging.getLogger(__name__)
@@ -76,20 +75,6 @@ async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: f
     return job
 
 
-async def _existing_job(store: JobStore, job_id: str, owner: str) -> Job:
-    # The first request with this key may still be writing its job: give it a moment.
-    for _ in range(40):
-        job = await store.get(job_id, owner)
-        if job is not None:
-            return job
-        await asyncio.sleep(0.05)
-    raise ProblemError(
-        409,
-        "a request with this Idempotency-Key is still being processed; retry",
-        code="idempotency_in_progress",
-    )
-
-
 @router.post(
     "",
     status_code=202,
@@ -104,7 +89,7 @@ async def create_job(
     body: JobCreate,
     response: Response,
     store: StoreDep,
-    publisher: PublisherDep,
+    messages: MessagesDep,
     owner: OwnerDep,
     settings: SettingsDep,
     prefer: Annotated[
@@ -126,34 +111,38 @@ async def create_job(
             422, f"{bad}: numbers must be finite", errors=[FieldError(pointer=bad, message="not finite")]
         )
     job_id = str(uuid.uuid4())
+    idempotency = None
     if idempotency_key is not None:
         body_hash = hashlib.sha256(dumps(body.model_dump(mode="json")).encode()).hexdigest()
-        claim = await store.claim_idempotency_key(owner, idempotency_key, job_id, body_hash)
-        if claim is not None:
-            if claim["body_hash"] != body_hash:
-                raise ProblemError(
-                    422,
-                    "this Idempotency-Key was used with a different body",
-                    code="idempotency_key_reused",
-                    errors=[FieldError(pointer="", message="body differs from the first use")],
-                )
-            job = await _existing_job(store, claim["job_id"], owner)
-            return await _respond(store, job, owner, response, _wait_seconds(prefer))
+        idempotency = (idempotency_key, body_hash)
     with job_context(job_id):
-        job = await store.create(job_id, spec.name, validated.model_dump(mode="json"), body.metadata, owner)
-        try:
-            await publisher.publish(spec, job_id)
-        except QueueUnavailableError as error:
-            await store.discard(job_id, owner)
-            if idempotency_key is not None:
-                await store.release_idempotency_key(owner, idempotency_key)
+        message = messages.build(spec, job_id)
+        job, earlier = await store.create(
+            job_id,
+            spec.name,
+            validated.model_dump(mode="json"),
+            body.metadata,
+            owner,
+            messages.queue,
+            message,
+            idempotency,
+        )
+        if earlier is None:
+            log.info("job created", extra={"job_type": spec.name})
+    if earlier is not None:
+        if idempotency is None or earlier["body_hash"] != idempotency[1]:
             raise ProblemError(
-                503,
-                "the job queue is unreachable; nothing was queued, retry shortly",
-                code="queue_unavailable",
-                headers={"Retry-After": "2"},
-            ) from error
-        log.info("job created", extra={"job_type": spec.name})
+                422,
+                "this Idempotency-Key was used with a different body",
+                code="idempotency_key_reused",
+                errors=[FieldError(pointer="", message="body differs from the first use")],
+            )
+        existing = await store.get(earlier["job_id"], owner)
+        if existing is None:
+            raise ProblemError(
+                409, "this Idempotency-Key belongs to a job that was deleted", code="idempotency_job_deleted"
+            )
+        job = existing
     return await _respond(store, job, owner, response, _wait_seconds(prefer))
 
 

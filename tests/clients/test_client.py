@@ -7,6 +7,7 @@ import json
 import threading
 from collections.abc import Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import ClassVar
 
 import pytest
 
@@ -95,7 +96,7 @@ def test_cli_reports_bad_input_with_the_field(stack: Stack) -> None:
 
 class Flaky(BaseHTTPRequestHandler):
     failures_left = 0
-    seen: list[tuple[str, str | None]] = []
+    seen: ClassVar[list[tuple[str, str | None]]] = []
 
     def _answer(self) -> None:
         length = int(self.headers.get("Content-Length") or 0)

@@ -1,4 +1,4 @@
-"""The OpenAPI document is complete, and a schemathesis run over it finds no 5xx and no undocumented status."""
+"""The OpenAPI document is complete; a schemathesis run finds no 5xx and no undocumented status."""
 
 from __future__ import annotations
 
