@@ -14,7 +14,7 @@ from typing import Any, Protocol
 
 from pydantic import BaseModel
 
-from engine.games.base import Player
+from engine.games.base import MixedStrategy, Player
 from engine.games.continuous import ConcaveConvexGame, CournotGame, ScalarActionGame
 from engine.games.matrix import MatrixGame
 from engine.solvers.base import Budget, RunResult, Solver, run
@@ -121,23 +121,9 @@ def build_continuous_game(name: str, params: dict[str, float]) -> ScalarActionGa
 def solve_continuous(params: ContinuousSolveInput, context: JobContext) -> ContinuousSolveOutput:
     game = build_continuous_game(params.game, params.params)
     analytic = game.analytic_equilibrium()
-    solver = ContinuousFictitiousPlay(game, initial=params.initial)
-
-    class _WithDistance:
-        """Adds the distance to the analytic equilibrium to each step's metrics (for the curve)."""
-
-        done = False
-
-        def step(self) -> dict[str, float]:
-            metrics = solver.step()
-            metrics["distance"] = math.dist((metrics["mean_defender"], metrics["mean_attacker"]), analytic)
-            return metrics
-
-        def strategy(self):
-            return solver.strategy()
-
+    solver = ContinuousFictitiousPlay(game, initial=params.initial, target=analytic)
     budget = Budget(max_iterations=params.iterations, max_seconds=params.max_seconds)
-    result = run_with_context(_WithDistance(), budget, context, params.algorithm)
+    result = run_with_context(solver, budget, context, params.algorithm)
     defender, attacker = solver.strategy()
     equilibrium = [float(defender.mean()), float(attacker.mean())]
     evaluation = evaluate(game, defender, attacker)
@@ -158,21 +144,26 @@ def solve_continuous(params: ContinuousSolveInput, context: JobContext) -> Conti
     )
 
 
+class SleepSolver:
+    """A solver whose every step is a sleep: drives the real loop for progress and cancel drills."""
+
+    done = False
+
+    def __init__(self, pause_s: float) -> None:
+        self.pause_s = pause_s
+
+    def step(self) -> dict[str, float]:
+        time.sleep(self.pause_s)
+        return {}
+
+    def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
+        raise NotImplementedError("a sleep has no strategy")
+
+
 def sleep(params: SleepInput, context: JobContext) -> DebugOutput:
     """Debug job: the shared loop over `steps` sleeps, so cancellation is exercised for real."""
-    pause = params.seconds / params.steps
-
-    class _Sleeper:
-        done = False
-
-        def step(self) -> dict[str, float]:
-            time.sleep(pause)
-            return {}
-
-        def strategy(self):
-            raise NotImplementedError
-
-    result = run_with_context(_Sleeper(), Budget(max_iterations=params.steps), context, "sleep")
+    solver = SleepSolver(params.seconds / params.steps)
+    result = run_with_context(solver, Budget(max_iterations=params.steps), context, "sleep")
     return DebugOutput(detail={"slept_s": result.elapsed_s, "steps": result.iterations})
 
 

@@ -156,13 +156,16 @@ redis.call('LPUSH', KEYS[4], ARGV[4])
 return false
 """
 
-# KEYS: job, events. ARGV: now, worker, pid, max_attempts, exhausted_error_json, started_event, failed_event
+# KEYS: job, events.
+# ARGV: now, worker, pid, max_attempts, exhausted_error_json, started_event, failed_event, canceled_event
 START_SCRIPT = """
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return {'missing', '0'} end
 if status == 'succeeded' or status == 'failed' or status == 'canceled' then return {'finished', status} end
 if status == 'canceling' then
+  -- cancel was requested while a dead worker held it: it is redelivered only to end here
   redis.call('HSET', KEYS[1], 'status', 'canceled', 'completed_at', ARGV[1])
+  redis.call('RPUSH', KEYS[2], ARGV[8])
   return {'canceled', '0'}
 end
 local attempt = tonumber(redis.call('HGET', KEYS[1], 'attempt') or '0')
@@ -178,12 +181,16 @@ redis.call('RPUSH', KEYS[2], ARGV[6])
 return {'run', tostring(attempt)}
 """
 
-# KEYS: job, events. ARGV: status, output_json, error_json, now, event_json, attempt, progress_json
+# KEYS: job, events.
+# ARGV: status, output_json, error_json, now, event_json, attempt, final_fraction ('' = keep it)
 FINISH_SCRIPT = """
 local status = redis.call('HGET', KEYS[1], 'status')
 if status ~= 'running' and status ~= 'canceling' then return 0 end
 if redis.call('HGET', KEYS[1], 'attempt') ~= ARGV[6] then return 0 end
-redis.call('HSET', KEYS[1], 'status', ARGV[1], 'completed_at', ARGV[4], 'progress', ARGV[7])
+local progress = cjson.decode(redis.call('HGET', KEYS[1], 'progress') or '{}')
+progress['message'] = ARGV[1]
+if ARGV[7] ~= '' then progress['fraction'] = tonumber(ARGV[7]) end
+redis.call('HSET', KEYS[1], 'status', ARGV[1], 'completed_at', ARGV[4], 'progress', cjson.encode(progress))
 if ARGV[2] ~= '' then redis.call('HSET', KEYS[1], 'output', ARGV[2]) end
 if ARGV[3] ~= '' then redis.call('HSET', KEYS[1], 'error', ARGV[3]) end
 redis.call('HINCRBY', KEYS[1], 'completions', 1)

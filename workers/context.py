@@ -28,10 +28,8 @@ class TaskContext:
 
     def should_stop(self) -> bool:
         """True once the job was canceled, deleted, or taken over by a newer attempt."""
-        status = self.store.status(self.job_id) or "missing"
-        if status in CANCEL_STATUSES:
-            return True
-        return self.store.attempt(self.job_id) != self.attempt
+        status, attempt = self.store.status_and_attempt(self.job_id)
+        return (status or "missing") in CANCEL_STATUSES or attempt != self.attempt
 
     def log(self, message: str, level: str = "info", data: dict[str, Any] | None = None) -> None:
         log.log(logging.getLevelName(level.upper()), message)

@@ -38,6 +38,7 @@ class WorkerStore:
                 js.dumps(exhausted.model_dump(exclude_none=True)),
                 js.make_event("started", f"attempt started on {worker}", data={"worker": worker}),
                 js.make_event("failed", exhausted.detail, level="error"),
+                js.make_event("canceled", "canceled while its worker was lost"),
             ],
         )
         outcome, detail = outcome.decode(), detail.decode()
@@ -50,9 +51,9 @@ class WorkerStore:
     def attempt(self, job_id: str) -> int:
         return int(self.redis.hget(js.job_key(job_id), "attempt") or 0)
 
-    def status(self, job_id: str) -> str | None:
-        raw = self.redis.hget(js.job_key(job_id), "status")
-        return raw.decode() if raw else None
+    def status_and_attempt(self, job_id: str) -> tuple[str | None, int]:
+        status, attempt = self.redis.hmget(js.job_key(job_id), ["status", "attempt"])
+        return (status.decode() if status else None), int(attempt or 0)
 
     def progress(
         self, job_id: str, attempt: int, fraction: float, message: str, metrics: dict[str, float], event: bool
@@ -82,23 +83,13 @@ class WorkerStore:
         message: str = "",
     ) -> bool:
         event = js.make_event(status, message or status, level="error" if status == "failed" else "info")
-        fraction = 1.0 if status == "succeeded" else None
-        progress = {"fraction": 1.0, "message": status} if fraction else {"fraction": 0.0, "message": status}
-        if fraction is None:  # keep how far it got
-            current = self.redis.hget(js.job_key(job_id), "progress")
-            progress = {**(json.loads(current) if current else {}), "message": status}
+        final_fraction = "1" if status == "succeeded" else ""  # a failed or canceled job keeps how far it got
+        output_json = js.dumps(output) if output is not None else ""
+        error_json = js.dumps(error.model_dump(exclude_none=True)) if error else ""
         return bool(
             self._finish(
                 keys=[js.job_key(job_id), js.events_key(job_id)],
-                args=[
-                    status,
-                    js.dumps(output) if output is not None else "",
-                    js.dumps(error.model_dump(exclude_none=True)) if error else "",
-                    js.now_iso(),
-                    event,
-                    attempt,
-                    js.dumps(progress),
-                ],
+                args=[status, output_json, error_json, js.now_iso(), event, attempt, final_fraction],
             )
         )
 

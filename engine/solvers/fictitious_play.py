@@ -8,6 +8,8 @@ opponent's mean action (dissertation §3.3.2–3.3.3).
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from engine.games.base import MixedStrategy, Player
@@ -63,11 +65,18 @@ class ContinuousFictitiousPlay:
     """Fictitious play on a scalar-action game with closed-form best responses to the mean.
 
     The belief of each player is the full history of its actions (the strategy returned); the
-    best response needs only its running mean.
+    best response needs only its running mean. With a known `target` equilibrium the metrics
+    include the distance of the mean actions to it.
     """
 
-    def __init__(self, game: ScalarActionGame, initial: tuple[float, float] | None = None) -> None:
+    def __init__(
+        self,
+        game: ScalarActionGame,
+        initial: tuple[float, float] | None = None,
+        target: tuple[float, float] | None = None,
+    ) -> None:
         self.game = game
+        self.target = target
         if initial is None:
             initial = tuple(0.5 * (low + high) for low, high in game.bounds)  # type: ignore[assignment]
         self._initial = (game.clip(Player.DEFENDER, initial[0]), game.clip(Player.ATTACKER, initial[1]))
@@ -92,7 +101,11 @@ class ContinuousFictitiousPlay:
         self._sums[0] += actions[0]
         self._sums[1] += actions[1]
         count = len(self._history)
-        return {"mean_defender": self._sums[0] / count, "mean_attacker": self._sums[1] / count}
+        means = (self._sums[0] / count, self._sums[1] / count)
+        metrics = {"mean_defender": means[0], "mean_attacker": means[1]}
+        if self.target is not None:
+            metrics["distance"] = math.dist(means, self.target)
+        return metrics
 
     def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
         if not self._history:
