@@ -3,7 +3,10 @@
 Starts `interplay serve` (embedded Valkey, one worker process, the API) in a temporary data dir,
 submits RPS `matrix.solve` jobs from 50 concurrent asyncio clients, waits for all of them, then
 checks every job succeeded exactly once (attempt 1, one `succeeded` event). Prints submit latency
-p50/p99 and end-to-end jobs/s. Usage: python bench/load.py [--jobs 1000] [--clients 50]
+p50/p99 and end-to-end jobs/s (first submit to the last job's `completed_at`), for a closed-loop
+run (each client submits back to back: maximum pressure) and a paced one (clients staggered,
+a fixed total rate: the latency a user sees at a sustained load).
+Usage: python bench/load.py [--jobs 1000] [--clients 50] [--paced-rate 200]
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import httpx
@@ -87,26 +91,22 @@ async def run(port: int, jobs: int, clients: int, rate: float | None) -> dict[st
             )
         )
         submitted = time.perf_counter()
-        pending = set(ids)
-        while pending:
-            page = (await http.get("/v1/jobs", params={"status": "succeeded", "limit": 100})).json()["data"]
-            # listing is newest first; fall back to per-job checks for the tail
-            pending -= {job["id"] for job in page}
-            if pending:
-                for job_id in list(pending)[:200]:
-                    job = (await http.get(f"/v1/jobs/{job_id}")).json()
-                    if job["status"] == "succeeded":
-                        pending.discard(job_id)
-                    elif job["status"] in ("failed", "canceled"):
-                        raise RuntimeError(f"job {job_id} {job['status']}")
-                await asyncio.sleep(0.05)
-        finished = time.perf_counter()
+        # Wait lazily (polling must not steal CPU from the workers being measured); the end time
+        # is the last job's own completed_at, on this machine's clock.
+        started_at = datetime.now(UTC) - timedelta(seconds=time.perf_counter() - started)
+        last_completed = started_at
         once = 0
         for job_id in ids:
-            job = (await http.get(f"/v1/jobs/{job_id}")).json()
+            while True:
+                job = (await http.get(f"/v1/jobs/{job_id}")).json()
+                if job["status"] in ("succeeded", "failed", "canceled"):
+                    break
+                await asyncio.sleep(0.2)
             events = (await http.get(f"/v1/jobs/{job_id}/events")).json()
             succeeded = [event for event in events if event["type"] == "succeeded"]
             once += job["status"] == "succeeded" and job["attempt"] == 1 and len(succeeded) == 1
+            last_completed = max(last_completed, datetime.fromisoformat(job["completed_at"]))
+        wall_s = (last_completed - started_at).total_seconds()
     latencies.sort()
     return {
         "jobs": len(ids),
@@ -114,8 +114,8 @@ async def run(port: int, jobs: int, clients: int, rate: float | None) -> dict[st
         "submit_p50_ms": 1000 * statistics.median(latencies),
         "submit_p99_ms": 1000 * latencies[int(0.99 * (len(latencies) - 1))],
         "submit_rate_per_s": len(ids) / (submitted - started),
-        "end_to_end_jobs_per_s": len(ids) / (finished - started),
-        "wall_s": finished - started,
+        "end_to_end_jobs_per_s": len(ids) / wall_s,
+        "wall_s": wall_s,
     }
 
 

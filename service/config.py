@@ -28,6 +28,8 @@ class Settings(BaseSettings):
     """a job whose worker dies this many times is failed instead of re-run again"""
     debug_jobs: bool = False
     """offer the debug.* job types (fault drills, tests)"""
+    api_processes: int = Field(default=1, ge=1)
+    """uvicorn processes serving the API in `interplay serve`"""
     worker_concurrency: int = Field(default=2, ge=1)
     """processes per worker (Celery prefork pool)"""
     redis_timeout_s: float = 2.0

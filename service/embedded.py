@@ -125,7 +125,7 @@ def worker_command(concurrency: int) -> list[str]:
     return [sys.executable, "-m", "clients.cli", "worker", "--concurrency", str(concurrency)]
 
 
-def api_command(host: str, port: int) -> list[str]:
+def api_command(host: str, port: int, processes: int = 1) -> list[str]:
     return [
         sys.executable,
         "-m",
@@ -138,6 +138,7 @@ def api_command(host: str, port: int) -> list[str]:
         "--no-access-log",
         "--timeout-graceful-shutdown",
         "5",
+        *(["--workers", str(processes)] if processes > 1 else []),
     ]
 
 
@@ -178,7 +179,7 @@ def serve(settings: Settings, workers: int = 1, ready_timeout_s: float = 90.0) -
     worker_processes = [
         subprocess.Popen(worker_command(settings.worker_concurrency), env=env) for _ in range(workers)
     ]
-    api = subprocess.Popen(api_command(settings.host, settings.port), env=env)
+    api = subprocess.Popen(api_command(settings.host, settings.port, settings.api_processes), env=env)
     try:
         wait_ready(url, ready_timeout_s, [api, *worker_processes])
         print(f"Interplay is ready at {url}  (docs: {url}/docs; Ctrl-C stops it)", flush=True)
