@@ -58,6 +58,20 @@ class _Core:
             return min(float(after), 30.0)
         return min(0.25 * 2**attempt, 8.0)
 
+    def retry_delay(self, attempt: int, retryable: bool, response: httpx.Response | None) -> float | None:
+        """Seconds to wait before trying again, or None to stop (`response` None = network error)."""
+        if not retryable or attempt >= self.max_retries:
+            return None
+        if response is not None and response.status_code not in RETRY_STATUSES:
+            return None
+        return self.backoff(attempt, response)
+
+    def final(self, response: httpx.Response | None, error: httpx.TransportError | None) -> httpx.Response:
+        if error is not None:
+            raise error
+        assert response is not None
+        return self.result(response)
+
     @staticmethod
     def result(response: httpx.Response) -> httpx.Response:
         if response.status_code >= 400:
@@ -109,21 +123,17 @@ class Client:
         self, method: str, path: str, *, headers: dict[str, str] | None = None, **kwargs: Any
     ) -> httpx.Response:
         headers = headers or {}
-        retryable = self._core.retryable(method, headers)
-        for attempt in range(self._core.max_retries + 1):
-            last = attempt == self._core.max_retries or not retryable
+        retryable, attempt = self._core.retryable(method, headers), 0
+        while True:
+            response, error = None, None
             try:
                 response = self._http.request(method, path, headers=headers, **kwargs)
-            except httpx.TransportError:
-                if last:
-                    raise
-                time.sleep(self._core.backoff(attempt, None))
-                continue
-            if response.status_code in RETRY_STATUSES and not last:
-                time.sleep(self._core.backoff(attempt, response))
-                continue
-            return self._core.result(response)
-        raise AssertionError("unreachable")
+            except httpx.TransportError as exc:
+                error = exc
+            if (delay := self._core.retry_delay(attempt, retryable, response)) is None:
+                return self._core.final(response, error)
+            time.sleep(delay)
+            attempt += 1
 
     def solve(
         self,
@@ -241,21 +251,17 @@ class AsyncClient:
         self, method: str, path: str, *, headers: dict[str, str] | None = None, **kwargs: Any
     ) -> httpx.Response:
         headers = headers or {}
-        retryable = self._core.retryable(method, headers)
-        for attempt in range(self._core.max_retries + 1):
-            last = attempt == self._core.max_retries or not retryable
+        retryable, attempt = self._core.retryable(method, headers), 0
+        while True:
+            response, error = None, None
             try:
                 response = await self._http.request(method, path, headers=headers, **kwargs)
-            except httpx.TransportError:
-                if last:
-                    raise
-                await asyncio.sleep(self._core.backoff(attempt, None))
-                continue
-            if response.status_code in RETRY_STATUSES and not last:
-                await asyncio.sleep(self._core.backoff(attempt, response))
-                continue
-            return self._core.result(response)
-        raise AssertionError("unreachable")
+            except httpx.TransportError as exc:
+                error = exc
+            if (delay := self._core.retry_delay(attempt, retryable, response)) is None:
+                return self._core.final(response, error)
+            await asyncio.sleep(delay)
+            attempt += 1
 
     async def solve(
         self,
