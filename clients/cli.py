@@ -28,7 +28,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         settings.host = args.host
     if args.port:
         settings.port = args.port
-    configure_logging("supervisor", settings.log_format, settings.log_level)
+    configure_logging("supervisor", "text", settings.log_level)  # a person reads this terminal
     return serve(settings, workers=args.workers)
 
 

@@ -176,13 +176,21 @@ def serve(settings: Settings, workers: int = 1, ready_timeout_s: float = 90.0) -
             "embedded redis started", extra={"redis_url": embedded.url, "data_dir": str(embedded.data_dir)}
         )
     url = f"http://{settings.host}:{settings.port}"
-    worker_processes = [
-        subprocess.Popen(worker_command(settings.worker_concurrency), env=env) for _ in range(workers)
-    ]
-    api = subprocess.Popen(api_command(settings.host, settings.port, settings.api_processes), env=env)
+    log_dir = Path(settings.data_dir) / "logs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+
+    def spawn(command: list[str], name: str) -> subprocess.Popen[bytes]:
+        # The terminal shows only the supervisor; each child's JSON log goes to its own file.
+        with open(log_dir / f"{name}.log", "ab") as log_file:
+            return subprocess.Popen(command, env=env, stdout=log_file, stderr=subprocess.STDOUT)
+
+    worker_processes = [spawn(worker_command(settings.worker_concurrency), "worker") for _ in range(workers)]
+    api = spawn(api_command(settings.host, settings.port, settings.api_processes), "api")
     try:
         wait_ready(url, ready_timeout_s, [api, *worker_processes])
-        print(f"Interplay is ready at {url}  (docs: {url}/docs; Ctrl-C stops it)", flush=True)
+        print(
+            f"Interplay is ready at {url}  (docs: {url}/docs, logs: {log_dir}/; Ctrl-C stops it)", flush=True
+        )
         restarts: list[float] = []
         while not stopping:
             time.sleep(0.2)
@@ -197,9 +205,7 @@ def serve(settings: Settings, workers: int = 1, ready_timeout_s: float = 90.0) -
                     log.error("the worker keeps dying; giving up")
                     return 1
                 log.warning("worker exited with %s; starting a new one", process.returncode)
-                worker_processes[index] = subprocess.Popen(
-                    worker_command(settings.worker_concurrency), env=env
-                )
+                worker_processes[index] = spawn(worker_command(settings.worker_concurrency), "worker")
         return 0
     except RuntimeError as error:
         log.error("%s", error)
