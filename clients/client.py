@@ -89,7 +89,7 @@ class _Core:
     def create_headers(wait: float | None, idempotency_key: str | None) -> dict[str, str]:
         headers = {"Idempotency-Key": idempotency_key or str(uuid.uuid4())}
         if wait:
-            headers["Prefer"] = f"wait={int(wait)}"
+            headers["Prefer"] = f"wait={wait:g}"
         return headers
 
     @staticmethod
@@ -332,10 +332,14 @@ class AsyncJobs:
         response = await self._client.request("GET", f"/v1/jobs/{job_id}/events", params={"after": after})
         return [Event.model_validate(event) for event in response.json()]
 
-    async def wait(self, job_id: str, timeout: float | None = None) -> Job:
+    async def wait(
+        self, job_id: str, timeout: float | None = None, on_progress: ProgressHook | None = None
+    ) -> Job:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             job = await self.get(job_id)
+            if on_progress is not None:
+                on_progress(job)
             if job.finished:
                 return self._client._core.outcome(job)
             if deadline is not None and time.monotonic() >= deadline:

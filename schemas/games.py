@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationInfo, field_validator
 
 MAX_MATRIX_SIDE = 1000
+MAX_PAYOFF = 1e12
+"""|payoff| bound: sums over two million fictitious-play iterations stay far from overflow"""
+BoundedFloat = Annotated[float, Field(ge=-MAX_PAYOFF, le=MAX_PAYOFF, allow_inf_nan=False)]
 
 
 class StrictInput(BaseModel):
@@ -16,11 +19,11 @@ class StrictInput(BaseModel):
 
 
 class MatrixSolveInput(StrictInput):
-    payoff: list[list[FiniteFloat]] = Field(
+    payoff: list[list[BoundedFloat]] = Field(
         min_length=1,
         max_length=MAX_MATRIX_SIDE,
         description="The row player's payoffs A[i][j] (zero-sum: the column player gets -A[i][j]); "
-        f"rectangular, at most {MAX_MATRIX_SIDE}×{MAX_MATRIX_SIDE}.",
+        f"rectangular, at most {MAX_MATRIX_SIDE}×{MAX_MATRIX_SIDE}, each |A[i][j]| <= {MAX_PAYOFF:g}.",
         examples=[[[0, -1, 1], [1, 0, -1], [-1, 1, 0]]],
     )
     algorithm: Literal["lp", "fictitious_play"] = Field(
@@ -76,7 +79,7 @@ CONTINUOUS_PARAMS: dict[str, dict[str, float]] = {"concave_convex": {}, "cournot
 
 class ContinuousSolveInput(StrictInput):
     game: Literal["concave_convex", "cournot"] = Field(description="Which game of SPEC §1.")
-    params: dict[str, FiniteFloat] = Field(
+    params: dict[str, BoundedFloat] = Field(
         default_factory=dict,
         description="Game parameters: cournot takes a (price intercept, default 2) and c (unit cost, "
         "default 1) with a > 0 and 0 <= c < a; concave_convex takes none.",
@@ -86,7 +89,7 @@ class ContinuousSolveInput(StrictInput):
     )
     iterations: int = Field(default=20_000, ge=1, le=2_000_000, description="The iteration budget.")
     max_seconds: FiniteFloat | None = Field(default=None, gt=0, description="Wall-clock budget.")
-    initial: tuple[FiniteFloat, FiniteFloat] | None = Field(
+    initial: tuple[BoundedFloat, BoundedFloat] | None = Field(
         default=None, description="Both players' first actions (default: the middle of each range)."
     )
 

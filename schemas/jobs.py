@@ -2,16 +2,40 @@
 
 from __future__ import annotations
 
+import json
+import math
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from schemas.problems import Problem
 
 JobStatus = Literal["queued", "running", "canceling", "succeeded", "failed", "canceled"]
 FINISHED_STATUSES: frozenset[str] = frozenset({"succeeded", "failed", "canceled"})
 EventLevel = Literal["debug", "info", "warning", "error"]
+EVENT_LEVELS: frozenset[str] = frozenset(EventLevel.__args__)
+
+
+MAX_METADATA_DEPTH = 16
+MAX_METADATA_BYTES = 64 * 1024
+
+
+def _escape(key: object) -> str:
+    return str(key).replace("~", "~0").replace("/", "~1")
+
+
+def _check_metadata(value: Any, pointer: str, depth: int) -> None:
+    if depth > MAX_METADATA_DEPTH:
+        raise ValueError(f"{pointer}: nested deeper than {MAX_METADATA_DEPTH} levels")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{pointer}: numbers must be finite")
+    if isinstance(value, dict):
+        for key, child in value.items():
+            _check_metadata(child, f"{pointer}/{_escape(key)}", depth + 1)
+    elif isinstance(value, list):
+        for index, child in enumerate(value):
+            _check_metadata(child, f"{pointer}/{index}", depth + 1)
 
 
 class JobCreate(BaseModel):
@@ -22,8 +46,20 @@ class JobCreate(BaseModel):
     type: str = Field(description="A job type from `GET /v1/job-types`, e.g. 'matrix.solve'.", max_length=100)
     input: dict[str, Any] = Field(description="The job type's input; see its schema in `GET /v1/job-types`.")
     metadata: dict[str, Any] | None = Field(
-        default=None, description="Free-form labels kept with the job and returned unchanged."
+        default=None,
+        description=f"Free-form labels kept with the job and returned unchanged (JSON, at most "
+        f"{MAX_METADATA_DEPTH} levels deep and {MAX_METADATA_BYTES // 1024} KiB).",
     )
+
+    @field_validator("metadata")
+    @classmethod
+    def _bounded_metadata(cls, metadata: dict[str, Any] | None) -> dict[str, Any] | None:
+        if metadata is None:
+            return None
+        _check_metadata(metadata, "/metadata", 1)
+        if len(json.dumps(metadata)) > MAX_METADATA_BYTES:
+            raise ValueError(f"metadata is larger than {MAX_METADATA_BYTES // 1024} KiB")
+        return metadata
 
 
 class Progress(BaseModel):

@@ -208,6 +208,15 @@ if ARGV[3] ~= '' then redis.call('RPUSH', KEYS[2], ARGV[3]) end
 return status
 """
 
+# KEYS: job, events. ARGV: event_json, attempt. Only the current attempt of a live job may log.
+LOG_SCRIPT = """
+local status = redis.call('HGET', KEYS[1], 'status')
+if status ~= 'running' and status ~= 'canceling' then return 0 end
+if redis.call('HGET', KEYS[1], 'attempt') ~= ARGV[2] then return 0 end
+redis.call('RPUSH', KEYS[2], ARGV[1])
+return 1
+"""
+
 # KEYS: job, events. ARGV: now, canceled_event, canceling_event
 CANCEL_SCRIPT = """
 local status = redis.call('HGET', KEYS[1], 'status')

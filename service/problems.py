@@ -11,6 +11,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from redis.exceptions import ConnectionError as RedisConnectionError
+from redis.exceptions import OutOfMemoryError as RedisOutOfMemoryError
+from redis.exceptions import ReadOnlyError as RedisReadOnlyError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -82,7 +84,8 @@ def problem_response(
 
 
 def json_pointer(location: Sequence[Any]) -> str:
-    return "/" + "/".join(str(part).replace("~", "~0").replace("/", "~1") for part in location)
+    """RFC 6901: '' is the whole document, '/a~1b/0' the key 'a/b' then index 0."""
+    return "".join("/" + str(part).replace("~", "~0").replace("/", "~1") for part in location)
 
 
 def field_errors(errors: Sequence[dict[str, Any]], prefix: Sequence[Any] = ()) -> list[FieldError]:
@@ -134,6 +137,8 @@ def install_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RedisConnectionError)
     @app.exception_handler(RedisTimeoutError)
+    @app.exception_handler(RedisOutOfMemoryError)  # noeviction and full: refuse new work, keep the old
+    @app.exception_handler(RedisReadOnlyError)  # a replica during failover
     async def _store_down(request: Request, exc: Exception) -> JSONResponse:
         log.warning("job store unreachable: %s", exc)
         return problem_response(

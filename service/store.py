@@ -133,7 +133,11 @@ class JobStore:
             upper = f"({last_member}"
             if len(members) < batch and len(found) < limit:
                 return found, None
-        return found, (encode_cursor(last_member) if last_member else None)
+        if last_member is None:
+            return found, None
+        # A page that ends exactly at the last entry gets no cursor (no empty page to follow).
+        more = await self.redis.zrevrangebylex(js.index_key(owner), upper, "-", start=0, num=1)
+        return found, (encode_cursor(last_member) if more else None)
 
     async def cancel(self, job_id: str) -> str:
         return (

@@ -6,6 +6,9 @@ import logging
 import time
 from typing import Any
 
+import redis
+
+from schemas.jobs import EVENT_LEVELS
 from workers.store import WorkerStore
 
 log = logging.getLogger(__name__)
@@ -24,16 +27,27 @@ class TaskContext:
         event = now - self._last_event >= EVENT_INTERVAL_S or fraction >= 1.0
         if event:
             self._last_event = now
-        self._status = self.store.progress(self.job_id, self.attempt, fraction, message, metrics, event)
+        try:
+            self._status = self.store.progress(self.job_id, self.attempt, fraction, message, metrics, event)
+        except redis.RedisError as error:  # a blip must not kill a long solve; the next report catches up
+            log.warning("progress not recorded: %s", error)
 
     def should_stop(self) -> bool:
         """True once the job was canceled, deleted, or taken over by a newer attempt."""
-        status, attempt = self.store.status_and_attempt(self.job_id)
+        try:
+            status, attempt = self.store.status_and_attempt(self.job_id)
+        except redis.RedisError as error:
+            log.warning("could not check for cancellation: %s", error)
+            return False
         return (status or "missing") in CANCEL_STATUSES or attempt != self.attempt
 
     def log(self, message: str, level: str = "info", data: dict[str, Any] | None = None) -> None:
+        level = level if level in EVENT_LEVELS else "info"
         log.log(logging.getLevelName(level.upper()), message)
-        self.store.log(self.job_id, message, level, data)
+        try:
+            self.store.log(self.job_id, self.attempt, message, level, data)
+        except redis.RedisError as error:
+            log.warning("log event not recorded: %s", error)
 
     def save_artifact(self, name: str, data: bytes, content_type: str) -> None:
         self.store.save_artifact(self.job_id, name, data, content_type)

@@ -19,6 +19,7 @@ class WorkerStore:
         self._finish = client.register_script(js.FINISH_SCRIPT)
         self._progress = client.register_script(js.PROGRESS_SCRIPT)
         self._artifact = client.register_script(js.ARTIFACT_SCRIPT)
+        self._log = client.register_script(js.LOG_SCRIPT)
 
     def start(self, job_id: str, worker: str, pid: int, max_attempts: int) -> tuple[str, int]:
         """Claim the job for a new attempt: ('run', attempt) or why not ('finished', 'canceled', ...)."""
@@ -69,9 +70,11 @@ class WorkerStore:
         )
         return result.decode()
 
-    def log(self, job_id: str, message: str, level: str, data: dict[str, Any] | None) -> None:
-        if self.redis.exists(js.job_key(job_id)):
-            self.redis.rpush(js.events_key(job_id), js.make_event("log", message, level=level, data=data))
+    def log(self, job_id: str, attempt: int, message: str, level: str, data: dict[str, Any] | None) -> None:
+        self._log(
+            keys=[js.job_key(job_id), js.events_key(job_id)],
+            args=[js.make_event("log", message, level=level, data=data), attempt],
+        )
 
     def finish(
         self,
@@ -100,7 +103,11 @@ class WorkerStore:
         )
 
     def heartbeat(self, worker: str) -> None:
-        self.redis.zadd(js.WORKERS_KEY, {worker: time.time()})
+        now = time.time()
+        with self.redis.pipeline(transaction=False) as pipe:
+            pipe.zadd(js.WORKERS_KEY, {worker: now})
+            pipe.zremrangebyscore(js.WORKERS_KEY, "-inf", now - 3600)  # workers gone for an hour
+            pipe.execute()
 
     def leave(self, worker: str) -> None:
         self.redis.zrem(js.WORKERS_KEY, worker)

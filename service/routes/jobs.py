@@ -5,14 +5,14 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import logging
-import math
 import re
 import time
 import uuid
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Query, Response
 from pydantic import ValidationError
+from redis.exceptions import RedisError
 
 from schemas.job_types import JOB_TYPES, JobTypeSpec
 from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
@@ -28,10 +28,9 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
 MAX_WAIT_S = 60.0
-JobId = Annotated[str, Path(max_length=100, description="The job id returned at creation.")]
+UUID_PATTERN = r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
+JobId = Annotated[str, Path(pattern=UUID_PATTERN, description="The job id (a UUID) returned at creation.")]
 PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
-AUTH = (401,)
-STORE = (503,)
 
 
 def _job_type(name: str, settings: Settings) -> JobTypeSpec:
@@ -47,19 +46,6 @@ def _job_type(name: str, settings: Settings) -> JobTypeSpec:
     return spec
 
 
-def _non_finite_pointer(value: Any, path: str) -> str | None:
-    if isinstance(value, float) and not math.isfinite(value):
-        return path
-    children = (
-        value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
-    )
-    for key, child in children:
-        found = _non_finite_pointer(child, f"{path}/{key}")
-        if found:
-            return found
-    return None
-
-
 def _wait_seconds(prefer: str | None) -> float:
     match = PREFER_WAIT.search(prefer or "")
     return min(float(match.group(1)), MAX_WAIT_S) if match else 0.0
@@ -71,7 +57,10 @@ async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: f
     while not job.finished and time.monotonic() < deadline:
         await asyncio.sleep(min(delay, max(deadline - time.monotonic(), 0)))
         delay = min(delay * 1.5, 0.25)
-        job = await store.get(job.id, owner) or job
+        try:
+            job = await store.get(job.id, owner) or job
+        except RedisError:  # the job is queued already: answer 202 with what we know, never 503
+            break
     return job
 
 
@@ -105,11 +94,6 @@ async def create_job(
         validated = spec.input_model.model_validate(body.input)
     except ValidationError as error:
         raise validation_problem(error, ("input",)) from error
-    bad = _non_finite_pointer(body.metadata, "/metadata")
-    if bad:
-        raise ProblemError(
-            422, f"{bad}: numbers must be finite", errors=[FieldError(pointer=bad, message="not finite")]
-        )
     job_id = str(uuid.uuid4())
     idempotency = None
     if idempotency_key is not None:

@@ -42,7 +42,8 @@ def test_non_finite_numbers_are_422_naming_the_entry(stack: Stack, literal: byte
 
 def test_non_finite_metadata_is_422(stack: Stack) -> None:
     body = b'{"type": "matrix.solve", "input": {"payoff": [[1]]}, "metadata": {"x": [1, NaN]}}'
-    assert_problem(post_raw(stack, body), 422, "/metadata/x/1")
+    problem = assert_problem(post_raw(stack, body), 422, "/metadata")
+    assert "/metadata/x/1" in problem["detail"]
 
 
 def test_wrong_types_name_the_field(stack: Stack) -> None:
@@ -51,7 +52,27 @@ def test_wrong_types_name_the_field(stack: Stack) -> None:
     response = httpx.post(f"{stack.url}/v1/jobs", json={"type": 5, "input": {}})
     assert_problem(response, 422, "/type")
     response = httpx.post(f"{stack.url}/v1/jobs", json=[1, 2])
-    assert_problem(response, 422)
+    assert_problem(response, 422, "")  # "" is the whole document (RFC 6901)
+
+
+def test_metadata_must_be_shallow_small_and_finite(stack: Stack) -> None:
+    deep: dict = {}
+    node = deep
+    for _ in range(300):
+        node["x"] = {}
+        node = node["x"]
+    response = httpx.post(
+        f"{stack.url}/v1/jobs", json={"type": "matrix.solve", "input": {"payoff": [[1]]}, "metadata": deep}
+    )
+    assert "deeper than" in assert_problem(response, 422, "/metadata")["detail"]
+    body = b'{"type": "matrix.solve", "input": {"payoff": [[1]]}, "metadata": {"a/b": NaN}}'
+    assert "/metadata/a~1b" in assert_problem(post_raw(stack, body), 422, "/metadata")["detail"]
+
+
+def test_malformed_job_ids_are_422_not_500(stack: Stack) -> None:
+    for path in ("/v1/jobs/x:events", "/v1/jobs/not-a-uuid/events", "/v1/jobs/abc/cancel"):
+        method = httpx.post if path.endswith("cancel") else httpx.get
+        assert_problem(method(f"{stack.url}{path}"), 422)
 
 
 def test_ragged_payoff_names_the_row(stack: Stack) -> None:

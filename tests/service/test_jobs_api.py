@@ -103,8 +103,6 @@ def test_list_paginates_with_cursor_and_filters(stack: Stack, client: Client) ->
     assert len(seen) == len(set(seen))  # no job twice across pages
     ours = [job_id for job_id in seen if job_id in ids]
     assert ours == list(reversed(ids))  # newest first
-    none = client.jobs.list(type="continuous.solve", status="canceled", limit=100)
-    assert all(job.type == "continuous.solve" and job.status == "canceled" for job in none.data)
 
 
 def test_events_record_the_lifecycle_in_order(stack: Stack, client: Client) -> None:
@@ -168,9 +166,29 @@ def test_health_and_ready(stack: Stack) -> None:
     assert ready["status"] == "ready" and ready["workers"] >= 1
 
 
-def test_output_is_plain_json_numbers(stack: Stack, client: Client) -> None:
-    response = post_job(
-        stack, {"type": "continuous.solve", "input": {"game": "concave_convex"}}, Prefer="wait=30"
-    )
+def test_extreme_payoffs_give_finite_output_or_a_422(stack: Stack) -> None:
+    big = {
+        "type": "matrix.solve",
+        "input": {"payoff": [[1e12, -1e12], [-1e12, 1e12]], "algorithm": "fictitious_play"},
+    }
+    response = post_job(stack, big, Prefer="wait=30")
+    assert response.status_code == 200 and response.json()["status"] == "succeeded"
     json.loads(response.text)  # strict JSON: no NaN/Infinity literals
     assert "NaN" not in response.text and "Infinity" not in response.text
+    too_big = {"type": "matrix.solve", "input": {"payoff": [[1e308, -1e308], [-1e308, 1e308]]}}
+    rejected = post_job(stack, too_big)
+    assert rejected.status_code == 422
+    assert rejected.json()["errors"][0]["pointer"].startswith("/input/payoff/0/0")
+
+
+def test_list_filters_by_status_and_type(client: Client) -> None:
+    canceled = client.jobs.create("debug.sleep", {"seconds": 5, "steps": 50})
+    client.jobs.cancel(canceled.id)
+    done = client.jobs.create("debug.sleep", {"seconds": 0.1, "steps": 1})
+    client.jobs.wait(done.id, timeout=60)
+    with pytest.raises(Exception, match="canceled"):
+        client.jobs.wait(canceled.id, timeout=30)
+    page = client.jobs.list(type="debug.sleep", status="canceled", limit=100)
+    ids = {job.id for job in page.data}
+    assert canceled.id in ids and done.id not in ids
+    assert all(job.type == "debug.sleep" and job.status == "canceled" for job in page.data)

@@ -44,8 +44,10 @@ def test_schemathesis_finds_no_server_errors_or_undocumented_statuses(stack: Sta
         "examples,coverage,fuzzing",
         "--max-examples",
         "60",
+        # One worker: with threads, CPython 3.11's ast.parse (used by hypothesis to describe
+        # lambdas) intermittently raises "AST constructor recursion depth mismatch".
         "--workers",
-        "2",
+        "1",
         "--request-timeout",
         "30",
         "--suppress-health-check",

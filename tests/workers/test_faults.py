@@ -155,3 +155,16 @@ def test_one_job_can_be_followed_through_the_logs(make_stack: Callable[..., Stac
     components = {line["component"] for line in ours}
     assert components >= {"api", "worker"}
     assert {"job created", "job started", "job succeeded"} <= {line["message"] for line in ours}
+
+
+def test_a_redis_outage_during_a_running_job_does_not_lose_it(make_stack: Callable[..., Stack]) -> None:
+    stack = make_stack(concurrency=1).start()
+    with Client(stack.url, poll_interval=0.1, max_retries=8) as client:
+        job = client.jobs.create("debug.sleep", {"seconds": 4, "steps": 40})
+        wait_for(lambda: client.jobs.get(job.id).progress.fraction > 0.1, 20, "the job to make progress")
+        stack.redis.stop()
+        time.sleep(3)
+        stack.redis.start()
+        finished = client.jobs.wait(job.id, timeout=120)
+        assert finished.status == "succeeded"
+        assert job_field(stack, job.id, "completions") == "1"
