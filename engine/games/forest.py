@@ -1,0 +1,179 @@
+"""The forest security game (dissertation §3.3.4, chapters 5–6; SPEC §2).
+
+A circular forest of radius 1. The defender places m guards at polar (d, θ); the attacker sends
+n lumberjacks, each walking radially in from the boundary point (1, φ) to a stopping point
+(ρ, φ), chopping the trees within R_l of it, and walking back. A lumberjack is ambushed if a
+guard lies within R_g of any point of its radial path: it then scores -r_pen and loses its trees;
+otherwise it scores the tree mass within R_l. r_A = Σ_j score_j, r_D = -r_A (per-lumberjack
+counting: overlapping lumberjacks both count shared trees, SPEC §2).
+
+Chopped mass comes from a `ChopField`: the exact tree mass within R_l at the nodes of a fine
+grid (spacing 0.005 by default), bilinear in between. That makes rewards a few gathers per
+lumberjack — the batched reward runs at millions of games per second — while staying within
+the change of the count over 0.005 of motion; `Forest.chop_mass_exact` is the exact count for checks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+from engine.games.base import GameInfo, Player
+
+TWO_PI = 2 * math.pi
+REWARD_CHUNK = 8192
+
+
+def polar_to_cartesian(polar: Tensor) -> Tensor:
+    """[..., 2] (radius, angle) -> [..., 2] (x, y)."""
+    radius, angle = polar[..., 0], polar[..., 1]
+    return torch.stack((radius * torch.cos(angle), radius * torch.sin(angle)), dim=-1)
+
+
+@dataclass
+class Forest:
+    """Trees as weighted points in the unit disk: a tree list (weight 1 each) or a density's pixels."""
+
+    points: Tensor  # [T, 2] cartesian
+    weights: Tensor  # [T]
+
+    def __post_init__(self) -> None:
+        if (
+            self.points.dim() != 2
+            or self.points.shape[-1] != 2
+            or self.points.shape[0] != self.weights.shape[0]
+        ):
+            raise ValueError("points must be [T, 2] with one weight per point")
+        if self.points.shape[0] and float(self.points.norm(dim=-1).max()) > 1 + 1e-9:
+            raise ValueError("every tree must lie inside the unit disk")
+
+    @classmethod
+    def from_trees(cls, trees: Tensor | np.ndarray | list) -> Forest:
+        points = torch.as_tensor(np.asarray(trees, dtype=np.float64).reshape(-1, 2))
+        return cls(points, torch.ones(points.shape[0], dtype=torch.float64))
+
+    @classmethod
+    def from_density(cls, density: np.ndarray, total: float) -> Forest:
+        """A density grid over [-1, 1]² (row 0 at y = +1, as an image) scaled to `total` trees in the disk."""
+        grid = np.asarray(density, dtype=np.float64)
+        rows, cols = grid.shape
+        ys = 1 - (np.arange(rows) + 0.5) * 2 / rows
+        xs = -1 + (np.arange(cols) + 0.5) * 2 / cols
+        x, y = np.meshgrid(xs, ys)
+        inside = (x**2 + y**2 <= 1.0) & (grid > 0)
+        mass = grid[inside]
+        if mass.sum() <= 0:
+            return cls(torch.zeros((0, 2), dtype=torch.float64), torch.zeros(0, dtype=torch.float64))
+        points = np.stack((x[inside], y[inside]), axis=-1)
+        return cls(torch.from_numpy(points), torch.from_numpy(mass * (total / mass.sum())))
+
+    @property
+    def total(self) -> float:
+        return float(self.weights.sum())
+
+    def chop_mass_exact(self, stops: Tensor, radius: float) -> Tensor:
+        """[Q, 2] cartesian -> [Q] tree mass within `radius` of each stop (KD-tree, exact)."""
+        if self.points.shape[0] == 0:
+            return torch.zeros(stops.shape[0], dtype=torch.float64)
+        queries = cKDTree(stops.reshape(-1, 2).numpy())
+        pairs = queries.sparse_distance_matrix(cKDTree(self.points.numpy()), radius, output_type="coo_matrix")
+        mass = np.bincount(pairs.row, weights=self.weights.numpy()[pairs.col], minlength=stops.shape[0])
+        # sparse_distance_matrix drops exact-zero distances; add trees sitting exactly on a stop
+        return torch.from_numpy(mass) + self._coincident_mass(stops)
+
+    def _coincident_mass(self, stops: Tensor) -> Tensor:
+        tree = cKDTree(self.points.numpy())
+        distance, index = tree.query(stops.reshape(-1, 2).numpy(), k=1)
+        return torch.from_numpy(np.where(distance == 0, self.weights.numpy()[index], 0.0))
+
+
+class ChopField:
+    """Tree mass within `radius`, exact on a (size × size) node grid over [-1, 1]², bilinear between."""
+
+    def __init__(self, forest: Forest, radius: float, size: int = 401) -> None:
+        self.radius, self.size = radius, size
+        axis = torch.linspace(-1.0, 1.0, size, dtype=torch.float64)
+        y, x = torch.meshgrid(axis, axis, indexing="ij")
+        nodes = torch.stack((x.reshape(-1), y.reshape(-1)), dim=-1)  # [size², 2]
+        self.table = forest.chop_mass_exact(nodes, radius).reshape(size, size)  # [y, x] float64
+
+    def __call__(self, stops: Tensor) -> Tensor:
+        """[..., 2] cartesian -> [...] bilinear chop mass."""
+        scale = (self.size - 1) / 2.0
+        gx = ((stops[..., 0] + 1.0) * scale).clamp(0, self.size - 1 - 1e-6)
+        gy = ((stops[..., 1] + 1.0) * scale).clamp(0, self.size - 1 - 1e-6)
+        x0, y0 = gx.floor().long(), gy.floor().long()
+        fx, fy = (gx - x0).to(self.table.dtype), (gy - y0).to(self.table.dtype)
+        flat = self.table.reshape(-1)
+        base = y0 * self.size + x0
+        top = flat[base] * (1 - fx) + flat[base + 1] * fx
+        bottom = flat[base + self.size] * (1 - fx) + flat[base + self.size + 1] * fx
+        return top * (1 - fy) + bottom * fy
+
+
+class ForestGame:
+    """m guards vs n lumberjacks; actions are polar: u_defender [B, m, 2], u_attacker [B, n, 2]."""
+
+    def __init__(
+        self,
+        forest: Forest,
+        guards: int = 1,
+        lumberjacks: int = 1,
+        guard_radius: float = 0.1,
+        chop_radius: float = 0.04,
+        ambush_penalty: float = 4.0,
+        field_size: int = 401,
+    ) -> None:
+        if guards < 1 or lumberjacks < 1:
+            raise ValueError("the game needs at least one guard and one lumberjack")
+        if not (guard_radius > 0 and chop_radius > 0 and ambush_penalty >= 0):
+            raise ValueError("radii must be positive and the ambush penalty non-negative")
+        self.forest = forest
+        self.guards, self.lumberjacks = guards, lumberjacks
+        self.guard_radius, self.chop_radius, self.ambush_penalty = guard_radius, chop_radius, ambush_penalty
+        self.chop = ChopField(forest, chop_radius, field_size)
+        self.info = GameInfo(
+            name="forest", zero_sum=True, differentiable=False, action_shapes=((guards, 2), (lumberjacks, 2))
+        )
+
+    def sample_actions(self, player: Player, count: int, generator: torch.Generator) -> Tensor:
+        resources = self.guards if player is Player.DEFENDER else self.lumberjacks
+        radius = torch.rand(count, resources, generator=generator, dtype=torch.float64)
+        angle = TWO_PI * torch.rand(count, resources, generator=generator, dtype=torch.float64)
+        return torch.stack((radius, angle), dim=-1)
+
+    def ambushed(self, u_defender: Tensor, u_attacker: Tensor) -> Tensor:
+        """[B, m, 2], [B, n, 2] -> [B, n] bool: a guard within R_g of lumberjack j's radial path."""
+        return self._scores(u_defender, u_attacker)[1]
+
+    def lumberjack_scores(self, u_defender: Tensor, u_attacker: Tensor) -> Tensor:
+        """[B, m, 2], [B, n, 2] -> [B, n] each lumberjack's score (its reward contribution)."""
+        return self._scores(u_defender, u_attacker)[0]
+
+    def _scores(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
+        guards = polar_to_cartesian(u_defender)  # [B, m, 2]
+        rho, phi = u_attacker[..., 0], u_attacker[..., 1]  # [B, n]
+        direction = torch.stack((torch.cos(phi), torch.sin(phi)), dim=-1)  # [B, n, 2]
+        along = torch.bmm(guards, direction.transpose(1, 2))  # [B, m, n] guard's projection on the path line
+        # the closest point of the path {r·direction : rho <= r <= 1} is at r = clamp(along, rho, 1)
+        offset = along - torch.maximum(along, rho.unsqueeze(1)).clamp(max=1.0)  # [B, m, n]
+        perpendicular_sq = (guards * guards).sum(-1, keepdim=True) - along * along  # [B, m, n]
+        caught = ((perpendicular_sq + offset * offset) <= self.guard_radius**2 + 1e-12).any(dim=1)  # [B, n]
+        chopped = self.chop(direction * rho.unsqueeze(-1)).to(u_attacker.dtype)  # [B, n]
+        return torch.where(caught, -self.ambush_penalty, chopped), caught
+
+    def reward(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
+        # Chunks keep the [B, m, n] intermediates in cache: ~2× the throughput of one huge batch.
+        chunks = [
+            self.lumberjack_scores(
+                u_defender[start : start + REWARD_CHUNK], u_attacker[start : start + REWARD_CHUNK]
+            )
+            for start in range(0, u_defender.shape[0], REWARD_CHUNK)
+        ]
+        r_attacker = torch.cat(chunks).sum(-1) if chunks else torch.zeros(0, dtype=u_attacker.dtype)  # [B]
+        return -r_attacker, r_attacker

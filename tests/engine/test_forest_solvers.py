@@ -1,0 +1,91 @@
+"""Forest exploitability (exact by separability, evolutionary) and the DLP baseline."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from engine.games.base import Player
+from engine.games.forest import ForestGame
+from engine.games.forest_presets import PRESETS, preset_forest
+from engine.solvers.dlp import DLPConfig, DLPSolver
+from engine.solvers.forest_exploitability import (
+    defender_best_response,
+    evolutionary_exploitability,
+    exploitability,
+    stop_values,
+)
+
+
+@pytest.fixture(scope="module")
+def games() -> dict[str, ForestGame]:
+    return {name: ForestGame(preset_forest(name), guards=2, lumberjacks=2) for name in PRESETS}
+
+
+def test_no_guard_nearby_means_the_best_stop_is_the_densest_spot() -> None:
+    game = ForestGame(preset_forest("F1"))
+    far_guard = torch.tensor([[[1.0, math.pi]]], dtype=torch.float64)  # at the boundary, far left
+    response = exploitability(game, far_guard)
+    assert response.value == pytest.approx(float(game.chop.table.max()), rel=0.01)
+    assert response.point[0] < 0.1  # F1's dense patch is at the centre
+
+
+def test_stop_values_average_over_guard_samples() -> None:
+    game = ForestGame(preset_forest("F2"), ambush_penalty=4.0)
+    on_path = torch.tensor([[[0.7, 0.0]]], dtype=torch.float64)
+    away = torch.tensor([[[0.7, math.pi]]], dtype=torch.float64)
+    stop = torch.tensor([[0.5, 0.0]], dtype=torch.float64)
+    chop = float(game.chop(torch.tensor([[0.5, 0.0]], dtype=torch.float64)))
+    assert float(stop_values(game, torch.cat((on_path, away)), stop)) == pytest.approx(0.5 * chop - 0.5 * 4.0)
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_evolutionary_search_is_a_close_lower_bound_of_the_exact_method(
+    games: dict[str, ForestGame], name: str
+) -> None:
+    game = games[name]
+    # a known strategy: guards uniform on a ring of radius 0.5
+    samples = 500
+    generator = torch.Generator().manual_seed(1)
+    ring = torch.stack(
+        (
+            torch.full((samples, 2), 0.5, dtype=torch.float64),
+            2 * math.pi * torch.rand(samples, 2, generator=generator, dtype=torch.float64),
+        ),
+        -1,
+    )
+    exact = exploitability(game, ring).total
+    evolutionary = evolutionary_exploitability(game, ring, games=150_000).total
+    assert evolutionary <= exact + 0.01 * abs(exact) + 1e-6
+    assert evolutionary >= 0.85 * exact
+
+
+def test_defender_best_response_finds_the_guard_that_blocks_a_pure_attacker() -> None:
+    game = ForestGame(preset_forest("F2"))
+    attacker = torch.tensor([[[0.3, 1.0]]], dtype=torch.float64)  # always the same stop
+    response = defender_best_response(game, attacker)
+    assert response.total == pytest.approx(game.ambush_penalty)  # the guard catches it every time
+
+
+def test_dlp_value_and_exploitability_agree_up_to_the_discretisation_gap() -> None:
+    game = ForestGame(preset_forest("F1"), ambush_penalty=4.0)
+    solver = DLPSolver(game, DLPConfig(samples=1000, seed=0))
+    solver.step()
+    defender, attacker = solver.strategy()
+    assert defender.shape == (1000, 1, 2) and attacker.shape == (1000, 1, 2)
+    epsilon_defender = exploitability(game, defender).total
+    epsilon_attacker = defender_best_response(game, attacker).total
+    lp_loss = -solver.value  # what the LP promises the attacker gets
+    assert lp_loss - 0.5 <= epsilon_defender <= 1.25 * lp_loss  # sampling inside bins costs a little
+    assert epsilon_defender + epsilon_attacker >= -1e-6  # a duality gap is never negative
+    # F1's dense centre is worth defending: DLP concedes far less than an unguarded forest or random guards
+    random_guards = game.sample_actions(Player.DEFENDER, 1000, torch.Generator().manual_seed(0))
+    assert epsilon_defender < 0.8 * exploitability(game, random_guards).total
+    assert epsilon_defender < 0.8 * float(game.chop.table.max())
+
+
+def test_dlp_refuses_more_than_one_resource() -> None:
+    with pytest.raises(ValueError, match="m = n = 1"):
+        DLPSolver(ForestGame(preset_forest("F2"), guards=2, lumberjacks=1))
