@@ -17,6 +17,8 @@ from typing import Any
 import httpx
 
 from clients.errors import APIError, JobCanceled, JobFailed, JobTimeout
+from clients.forests import Forests, ForestSolution, solve_forest
+from schemas.forests import ForestInfo
 from schemas.jobs import Event, Job, JobList
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -118,6 +120,7 @@ class Client:
             base_url=self._core.base_url, timeout=timeout, transport=transport, headers=self._core.headers()
         )
         self.jobs = Jobs(self)
+        self.forests = Forests(self)
 
     def request(
         self, method: str, path: str, *, headers: dict[str, str] | None = None, **kwargs: Any
@@ -145,6 +148,18 @@ class Client:
         """Create a job and wait for it; the job's output, or JobFailed / JobCanceled / JobTimeout."""
         job = self.jobs.create(job_type, input, **create)
         return self.jobs.wait(job.id, timeout=timeout).output or {}
+
+    def solve_forest(
+        self,
+        forest: str | ForestInfo,
+        guards: int = 1,
+        lumberjacks: int = 1,
+        algorithm: str = "dlp",
+        timeout: float | None = None,
+        **params: Any,
+    ) -> ForestSolution:
+        """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...)."""
+        return solve_forest(self, forest, guards, lumberjacks, algorithm, timeout, **params)
 
     def health(self) -> dict[str, Any]:
         return self.request("GET", "/v1/health").json()

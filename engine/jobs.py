@@ -12,15 +12,30 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import torch
 from pydantic import BaseModel
 
-from engine.games.base import MixedStrategy, Player
+from engine.games.base import MixedStrategy, Player, expected_rewards
 from engine.games.continuous import ConcaveConvexGame, CournotGame, ScalarActionGame
+from engine.games.forest import TWO_PI, Forest, ForestGame, polar_to_cartesian
 from engine.games.matrix import MatrixGame
 from engine.solvers.base import Budget, RunResult, Solver, run
+from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.exploitability import evaluate
 from engine.solvers.fictitious_play import ContinuousFictitiousPlay, MatrixFictitiousPlay
+from engine.solvers.forest_exploitability import defender_best_response, evolutionary_exploitability
+from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.lp import MatrixLPSolver
+from forests.records import ForestData
+from forests.render import render_forest
+from schemas.forests import (
+    ForestEvaluateInput,
+    ForestEvaluateOutput,
+    ForestParams,
+    ForestSolveInput,
+    ForestSolveOutput,
+    StrategyOut,
+)
 from schemas.games import (
     ContinuousSolveInput,
     ContinuousSolveOutput,
@@ -40,10 +55,24 @@ class JobContext(Protocol):
     def progress(self, fraction: float, message: str, metrics: dict[str, float]) -> None: ...
     def should_stop(self) -> bool: ...
     def log(self, message: str, level: str = "info", data: dict[str, Any] | None = None) -> None: ...
+    def forest(self, forest_id: str) -> ForestData: ...
+    def save_artifact(self, name: str, data: bytes, content_type: str) -> None: ...
 
 
 class NullContext:
-    """A context for library use: no progress, never canceled."""
+    """A context for library use: no progress, never canceled; forests from a dict, artifacts kept."""
+
+    def __init__(self, forests: dict[str, ForestData] | None = None) -> None:
+        self.forests = forests or {}
+        self.artifacts: dict[str, bytes] = {}
+
+    def forest(self, forest_id: str) -> ForestData:
+        if forest_id not in self.forests:
+            raise ValueError(f"unknown forest {forest_id!r}")
+        return self.forests[forest_id]
+
+    def save_artifact(self, name: str, data: bytes, content_type: str) -> None:
+        self.artifacts[name] = data
 
     def progress(self, fraction: float, message: str, metrics: dict[str, float]) -> None:
         pass
@@ -173,3 +202,126 @@ HANDLERS: dict[str, Handler] = {
     "continuous.solve": solve_continuous,
     "debug.sleep": sleep,
 }
+
+
+# --- the forest security game ---------------------------------------------------------------------
+
+
+def forest_from_data(data: ForestData) -> Forest:
+    if data.trees is not None:
+        return Forest.from_trees(data.trees)
+    if data.density is None:
+        raise ValueError("the forest has neither trees nor a density")
+    return Forest.from_density(data.density, data.trees_total)
+
+
+def build_forest_game(data: ForestData, guards: int, lumberjacks: int, params: ForestParams) -> ForestGame:
+    return ForestGame(
+        forest_from_data(data),
+        guards=guards,
+        lumberjacks=lumberjacks,
+        guard_radius=params.guard_radius,
+        chop_radius=params.chop_radius,
+        ambush_penalty=params.ambush_penalty,
+    )
+
+
+def resource_densities(samples: torch.Tensor, bins: int = 40) -> list[list[list[float]]]:
+    """Per resource, a [bins, bins] histogram of its cartesian positions (row 0 at y = +1), summing to 1."""
+    xy = polar_to_cartesian(samples)  # [S, k, 2]
+    column = ((xy[..., 0] + 1) / 2 * bins).long().clamp(0, bins - 1)  # [S, k]
+    row = ((1 - xy[..., 1]) / 2 * bins).long().clamp(0, bins - 1)
+    grids = []
+    for resource in range(samples.shape[1]):
+        counts = torch.bincount(row[:, resource] * bins + column[:, resource], minlength=bins * bins)
+        grids.append((counts.double() / samples.shape[0]).reshape(bins, bins).tolist())
+    return grids
+
+
+def _strategy_out(samples: torch.Tensor) -> StrategyOut:
+    return StrategyOut(samples=samples.tolist(), density=resource_densities(samples))
+
+
+def _picture(
+    data: ForestData,
+    defender: torch.Tensor,
+    attacker: torch.Tensor | None,
+    best_stop: tuple[float, float],
+    lumberjacks: int,
+) -> bytes:
+    shown = slice(0, 400)  # enough samples to see the mix, few enough to see the forest
+    return render_forest(
+        density=data.density,
+        trees=data.trees,
+        guards=defender[shown].reshape(-1, 2).tolist(),
+        lumberjacks=[] if attacker is None else attacker[shown].reshape(-1, 2).tolist(),
+        best_response=[best_stop] * min(lumberjacks, 1),
+    )
+
+
+def solve_forest(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    started = time.monotonic()
+    data = context.forest(params.forest)
+    game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
+    solver = DLPSolver(game, DLPConfig(samples=params.params.samples, seed=params.params.seed))
+    context.progress(0.05, "dlp: building the 1440 × 1440 bin payoff matrix and solving the LP", {})
+    run_with_context(solver, Budget(max_iterations=1), context, "dlp")
+    defender, attacker = solver.strategy()  # [S, 1, 2] each
+    context.progress(0.7, "evaluating: exact best responses of both sides", {"lp_value": solver.value})
+    attacker_response = forest_exploitability(game, defender)
+    defender_response = defender_best_response(game, attacker)
+    value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
+    assert solver.defender_mix is not None
+    bins = solver.defender_mix.reshape(solver.config.angular_bins, solver.config.radial_bins)
+    context.save_artifact(
+        "strategy.png",
+        _picture(data, defender, attacker, attacker_response.point, params.lumberjacks),
+        "image/png",
+    )
+    return ForestSolveOutput(
+        algorithm=params.algorithm,
+        guards=params.guards,
+        lumberjacks=params.lumberjacks,
+        defender=_strategy_out(defender),
+        attacker=_strategy_out(attacker),
+        exploitability=attacker_response.total,
+        best_response=[list(attacker_response.point)] * params.lumberjacks,
+        value=value,
+        duality_gap=attacker_response.total + defender_response.total,
+        lp_value=solver.value,
+        bin_probabilities=bins.tolist(),
+        wall_time_s=time.monotonic() - started,
+        params=params.params.model_dump(),
+    )
+
+
+def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestEvaluateOutput:
+    started = time.monotonic()
+    samples = torch.tensor(params.defender.samples, dtype=torch.float64)  # [S, m, 2]
+    samples[..., 1] = torch.remainder(samples[..., 1], TWO_PI)
+    data = context.forest(params.forest)
+    game = build_forest_game(data, samples.shape[1], params.lumberjacks, params.params)
+    context.progress(0.1, f"evaluating {samples.shape[0]} defender samples ({params.method})", {})
+    exact = forest_exploitability(game, samples) if params.method in ("exact", "both") else None
+    evolutionary = (
+        evolutionary_exploitability(game, samples, seed=params.params.seed)
+        if params.method in ("evolutionary", "both")
+        else None
+    )
+    chosen = exact or evolutionary
+    assert chosen is not None
+    context.save_artifact(
+        "strategy.png", _picture(data, samples, None, chosen.point, params.lumberjacks), "image/png"
+    )
+    return ForestEvaluateOutput(
+        exploitability=chosen.total,
+        best_response=[list(chosen.point)] * params.lumberjacks,
+        per_lumberjack=chosen.value,
+        method=params.method,
+        evolutionary_exploitability=evolutionary.total if evolutionary is not None else None,
+        wall_time_s=time.monotonic() - started,
+    )
+
+
+HANDLERS["forest.solve"] = solve_forest
+HANDLERS["forest.evaluate"] = evaluate_forest

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel
 
+from schemas.forests import ForestEvaluateInput, ForestEvaluateOutput, ForestSolveInput, ForestSolveOutput
 from schemas.games import (
     ContinuousSolveInput,
     ContinuousSolveOutput,
@@ -33,6 +34,8 @@ class JobTypeSpec:
     """the worker process is killed here"""
     debug: bool = False
     """only offered when INTERPLAY_DEBUG_JOBS is on (tests and fault drills)"""
+    forest_field: str | None = None
+    """input field holding a forest id, checked to exist (and be the caller's) at submit time"""
 
     @property
     def task_name(self) -> str:
@@ -57,6 +60,24 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             ContinuousSolveOutput,
             soft_time_limit_s=600,
             time_limit_s=630,
+        ),
+        JobTypeSpec(
+            "forest.solve",
+            "Solve the forest security game on an uploaded forest: strategy, best response, exploitability.",
+            ForestSolveInput,
+            ForestSolveOutput,
+            soft_time_limit_s=900,
+            time_limit_s=930,
+            forest_field="forest",
+        ),
+        JobTypeSpec(
+            "forest.evaluate",
+            "Score a defender strategy (samples) on a forest: exact exploitability and best response.",
+            ForestEvaluateInput,
+            ForestEvaluateOutput,
+            soft_time_limit_s=600,
+            time_limit_s=630,
+            forest_field="forest",
         ),
         JobTypeSpec(
             "debug.sleep",

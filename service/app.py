@@ -15,8 +15,8 @@ from service.logs import configure_logging
 from service.middleware import AccessLogMiddleware, BodySizeLimitMiddleware
 from service.problems import install_handlers
 from service.queue import TaskMessages
-from service.routes import jobs, system
-from service.store import JobStore
+from service.routes import forests, jobs, system
+from service.store import ForestStore, JobStore
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             max_connections=256,
         )
         app.state.store = JobStore(client)
+        app.state.forests = ForestStore(client)
         app.state.messages = TaskMessages(settings, settings.redis_url)
         log.info("api started", extra={"version": __version__})
         try:
@@ -54,6 +55,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     install_handlers(app)
     app.include_router(jobs.router)
+    app.include_router(forests.router)
     app.include_router(system.router)
 
     app.add_middleware(AccessLogMiddleware)

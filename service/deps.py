@@ -10,7 +10,7 @@ from fastapi import Depends, Header, Request
 from service.config import Settings
 from service.problems import ProblemError
 from service.queue import TaskMessages
-from service.store import JobStore, owner_of
+from service.store import ForestStore, JobStore, owner_of
 
 
 async def get_settings(request: Request) -> Settings:
@@ -19,6 +19,10 @@ async def get_settings(request: Request) -> Settings:
 
 async def get_store(request: Request) -> JobStore:
     return request.app.state.store
+
+
+async def get_forests(request: Request) -> ForestStore:
+    return request.app.state.forests
 
 
 async def get_messages(request: Request) -> TaskMessages:
@@ -57,6 +61,7 @@ async def require_json(content_type: Annotated[str | None, Header(include_in_sch
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
+ForestStoreDep = Annotated[ForestStore, Depends(get_forests)]
 MessagesDep = Annotated[TaskMessages, Depends(get_messages)]
 OwnerDep = Annotated[str, Depends(get_owner)]
 JsonBody = Depends(require_json)

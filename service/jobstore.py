@@ -8,6 +8,8 @@ Layout (all keys under `ip:`):
                                listed by lexicographic range for stable cursor pagination
 - `ip:idem:{owner}:{key}`      {"job_id", "body_hash"} of an Idempotency-Key, 24 h
 - `ip:workers`                 sorted set of worker names scored by their last heartbeat
+- `ip:forest:{id}`             hash: kind, owner, trees_total, preset, name, created_at, and `data`:
+                               a density grid (float32, row-major) or tree points (float64 [T, 2])
 
 Every status change is one Lua script, so the API (cancel) and workers (start, finish) never race.
 This module imports only redis and the wire schemas: the API (async client) and the workers
@@ -44,6 +46,10 @@ def artifacts_key(job_id: str) -> str:
 
 def artifact_types_key(job_id: str) -> str:
     return f"{PREFIX}job:{job_id}:artifact_types"
+
+
+def forest_key(forest_id: str) -> str:
+    return f"{PREFIX}forest:{forest_id}"
 
 
 def index_key(owner: str) -> str:

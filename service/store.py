@@ -185,3 +185,60 @@ class JobStore:
 
 def is_finished(status: str) -> bool:
     return status in FINISHED_STATUSES
+
+
+class ForestStore:
+    """Uploaded forests: metadata and raw arrays in one hash, owned like jobs."""
+
+    def __init__(self, client: aioredis.Redis) -> None:
+        self.redis = client
+
+    async def create(
+        self,
+        forest_id: str,
+        owner: str,
+        kind: str,
+        trees_total: float,
+        data: bytes,
+        preset: str | None = None,
+        name: str | None = None,
+        grid_size: int | None = None,
+        tree_count: int | None = None,
+    ) -> dict[str, str]:
+        fields = {
+            "id": forest_id,
+            "owner": owner,
+            "kind": kind,
+            "trees_total": repr(float(trees_total)),
+            "created_at": js.now_iso(),
+            "preset": preset or "",
+            "name": name or "",
+            "grid_size": str(grid_size or ""),
+            "tree_count": str(tree_count or ""),
+        }
+        await self.redis.hset(js.forest_key(forest_id), mapping={**fields, "data": data})
+        return fields
+
+    async def get(self, forest_id: str, owner: str, with_data: bool = False) -> dict[str, object] | None:
+        names = [
+            "id",
+            "owner",
+            "kind",
+            "trees_total",
+            "created_at",
+            "preset",
+            "name",
+            "grid_size",
+            "tree_count",
+        ]
+        values = await self.redis.hmget(js.forest_key(forest_id), [*names, *(["data"] if with_data else [])])
+        record = dict(zip(names, values, strict=False))
+        if not record.get("id") or (record["owner"] or b"").decode() != owner:
+            return None
+        decoded: dict[str, object] = {k: v.decode() if isinstance(v, bytes) else v for k, v in record.items()}
+        if with_data:
+            decoded["data"] = values[-1] or b""
+        return decoded
+
+    async def exists(self, forest_id: str, owner: str) -> bool:
+        return (await self.redis.hget(js.forest_key(forest_id), "owner") or b"").decode() == owner

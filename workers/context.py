@@ -8,6 +8,7 @@ from typing import Any
 
 import redis
 
+from forests.records import ForestData
 from schemas.jobs import EVENT_LEVELS
 from workers.store import WorkerStore
 
@@ -48,6 +49,9 @@ class TaskContext:
             self.store.log(self.job_id, self.attempt, message, level, data)
         except redis.RedisError as error:
             log.warning("log event not recorded: %s", error)
+
+    def forest(self, forest_id: str) -> ForestData:
+        return ForestData.from_record(self.store.forest(forest_id))
 
     def save_artifact(self, name: str, data: bytes, content_type: str) -> None:
         self.store.save_artifact(self.job_id, name, data, content_type)

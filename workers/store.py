@@ -96,6 +96,12 @@ class WorkerStore:
             )
         )
 
+    def forest(self, forest_id: str) -> dict[str, bytes]:
+        record = self.redis.hgetall(js.forest_key(forest_id))
+        if not record:
+            raise ValueError(f"forest {forest_id!r} no longer exists")
+        return {key.decode(): value for key, value in record.items()}
+
     def save_artifact(self, job_id: str, name: str, data: bytes, content_type: str) -> None:
         self._artifact(
             keys=[js.job_key(job_id), js.artifacts_key(job_id), js.artifact_types_key(job_id)],

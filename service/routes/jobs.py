@@ -18,7 +18,7 @@ from schemas.job_types import JOB_TYPES, JobTypeSpec
 from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
 from schemas.problems import FieldError
 from service.config import Settings
-from service.deps import JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
+from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.jobstore import dumps
 from service.logs import job_context
 from service.problems import ProblemError, problem_responses, validation_problem
@@ -79,6 +79,7 @@ async def create_job(
     response: Response,
     store: StoreDep,
     messages: MessagesDep,
+    forests: ForestStoreDep,
     owner: OwnerDep,
     settings: SettingsDep,
     prefer: Annotated[
@@ -94,6 +95,14 @@ async def create_job(
         validated = spec.input_model.model_validate(body.input)
     except ValidationError as error:
         raise validation_problem(error, ("input",)) from error
+    if spec.forest_field is not None:
+        forest_id = getattr(validated, spec.forest_field)
+        if not await forests.exists(forest_id, owner):
+            message = f"no forest {forest_id!r}: upload one with POST /v1/forests"
+            pointer = f"/input/{spec.forest_field}"
+            raise ProblemError(
+                422, message, code="forest_not_found", errors=[FieldError(pointer=pointer, message=message)]
+            )
     job_id = str(uuid.uuid4())
     idempotency = None
     if idempotency_key is not None:

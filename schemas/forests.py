@@ -1,0 +1,148 @@
+"""Forests (the resource) and the forest-game job types: `forest.solve`, `forest.evaluate`."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationInfo, field_validator
+
+from schemas.games import StrictInput
+
+MAX_TREES = 100_000
+MAX_RESOURCES = 64
+MAX_SAMPLES = 100_000
+PRESET_NAMES = ("F1", "F2", "F3", "F4", "F5")
+UUID_PATTERN = r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
+ForestId = Annotated[str, Field(pattern=UUID_PATTERN, description="A forest id from `POST /v1/forests`.")]
+
+
+class ForestCreate(BaseModel):
+    """JSON body of `POST /v1/forests`: a tree list or a preset (images go as multipart)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    trees: list[tuple[FiniteFloat, FiniteFloat]] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_TREES,
+        description=f"Tree positions [x, y] inside the unit disk (1 to {MAX_TREES:,}).",
+    )
+    preset: Literal["F1", "F2", "F3", "F4", "F5"] | None = Field(
+        default=None, description="One of the thesis's representative forests."
+    )
+    name: str | None = Field(default=None, max_length=200)
+
+
+class ForestInfo(BaseModel):
+    id: str
+    kind: Literal["image", "trees", "preset"]
+    trees_total: float = Field(description="Trees in the forest (a density's total mass).")
+    preset: str | None = None
+    name: str | None = None
+    tree_count: int | None = Field(default=None, description="Points of a tree list.")
+    grid_size: int | None = Field(default=None, description="Side of a density grid.")
+    created_at: datetime
+    urls: dict[str, str] = Field(default_factory=dict)
+
+
+class ForestParams(StrictInput):
+    """Forest game constants (SPEC §2; DeepFP chapter defaults) and evaluation settings."""
+
+    guard_radius: FiniteFloat = Field(default=0.1, gt=0, le=1, description="R_g")
+    chop_radius: FiniteFloat = Field(default=0.04, gt=0, le=0.5, description="R_l")
+    ambush_penalty: FiniteFloat = Field(default=4.0, ge=0, le=1e6, description="r_pen")
+    samples: int = Field(default=1000, ge=1000, le=MAX_SAMPLES, description="Samples of each mixed strategy.")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+
+
+class PolarStrategy(BaseModel):
+    """A mixed strategy as samples of pure actions: samples[k][resource] = [radius, angle]."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
+
+    samples: list[list[tuple[FiniteFloat, FiniteFloat]]] = Field(min_length=1, max_length=MAX_SAMPLES)
+    coordinates: Literal["polar"] = "polar"
+
+    @field_validator("samples")
+    @classmethod
+    def _rectangular_in_range(
+        cls, samples: list[list[tuple[float, float]]]
+    ) -> list[list[tuple[float, float]]]:
+        width = len(samples[0])
+        if not 1 <= width <= MAX_RESOURCES:
+            raise ValueError(f"each sample needs 1 to {MAX_RESOURCES} resources")
+        for index, sample in enumerate(samples):
+            if len(sample) != width:
+                raise ValueError(f"sample {index} has {len(sample)} resources but sample 0 has {width}")
+            for resource, (radius, _angle) in enumerate(sample):
+                if not 0 <= radius <= 1:
+                    raise ValueError(
+                        f"sample {index}, resource {resource}: radius {radius} is outside [0, 1]"
+                    )
+        return samples
+
+
+class ForestSolveInput(StrictInput):
+    algorithm: Literal["dlp"] = Field(
+        default="dlp",
+        description="'dlp': the discretised LP baseline (m = n = 1). DeepFP comes with issue 4.",
+    )
+    forest: ForestId
+    guards: int = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
+    lumberjacks: int = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
+    params: ForestParams = Field(default_factory=ForestParams)
+
+    @field_validator("guards", "lumberjacks")
+    @classmethod
+    def _dlp_is_single_resource(cls, count: int, info: ValidationInfo) -> int:
+        if info.data.get("algorithm") == "dlp" and count != 1:
+            raise ValueError("dlp accepts only guards = lumberjacks = 1")
+        return count
+
+
+class ForestEvaluateInput(StrictInput):
+    forest: ForestId
+    lumberjacks: int = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
+    defender: PolarStrategy
+    method: Literal["exact", "evolutionary", "both"] = Field(
+        default="exact",
+        description="exact: grid + refinement (separability); evolutionary: the thesis's search.",
+    )
+    params: ForestParams = Field(default_factory=ForestParams)
+
+
+class StrategyOut(BaseModel):
+    samples: list[list[list[float]]]
+    coordinates: Literal["polar"] = "polar"
+    density: list[list[list[float]]] = Field(
+        default_factory=list,
+        description="Per resource, a 40×40 histogram of its positions over [-1, 1]² (row 0 at y = +1).",
+    )
+
+
+class ForestSolveOutput(BaseModel):
+    algorithm: str
+    guards: int
+    lumberjacks: int
+    defender: StrategyOut
+    attacker: StrategyOut
+    exploitability: float = Field(description="ε_D: the attacker's best-response reward (exact evaluator).")
+    best_response: list[list[float]] = Field(description="The attacker's best response: n × [rho, phi].")
+    value: float = Field(description="E[r_D] under the returned mixed strategies (from their samples).")
+    duality_gap: float | None = None
+    lp_value: float | None = None
+    bin_probabilities: list[list[float]] | None = Field(
+        default=None, description="DLP: the defender's probability per [angular bin][radial bin]."
+    )
+    wall_time_s: float
+    params: dict[str, Any]
+
+
+class ForestEvaluateOutput(BaseModel):
+    exploitability: float
+    best_response: list[list[float]]
+    per_lumberjack: float
+    method: str
+    evolutionary_exploitability: float | None = None
+    wall_time_s: float

@@ -1,0 +1,194 @@
+"""/v1/forests: upload a forest (image, tree list or preset), read it back, render it."""
+
+from __future__ import annotations
+
+import json
+import uuid
+from typing import Annotated
+
+import anyio
+import numpy as np
+from fastapi import APIRouter, Path, Request, Response
+from pydantic import ValidationError
+from starlette.datastructures import UploadFile
+
+from forests.images import GRID, ForestImageError, density_from_image
+from forests.presets import PRESET_TREES
+from forests.records import ForestData
+from forests.render import render_forest
+from schemas.forests import UUID_PATTERN, ForestCreate, ForestInfo
+from schemas.problems import FieldError
+from service.deps import ForestStoreDep, OwnerDep
+from service.problems import ProblemError, problem_responses, validation_problem
+
+router = APIRouter(prefix="/v1/forests", tags=["forests"])
+ForestIdPath = Annotated[str, Path(pattern=UUID_PATTERN, description="The forest id returned at upload.")]
+MAX_TREES_TOTAL = 1e9
+
+UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {"schema": {"$ref": "#/components/schemas/ForestCreate"}},
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["file"],
+                    "properties": {
+                        "file": {
+                            "type": "string",
+                            "format": "binary",
+                            "description": "PNG or JPEG, <= 4096²",
+                        },
+                        "density": {
+                            "type": "string",
+                            "enum": ["dark", "bright"],
+                            "default": "dark",
+                            "description": "which pixels are trees",
+                        },
+                        "trees_total": {
+                            "type": "number",
+                            "default": PRESET_TREES,
+                            "description": "trees in the whole forest",
+                        },
+                    },
+                }
+            },
+        },
+    }
+}
+
+
+def _info(record: dict) -> ForestInfo:
+    forest_id = str(record["id"])
+    return ForestInfo(
+        id=forest_id,
+        kind=record["kind"],
+        trees_total=float(record["trees_total"]),
+        preset=record.get("preset") or None,
+        name=record.get("name") or None,
+        grid_size=int(record["grid_size"]) if record.get("grid_size") else None,
+        tree_count=int(record["tree_count"]) if record.get("tree_count") else None,
+        created_at=record["created_at"],
+        urls={"self": f"/v1/forests/{forest_id}", "image": f"/v1/forests/{forest_id}/image.png"},
+    )
+
+
+async def _from_image(request: Request) -> tuple[str, float, bytes, dict]:
+    try:
+        form = await request.form(max_files=1, max_fields=4)
+    except Exception as error:  # malformed multipart of any kind
+        raise ProblemError(400, f"the multipart body could not be parsed: {error}") from error
+    upload = form.get("file")
+    if not isinstance(upload, UploadFile):
+        raise ProblemError(
+            422,
+            "send the image as the multipart field 'file'",
+            errors=[FieldError(pointer="/file", message="required: a PNG or JPEG file")],
+        )
+    trees_are = str(form.get("density") or "dark")
+    try:
+        trees_total = float(form.get("trees_total") or PRESET_TREES)
+    except ValueError:
+        trees_total = float("nan")
+    if not 0 < trees_total <= MAX_TREES_TOTAL:  # also rejects NaN
+        raise ProblemError(
+            422,
+            f"trees_total must be a number in (0, {MAX_TREES_TOTAL:g}]",
+            errors=[FieldError(pointer="/trees_total", message="out of range")],
+        )
+    data = await upload.read()
+    try:
+        grid = await anyio.to_thread.run_sync(density_from_image, data, trees_are)
+    except ForestImageError as error:
+        pointer = "/density" if "density must" in str(error) else "/file"
+        raise ProblemError(
+            error.status, str(error), errors=[FieldError(pointer=pointer, message=str(error))]
+        ) from error
+    if grid.sum() <= 0:
+        raise ProblemError(
+            422,
+            "the image has no trees inside its inscribed circle (try density=bright)",
+            errors=[FieldError(pointer="/file", message="no trees")],
+        )
+    return "image", trees_total, grid.astype(np.float32).tobytes(), {"grid_size": GRID}
+
+
+def _from_json(raw: bytes) -> tuple[str, float, bytes, dict]:
+    try:
+        body = json.loads(raw)
+    except (ValueError, RecursionError) as error:
+        raise ProblemError(400, f"the body is not valid JSON: {error}", code="malformed_json") from error
+    try:
+        forest = ForestCreate.model_validate(body)
+    except ValidationError as error:
+        raise validation_problem(error, ()) from error
+    if (forest.trees is None) == (forest.preset is None):
+        raise ProblemError(
+            422,
+            "send exactly one of 'trees' and 'preset'",
+            errors=[FieldError(pointer="", message="one of trees, preset")],
+        )
+    if forest.preset is not None:
+        return "preset", PRESET_TREES, b"", {"preset": forest.preset, "name": forest.name}
+    points = np.asarray(forest.trees, dtype=np.float64)
+    outside = np.flatnonzero(np.hypot(points[:, 0], points[:, 1]) > 1.0)
+    if outside.size:
+        index = int(outside[0])
+        message = f"tree {index} at {points[index].tolist()} lies outside the unit disk ({outside.size} do)"
+        raise ProblemError(422, message, errors=[FieldError(pointer=f"/trees/{index}", message=message)])
+    return "trees", float(len(points)), points.tobytes(), {"tree_count": len(points), "name": forest.name}
+
+
+@router.post(
+    "",
+    status_code=201,
+    response_model=ForestInfo,
+    openapi_extra=UPLOAD_BODY,
+    responses=problem_responses(400, 401, 413, 415, 422, 503),
+)
+async def create_forest(
+    request: Request, response: Response, forests: ForestStoreDep, owner: OwnerDep
+) -> ForestInfo:
+    """Upload a forest: multipart PNG/JPEG (`file`, `density`, `trees_total`), or JSON trees / preset."""
+    media = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    if media == "multipart/form-data":
+        kind, trees_total, data, extra = await _from_image(request)
+    elif media in ("application/json", "") or media.endswith("+json"):
+        kind, trees_total, data, extra = _from_json(await request.body())
+    else:
+        raise ProblemError(415, f"send multipart/form-data (an image) or application/json, not {media}")
+    forest_id = str(uuid.uuid4())
+    record = await forests.create(forest_id, owner, kind, trees_total, data, **extra)
+    response.headers["Location"] = f"/v1/forests/{forest_id}"
+    return _info(record)
+
+
+@router.get("/{forest_id}", response_model=ForestInfo, responses=problem_responses(401, 404, 422, 503))
+async def get_forest(forest_id: ForestIdPath, forests: ForestStoreDep, owner: OwnerDep) -> ForestInfo:
+    """A forest's metadata."""
+    record = await forests.get(forest_id, owner)
+    if record is None:
+        raise ProblemError(404, f"no forest {forest_id!r}", code="forest_not_found")
+    return _info(record)
+
+
+def _render(record: dict) -> bytes:
+    forest = ForestData.from_record(record)
+    return render_forest(density=forest.density, trees=forest.trees)
+
+
+@router.get(
+    "/{forest_id}/image.png",
+    response_class=Response,
+    responses={
+        200: {"content": {"image/png": {}}, "description": "The forest, drawn."},
+        **problem_responses(401, 404, 422, 503),
+    },
+)
+async def forest_image(forest_id: ForestIdPath, forests: ForestStoreDep, owner: OwnerDep) -> Response:
+    """A rendering of the forest: trees green, darker where denser."""
+    record = await forests.get(forest_id, owner, with_data=True)
+    if record is None:
+        raise ProblemError(404, f"no forest {forest_id!r}", code="forest_not_found")
+    return Response(content=await anyio.to_thread.run_sync(_render, record), media_type="image/png")

@@ -1,0 +1,142 @@
+"""Forests over HTTP: uploads (image, tree list, preset), renderings, bad inputs, and solving."""
+
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+
+from clients import APIError, Client
+from tests.service.test_bad_input import assert_problem
+from tests.stack import Stack
+
+
+def png(width: int, height: int, fill: int = 0) -> bytes:
+    buffer = io.BytesIO()
+    Image.new("L", (width, height), fill).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def bomb_header(width: int, height: int) -> bytes:
+    """A PNG that claims to be width × height: a valid IHDR, then a tiny (bogus) IDAT."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    idat = chunk(b"IDAT", zlib.compress(b"\0" * 64))
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + idat + chunk(b"IEND", b"")
+
+
+def upload(stack: Stack, data: bytes, name: str = "forest.png", **fields: str) -> httpx.Response:
+    return httpx.post(
+        f"{stack.url}/v1/forests", files={"file": (name, data, "image/png")}, data=fields, timeout=30
+    )
+
+
+def test_upload_an_image_any_aspect(stack: Stack) -> None:
+    image = Image.new("L", (300, 200), 255)
+    image.paste(0, (125, 75, 175, 125))  # a dark square in the middle: trees there
+    buffer = io.BytesIO()
+    image.save(buffer, format="JPEG")
+    response = upload(stack, buffer.getvalue(), "forest.jpg", trees_total="5000")
+    assert response.status_code == 201, response.text
+    forest = response.json()
+    assert forest["kind"] == "image" and forest["trees_total"] == 5000 and forest["grid_size"] == 200
+    rendering = httpx.get(f"{stack.url}{forest['urls']['image']}")
+    assert rendering.headers["content-type"] == "image/png"
+    picture = Image.open(io.BytesIO(rendering.content))
+    assert picture.size == (480, 480)
+    centre, edge = picture.getpixel((240, 240)), picture.getpixel((240, 60))
+    assert centre[1] < edge[1]  # denser (darker green) in the middle
+
+
+def test_upload_trees_and_presets(stack: Stack) -> None:
+    trees = httpx.post(f"{stack.url}/v1/forests", json={"trees": [[0.1, 0.2], [-0.5, 0.5]]})
+    assert trees.status_code == 201 and trees.json()["tree_count"] == 2 and trees.json()["trees_total"] == 2
+    preset = httpx.post(f"{stack.url}/v1/forests", json={"preset": "F3"})
+    assert preset.status_code == 201 and preset.json()["preset"] == "F3"
+    got = httpx.get(f"{stack.url}/v1/forests/{preset.json()['id']}")
+    assert got.json()["trees_total"] == pytest.approx(10_000)
+    assert httpx.get(f"{stack.url}/v1/forests/{trees.json()['id']}/image.png").status_code == 200
+
+
+@pytest.mark.parametrize(
+    ("data", "status"),
+    [
+        (b"this is not an image", 415),
+        (png(1, 1), 422),
+        (bomb_header(50_000, 50_000), 422),
+        (png(64, 64)[:60], 422),
+    ],
+    ids=["not-an-image", "1x1", "50k-header", "truncated"],
+)
+def test_bad_images_are_4xx(stack: Stack, data: bytes, status: int) -> None:
+    assert_problem(upload(stack, data), status, "/file")
+
+
+def test_bad_tree_lists_and_presets_name_the_field(stack: Stack) -> None:
+    def post(body: object) -> httpx.Response:
+        return httpx.post(f"{stack.url}/v1/forests", json=body)
+
+    assert_problem(post({"trees": []}), 422, "/trees")
+    outside = assert_problem(post({"trees": [[0, 0], [0.5, 0.5], [0.9, 0.9]]}), 422, "/trees/2")
+    assert "tree 2" in outside["detail"]
+    nan = httpx.post(
+        f"{stack.url}/v1/forests",
+        content=b'{"trees": [[0, NaN]]}',
+        headers={"content-type": "application/json"},
+    )
+    assert_problem(nan, 422, "/trees/0/1")
+    assert_problem(post({"preset": "F9"}), 422, "/preset")
+    assert_problem(post({"preset": "F1", "trees": [[0, 0]]}), 422)
+    text = httpx.post(f"{stack.url}/v1/forests", content=b"x", headers={"content-type": "text/plain"})
+    assert_problem(text, 415)
+
+
+def test_forest_jobs_check_their_inputs(stack: Stack, client: Client) -> None:
+    forest = client.forests.upload(preset="F2")
+
+    def post(input_: dict) -> httpx.Response:
+        return httpx.post(f"{stack.url}/v1/jobs", json={"type": "forest.solve", "input": input_})
+
+    assert_problem(post({"forest": forest.id, "guards": 0}), 422, "/input/guards")
+    assert_problem(post({"forest": forest.id, "guards": 65}), 422, "/input/guards")
+    assert_problem(post({"forest": forest.id, "guards": 2}), 422, "/input/guards")  # dlp is m = n = 1
+    unknown = "00000000-0000-4000-8000-000000000000"
+    assert assert_problem(post({"forest": unknown}), 422, "/input/forest")["code"] == "forest_not_found"
+    assert_problem(
+        post({"forest": forest.id, "params": {"guard_radius": -1}}), 422, "/input/params/guard_radius"
+    )
+
+
+def test_solve_a_forest_with_dlp_and_evaluate_its_strategy(client: Client, tmp_path: Path) -> None:
+    forest = client.forests.upload(preset="F1")
+    solution = client.solve_forest(forest, guards=1, lumberjacks=1, algorithm="dlp", timeout=240)
+    assert len(solution.defender.samples) == 1000 and solution.defender.coordinates == "polar"
+    assert solution.lp_value is not None
+    assert -solution.lp_value - 0.5 <= solution.exploitability <= 1.25 * -solution.lp_value
+    assert solution.duality_gap >= 0
+    assert np.asarray(solution.bin_probabilities).shape == (72, 20)
+    assert np.asarray(solution.defender.density[0]).sum() == pytest.approx(1.0)
+    plot = solution.save_plot(tmp_path / "strategy.png")
+    assert Image.open(plot).size == (480, 480)
+    scored = client.solve(
+        "forest.evaluate",
+        {"forest": forest.id, "lumberjacks": 1, "defender": {"samples": solution.defender.samples}},
+        timeout=120,
+    )
+    assert scored["exploitability"] == pytest.approx(solution.exploitability, rel=1e-6)
+
+
+def test_evaluate_rejects_malformed_samples(client: Client) -> None:
+    forest = client.forests.upload(trees=[[0.0, 0.0]])
+    with pytest.raises(APIError) as error:
+        client.jobs.create("forest.evaluate", {"forest": forest.id, "defender": {"samples": [[[1.5, 0.0]]]}})
+    assert error.value.problem.errors[0].pointer.startswith("/input/defender/samples")
