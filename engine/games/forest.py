@@ -156,15 +156,24 @@ class ForestGame:
         return self._scores(u_defender, u_attacker)[0]
 
     def _scores(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
-        guards = polar_to_cartesian(u_defender)  # [B, m, 2]
-        rho, phi = u_attacker[..., 0], u_attacker[..., 1]  # [B, n]
-        direction = torch.stack((torch.cos(phi), torch.sin(phi)), dim=-1)  # [B, n, 2]
-        along = torch.bmm(guards, direction.transpose(1, 2))  # [B, m, n] guard's projection on the path line
+        guard_x = u_defender[..., 0] * torch.cos(u_defender[..., 1])  # [B, m]
+        guard_y = u_defender[..., 0] * torch.sin(u_defender[..., 1])  # [B, m]
+        rho, cos_phi, sin_phi = (
+            u_attacker[..., 0],
+            torch.cos(u_attacker[..., 1]),
+            torch.sin(u_attacker[..., 1]),
+        )
+        # the guard's projection on lumberjack j's line; elementwise beats bmm at these tiny m, n
+        along = guard_x.unsqueeze(2) * cos_phi.unsqueeze(1) + guard_y.unsqueeze(2) * sin_phi.unsqueeze(
+            1
+        )  # [B, m, n]
         # the closest point of the path {r·direction : rho <= r <= 1} is at r = clamp(along, rho, 1)
-        offset = along - torch.maximum(along, rho.unsqueeze(1)).clamp(max=1.0)  # [B, m, n]
-        perpendicular_sq = (guards * guards).sum(-1, keepdim=True) - along * along  # [B, m, n]
-        caught = ((perpendicular_sq + offset * offset) <= self.guard_radius**2 + 1e-12).any(dim=1)  # [B, n]
-        chopped = self.chop(direction * rho.unsqueeze(-1)).to(u_attacker.dtype)  # [B, n]
+        offset = along - torch.maximum(along, rho.unsqueeze(1)).clamp_(max=1.0)  # [B, m, n]
+        distance_sq = (guard_x * guard_x + guard_y * guard_y).unsqueeze(2) - along * along + offset * offset
+        caught = (distance_sq <= self.guard_radius**2 + 1e-12).any(dim=1)  # [B, n]
+        chopped = self.chop(torch.stack((cos_phi * rho, sin_phi * rho), dim=-1)).to(
+            u_attacker.dtype
+        )  # [B, n]
         return torch.where(caught, -self.ambush_penalty, chopped), caught
 
     def reward(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
