@@ -17,7 +17,7 @@ from typing import Any
 import httpx
 
 from clients.errors import APIError, JobCanceled, JobFailed, JobTimeout
-from clients.forests import Forests, ForestSolution, solve_forest
+from clients.forests import Forests, ForestSolution
 from schemas.forests import ForestInfo
 from schemas.jobs import Event, Job, JobList
 
@@ -159,7 +159,21 @@ class Client:
         **params: Any,
     ) -> ForestSolution:
         """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...)."""
-        return solve_forest(self, forest, guards, lumberjacks, algorithm, timeout, **params)
+        forest_id = forest.id if isinstance(forest, ForestInfo) else forest
+        job = self.jobs.create(
+            "forest.solve",
+            {
+                "forest": forest_id,
+                "guards": guards,
+                "lumberjacks": lumberjacks,
+                "algorithm": algorithm,
+                "params": params,
+            },
+        )
+        finished = self.jobs.wait(job.id, timeout=timeout)
+        solution = ForestSolution.model_validate({**(finished.output or {}), "job_id": job.id})
+        solution._client = self
+        return solution
 
     def health(self) -> dict[str, Any]:
         return self.request("GET", "/v1/health").json()

@@ -71,29 +71,3 @@ class Forests:
 
     def image(self, forest_id: str) -> bytes:
         return self._client.request("GET", f"/v1/forests/{forest_id}/image.png").content
-
-
-def solve_forest(
-    client: Client,
-    forest: str | ForestInfo,
-    guards: int = 1,
-    lumberjacks: int = 1,
-    algorithm: str = "dlp",
-    timeout: float | None = None,
-    **params: Any,
-) -> ForestSolution:
-    forest_id = forest.id if isinstance(forest, ForestInfo) else forest
-    job = client.jobs.create(
-        "forest.solve",
-        {
-            "forest": forest_id,
-            "guards": guards,
-            "lumberjacks": lumberjacks,
-            "algorithm": algorithm,
-            "params": params,
-        },
-    )
-    finished = client.jobs.wait(job.id, timeout=timeout)
-    solution = ForestSolution.model_validate({**(finished.output or {}), "job_id": job.id})
-    solution._client = client
-    return solution

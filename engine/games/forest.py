@@ -35,6 +35,17 @@ def polar_to_cartesian(polar: Tensor) -> Tensor:
     return torch.stack((radius * torch.cos(angle), radius * torch.sin(angle)), dim=-1)
 
 
+def path_distance_sq(
+    guard_x: Tensor, guard_y: Tensor, rho: Tensor, cos_phi: Tensor, sin_phi: Tensor
+) -> Tensor:
+    """Squared distance from guards to radial paths {r·(cos φ, sin φ) : ρ <= r <= 1}; arguments broadcast."""
+    along = guard_x * cos_phi + guard_y * sin_phi  # the guard's projection on the path's line
+    offset = along - torch.maximum(along, rho).clamp(
+        max=1.0
+    )  # to the closest path point, r = clamp(along, ρ, 1)
+    return guard_x * guard_x + guard_y * guard_y - along * along + offset * offset
+
+
 @dataclass
 class Forest:
     """Trees as weighted points in the unit disk: a tree list (weight 1 each) or a density's pixels."""
@@ -163,13 +174,14 @@ class ForestGame:
             torch.cos(u_attacker[..., 1]),
             torch.sin(u_attacker[..., 1]),
         )
-        # the guard's projection on lumberjack j's line; elementwise beats bmm at these tiny m, n
-        along = guard_x.unsqueeze(2) * cos_phi.unsqueeze(1) + guard_y.unsqueeze(2) * sin_phi.unsqueeze(
-            1
+        # elementwise broadcasting beats bmm at these tiny m, n
+        distance_sq = path_distance_sq(
+            guard_x.unsqueeze(2),
+            guard_y.unsqueeze(2),
+            rho.unsqueeze(1),
+            cos_phi.unsqueeze(1),
+            sin_phi.unsqueeze(1),
         )  # [B, m, n]
-        # the closest point of the path {r·direction : rho <= r <= 1} is at r = clamp(along, rho, 1)
-        offset = along - torch.maximum(along, rho.unsqueeze(1)).clamp_(max=1.0)  # [B, m, n]
-        distance_sq = (guard_x * guard_x + guard_y * guard_y).unsqueeze(2) - along * along + offset * offset
         caught = (distance_sq <= self.guard_radius**2 + 1e-12).any(dim=1)  # [B, n]
         chopped = self.chop(torch.stack((cos_phi * rho, sin_phi * rho), dim=-1)).to(
             u_attacker.dtype

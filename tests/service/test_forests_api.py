@@ -140,3 +140,19 @@ def test_evaluate_rejects_malformed_samples(client: Client) -> None:
     with pytest.raises(APIError) as error:
         client.jobs.create("forest.evaluate", {"forest": forest.id, "defender": {"samples": [[[1.5, 0.0]]]}})
     assert error.value.problem.errors[0].pointer.startswith("/input/defender/samples")
+
+
+def test_size_limits_of_uploads(stack: Stack) -> None:
+    largest = Image.new("L", (4096, 4096), 255)
+    largest.paste(0, (1800, 1800, 2300, 2300))
+    buffer = io.BytesIO()
+    largest.save(buffer, format="PNG")
+    assert upload(stack, buffer.getvalue()).status_code == 201
+    assert_problem(upload(stack, png(4097, 16)), 422, "/file")
+    rng = np.random.default_rng(0)
+    radius, angle = np.sqrt(rng.uniform(0, 0.99, 100_000)), rng.uniform(0, 2 * np.pi, 100_000)
+    trees = np.stack((radius * np.cos(angle), radius * np.sin(angle)), -1).round(6).tolist()
+    accepted = httpx.post(f"{stack.url}/v1/forests", json={"trees": trees}, timeout=60)
+    assert accepted.status_code == 201 and accepted.json()["tree_count"] == 100_000
+    too_many = httpx.post(f"{stack.url}/v1/forests", json={"trees": [*trees, [0.0, 0.0]]}, timeout=60)
+    assert_problem(too_many, 422, "/trees")
