@@ -17,9 +17,9 @@ from pydantic import BaseModel
 
 from engine.games.base import MixedStrategy, Player, expected_rewards
 from engine.games.continuous import ConcaveConvexGame, CournotGame, ScalarActionGame
-from engine.games.forest import TWO_PI, Forest, ForestGame, polar_to_cartesian
+from engine.games.forest import Forest, ForestGame, polar_to_cartesian
 from engine.games.matrix import MatrixGame
-from engine.solvers.base import Budget, RunResult, Solver, run
+from engine.solvers.base import Budget, CanceledError, RunResult, Solver, run
 from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.exploitability import evaluate
 from engine.solvers.fictitious_play import ContinuousFictitiousPlay, MatrixFictitiousPlay
@@ -46,9 +46,8 @@ from schemas.games import (
     SleepInput,
 )
 
-
-class JobCanceledError(Exception):
-    """Raised by a handler when the job was canceled between iterations."""
+JobCanceledError = CanceledError
+"""Raised by a handler (or an evaluator it calls) when the job was canceled."""
 
 
 class JobContext(Protocol):
@@ -268,8 +267,9 @@ def solve_forest(params: ForestSolveInput, context: JobContext) -> ForestSolveOu
     run_with_context(solver, Budget(max_iterations=1), context, "dlp")
     defender, attacker = solver.strategy()  # [S, 1, 2] each
     context.progress(0.7, "evaluating: exact best responses of both sides", {"lp_value": solver.value})
-    attacker_response = forest_exploitability(game, defender)
-    defender_response = defender_best_response(game, attacker)
+    attacker_response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    # ε_A's search plays every guard candidate against each attacker sample: 2000 of them are plenty
+    defender_response = defender_best_response(game, attacker[:: max(1, attacker.shape[0] // 2000)])
     value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
     assert solver.defender_mix is not None
     bins = solver.defender_mix.reshape(solver.config.angular_bins, solver.config.radial_bins)
@@ -285,7 +285,7 @@ def solve_forest(params: ForestSolveInput, context: JobContext) -> ForestSolveOu
         defender=_strategy_out(defender),
         attacker=_strategy_out(attacker),
         exploitability=attacker_response.total,
-        best_response=[list(attacker_response.point)] * params.lumberjacks,
+        best_response=[list(stop) for stop in attacker_response.action],
         value=value,
         duality_gap=attacker_response.total + defender_response.total,
         lp_value=solver.value,
@@ -297,12 +297,15 @@ def solve_forest(params: ForestSolveInput, context: JobContext) -> ForestSolveOu
 
 def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestEvaluateOutput:
     started = time.monotonic()
-    samples = torch.tensor(params.defender.samples, dtype=torch.float64)  # [S, m, 2]
-    samples[..., 1] = torch.remainder(samples[..., 1], TWO_PI)
+    samples = torch.tensor(params.defender.polar(), dtype=torch.float64)  # [S, m, 2]
     data = context.forest(params.forest)
     game = build_forest_game(data, samples.shape[1], params.lumberjacks, params.params)
     context.progress(0.1, f"evaluating {samples.shape[0]} defender samples ({params.method})", {})
-    exact = forest_exploitability(game, samples) if params.method in ("exact", "both") else None
+    exact = (
+        forest_exploitability(game, samples, should_stop=context.should_stop)
+        if params.method in ("exact", "both")
+        else None
+    )
     evolutionary = (
         evolutionary_exploitability(game, samples, seed=params.params.seed)
         if params.method in ("evolutionary", "both")

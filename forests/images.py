@@ -53,6 +53,27 @@ def density_from_image(data: bytes, trees_are: str = "dark", grid: int = GRID) -
         raise ForestImageError(f"the image could not be decoded ({error}); is it truncated?") from error
     side = min(width, height)
     left, top = (width - side) // 2, (height - side) // 2
-    square = image.convert("L").crop((left, top, left + side, top + side))
-    pixels = np.asarray(square.resize((grid, grid), Image.Resampling.BOX), dtype=np.float64) / 255.0
-    return 1.0 - pixels if trees_are == "dark" else pixels
+    square = _brightness(image).crop((left, top, left + side, top + side))
+    pixels = np.asarray(square.resize((grid, grid), Image.Resampling.BOX), dtype=np.float64).clip(0.0, 1.0)
+    density = 1.0 - pixels if trees_are == "dark" else pixels
+    return density * disk_mask(grid)  # pixels outside the inscribed circle carry no trees
+
+
+def _brightness(image: Image.Image) -> Image.Image:
+    """Brightness in [0, 1] as an 'F' image: 16-bit greys keep their range; alpha goes onto white."""
+    if image.mode in ("I;16", "I;16B", "I;16L", "I"):
+        values = np.asarray(image, dtype=np.float64)
+        scale = 65535.0 if image.mode.startswith("I;16") else max(float(values.max()), 1.0)
+        return Image.fromarray((values / scale).astype(np.float32), mode="F")
+    if image.mode in ("RGBA", "LA", "PA") or (image.mode == "P" and "transparency" in image.info):
+        rgba = image.convert("RGBA")
+        image = Image.alpha_composite(Image.new("RGBA", rgba.size, (255, 255, 255, 255)), rgba)
+    grey = np.asarray(image.convert("L"), dtype=np.float32) / 255.0
+    return Image.fromarray(grey, mode="F")
+
+
+def disk_mask(grid: int) -> np.ndarray:
+    """[grid, grid] 1 where a pixel's centre lies in the unit disk (the forest), else 0."""
+    centres = -1 + (np.arange(grid) + 0.5) * 2 / grid
+    x, y = np.meshgrid(centres, centres)
+    return (x**2 + y**2 <= 1.0).astype(np.float64)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
@@ -12,6 +13,8 @@ from schemas.games import StrictInput
 MAX_TREES = 100_000
 MAX_RESOURCES = 64
 MAX_SAMPLES = 100_000
+MAX_EVALUATED_POSITIONS = 200_000
+"""samples × resources a strategy to evaluate may hold (the exact search costs ~36k stops × this)"""
 PRESET_NAMES = ("F1", "F2", "F3", "F4", "F5")
 UUID_PATTERN = r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
 ForestId = Annotated[str, Field(pattern=UUID_PATTERN, description="A forest id from `POST /v1/forests`.")]
@@ -50,37 +53,61 @@ class ForestParams(StrictInput):
     """Forest game constants (SPEC §2; DeepFP chapter defaults) and evaluation settings."""
 
     guard_radius: FiniteFloat = Field(default=0.1, gt=0, le=1, description="R_g")
-    chop_radius: FiniteFloat = Field(default=0.04, gt=0, le=0.5, description="R_l")
+    chop_radius: FiniteFloat = Field(
+        default=0.04,
+        ge=0.01,
+        le=0.2,
+        description="R_l, in [0.01, 0.2]: chop fields are exact on a 0.005 grid; their cost grows as R_l²",
+    )
     ambush_penalty: FiniteFloat = Field(default=4.0, ge=0, le=1e6, description="r_pen")
-    samples: int = Field(default=1000, ge=1000, le=MAX_SAMPLES, description="Samples of each mixed strategy.")
+    samples: int = Field(default=1000, ge=1000, le=20_000, description="Samples of each mixed strategy.")
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
 
 
 class PolarStrategy(BaseModel):
-    """A mixed strategy as samples of pure actions: samples[k][resource] = [radius, angle]."""
+    """A mixed strategy as samples of pure actions: samples[k][resource] = [radius, angle] (polar)
+    or [x, y] (cartesian); either way every position lies in the unit disk."""
 
     model_config = ConfigDict(allow_inf_nan=False)
 
     samples: list[list[tuple[FiniteFloat, FiniteFloat]]] = Field(min_length=1, max_length=MAX_SAMPLES)
-    coordinates: Literal["polar"] = "polar"
+    coordinates: Literal["polar", "cartesian"] = Field(default="polar", validate_default=True)
 
     @field_validator("samples")
     @classmethod
-    def _rectangular_in_range(
-        cls, samples: list[list[tuple[float, float]]]
-    ) -> list[list[tuple[float, float]]]:
+    def _rectangular(cls, samples: list[list[tuple[float, float]]]) -> list[list[tuple[float, float]]]:
         width = len(samples[0])
         if not 1 <= width <= MAX_RESOURCES:
             raise ValueError(f"each sample needs 1 to {MAX_RESOURCES} resources")
+        if width * len(samples) > MAX_EVALUATED_POSITIONS:
+            raise ValueError(
+                f"samples × resources is {width * len(samples)}; at most {MAX_EVALUATED_POSITIONS}"
+            )
         for index, sample in enumerate(samples):
             if len(sample) != width:
                 raise ValueError(f"sample {index} has {len(sample)} resources but sample 0 has {width}")
-            for resource, (radius, _angle) in enumerate(sample):
-                if not 0 <= radius <= 1:
-                    raise ValueError(
-                        f"sample {index}, resource {resource}: radius {radius} is outside [0, 1]"
-                    )
         return samples
+
+    @field_validator("coordinates")
+    @classmethod
+    def _inside_the_disk(cls, coordinates: str, info: ValidationInfo) -> str:
+        for index, sample in enumerate(info.data.get("samples") or []):
+            for resource, (a, b) in enumerate(sample):
+                radius = a if coordinates == "polar" else math.hypot(a, b)
+                if not 0 <= radius <= 1 + 1e-9:
+                    raise ValueError(
+                        f"sample {index}, resource {resource}: radius {radius:g} is outside [0, 1]"
+                    )
+        return coordinates
+
+    def polar(self) -> list[list[tuple[float, float]]]:
+        """The samples as [radius, angle in [0, 2π)]."""
+        if self.coordinates == "polar":
+            return [[(r, phi % (2 * math.pi)) for r, phi in sample] for sample in self.samples]
+        return [
+            [(min(math.hypot(x, y), 1.0), math.atan2(y, x) % (2 * math.pi)) for x, y in sample]
+            for sample in self.samples
+        ]
 
 
 class ForestSolveInput(StrictInput):

@@ -87,20 +87,31 @@ class Forest:
     def total(self) -> float:
         return float(self.weights.sum())
 
-    def chop_mass_exact(self, stops: Tensor, radius: float) -> Tensor:
-        """[Q, 2] cartesian -> [Q] tree mass within `radius` of each stop (KD-tree, exact)."""
-        if self.points.shape[0] == 0:
-            return torch.zeros(stops.shape[0], dtype=torch.float64)
-        queries = cKDTree(stops.reshape(-1, 2).numpy())
-        pairs = queries.sparse_distance_matrix(cKDTree(self.points.numpy()), radius, output_type="coo_matrix")
-        mass = np.bincount(pairs.row, weights=self.weights.numpy()[pairs.col], minlength=stops.shape[0])
-        # sparse_distance_matrix drops exact-zero distances; add trees sitting exactly on a stop
-        return torch.from_numpy(mass) + self._coincident_mass(stops)
+    def chop_mass_exact(self, stops: Tensor, radius: float, max_pairs: int = 5_000_000) -> Tensor:
+        """[Q, 2] cartesian -> [Q] tree mass within `radius` of each stop (KD-tree, exact).
 
-    def _coincident_mass(self, stops: Tensor) -> Tensor:
-        tree = cKDTree(self.points.numpy())
-        distance, index = tree.query(stops.reshape(-1, 2).numpy(), k=1)
-        return torch.from_numpy(np.where(distance == 0, self.weights.numpy()[index], 0.0))
+        Stops are processed in chunks of at most `max_pairs` (stop, tree) pairs, counted first,
+        so a dense forest or a large radius costs time, not memory.
+        """
+        queries = stops.reshape(-1, 2).numpy()
+        mass = np.zeros(queries.shape[0])
+        if self.points.shape[0] == 0:
+            return torch.from_numpy(mass)
+        trees, weights = cKDTree(self.points.numpy()), self.weights.numpy()
+        neighbours = trees.query_ball_point(queries, radius, return_length=True)  # [Q] pair counts
+        bounds = np.searchsorted(
+            np.cumsum(neighbours), np.arange(max_pairs, neighbours.sum() + max_pairs, max_pairs)
+        )
+        start = 0
+        for end in [*np.unique(np.minimum(bounds + 1, len(queries))), len(queries)]:
+            if end <= start:
+                continue
+            pairs = cKDTree(queries[start:end]).sparse_distance_matrix(
+                trees, radius, output_type="coo_matrix"
+            )
+            mass[start:end] = np.bincount(pairs.row, weights=weights[pairs.col], minlength=end - start)
+            start = end
+        return torch.from_numpy(mass)
 
 
 class ChopField:
@@ -153,7 +164,7 @@ class ForestGame:
         )
 
     def sample_actions(self, player: Player, count: int, generator: torch.Generator) -> Tensor:
-        resources = self.guards if player is Player.DEFENDER else self.lumberjacks
+        resources = self.guards if Player(player) is Player.DEFENDER else self.lumberjacks
         radius = torch.rand(count, resources, generator=generator, dtype=torch.float64)
         angle = TWO_PI * torch.rand(count, resources, generator=generator, dtype=torch.float64)
         return torch.stack((radius, angle), dim=-1)

@@ -17,6 +17,10 @@ from engine.games.base import MixedStrategy
 StopReason = Literal["converged", "iterations", "time", "canceled"]
 
 
+class CanceledError(Exception):
+    """Raised by long evaluators when their `should_stop` check says the work was canceled."""
+
+
 @runtime_checkable
 class Solver(Protocol):
     """One algorithm, advanced one iteration at a time."""

@@ -138,3 +138,31 @@ def test_forest_game_follows_the_game_interface() -> None:
     actions = game.sample_actions(Player.DEFENDER, 100, torch.Generator().manual_seed(0))
     assert actions.shape == (100, 2, 2)
     assert float(actions[..., 0].max()) <= 1 and float(actions[..., 1].max()) < 2 * math.pi
+
+
+def brute_force_mass(points: np.ndarray, weights: np.ndarray, stops: np.ndarray, radius: float) -> np.ndarray:
+    distance = np.hypot(stops[:, None, 0] - points[None, :, 0], stops[:, None, 1] - points[None, :, 1])
+    return (weights[None, :] * (distance <= radius)).sum(-1)
+
+
+def test_chop_counts_match_a_brute_force_count_even_for_trees_on_nodes() -> None:
+    rng = np.random.default_rng(3)
+    trees = np.concatenate([rng.uniform(-0.6, 0.6, (300, 2)), [[0.5, 0.5], [0.0, 0.0], [0.3, -0.2]]])
+    forest = Forest.from_trees(trees)
+    # 0.0402, not 0.04: node-to-node distances hit 0.04 exactly, where rounding, not counting, decides
+    game = ForestGame(forest, chop_radius=0.0402)
+    axis = np.linspace(-1.0, 1.0, 401)  # trees at (0.5, 0.5), (0, 0), (0.3, -0.2) sit exactly on nodes
+    nodes = np.stack(np.meshgrid(axis[150:250], axis[150:250]), -1).reshape(-1, 2)
+    expected = brute_force_mass(trees, np.ones(len(trees)), nodes, 0.0402)
+    np.testing.assert_allclose(game.chop(torch.from_numpy(nodes)).numpy(), expected, atol=1e-9)
+    single = Forest.from_trees([[0.5, 0.5]])
+    assert float(single.chop_mass_exact(torch.tensor([[0.5, 0.5]], dtype=torch.float64), 0.04)) == 1.0
+
+
+def test_chop_counts_are_chunked_without_changing_them() -> None:
+    forest = preset_forest("F1")
+    stops = torch.rand(3000, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64) - 0.5
+    whole = forest.chop_mass_exact(stops, 0.1)
+    torch.testing.assert_close(forest.chop_mass_exact(stops, 0.1, max_pairs=10_000), whole)
+    expected = brute_force_mass(forest.points.numpy(), forest.weights.numpy(), stops.numpy(), 0.1)
+    np.testing.assert_allclose(whole.numpy(), expected, rtol=1e-9)

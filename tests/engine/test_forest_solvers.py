@@ -89,3 +89,25 @@ def test_dlp_value_and_exploitability_agree_up_to_the_discretisation_gap() -> No
 def test_dlp_refuses_more_than_one_resource() -> None:
     with pytest.raises(ValueError, match="m = n = 1"):
         DLPSolver(ForestGame(preset_forest("F2"), guards=2, lumberjacks=1))
+
+
+def test_evaluation_accepts_cartesian_samples_and_can_be_canceled() -> None:
+    from engine.jobs import NullContext, evaluate_forest
+    from engine.solvers.base import CanceledError
+    from forests.presets import preset_density
+    from forests.records import ForestData
+    from schemas.forests import ForestEvaluateInput
+
+    forest_id = "00000000-0000-4000-8000-000000000009"
+    context = NullContext({forest_id: ForestData("preset", 10_000.0, density=preset_density("F2"))})
+    polar = [[(0.5, 0.25 * k)] for k in range(8)]
+    cartesian = [[(0.5 * math.cos(0.25 * k), 0.5 * math.sin(0.25 * k))] for k in range(8)]
+    by_polar = evaluate_forest(ForestEvaluateInput(forest=forest_id, defender={"samples": polar}), context)
+    by_xy = evaluate_forest(
+        ForestEvaluateInput(forest=forest_id, defender={"samples": cartesian, "coordinates": "cartesian"}),
+        context,
+    )
+    assert by_xy.exploitability == pytest.approx(by_polar.exploitability, abs=1e-9)
+    game = ForestGame(preset_forest("F2"))
+    with pytest.raises(CanceledError):
+        exploitability(game, torch.tensor(polar, dtype=torch.float64), should_stop=lambda: True)

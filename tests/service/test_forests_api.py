@@ -139,7 +139,8 @@ def test_evaluate_rejects_malformed_samples(client: Client) -> None:
     forest = client.forests.upload(trees=[[0.0, 0.0]])
     with pytest.raises(APIError) as error:
         client.jobs.create("forest.evaluate", {"forest": forest.id, "defender": {"samples": [[[1.5, 0.0]]]}})
-    assert error.value.problem.errors[0].pointer.startswith("/input/defender/samples")
+    assert error.value.problem.errors[0].pointer.startswith("/input/defender")
+    assert "radius 1.5" in error.value.problem.errors[0].message
 
 
 def test_size_limits_of_uploads(stack: Stack) -> None:
@@ -156,3 +157,38 @@ def test_size_limits_of_uploads(stack: Stack) -> None:
     assert accepted.status_code == 201 and accepted.json()["tree_count"] == 100_000
     too_many = httpx.post(f"{stack.url}/v1/forests", json={"trees": [*trees, [0.0, 0.0]]}, timeout=60)
     assert_problem(too_many, 422, "/trees")
+
+
+def test_images_with_alpha_16_bit_or_no_trees_in_the_disk(stack: Stack) -> None:
+    def encoded(image: Image.Image) -> bytes:
+        buffer = io.BytesIO()
+        image.save(buffer, format="PNG")
+        return buffer.getvalue()
+
+    transparent = Image.new("RGBA", (64, 64), (0, 0, 0, 0))  # transparent black: no trees, not all trees
+    transparent.paste((0, 0, 0, 255), (24, 24, 40, 40))
+    assert upload(stack, encoded(transparent)).status_code == 201
+    gradient = Image.fromarray(
+        np.tile(np.linspace(0, 65535, 64), (64, 1)).astype(np.uint16)
+    )  # a 16-bit grey ramp
+    assert gradient.mode.startswith("I;16")
+    assert upload(stack, encoded(gradient)).status_code == 201
+    ring = Image.new("L", (200, 200), 0)  # dark corners, a white disk: no trees inside the forest
+    from PIL import ImageDraw
+
+    ImageDraw.Draw(ring).ellipse((-4, -4, 203, 203), fill=255)
+    assert_problem(upload(stack, encoded(ring)), 422, "/file")
+
+
+def test_density_from_images_keeps_alpha_and_16_bit_ranges() -> None:
+    from forests.images import density_from_image
+
+    gradient = Image.fromarray(np.tile(np.linspace(0, 65535, 200), (200, 1)).astype(np.uint16))
+    buffer = io.BytesIO()
+    gradient.save(buffer, format="PNG")
+    density = density_from_image(buffer.getvalue(), "bright")
+    assert density[100, 30] < 0.25 < 0.75 < density[100, 170]  # the ramp survives, not clipped to white
+    clear = Image.new("RGBA", (64, 64), (0, 0, 0, 0))
+    buffer = io.BytesIO()
+    clear.save(buffer, format="PNG")
+    assert density_from_image(buffer.getvalue(), "dark").max() == 0.0  # transparent = no trees
