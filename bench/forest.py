@@ -66,8 +66,8 @@ def rewards(games: int, loop_games: int) -> None:
     loop_rate = loop_games / (time.perf_counter() - started)
     error = float(np.abs(np.asarray(looped) - batched[:loop_games].numpy()).max())
     print(f"reward, m = n = 8, F1, torch {torch.__version__}, {torch.get_num_threads()} threads")
-    print(f"  batched torch   {torch_rate:14,.0f} games/s  ({games:,} games)")
-    print(f"  numpy loop      {loop_rate:14,.0f} games/s  ({loop_games:,} games)")
+    print(f"  batched torch   {torch_rate:14,.0f} games/s  ({games:,} games, best of 3)")
+    print(f"  numpy loop      {loop_rate:14,.0f} games/s  ({loop_games:,} games, best of 3)")
     print(f"  ratio           {torch_rate / loop_rate:14,.1f} x    (max |difference| {error:.2e})")
 
 
