@@ -246,7 +246,6 @@ def _picture(
     defender: torch.Tensor,
     attacker: torch.Tensor | None,
     best_stop: tuple[float, float],
-    lumberjacks: int,
 ) -> bytes:
     shown = slice(0, 400)  # enough samples to see the mix, few enough to see the forest
     return render_forest(
@@ -254,7 +253,7 @@ def _picture(
         trees=data.trees,
         guards=defender[shown].reshape(-1, 2).tolist(),
         lumberjacks=[] if attacker is None else attacker[shown].reshape(-1, 2).tolist(),
-        best_response=[best_stop] * min(lumberjacks, 1),
+        best_response=[best_stop],
     )
 
 
@@ -275,7 +274,7 @@ def solve_forest(params: ForestSolveInput, context: JobContext) -> ForestSolveOu
     bins = solver.defender_mix.reshape(solver.config.angular_bins, solver.config.radial_bins)
     context.save_artifact(
         "strategy.png",
-        _picture(data, defender, attacker, attacker_response.point, params.lumberjacks),
+        _picture(data, defender, attacker, attacker_response.point),
         "image/png",
     )
     return ForestSolveOutput(
@@ -313,9 +312,7 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
     )
     chosen = exact or evolutionary
     assert chosen is not None
-    context.save_artifact(
-        "strategy.png", _picture(data, samples, None, chosen.point, params.lumberjacks), "image/png"
-    )
+    context.save_artifact("strategy.png", _picture(data, samples, None, chosen.point), "image/png")
     return ForestEvaluateOutput(
         exploitability=chosen.total,
         best_response=[list(chosen.point)] * params.lumberjacks,

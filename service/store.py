@@ -11,7 +11,7 @@ from typing import Any
 
 import redis.asyncio as aioredis
 
-from schemas.jobs import FINISHED_STATUSES, Event, Job
+from schemas.jobs import Event, Job
 from service import jobstore as js
 
 
@@ -181,10 +181,6 @@ class JobStore:
 
     async def workers_alive(self, window_s: float) -> int:
         return int(await self.redis.zcount(js.WORKERS_KEY, time.time() - window_s, "+inf"))
-
-
-def is_finished(status: str) -> bool:
-    return status in FINISHED_STATUSES
 
 
 class ForestStore:

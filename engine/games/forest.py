@@ -169,10 +169,6 @@ class ForestGame:
         angle = TWO_PI * torch.rand(count, resources, generator=generator, dtype=torch.float64)
         return torch.stack((radius, angle), dim=-1)
 
-    def ambushed(self, u_defender: Tensor, u_attacker: Tensor) -> Tensor:
-        """[B, m, 2], [B, n, 2] -> [B, n] bool: a guard within R_g of lumberjack j's radial path."""
-        return self._scores(u_defender, u_attacker)[1]
-
     def lumberjack_scores(self, u_defender: Tensor, u_attacker: Tensor) -> Tensor:
         """[B, m, 2], [B, n, 2] -> [B, n] each lumberjack's score (its reward contribution)."""
         return self._scores(u_defender, u_attacker)[0]

@@ -145,10 +145,9 @@ def test_unknown_job_and_artifact_are_404_problems(stack: Stack, client: Client)
     assert response.status_code == 404
     problem = response.json()
     assert set(problem) >= {"type", "title", "status", "detail", "instance", "code"}
-    job = client.solve("matrix.solve", {"payoff": [[1.0]]})
-    assert job["value"] == 1.0
-    last = client.jobs.list(limit=1).data[0]
-    assert httpx.get(f"{stack.url}/v1/jobs/{last.id}/artifacts/nothing.png").status_code == 404
+    job = client.jobs.wait(client.jobs.create("matrix.solve", {"payoff": [[1.0]]}).id, timeout=60)
+    assert job.output["value"] == 1.0 and job.artifacts == []
+    assert httpx.get(f"{stack.url}/v1/jobs/{job.id}/artifacts/nothing.png").status_code == 404
 
 
 def test_job_types_lists_schemas(stack: Stack) -> None:
