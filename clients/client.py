@@ -154,22 +154,24 @@ class Client:
         forest: str | ForestInfo,
         guards: int = 1,
         lumberjacks: int = 1,
-        algorithm: str = "dlp",
+        algorithm: str = "deepfp",
         timeout: float | None = None,
+        deepfp: dict[str, Any] | None = None,
         **params: Any,
     ) -> ForestSolution:
-        """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...)."""
+        """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...;
+        `deepfp`: DeepFP's settings such as {"games": 40000, "max_seconds": 240})."""
         forest_id = forest.id if isinstance(forest, ForestInfo) else forest
-        job = self.jobs.create(
-            "forest.solve",
-            {
-                "forest": forest_id,
-                "guards": guards,
-                "lumberjacks": lumberjacks,
-                "algorithm": algorithm,
-                "params": params,
-            },
-        )
+        request: dict[str, Any] = {
+            "forest": forest_id,
+            "guards": guards,
+            "lumberjacks": lumberjacks,
+            "algorithm": algorithm,
+            "params": params,
+        }
+        if deepfp is not None:
+            request["deepfp"] = deepfp
+        job = self.jobs.create("forest.solve", request)
         finished = self.jobs.wait(job.id, timeout=timeout)
         solution = ForestSolution.model_validate({**(finished.output or {}), "job_id": job.id})
         solution._client = self

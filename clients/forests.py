@@ -21,12 +21,13 @@ class ForestSolution(ForestSolveOutput):
     job_id: str
     _client: Client | None = PrivateAttr(default=None)
 
-    def save_plot(self, path: str | Path) -> Path:
-        """Write the job's `strategy.png` (trees, guard and lumberjack samples, best response) to `path`."""
+    def save_plot(self, path: str | Path, name: str = "strategy.png") -> Path:
+        """Write the job's `strategy.png` (trees, guard and lumberjack samples, best response) to `path`;
+        `name="convergence.png"` writes DeepFP's exploitability and reward over games instead."""
         if self._client is None:
             raise RuntimeError("this solution is not attached to a client")
         target = Path(path)
-        target.write_bytes(self._client.jobs.artifact(self.job_id, "strategy.png"))
+        target.write_bytes(self._client.jobs.artifact(self.job_id, name))
         return target
 
 

@@ -20,14 +20,17 @@ from engine.games.continuous import ConcaveConvexGame, CournotGame, ScalarAction
 from engine.games.forest import Forest, ForestGame, polar_to_cartesian
 from engine.games.matrix import MatrixGame
 from engine.solvers.base import Budget, CanceledError, RunResult, Solver, run
+from engine.solvers.deepfp import DeepFPConfig, DeepFPSolver, ExactOracle
+from engine.solvers.deepfp_nets import ScalarCodec
 from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.exploitability import evaluate
 from engine.solvers.fictitious_play import ContinuousFictitiousPlay, MatrixFictitiousPlay
+from engine.solvers.forest_deepfp import forest_deepfp_solver
 from engine.solvers.forest_exploitability import defender_best_response, evolutionary_exploitability
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.lp import MatrixLPSolver
 from forests.records import ForestData
-from forests.render import render_forest
+from forests.render import render_curves, render_forest
 from schemas.forests import (
     ForestEvaluateInput,
     ForestEvaluateOutput,
@@ -146,10 +149,25 @@ def build_continuous_game(name: str, params: dict[str, float]) -> ScalarActionGa
     raise ValueError(f"unknown continuous game {name!r}")
 
 
+def continuous_deepfp_solver(
+    game: ScalarActionGame, best_responses: tuple[str, str], games: int, seed: int = 0
+) -> DeepFPSolver:
+    """DeepFP on a simple game (§6.3.1): each player on a network or on the exact oracle."""
+    oracles = {
+        player: ExactOracle(game, player) for player in Player if best_responses[int(player)] == "oracle"
+    }
+    codecs = (ScalarCodec(*game.bounds[0]), ScalarCodec(*game.bounds[1]))
+    return DeepFPSolver(game, codecs, DeepFPConfig.simple_game(max_games=games, seed=seed), oracles)
+
+
 def solve_continuous(params: ContinuousSolveInput, context: JobContext) -> ContinuousSolveOutput:
     game = build_continuous_game(params.game, params.params)
     analytic = game.analytic_equilibrium()
-    solver = ContinuousFictitiousPlay(game, initial=params.initial, target=analytic)
+    solver: Solver
+    if params.algorithm == "deepfp":
+        solver = continuous_deepfp_solver(game, params.best_responses, params.iterations, params.seed)
+    else:
+        solver = ContinuousFictitiousPlay(game, initial=params.initial, target=analytic)
     budget = Budget(max_iterations=params.iterations, max_seconds=params.max_seconds)
     result = run_with_context(solver, budget, context, params.algorithm)
     defender, attacker = solver.strategy()
@@ -258,6 +276,12 @@ def _picture(
 
 
 def solve_forest(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    if params.algorithm == "deepfp":
+        return solve_forest_deepfp(params, context)
+    return solve_forest_dlp(params, context)
+
+
+def solve_forest_dlp(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
     started = time.monotonic()
     data = context.forest(params.forest)
     game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
@@ -321,6 +345,120 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
         evolutionary_exploitability=evolutionary.total if evolutionary is not None else None,
         wall_time_s=time.monotonic() - started,
     )
+
+
+def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    """DeepFP (Algorithm 2 with the oracle of Algorithm 3), then the exact evaluator on its beliefs."""
+    started = time.monotonic()
+    data = context.forest(params.forest)
+    game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
+    settings = params.deepfp
+    config = DeepFPConfig(
+        max_games=settings.games,
+        memory_fraction=settings.memory_fraction,
+        reward_model=settings.reward_model,
+        model_pretrain_steps=settings.model_pretrain_steps,
+        seed=params.params.seed,
+    )
+    solver = forest_deepfp_solver(
+        game,
+        config,
+        oracle_batch=settings.oracle_batch,
+        evaluate_every=settings.evaluate_every,
+        eval_samples=settings.evaluation_samples,
+        should_stop=context.should_stop,
+    )
+    budget = Budget(max_iterations=settings.games, max_seconds=settings.max_seconds)
+    result = run_with_context(solver, budget, _Scaled(context, 0.9), "deepfp")
+    context.progress(
+        0.9, f"evaluating: the exact best response to {params.params.samples} belief samples", {}
+    )
+    defender_belief, attacker_belief = solver.strategy()
+    defender = _belief_samples(defender_belief, params.params.samples)  # [S, m, 2]
+    attacker = _belief_samples(attacker_belief, params.params.samples)  # [S, n, 2]
+    evaluation_started = time.perf_counter()
+    response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
+    solver.timings.evaluation += time.perf_counter() - evaluation_started
+    convergence = [
+        {"games": float(point.games), "elapsed_s": point.elapsed_s, **point.metrics}
+        for point in solver.history
+    ]
+    convergence.append(
+        {
+            "games": float(solver.games),
+            "elapsed_s": result.elapsed_s,
+            "exploitability": response.total,
+            "reward_defender": value,
+            "reward_attacker": -value,
+        }
+    )
+    context.save_artifact("strategy.png", _picture(data, defender, attacker, response.point), "image/png")
+    context.save_artifact("convergence.png", _convergence_picture(convergence), "image/png")
+    return ForestSolveOutput(
+        algorithm=params.algorithm,
+        guards=params.guards,
+        lumberjacks=params.lumberjacks,
+        defender=_strategy_out(defender),
+        attacker=_strategy_out(attacker),
+        exploitability=response.total,
+        best_response=[list(stop) for stop in response.action],
+        value=value,
+        wall_time_s=time.monotonic() - started,
+        params=params.params.model_dump(),
+        games=solver.games,
+        stop_reason=result.stop_reason,
+        game_model_error=solver.model_error if math.isfinite(solver.model_error) else None,
+        convergence=convergence,
+        timings=solver.timings.as_dict(),
+    )
+
+
+def _belief_samples(belief: MixedStrategy, count: int) -> torch.Tensor:
+    """Exactly `count` samples of an empirical belief: evenly thinned, or each game repeated in turn
+    when fewer games were played (a solve stopped early by its clock): the same distribution."""
+    played = belief.samples.shape[0]
+    if played >= count:
+        return belief.thinned(count).samples
+    return belief.samples[torch.arange(count) % played]
+
+
+def _convergence_picture(convergence: list[dict[str, float]]) -> bytes:
+    return render_curves(
+        [
+            (
+                "exploitability ε_D (exact, on the defender's belief)",
+                [(point["games"], point["exploitability"]) for point in convergence],
+            ),
+            (
+                "expected attacker reward E[r_A] under both beliefs",
+                [(point["games"], point["reward_attacker"]) for point in convergence],
+            ),
+        ],
+        x_label="games",
+    )
+
+
+class _Scaled:
+    """A context whose progress fractions are scaled into [0, share] (evaluation takes the rest)."""
+
+    def __init__(self, context: JobContext, share: float) -> None:
+        self.context, self.share = context, share
+
+    def progress(self, fraction: float, message: str, metrics: dict[str, float]) -> None:
+        self.context.progress(fraction * self.share, message, metrics)
+
+    def should_stop(self) -> bool:
+        return self.context.should_stop()
+
+    def log(self, message: str, level: str = "info", data: dict[str, Any] | None = None) -> None:
+        self.context.log(message, level, data)
+
+    def forest(self, forest_id: str) -> ForestData:
+        return self.context.forest(forest_id)
+
+    def save_artifact(self, name: str, data: bytes, content_type: str) -> None:
+        self.context.save_artifact(name, data, content_type)
 
 
 HANDLERS["forest.solve"] = solve_forest

@@ -12,6 +12,7 @@ from schemas.games import StrictInput
 
 MAX_TREES = 100_000
 MAX_RESOURCES = 64
+MAX_DEEPFP_RESOURCES = 16
 MAX_SAMPLES = 100_000
 MAX_EVALUATED_POSITIONS = 200_000
 """samples × resources a strategy to evaluate may hold (the exact search costs ~36k stops × this)"""
@@ -110,21 +111,62 @@ class PolarStrategy(BaseModel):
         ]
 
 
+class DeepFPParams(StrictInput):
+    """DeepFP's settings for `forest.solve` (SPEC §2.2); defaults finish in 5 minutes on 2 cores."""
+
+    games: int = Field(default=40_000, ge=10, le=400_000, description="max_games: the game budget.")
+    max_seconds: FiniteFloat = Field(
+        default=240.0,
+        gt=0,
+        le=3000,
+        description="Wall-clock budget for play (evaluation comes after); a solve stopped by it still "
+        "returns the strategy so far.",
+    )
+    memory_fraction: FiniteFloat = Field(
+        default=1.0, gt=0, le=1, description="η: the belief keeps the most recent η·games games."
+    )
+    oracle_batch: int = Field(default=3, ge=1, le=32, description="m_D: attacker actions per oracle call.")
+    reward_model: Literal["surrogate", "learned"] = Field(
+        default="surrogate",
+        description="What the attacker's best-response network trains against: 'surrogate', the game's "
+        "reward with a soft ambush (differentiable, fast); 'learned', the thesis's game-model network.",
+    )
+    model_pretrain_steps: int = Field(
+        default=2000,
+        ge=0,
+        le=100_000,
+        description="'learned': game-model steps on random games before play starts.",
+    )
+    evaluate_every: int = Field(
+        default=2000,
+        ge=0,
+        le=400_000,
+        description="Games between exploitability estimates in progress events (0: only at the end).",
+    )
+    evaluation_samples: int = Field(
+        default=2000, ge=100, le=20_000, description="Belief samples used by the progress estimates."
+    )
+
+
 class ForestSolveInput(StrictInput):
-    algorithm: Literal["dlp"] = Field(
-        default="dlp",
-        description="'dlp': the discretised LP baseline (m = n = 1). DeepFP comes with issue 4.",
+    algorithm: Literal["deepfp", "dlp"] = Field(
+        default="deepfp",
+        description="'deepfp': Deep Fictitious Play with the best-response oracle (any m, n <= 16); "
+        "'dlp': the discretised LP baseline (m = n = 1 only).",
     )
     forest: ForestId
     guards: int = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
     lumberjacks: int = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
     params: ForestParams = Field(default_factory=ForestParams)
+    deepfp: DeepFPParams = Field(default_factory=DeepFPParams, description="DeepFP's settings.")
 
     @field_validator("guards", "lumberjacks")
     @classmethod
     def _dlp_is_single_resource(cls, count: int, info: ValidationInfo) -> int:
         if info.data.get("algorithm") == "dlp" and count != 1:
             raise ValueError("dlp accepts only guards = lumberjacks = 1")
+        if info.data.get("algorithm") == "deepfp" and count > MAX_DEEPFP_RESOURCES:
+            raise ValueError(f"deepfp accepts 1 to {MAX_DEEPFP_RESOURCES} guards and lumberjacks")
         return count
 
 
@@ -164,6 +206,18 @@ class ForestSolveOutput(BaseModel):
     )
     wall_time_s: float
     params: dict[str, Any]
+    games: int | None = Field(default=None, description="DeepFP: games played.")
+    stop_reason: str | None = Field(default=None, description="DeepFP: 'iterations' or 'time'.")
+    game_model_error: float | None = Field(
+        default=None, description="DeepFP 'learned': the game model's recent mean squared error per reward."
+    )
+    convergence: list[dict[str, float]] = Field(
+        default_factory=list,
+        description="DeepFP: per evaluation, games, seconds, exploitability and expected rewards.",
+    )
+    timings: dict[str, float] = Field(
+        default_factory=dict, description="DeepFP: seconds per part (oracle, networks, evaluation, ...)."
+    )
 
 
 class ForestEvaluateOutput(BaseModel):

@@ -84,14 +84,34 @@ class ContinuousSolveInput(StrictInput):
         description="Game parameters: cournot takes a (price intercept, default 2) and c (unit cost, "
         "default 1) with a > 0 and 0 <= c < a; concave_convex takes none.",
     )
-    algorithm: Literal["fictitious_play"] = Field(
-        default="fictitious_play", description="Fictitious play with exact best responses."
+    algorithm: Literal["fictitious_play", "deepfp"] = Field(
+        default="fictitious_play",
+        description="'fictitious_play': exact best responses to the opponent's mean; 'deepfp': DeepFP "
+        "(SPEC §2.2) with a best-response network or an oracle per player (see `best_responses`).",
     )
-    iterations: int = Field(default=20_000, ge=1, le=2_000_000, description="The iteration budget.")
+    best_responses: tuple[Literal["network", "oracle"], Literal["network", "oracle"]] = Field(
+        default=("network", "network"),
+        description="DeepFP: per player, a best-response network (one sigmoid layer from 2-D noise, "
+        "trained on the exact reward) or the exact best-response oracle of SPEC §1.",
+    )
+    seed: int = Field(default=0, ge=0, le=2**31 - 1, description="DeepFP: the random seed.")
+    iterations: int = Field(
+        default=20_000,
+        ge=1,
+        le=2_000_000,
+        description="The iteration budget (DeepFP: games; at most 200,000, about 1 ms each).",
+    )
     max_seconds: FiniteFloat | None = Field(default=None, gt=0, description="Wall-clock budget.")
     initial: tuple[BoundedFloat, BoundedFloat] | None = Field(
         default=None, description="Both players' first actions (default: the middle of each range)."
     )
+
+    @field_validator("iterations")
+    @classmethod
+    def _deepfp_games(cls, iterations: int, info: ValidationInfo) -> int:
+        if info.data.get("algorithm") == "deepfp" and iterations > 200_000:
+            raise ValueError("deepfp plays at most 200,000 games")
+        return iterations
 
     @field_validator("params")
     @classmethod

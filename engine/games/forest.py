@@ -195,6 +195,37 @@ class ForestGame:
         )  # [B, n]
         return torch.where(caught, -self.ambush_penalty, chopped), caught
 
+    def surrogate_reward(
+        self, u_defender: Tensor, u_attacker: Tensor, softness: float = 0.1
+    ) -> tuple[Tensor, Tensor]:
+        """A differentiable stand-in for `reward`: [B, m, 2], [B, n, 2] -> (r_D [B], r_A [B]).
+
+        Each guard catches with probability sigmoid((R_g - distance) / (softness·R_g)) instead of
+        a step at R_g, and a lumberjack scores its expected value chop·(1 - P) - r_pen·P. The chop
+        field is bilinear, so the gradient also points towards denser trees. DeepFP's attacker
+        network can train on it directly (`reward_model="surrogate"`) instead of a learned model.
+        """
+        guard_x = u_defender[..., 0] * torch.cos(u_defender[..., 1])  # [B, m]
+        guard_y = u_defender[..., 0] * torch.sin(u_defender[..., 1])  # [B, m]
+        rho, phi = u_attacker[..., 0], u_attacker[..., 1]  # [B, n]
+        cos_phi, sin_phi = torch.cos(phi), torch.sin(phi)
+        distance_sq = path_distance_sq(
+            guard_x.unsqueeze(2),
+            guard_y.unsqueeze(2),
+            rho.unsqueeze(1),
+            cos_phi.unsqueeze(1),
+            sin_phi.unsqueeze(1),
+        )  # [B, m, n]
+        distance = (distance_sq.clamp(min=0) + 1e-12).sqrt()
+        escape = torch.sigmoid((distance - self.guard_radius) / (softness * self.guard_radius)).prod(
+            dim=1
+        )  # [B, n]
+        chopped = self.chop(torch.stack((cos_phi * rho, sin_phi * rho), dim=-1)).to(
+            u_attacker.dtype
+        )  # [B, n]
+        r_attacker = (chopped * escape - self.ambush_penalty * (1 - escape)).sum(-1)  # [B]
+        return -r_attacker, r_attacker
+
     def reward(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
         # Chunks keep the [B, m, n] intermediates in cache: ~2× the throughput of one huge batch.
         chunks = [

@@ -108,7 +108,12 @@ def test_forest_jobs_check_their_inputs(stack: Stack, client: Client) -> None:
 
     assert_problem(post({"forest": forest.id, "guards": 0}), 422, "/input/guards")
     assert_problem(post({"forest": forest.id, "guards": 65}), 422, "/input/guards")
-    assert_problem(post({"forest": forest.id, "guards": 2}), 422, "/input/guards")  # dlp is m = n = 1
+    assert_problem(post({"forest": forest.id, "algorithm": "dlp", "guards": 2}), 422, "/input/guards")
+    assert_problem(post({"forest": forest.id, "guards": 17}), 422, "/input/guards")  # deepfp: m <= 16
+    assert_problem(post({"forest": forest.id, "deepfp": {"games": 5}}), 422, "/input/deepfp/games")
+    assert_problem(
+        post({"forest": forest.id, "deepfp": {"reward_model": "exact"}}), 422, "/input/deepfp/reward_model"
+    )
     unknown = "00000000-0000-4000-8000-000000000000"
     assert assert_problem(post({"forest": unknown}), 422, "/input/forest")["code"] == "forest_not_found"
     assert_problem(
@@ -192,3 +197,48 @@ def test_density_from_images_keeps_alpha_and_16_bit_ranges() -> None:
     buffer = io.BytesIO()
     clear.save(buffer, format="PNG")
     assert density_from_image(buffer.getvalue(), "dark").max() == 0.0  # transparent = no trees
+
+
+def test_solve_a_forest_with_deepfp_reports_progress_and_plots(client: Client, tmp_path: Path) -> None:
+    forest = client.forests.upload(preset="F3")
+    settings = {"games": 2000, "evaluate_every": 500, "evaluation_samples": 500}
+    solution = client.solve_forest(forest, guards=2, lumberjacks=2, deepfp=settings, timeout=300)
+    assert solution.algorithm == "deepfp" and solution.games == 2000 and solution.stop_reason == "iterations"
+    assert np.asarray(solution.defender.samples).shape == (1000, 2, 2)  # the belief, thinned to `samples`
+    assert np.asarray(solution.attacker.samples).shape == (1000, 2, 2)
+    assert [point["games"] for point in solution.convergence] == [500, 1000, 1500, 2000, 2000]
+    assert solution.exploitability == pytest.approx(solution.convergence[-1]["exploitability"])
+    assert solution.value == pytest.approx(solution.convergence[-1]["reward_defender"])
+    assert solution.timings["oracle"] > 0 and solution.timings["evaluation"] > 0
+    reported = [e.data for e in client.jobs.events(solution.job_id) if e.type == "progress"]
+    assert any("exploitability" in data for data in reported)
+    picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
+    assert picture.size[0] == 640
+    scored = client.solve(
+        "forest.evaluate",
+        {"forest": forest.id, "lumberjacks": 2, "defender": {"samples": solution.defender.samples}},
+        timeout=120,
+    )
+    assert scored["exploitability"] == pytest.approx(solution.exploitability, rel=1e-6)
+
+
+def test_a_deepfp_solve_stopped_by_its_wall_clock_budget_returns_its_strategy(client: Client) -> None:
+    forest = client.forests.upload(preset="F2")
+    settings = {"games": 400_000, "max_seconds": 3, "evaluate_every": 0}
+    solution = client.solve_forest(forest, deepfp=settings, timeout=120, samples=1000)
+    assert solution.stop_reason == "time" and 10 < solution.games < 400_000
+    assert len(solution.defender.samples) == 1000 and solution.exploitability > 0
+
+
+def test_continuous_deepfp_job_reaches_the_equilibrium(client: Client) -> None:
+    output = client.solve(
+        "continuous.solve",
+        {
+            "game": "concave_convex",
+            "algorithm": "deepfp",
+            "best_responses": ["oracle", "oracle"],
+            "iterations": 3000,
+        },
+        timeout=120,
+    )
+    assert output["distance"] < 0.01 and output["iterations"] == 3000

@@ -1,0 +1,60 @@
+"""DeepFP wired for the forest game (§6.3.2): attacker on a best-response network, defender on the oracle.
+
+The evaluator that progress reports use is the exact one of `forest_exploitability`, run on the
+defender's belief (thinned to `eval_samples` for speed), plus E[r_A] under both beliefs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from engine.games.base import MixedStrategy, Player, expected_rewards
+from engine.games.forest import ForestGame
+from engine.solvers.deepfp import DeepFPConfig, DeepFPSolver, Evaluator
+from engine.solvers.deepfp_nets import PolarCodec, default_reward_scale
+from engine.solvers.forest_exploitability import exploitability
+from engine.solvers.forest_oracle import ForestDefenderOracle
+
+
+def forest_evaluator(
+    game: ForestGame,
+    eval_samples: int = 2000,
+    should_stop: Callable[[], bool] | None = None,
+) -> Evaluator:
+    def evaluate(defender: MixedStrategy, attacker: MixedStrategy) -> dict[str, float]:
+        guards = defender.thinned(eval_samples).samples  # [S, m, 2]
+        response = exploitability(game, guards, should_stop=should_stop)
+        r_defender, r_attacker = expected_rewards(game, defender, attacker, max_samples=300)
+        return {
+            "exploitability": response.total,
+            "reward_attacker": r_attacker,
+            "reward_defender": r_defender,
+        }
+
+    return evaluate
+
+
+def forest_deepfp_solver(
+    game: ForestGame,
+    config: DeepFPConfig | None = None,
+    oracle_batch: int = 3,
+    oracle_rounds: int = 4,
+    evaluate_every: int = 0,
+    eval_samples: int = 2000,
+    should_stop: Callable[[], bool] | None = None,
+) -> DeepFPSolver:
+    """DeepFP on `game` with the thesis's split: BR network for the attacker, Algorithm 3 for the defender."""
+    config = config or DeepFPConfig()
+    if config.reward_scale == 1.0:
+        peak = float(game.chop.table.max()) + game.ambush_penalty
+        config.reward_scale = default_reward_scale(game.lumberjacks * peak)
+    codecs = (PolarCodec(game.guards), PolarCodec(game.lumberjacks))
+    oracle = ForestDefenderOracle(game, batch=oracle_batch, rounds=oracle_rounds)
+    return DeepFPSolver(
+        game,
+        codecs,
+        config,
+        oracles={Player.DEFENDER: oracle},
+        evaluator=forest_evaluator(game, eval_samples, should_stop) if evaluate_every else None,
+        evaluate_every=evaluate_every,
+    )

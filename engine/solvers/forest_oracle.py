@@ -1,0 +1,132 @@
+"""The defender's approximate best-response oracle for the forest game (dissertation §6.3.2.1, Algorithm 3).
+
+Draw m_D attacker actions from the belief; each of their lumberjack stops l has a capture set
+s(l), the guard positions within R_g of its radial path (a capsule, held as a convex polygon),
+worth w(l) = chop(l) + r_pen to the defender (the swing from the lumberjack's trees to its
+penalty). Rounds k = 1…K intersect the sets of the previous round with the original sets, so
+round k holds (k+1)-fold intersections whose weights add; then guards go greedily, one at a time,
+into the set of largest remaining weight, and the lumberjacks each guard truly catches stop
+counting for the other sets.
+
+Changes from the thesis, for speed and determinism (the oracle runs once per game):
+- every geometric operation is one vectorised shapely call over all candidate pairs;
+- a pair is only intersected when the two capsules' axes pass within 2 R_g of each other (a cheap
+  exact test: disjoint capsules cannot intersect) and each subset is generated once, by adding
+  lumberjacks in increasing index order, so round k never recomputes a set;
+- each round keeps at most `max_sets` sets (the heaviest): beyond a few hundred, the sets left out
+  are light subsets of kept ones and never win the greedy step;
+- a guard goes to its set's centroid (inside, since the set is convex) rather than an arbitrary
+  interior point, and which lumberjacks it catches is decided by the game's exact path test,
+  not by the polygons;
+- guards left over once every sampled lumberjack is caught go to the heaviest original sets,
+  so they still stand where the attacker tends to go.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+import torch
+from torch import Tensor
+
+from engine.games.forest import TWO_PI, ForestGame, path_distance_sq
+
+
+class ForestDefenderOracle:
+    """Algorithm 3: m guards against `batch` attacker actions drawn from the belief."""
+
+    def __init__(
+        self, game: ForestGame, batch: int = 3, rounds: int = 4, max_sets: int = 256, segments: int = 4
+    ) -> None:
+        if batch < 1 or rounds < 0 or max_sets < 1:
+            raise ValueError("batch and max_sets must be positive and rounds non-negative")
+        self.game, self.batch, self.rounds, self.max_sets = game, batch, rounds, max_sets
+        self.segments = segments
+        """quarter-circle segments of the polygons: inscribed, so a polygon point is truly within R_g"""
+        self._disk = shapely.Point(0.0, 0.0).buffer(1.0, quad_segs=16)
+
+    def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
+        """opponent_actions [N, n, 2] polar -> guards [m, 2] polar."""
+        picks = torch.randint(opponent_actions.shape[0], (self.batch,), generator=generator)
+        return self.allocate(opponent_actions[picks].reshape(-1, 2).double())
+
+    def capture_sets(self, stops: np.ndarray) -> np.ndarray:
+        """[L, 2] polar stops -> [L] shapely polygons: guard positions that ambush each lumberjack."""
+        rho, phi = stops[:, 0], stops[:, 1]
+        path = np.stack(
+            (np.stack((rho * np.cos(phi), rho * np.sin(phi)), -1), np.stack((np.cos(phi), np.sin(phi)), -1)),
+            axis=1,
+        )  # [L, 2 endpoints, 2]
+        capsules = shapely.buffer(shapely.linestrings(path), self.game.guard_radius, quad_segs=self.segments)
+        return shapely.intersection(capsules, self._disk)  # guards stand inside the forest
+
+    def allocate(self, stops: Tensor) -> Tensor:
+        """[L, 2] polar lumberjack stops -> [m, 2] polar guard positions."""
+        game = self.game
+        stops_np = stops.numpy()
+        count = stops_np.shape[0]
+        cartesian = np.stack(
+            (stops_np[:, 0] * np.cos(stops_np[:, 1]), stops_np[:, 0] * np.sin(stops_np[:, 1])), -1
+        )
+        weights = game.chop(torch.from_numpy(cartesian)).numpy() + game.ambush_penalty  # [L]
+        base = self.capture_sets(stops_np)
+        polygons, members = [base], [np.eye(count, dtype=bool)]  # members[k]: [S_k, L] lumberjacks per set
+        adjacent = self._axes_close(cartesian, stops_np[:, 1])  # [L, L]
+        frontier_polys, frontier_members = base, members[0]
+        frontier_last = np.arange(count)  # the highest lumberjack index in each frontier set
+        for _ in range(self.rounds):
+            # a frontier set may gain lumberjack j > its last index if j's capsule is close to all members
+            compatible = (~frontier_members[:, None, :] | adjacent[None, :, :]).all(-1)  # [S, L]
+            compatible &= np.arange(count)[None, :] > frontier_last[:, None]
+            set_index, lumberjack = np.nonzero(compatible)
+            if set_index.size == 0:
+                break
+            merged = shapely.intersection(frontier_polys[set_index], base[lumberjack])
+            nonempty = ~shapely.is_empty(merged) & (shapely.area(merged) > 0)
+            if not nonempty.any():
+                break
+            set_index, lumberjack, merged = set_index[nonempty], lumberjack[nonempty], merged[nonempty]
+            new_members = frontier_members[set_index].copy()
+            new_members[np.arange(lumberjack.size), lumberjack] = True
+            if lumberjack.size > self.max_sets:
+                keep = np.argsort(-(new_members @ weights), kind="stable")[: self.max_sets]
+                set_index, lumberjack, merged, new_members = (
+                    set_index[keep],
+                    lumberjack[keep],
+                    merged[keep],
+                    new_members[keep],
+                )
+            polygons.append(merged)
+            members.append(new_members)
+            frontier_polys, frontier_members, frontier_last = merged, new_members, lumberjack
+        return self._greedy(np.concatenate(polygons), np.concatenate(members), weights, stops_np)
+
+    def _axes_close(self, cartesian: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """[L, L]: the two radial paths pass within 2 R_g (else their capture sets cannot meet)."""
+        ends = np.stack((np.cos(phi), np.sin(phi)), -1)
+        lines = shapely.linestrings(np.stack((cartesian, ends), axis=1))
+        distance = shapely.distance(lines[:, None], lines[None, :])  # [L, L]
+        return distance <= 2 * self.game.guard_radius + 1e-9
+
+    def _greedy(
+        self, polygons: np.ndarray, members: np.ndarray, weights: np.ndarray, stops: np.ndarray
+    ) -> Tensor:
+        game = self.game
+        centroids = shapely.get_coordinates(shapely.centroid(polygons))  # [S, 2]
+        uncaught = np.ones(weights.shape[0], dtype=bool)
+        rho, cos_phi, sin_phi = (
+            torch.from_numpy(v) for v in (stops[:, 0], np.cos(stops[:, 1]), np.sin(stops[:, 1]))
+        )
+        guards = []
+        for _ in range(game.guards):
+            remaining = members @ (weights * uncaught)  # [S]
+            best = int(np.argmax(remaining))
+            if remaining[best] <= 0:  # everyone sampled is caught: stand where the attacker goes most
+                best = int(np.argsort(-weights)[len(guards) % weights.shape[0]])  # base set i is stop i
+            x, y = centroids[best]
+            guards.append((float(np.hypot(x, y)), float(np.arctan2(y, x)) % TWO_PI))
+            distance_sq = path_distance_sq(torch.tensor(x), torch.tensor(y), rho, cos_phi, sin_phi)  # [L]
+            uncaught &= ~(distance_sq <= game.guard_radius**2 + 1e-12).numpy()
+        result = torch.tensor(guards, dtype=torch.float64)  # [m, 2]
+        result[:, 0] = result[:, 0].clamp(0.0, 1.0)
+        return result

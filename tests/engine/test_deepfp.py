@@ -1,0 +1,168 @@
+"""DeepFP (Algorithm 2) and the forest oracle (Algorithm 3) against known answers."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from engine.games.base import Player
+from engine.games.continuous import ConcaveConvexGame, CournotGame
+from engine.games.forest import TWO_PI, Forest, ForestGame, path_distance_sq
+from engine.games.forest_presets import preset_forest
+from engine.jobs import continuous_deepfp_solver
+from engine.solvers.base import Budget, run
+from engine.solvers.deepfp import BeliefMemory, DeepFPConfig
+from engine.solvers.dlp import DLPConfig, DLPSolver
+from engine.solvers.forest_deepfp import forest_deepfp_solver
+from engine.solvers.forest_exploitability import exploitability
+from engine.solvers.forest_oracle import ForestDefenderOracle
+
+
+def solve(game, best_responses: tuple[str, str], games: int, seed: int = 0) -> tuple[float, float]:
+    solver = continuous_deepfp_solver(game, best_responses, games, seed)
+    run(solver, Budget(max_iterations=games))
+    defender, attacker = solver.strategy()
+    return float(defender.mean()), float(attacker.mean())
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_concave_convex_with_both_players_on_networks_reaches_the_equilibrium(seed: int) -> None:
+    x, y = solve(ConcaveConvexGame(), ("network", "network"), 3000, seed)
+    assert math.dist((x, y), (1 / 3, 5 / 6)) < 0.05
+
+
+def test_concave_convex_with_one_oracle_reaches_the_equilibrium() -> None:
+    x, y = solve(ConcaveConvexGame(), ("oracle", "network"), 3000)
+    assert math.dist((x, y), (1 / 3, 5 / 6)) < 0.05
+
+
+def test_concave_convex_with_both_oracles_is_fictitious_play() -> None:
+    x, y = solve(ConcaveConvexGame(), ("oracle", "oracle"), 3000)
+    assert math.dist((x, y), (1 / 3, 5 / 6)) < 0.01
+
+
+@pytest.mark.parametrize("best_responses", [("network", "network"), ("network", "oracle")])
+def test_cournot_on_networks_reaches_one_third(best_responses: tuple[str, str]) -> None:
+    q_1, q_2 = solve(CournotGame(a=2.0, c=1.0), best_responses, 3000)
+    assert abs(q_1 - 1 / 3) < 0.05 and abs(q_2 - 1 / 3) < 0.05
+
+
+def test_cournot_parameters_move_the_equilibrium() -> None:
+    q_1, q_2 = solve(CournotGame(a=4.0, c=1.0), ("oracle", "oracle"), 2000)
+    assert q_1 == pytest.approx(1.0, abs=0.01) and q_2 == pytest.approx(1.0, abs=0.01)
+
+
+def test_memory_keeps_the_most_recent_games_in_order() -> None:
+    memory = BeliefMemory(3, ((), ()))
+    for game in range(5):
+        memory.store(torch.tensor(float(game)), torch.tensor(-float(game)), torch.zeros(2))
+    assert memory.belief(Player.DEFENDER).tolist() == [2.0, 3.0, 4.0]
+    assert memory.belief(Player.ATTACKER).tolist() == [-2.0, -3.0, -4.0]
+    assert DeepFPConfig(max_games=1000, memory_fraction=0.01).memory_size == 10
+
+
+def uniform_game(guards: int, trees: int = 20_000) -> ForestGame:
+    generator = torch.Generator().manual_seed(0)
+    radius = torch.rand(trees, generator=generator, dtype=torch.float64).sqrt() * 0.999
+    angle = TWO_PI * torch.rand(trees, generator=generator, dtype=torch.float64)
+    points = torch.stack((radius * torch.cos(angle), radius * torch.sin(angle)), -1)
+    return ForestGame(Forest.from_trees(points), guards=guards, lumberjacks=1)
+
+
+def caught(game: ForestGame, guards: torch.Tensor, stops: torch.Tensor) -> torch.Tensor:
+    """[L] whether any guard [m, 2] ambushes each stop [L, 2] (the game's exact test)."""
+    gx, gy = guards[:, 0] * torch.cos(guards[:, 1]), guards[:, 0] * torch.sin(guards[:, 1])
+    rho, phi = stops[:, 0], stops[:, 1]
+    distance_sq = path_distance_sq(gx[:, None], gy[:, None], rho, torch.cos(phi), torch.sin(phi))
+    return (distance_sq <= game.guard_radius**2 + 1e-12).any(0)
+
+
+def test_oracle_catches_lumberjacks_on_one_ray_with_one_guard() -> None:
+    game = uniform_game(guards=1)
+    stops = torch.tensor([[0.2, 1.0], [0.5, 1.0], [0.8, 1.05]], dtype=torch.float64)
+    guards = ForestDefenderOracle(game).allocate(stops)
+    assert caught(game, guards, stops).all()
+
+
+def test_oracle_spends_one_guard_per_far_apart_lumberjack() -> None:
+    game = uniform_game(guards=3)
+    stops = torch.tensor([[0.3, 0.0], [0.3, 2.1], [0.3, 4.2]], dtype=torch.float64)
+    guards = ForestDefenderOracle(game).allocate(stops)
+    assert guards.shape == (3, 2) and caught(game, guards, stops).all()
+    assert (guards[:, 0] <= 1).all()
+
+
+def test_oracle_prefers_the_heavier_group() -> None:
+    # two lumberjacks share a ray at angle 0, a single one stands at angle π: the guard takes the pair
+    game = uniform_game(guards=1)
+    stops = torch.tensor([[0.4, 0.0], [0.6, 0.02], [0.5, math.pi]], dtype=torch.float64)
+    guards = ForestDefenderOracle(game).allocate(stops)
+    assert caught(game, guards, stops).tolist() == [True, True, False]
+
+
+def test_oracle_weights_lumberjacks_by_the_trees_they_would_cut() -> None:
+    trees = torch.tensor([[0.5, 0.0]] * 200 + [[-0.5, 0.0]] * 10, dtype=torch.float64)
+    game = ForestGame(Forest.from_trees(trees), guards=1, lumberjacks=1)
+    stops = torch.tensor([[0.5, math.pi], [0.5, 0.0]], dtype=torch.float64)
+    guards = ForestDefenderOracle(game).allocate(stops)
+    assert caught(game, guards, stops).tolist() == [False, True]
+
+
+def test_surrogate_reward_matches_the_game_away_from_the_ambush_boundary() -> None:
+    game = ForestGame(preset_forest("F1"), guards=2, lumberjacks=3)
+    generator = torch.Generator().manual_seed(0)
+    u_defender = game.sample_actions(Player.DEFENDER, 4000, generator)
+    u_attacker = game.sample_actions(Player.ATTACKER, 4000, generator)
+    hard = game.lumberjack_scores(u_defender, u_attacker)
+    gx = (u_defender[..., 0] * torch.cos(u_defender[..., 1]))[:, :, None]
+    gy = (u_defender[..., 0] * torch.sin(u_defender[..., 1]))[:, :, None]
+    rho, phi = u_attacker[..., 0][:, None], u_attacker[..., 1][:, None]
+    distance = path_distance_sq(gx, gy, rho, torch.cos(phi), torch.sin(phi)).clamp(min=0).sqrt()
+    clear = ((distance - game.guard_radius).abs() > 0.05).all(-1).all(-1)  # [B]
+    soft = game.surrogate_reward(u_defender[clear], u_attacker[clear])[1]
+    assert clear.sum() > 500
+    # 0.05 from the boundary is 5 softness widths: each guard's soft catch is within 0.7% of 0 or 1,
+    # so a lumberjack's score is off by at most 2 guards × 0.7% of its swing chop + r_pen
+    stops = torch.stack((rho * torch.cos(phi), rho * torch.sin(phi)), -1)[clear, 0]  # [B, n, 2]
+    swing = (game.chop(stops) + game.ambush_penalty).sum(-1)  # [B]
+    assert ((soft - hard[clear].sum(-1)).abs() <= 0.014 * swing).all()
+    # its gradient in the attacker's action is the finite difference's (trees and guards both count)
+    single = ForestGame(preset_forest("F1"))
+    guard = torch.tensor([[[0.45, 0.5]]], dtype=torch.float64)
+    stop = torch.tensor([[[0.5, 0.3]]], dtype=torch.float64, requires_grad=True)
+    single.surrogate_reward(guard, stop)[1].sum().backward()
+    assert stop.grad is not None and stop.grad.abs().sum() > 1
+    for axis in (0, 1):
+        step = torch.zeros(1, 1, 2, dtype=torch.float64)
+        step[..., axis] = 1e-4
+        ahead = single.surrogate_reward(guard, stop.detach() + step)[1]
+        behind = single.surrogate_reward(guard, stop.detach() - step)[1]
+        assert float((ahead - behind) / 2e-4) == pytest.approx(float(stop.grad[0, 0, axis]), rel=0.05)
+
+
+def test_deepfp_on_the_forest_comes_near_the_lp_in_a_few_thousand_games() -> None:
+    game = ForestGame(preset_forest("F1"))
+    config = DeepFPConfig(max_games=3000, reward_model="surrogate")
+    solver = forest_deepfp_solver(game, config, evaluate_every=1500)
+    run(solver, Budget(max_iterations=3000))
+    defender, attacker = solver.strategy()
+    assert defender.samples.shape == (3000, 1, 2) and attacker.samples.shape == (3000, 1, 2)
+    epsilon = exploitability(game, defender.thinned(2000).samples).total
+    lp = DLPSolver(game, DLPConfig(samples=2000))
+    lp.step()
+    assert -lp.value <= epsilon < 1.2 * exploitability(game, lp.strategy()[0]).total
+    assert [point.games for point in solver.history] == [1500, 3000]
+    assert solver.history[-1].metrics["exploitability"] == pytest.approx(epsilon, rel=0.05)
+    assert solver.timings.oracle > 0 and solver.timings.br_networks > 0
+
+
+def test_deepfp_with_the_learned_game_model_trains_it() -> None:
+    game = ForestGame(preset_forest("F2"), guards=2, lumberjacks=2)
+    config = DeepFPConfig(max_games=200, reward_model="learned", model_pretrain_steps=100)
+    solver = forest_deepfp_solver(game, config)
+    run(solver, Budget(max_iterations=200))
+    rewards = solver.memory.rewards[: solver.memory.size, 1]
+    assert solver.model is not None and math.isfinite(solver.model_error)
+    assert solver.model_error < float(rewards.var()) * 3  # learned something of the reward's spread
