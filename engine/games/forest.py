@@ -173,7 +173,8 @@ class ForestGame:
         """[B, m, 2], [B, n, 2] -> [B, n] each lumberjack's score (its reward contribution)."""
         return self._scores(u_defender, u_attacker)[0]
 
-    def _scores(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
+    def _geometry(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
+        """(squared guard-to-path distances [B, m, n], chopped mass at each stop [B, n])."""
         guard_x = u_defender[..., 0] * torch.cos(u_defender[..., 1])  # [B, m]
         guard_y = u_defender[..., 0] * torch.sin(u_defender[..., 1])  # [B, m]
         rho, cos_phi, sin_phi = (
@@ -189,10 +190,12 @@ class ForestGame:
             cos_phi.unsqueeze(1),
             sin_phi.unsqueeze(1),
         )  # [B, m, n]
+        stops = torch.stack((cos_phi * rho, sin_phi * rho), dim=-1)  # [B, n, 2]
+        return distance_sq, self.chop(stops).to(u_attacker.dtype)
+
+    def _scores(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
+        distance_sq, chopped = self._geometry(u_defender, u_attacker)
         caught = (distance_sq <= self.guard_radius**2 + 1e-12).any(dim=1)  # [B, n]
-        chopped = self.chop(torch.stack((cos_phi * rho, sin_phi * rho), dim=-1)).to(
-            u_attacker.dtype
-        )  # [B, n]
         return torch.where(caught, -self.ambush_penalty, chopped), caught
 
     def surrogate_reward(
@@ -205,24 +208,10 @@ class ForestGame:
         field is bilinear, so the gradient also points towards denser trees. DeepFP's attacker
         network can train on it directly (`reward_model="surrogate"`) instead of a learned model.
         """
-        guard_x = u_defender[..., 0] * torch.cos(u_defender[..., 1])  # [B, m]
-        guard_y = u_defender[..., 0] * torch.sin(u_defender[..., 1])  # [B, m]
-        rho, phi = u_attacker[..., 0], u_attacker[..., 1]  # [B, n]
-        cos_phi, sin_phi = torch.cos(phi), torch.sin(phi)
-        distance_sq = path_distance_sq(
-            guard_x.unsqueeze(2),
-            guard_y.unsqueeze(2),
-            rho.unsqueeze(1),
-            cos_phi.unsqueeze(1),
-            sin_phi.unsqueeze(1),
-        )  # [B, m, n]
+        distance_sq, chopped = self._geometry(u_defender, u_attacker)
         distance = (distance_sq.clamp(min=0) + 1e-12).sqrt()
-        escape = torch.sigmoid((distance - self.guard_radius) / (softness * self.guard_radius)).prod(
-            dim=1
-        )  # [B, n]
-        chopped = self.chop(torch.stack((cos_phi * rho, sin_phi * rho), dim=-1)).to(
-            u_attacker.dtype
-        )  # [B, n]
+        escape_each = torch.sigmoid((distance - self.guard_radius) / (softness * self.guard_radius))
+        escape = escape_each.prod(dim=1)  # [B, n]: no guard catches
         r_attacker = (chopped * escape - self.ambush_penalty * (1 - escape)).sum(-1)  # [B]
         return -r_attacker, r_attacker
 
