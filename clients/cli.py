@@ -35,14 +35,37 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 def _cmd_worker(args: argparse.Namespace) -> int:
     from service.celeryconf import QUEUE
     from service.config import get_settings
+
+    settings = get_settings()
+    predictor = None
+    if settings.predictor and not args.no_predictor:
+        from workers.supervise import PredictorSupervisor
+
+        predictor = PredictorSupervisor().start()  # before torch loads: the child starts clean
     from workers.app import WORKER_NAME, app
 
-    concurrency = args.concurrency or get_settings().worker_concurrency
+    concurrency = args.concurrency or settings.worker_concurrency
+    try:
+        _run_celery(app, WORKER_NAME, QUEUE, args.loglevel, concurrency)
+    finally:
+        if predictor is not None:
+            predictor.stop()
+    return 0
+
+
+def _cmd_predictor(_args: argparse.Namespace) -> int:
+    from workers.predictor import main
+
+    return main([])
+
+
+def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurrency: int) -> None:
+    WORKER_NAME, QUEUE = worker_name, queue  # noqa: N806 - the names Celery's options read best with
     app.worker_main(
         [
             "worker",
             "--loglevel",
-            args.loglevel,
+            loglevel,
             "--concurrency",
             str(concurrency),
             "-Q",
@@ -55,7 +78,6 @@ def _cmd_worker(args: argparse.Namespace) -> int:
             "--without-mingle",
         ]
     )
-    return 0
 
 
 def _read_input(value: str) -> dict[str, Any]:
@@ -133,7 +155,14 @@ def build_parser() -> argparse.ArgumentParser:
     worker = commands.add_parser("worker", help="run a Celery worker against INTERPLAY_REDIS_URL")
     worker.add_argument("--concurrency", type=int)
     worker.add_argument("--loglevel", default="INFO")
+    worker.add_argument(
+        "--no-predictor",
+        action="store_true",
+        help="do not start a predictor (POST /v1/predictions) beside it",
+    )
     worker.set_defaults(func=_cmd_worker)
+    predictor = commands.add_parser("predictor", help="answer POST /v1/predictions from INTERPLAY_REDIS_URL")
+    predictor.set_defaults(func=_cmd_predictor)
     for name, func, help_text in [
         ("submit", _cmd_submit, "create a job"),
         ("status", _cmd_status, "show a job"),

@@ -11,13 +11,14 @@ import asyncio
 import os
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import httpx
 
 from clients.errors import APIError, JobCanceled, JobFailed, JobTimeout
 from clients.forests import Forests, ForestSolution
+from clients.trajectories import Models, Prediction, SceneLike, TrainedModel, scene_body, train_input
 from schemas.forests import ForestInfo
 from schemas.jobs import Event, Job, JobList
 
@@ -121,6 +122,7 @@ class Client:
         )
         self.jobs = Jobs(self)
         self.forests = Forests(self)
+        self.models = Models(self)
 
     def request(
         self, method: str, path: str, *, headers: dict[str, str] | None = None, **kwargs: Any
@@ -176,6 +178,37 @@ class Client:
         solution = ForestSolution.model_validate({**(finished.output or {}), "job_id": job.id})
         solution._client = self
         return solution
+
+    def predict(
+        self, scene: SceneLike, model: str = "fqa-eth-ucy", horizon: int = 12, plot: bool = False
+    ) -> Prediction | bytes:
+        """Future positions of every agent in `scene` ({"agents": [...]}, {id: positions} or an
+        [N, S, 2] array with NaN for unseen steps); `plot=True` returns the PNG instead."""
+        body = {"model": model, "scene": scene_body(scene), "horizon": horizon}
+        response = self.request("POST", "/v1/predictions", json=body, params={"plot": 1} if plot else None)
+        return response.content if plot else Prediction.model_validate(response.json())
+
+    def predict_many(
+        self, scenes: Sequence[SceneLike], model: str = "fqa-eth-ucy", horizon: int = 12
+    ) -> Prediction:
+        """Many scenes in one batched call (`.scenes[i].agents`)."""
+        body = {"model": model, "scenes": [scene_body(scene) for scene in scenes], "horizon": horizon}
+        return Prediction.model_validate(self.request("POST", "/v1/predictions", json=body).json())
+
+    def train(
+        self,
+        dataset: str = "fqa_ethucy",
+        model: str = "fqa",
+        name: str | None = None,
+        timeout: float | None = None,
+        **options: Any,
+    ) -> TrainedModel:
+        """Train a trajectory model as a `trajectory.train` job and wait; the model is then usable by
+        `name` in `predict`. `options`: fold, data, model_options, seed, or any training setting
+        (max_epochs, epoch_fraction, max_seconds, ...)."""
+        job = self.jobs.create("trajectory.train", train_input(dataset, model, name, **options))
+        finished = self.jobs.wait(job.id, timeout=timeout)
+        return TrainedModel.model_validate({**(finished.output or {}), "job_id": job.id})
 
     def health(self) -> dict[str, Any]:
         return self.request("GET", "/v1/health").json()
@@ -303,6 +336,22 @@ class AsyncClient:
     ) -> dict[str, Any]:
         job = await self.jobs.create(job_type, input, **create)
         return (await self.jobs.wait(job.id, timeout=timeout)).output or {}
+
+    async def predict(self, scene: SceneLike, model: str = "fqa-eth-ucy", horizon: int = 12) -> Prediction:
+        body = {"model": model, "scene": scene_body(scene), "horizon": horizon}
+        return Prediction.model_validate((await self.request("POST", "/v1/predictions", json=body)).json())
+
+    async def train(
+        self,
+        dataset: str = "fqa_ethucy",
+        model: str = "fqa",
+        name: str | None = None,
+        timeout: float | None = None,
+        **options: Any,
+    ) -> TrainedModel:
+        job = await self.jobs.create("trajectory.train", train_input(dataset, model, name, **options))
+        finished = await self.jobs.wait(job.id, timeout=timeout)
+        return TrainedModel.model_validate({**(finished.output or {}), "job_id": job.id})
 
     async def aclose(self) -> None:
         await self._http.aclose()

@@ -29,6 +29,11 @@ from engine.solvers.forest_deepfp import forest_deepfp_solver
 from engine.solvers.forest_exploitability import defender_best_response, evolutionary_exploitability
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.lp import MatrixLPSolver
+from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint
+from engine.trajectories.models import TrajectoryModel, build_model
+from engine.trajectories.pipeline import dataset_splits, parameter_count, split_metrics, training_setup
+from engine.trajectories.train import Trainer
+from engine.trajectories.train import evaluate as evaluate_predictions
 from forests.records import ForestData
 from forests.render import render_curves, render_forest
 from schemas.forests import (
@@ -48,6 +53,12 @@ from schemas.games import (
     MatrixSolveOutput,
     SleepInput,
 )
+from schemas.trajectories import (
+    TrajectoryEvaluateInput,
+    TrajectoryEvaluateOutput,
+    TrajectoryTrainInput,
+    TrajectoryTrainOutput,
+)
 
 JobCanceledError = CanceledError
 """Raised by a handler (or an evaluator it calls) when the job was canceled."""
@@ -59,14 +70,34 @@ class JobContext(Protocol):
     def log(self, message: str, level: str = "info", data: dict[str, Any] | None = None) -> None: ...
     def forest(self, forest_id: str) -> ForestData: ...
     def save_artifact(self, name: str, data: bytes, content_type: str) -> None: ...
+    def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any]) -> None: ...
+    def model_checkpoint(self, name: str) -> bytes | None: ...
+
+    @property
+    def job_id(self) -> str: ...
 
 
 class NullContext:
-    """A context for library use: no progress, never canceled; forests from a dict, artifacts kept."""
+    """A context for library use: no progress, never canceled; forests from a dict, artifacts and
+    models kept in memory (models fall back to the shipped ones)."""
+
+    job_id = "library"
 
     def __init__(self, forests: dict[str, ForestData] | None = None) -> None:
         self.forests = forests or {}
         self.artifacts: dict[str, bytes] = {}
+        self.models: dict[str, tuple[bytes, dict[str, Any]]] = {}
+
+    def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any]) -> None:
+        self.models[name] = (checkpoint, info)
+
+    def model_checkpoint(self, name: str) -> bytes | None:
+        if name in self.models:
+            return self.models[name][0]
+        from service.modelstore import shipped_checkpoint
+
+        path = shipped_checkpoint(name)
+        return path.read_bytes() if path else None
 
     def forest(self, forest_id: str) -> ForestData:
         if forest_id not in self.forests:
@@ -463,3 +494,92 @@ class _Scaled:
 
 HANDLERS["forest.solve"] = solve_forest
 HANDLERS["forest.evaluate"] = evaluate_forest
+
+
+# --- trajectory prediction ------------------------------------------------------------------------
+
+
+def _trajectory_model(name: str, context: JobContext) -> tuple[TrajectoryModel, dict[str, Any]]:
+    """A registered model (trained or shipped) by name; 'cvm' is the parameter-free baseline."""
+    if name == "cvm":
+        return build_model("cvm"), {"scale": 1.0}
+    checkpoint = context.model_checkpoint(name)
+    if checkpoint is None:
+        raise ValueError(f"unknown model {name!r}; GET /v1/models lists them")
+    return load_checkpoint(checkpoint)
+
+
+def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> TrajectoryTrainOutput:
+    """Fit a trajectory model (SPEC §4 training), register its best validation checkpoint."""
+    model, splits, config = training_setup(params)
+    context.log(
+        f"training {params.model} on {params.dataset}: {len(splits['train'])} train, "
+        f"{len(splits['val'])} validation scenes"
+    )
+    trainer = Trainer(model, splits["train"], splits["val"], config, should_stop=context.should_stop)
+    budget = Budget(max_iterations=config.max_epochs, max_seconds=params.training.max_seconds)
+    result = run_with_context(trainer, budget, context, "epoch")
+    best = trainer.best_model()
+    metrics = {
+        "val": split_metrics(trainer.best_metrics or evaluate_predictions(best, splits["val"]), splits["val"])
+    }
+    if "test" in splits and len(splits["test"]):
+        metrics["test"] = split_metrics(evaluate_predictions(best, splits["test"]), splits["test"])
+    name = params.name or f"{params.model}-{params.dataset.replace('_', '-')}-{context.job_id[:8]}"
+    reference = splits["train"]
+    info = {
+        "name": name,
+        "kind": best.kind,
+        "dataset": params.dataset,
+        "fold": params.fold,
+        "unit": reference.unit,
+        "scale": reference.scale,
+        "observed_steps": reference.observed_steps,
+        "parameters": parameter_count(best),
+        "config": best.describe()["config"],
+        "metrics": {split: value.model_dump(exclude_none=True) for split, value in metrics.items()},
+        "epochs": trainer.epoch,
+        "train_seconds": trainer.train_seconds,
+        "job_id": context.job_id,
+    }
+    meta = {"scale": reference.scale, "observed_steps": reference.observed_steps, "unit": reference.unit}
+    context.register_model(name, checkpoint_bytes(best, meta), info)
+    return TrajectoryTrainOutput(
+        model=name,
+        kind=best.kind,
+        dataset=params.dataset,
+        epochs=trainer.epoch,
+        best_epoch=trainer.best_epoch,
+        stop_reason=result.stop_reason,
+        train_seconds=trainer.train_seconds,
+        parameters=parameter_count(best),
+        metrics=metrics,
+        history=trainer.history,
+    )
+
+
+def evaluate_trajectory(params: TrajectoryEvaluateInput, context: JobContext) -> TrajectoryEvaluateOutput:
+    """Thesis RMSE, future-only RMSE and ADE/FDE of a model on the named dataset's splits."""
+    model, _meta = _trajectory_model(params.model, context)
+    splits = dataset_splits(
+        params.dataset,
+        params.fold,
+        params.seed,
+        tuple(params.splits),
+        synthetic_scenes=params.synthetic_scenes,
+    )
+    if not splits:
+        raise ValueError("ETH-UCY without a fold has no test split; name a fold or ask for train/val")
+    metrics = {}
+    for index, (split, dataset) in enumerate(splits.items()):
+        if context.should_stop():
+            raise JobCanceledError("canceled")
+        context.progress(index / len(splits), f"evaluating on {split}", {})
+        metrics[split] = split_metrics(evaluate_predictions(model, dataset), dataset)
+    return TrajectoryEvaluateOutput(
+        model=params.model, dataset=params.dataset, fold=params.fold, metrics=metrics
+    )
+
+
+HANDLERS["trajectory.train"] = train_trajectory
+HANDLERS["trajectory.evaluate"] = evaluate_trajectory

@@ -134,3 +134,49 @@ def render_curves(
     buffer = io.BytesIO()
     canvas.save(buffer, format="PNG")
     return buffer.getvalue()
+
+
+TRAJECTORY_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)]
+
+
+def render_trajectories(
+    observed: Sequence[Sequence[tuple[float, float] | None]],
+    predicted: Sequence[Sequence[tuple[float, float]]],
+    title: str = "",
+    size: int = 560,
+) -> bytes:
+    """A PNG of one scene: each agent's observed path (solid, dots) and predicted path (thin, ring at
+    the end), one colour per agent, equal scales on both axes."""
+    points = [p for path in observed for p in path if p is not None] + [p for path in predicted for p in path]
+    xs, ys = [p[0] for p in points], [p[1] for p in points]
+    low_x, high_x, low_y, high_y = min(xs), max(xs), min(ys), max(ys)
+    span = max(high_x - low_x, high_y - low_y, 1e-6) * 1.1
+    centre_x, centre_y = (low_x + high_x) / 2, (low_y + high_y) / 2
+    margin, top = 20, 30
+    inner = size - 2 * margin
+
+    def pixel(point: Sequence[float]) -> tuple[float, float]:
+        return (
+            margin + (point[0] - centre_x + span / 2) / span * inner,
+            top + (centre_y + span / 2 - point[1]) / span * inner,
+        )
+
+    canvas = Image.new("RGB", (size, size + top - margin), "white")
+    draw = ImageDraw.Draw(canvas)
+    draw.text((margin, 8), f"{title}  (solid: observed, thin: predicted)", fill="black")
+    for index, (seen, future) in enumerate(zip(observed, predicted, strict=True)):
+        colour = TRAJECTORY_COLOURS[index % len(TRAJECTORY_COLOURS)]
+        seen_pixels = [pixel(p) for p in seen if p is not None]
+        if len(seen_pixels) > 1:
+            draw.line(seen_pixels, fill=colour, width=3)
+        for x, y in seen_pixels:
+            draw.ellipse((x - 2, y - 2, x + 2, y + 2), fill=colour)
+        future_pixels = ([seen_pixels[-1]] if seen_pixels else []) + [pixel(p) for p in future]
+        if len(future_pixels) > 1:
+            draw.line(future_pixels, fill=colour, width=1)
+        if future_pixels:
+            x, y = future_pixels[-1]
+            draw.ellipse((x - 4, y - 4, x + 4, y + 4), outline=colour, width=2)
+    buffer = io.BytesIO()
+    canvas.save(buffer, format="PNG")
+    return buffer.getvalue()

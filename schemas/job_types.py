@@ -20,6 +20,12 @@ from schemas.games import (
     MatrixSolveOutput,
     SleepInput,
 )
+from schemas.trajectories import (
+    TrajectoryEvaluateInput,
+    TrajectoryEvaluateOutput,
+    TrajectoryTrainInput,
+    TrajectoryTrainOutput,
+)
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,22 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             soft_time_limit_s=600,
             time_limit_s=630,
             forest_field="forest",
+        ),
+        JobTypeSpec(
+            "trajectory.train",
+            "Train a trajectory predictor (FQA, VLSTM) on a dataset; registers the best model by name.",
+            TrajectoryTrainInput,
+            TrajectoryTrainOutput,
+            soft_time_limit_s=3500,
+            time_limit_s=3600,
+        ),
+        JobTypeSpec(
+            "trajectory.evaluate",
+            "Score a trajectory model on dataset splits: thesis RMSE, future RMSE, ADE/FDE.",
+            TrajectoryEvaluateInput,
+            TrajectoryEvaluateOutput,
+            soft_time_limit_s=600,
+            time_limit_s=630,
         ),
         JobTypeSpec(
             "debug.sleep",

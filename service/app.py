@@ -15,7 +15,7 @@ from service.logs import configure_logging
 from service.middleware import AccessLogMiddleware, BodySizeLimitMiddleware
 from service.problems import install_handlers
 from service.queue import TaskMessages
-from service.routes import forests, jobs, system
+from service.routes import forests, jobs, models, predictions, system
 from service.store import ForestStore, JobStore
 
 log = logging.getLogger(__name__)
@@ -36,6 +36,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             socket_connect_timeout=settings.redis_timeout_s,
             max_connections=256,
         )
+        # Predictions block on a reply list for up to `prediction_timeout_s`: their own pool, with a
+        # socket timeout beyond that wait (the store's short timeout would cut every BLPOP off).
+        app.state.prediction_redis = aioredis.Redis.from_url(
+            settings.redis_url,
+            socket_timeout=settings.prediction_timeout_s + 5,
+            socket_connect_timeout=settings.redis_timeout_s,
+            max_connections=256,
+        )
         app.state.store = JobStore(client)
         app.state.forests = ForestStore(client)
         app.state.messages = TaskMessages(settings, settings.redis_url)
@@ -44,6 +52,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             await client.aclose()
+            await app.state.prediction_redis.aclose()
 
     app = FastAPI(
         title="Interplay",
@@ -56,6 +65,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_handlers(app)
     app.include_router(jobs.router)
     app.include_router(forests.router)
+    app.include_router(models.router)
+    app.include_router(predictions.router)
     app.include_router(system.router)
 
     app.add_middleware(AccessLogMiddleware)

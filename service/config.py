@@ -32,6 +32,10 @@ class Settings(BaseSettings):
     """uvicorn processes serving the API in `interplay serve`"""
     worker_concurrency: int = Field(default=2, ge=1)
     """processes per worker (Celery prefork pool)"""
+    prediction_timeout_s: float = 10.0
+    """POST /v1/predictions waits this long for a predictor before answering 503"""
+    predictor: bool = True
+    """`interplay worker` also starts a predictor process (answers POST /v1/predictions)"""
     redis_timeout_s: float = 2.0
     """socket timeout towards Redis: a down store answers 503 quickly instead of hanging"""
     log_format: str = "json"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
+import redis.asyncio as aioredis
 from fastapi import Depends, Header, Request
 
 from service.config import Settings
@@ -27,6 +28,10 @@ async def get_forests(request: Request) -> ForestStore:
 
 async def get_messages(request: Request) -> TaskMessages:
     return request.app.state.messages
+
+
+async def get_prediction_redis(request: Request) -> aioredis.Redis:
+    return request.app.state.prediction_redis
 
 
 async def get_owner(
@@ -64,4 +69,5 @@ StoreDep = Annotated[JobStore, Depends(get_store)]
 ForestStoreDep = Annotated[ForestStore, Depends(get_forests)]
 MessagesDep = Annotated[TaskMessages, Depends(get_messages)]
 OwnerDep = Annotated[str, Depends(get_owner)]
+PredictionRedisDep = Annotated[aioredis.Redis, Depends(get_prediction_redis)]
 JsonBody = Depends(require_json)

@@ -35,7 +35,7 @@ def make_stack(tmp_path: Path) -> Iterator[Callable[..., Stack]]:
     def make(env: dict[str, str] | None = None, concurrency: int = 2) -> Stack:
         service = Stack(
             tmp_path / f"stack{len(stacks)}",
-            {"INTERPLAY_MAX_JOB_SECONDS": "16", **(env or {})},
+            {"INTERPLAY_MAX_JOB_SECONDS": "16", "INTERPLAY_PREDICTOR": "0", **(env or {})},
             concurrency=concurrency,
         )
         stacks.append(service)

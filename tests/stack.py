@@ -33,6 +33,7 @@ class Stack:
             "INTERPLAY_LOG_FORMAT": "json",
             "INTERPLAY_LOG_LEVEL": "WARNING",
             "PYTHONPATH": str(ROOT),
+            "INTERPLAY_CACHE_DIR": str(data_dir / "cache"),
             **(env or {}),
         }
         self.workers: list[subprocess.Popen[bytes]] = []

@@ -55,3 +55,9 @@ class TaskContext:
 
     def save_artifact(self, name: str, data: bytes, content_type: str) -> None:
         self.store.save_artifact(self.job_id, name, data, content_type)
+
+    def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any]) -> None:
+        self.store.register_model(name, checkpoint, info)
+
+    def model_checkpoint(self, name: str) -> bytes | None:
+        return self.store.model_checkpoint(name)

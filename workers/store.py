@@ -10,6 +10,7 @@ import redis
 
 from schemas.problems import Problem
 from service import jobstore as js
+from service import modelstore
 
 
 class WorkerStore:
@@ -107,6 +108,23 @@ class WorkerStore:
             keys=[js.job_key(job_id), js.artifacts_key(job_id), js.artifact_types_key(job_id)],
             args=[name, content_type, data],
         )
+
+    def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any]) -> None:
+        """Store a trained model's checkpoint and metadata (replacing an earlier one of that name)."""
+        if name in modelstore.shipped_models():
+            raise ValueError(f"{name!r} is a shipped model's name; pick another 'name'")
+        record = modelstore.encode_info({**info, "source": "trained", "created_at": js.now_iso()})
+        with self.redis.pipeline(transaction=True) as pipe:
+            pipe.set(modelstore.checkpoint_key(name), checkpoint)
+            pipe.hset(modelstore.MODELS_KEY, name, record)
+            pipe.execute()
+
+    def model_checkpoint(self, name: str) -> bytes | None:
+        """A model's checkpoint bytes: shipped file first, then the trained registry."""
+        path = modelstore.shipped_checkpoint(name)
+        if path is not None:
+            return path.read_bytes()
+        return self.redis.get(modelstore.checkpoint_key(name))
 
     def heartbeat(self, worker: str) -> None:
         now = time.time()

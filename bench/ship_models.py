@@ -1,0 +1,85 @@
+"""Train the shipped trajectory models through the `trajectory.train` handler and write `models/`.
+
+Usage: python bench/ship_models.py NAME [NAME ...] [--threads N]
+
+Each name is one of `SHIPPED` below; the checkpoint goes to `models/<name>.pt` and its metadata into
+`models/manifest.json` (merged with the entries already there). Timings and test metrics print as
+the models finish, for BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from engine.jobs import NullContext, train_trajectory  # noqa: E402
+from schemas.trajectories import TrajectoryTrainInput  # noqa: E402
+
+ETH_UCY_TRAINING = {"min_epochs": 0, "max_epochs": 20, "patience": 5, "epoch_fraction": 0.25}
+"""ETH-UCY: stride-1 windows overlap 19 of 20 frames, so a quarter of them per epoch; budgeted epochs"""
+
+SHIPPED: dict[str, dict] = {
+    "fqa-eth-ucy": {"dataset": "eth_ucy", "training": ETH_UCY_TRAINING},
+    **{
+        f"fqa-eth-ucy-{fold}": {"dataset": "eth_ucy", "fold": fold, "training": ETH_UCY_TRAINING}
+        for fold in ("eth", "hotel", "univ", "zara1", "zara2")
+    },
+    "fqa-ngsim": {"dataset": "fqa_ngsim"},
+    "fqa-fqa-ethucy": {"dataset": "fqa_ethucy", "training": {"epoch_fraction": 0.25, "max_epochs": 60}},
+}
+DESCRIPTIONS = {
+    "fqa-eth-ucy": "FQA on the training splits of all eight ETH-UCY scenes (metres), for general use.",
+    "fqa-ngsim": "FQA on the thesis's NGsim split (normalised units × 25.59 = feet).",
+    "fqa-fqa-ethucy": "FQA on the thesis's ETH-UCY split (chapter 4 protocol, metres).",
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="+", choices=sorted(SHIPPED))
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=ROOT / "models")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    args.out.mkdir(exist_ok=True)
+    for name in args.names:
+        params = TrajectoryTrainInput.model_validate({"name": name, "model": "fqa", **SHIPPED[name]})
+        context = NullContext()
+        started = time.perf_counter()
+        output = train_trajectory(params, context)
+        checkpoint, info = context.models[name]
+        (args.out / f"{name}.pt").write_bytes(checkpoint)
+        fold = params.fold
+        info["description"] = DESCRIPTIONS.get(
+            name, f"FQA for the ETH-UCY {fold} fold: trained and validated on every other scene (metres)."
+        )
+        info["created_at"] = datetime.now(UTC).isoformat()
+        info["job_id"] = None
+        manifest_path = args.out / "manifest.json"
+        manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else []
+        manifest = [entry for entry in manifest if entry["name"] != name] + [info]
+        manifest_path.write_text(json.dumps(sorted(manifest, key=lambda e: e["name"]), indent=1) + "\n")
+        print(
+            json.dumps(
+                {
+                    "name": name,
+                    "wall_s": round(time.perf_counter() - started),
+                    "epochs": output.epochs,
+                    "best_epoch": output.best_epoch,
+                    "metrics": {k: v.model_dump(exclude_none=True) for k, v in output.metrics.items()},
+                }
+            ),
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,34 @@
+"""Checkpoints that carry their config: `{"kind", "config", "state_dict", "meta"}`, loaded with
+`weights_only=True` (plain containers and tensors only, nothing pickled that could run code)."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from engine.trajectories.models import TrajectoryModel, build_model
+
+FORMAT_VERSION = 1
+
+
+def checkpoint_bytes(model: TrajectoryModel, meta: dict[str, Any]) -> bytes:
+    """Serialise `model` (kind, config, weights) with JSON-like `meta` (units, scale, metrics...)."""
+    buffer = io.BytesIO()
+    payload = {**model.describe(), "state_dict": model.state_dict(), "meta": meta, "format": FORMAT_VERSION}
+    torch.save(payload, buffer)
+    return buffer.getvalue()
+
+
+def load_checkpoint(source: bytes | Path | str) -> tuple[TrajectoryModel, dict[str, Any]]:
+    """(model in eval mode, meta) from checkpoint bytes or a file path."""
+    data = source if isinstance(source, bytes) else Path(source).read_bytes()
+    payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    if payload.get("format") != FORMAT_VERSION:
+        raise ValueError(f"unsupported checkpoint format {payload.get('format')!r}")
+    model = build_model(payload["kind"], payload["config"])
+    model.load_state_dict(payload["state_dict"])
+    model.eval()
+    return model, payload["meta"]

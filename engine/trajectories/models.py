@@ -1,0 +1,351 @@
+"""Trajectory models: Fuzzy Query Attention (FQA), the vanilla LSTM and the constant-velocity model.
+
+Kamra, Zhu, Trivedi, Zhang, Liu, "Multi-agent Trajectory Prediction with Fuzzy Query Attention",
+NeurIPS 2020 (the dissertation's chapter 4; SPEC §4). Every model predicts the next position as an
+offset from the current one, p̂_{t+1} = p_t + ṽ_t + Δv_t with ṽ_t = p_t - p_{t-1}, and differs only
+in how it computes Δv_t. The shared `rollout` feeds ground truth for the first `teacher_steps` steps
+and the model's own predictions after that, holding each agent's mask from the last observed step.
+
+This module holds only the modules and their configs; training, data and checkpoints live elsewhere.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+from torch import nn
+
+from engine.trajectories.batch import SceneBatch
+
+
+@dataclass
+class FQAConfig:
+    """FQA and its thesis variants (SPEC §4; widths from the reference code)."""
+
+    hidden: int = 32
+    """LSTMCell hidden size, shared by all agents"""
+    decisions: int = 8
+    """fuzzy decisions per edge"""
+    key_dim: int = 4
+    """size of each decision's key and query"""
+    response_dim: int = 6
+    """size of each decision's yes/no response"""
+    response_hidden: int = 41
+    """hidden width of the response networks (41 in the code, 33 in the thesis text)"""
+    attention: int = 32
+    """size of the attention vector a_r"""
+    human_knowledge: bool = False
+    """FQA_hk: add the fixed decision sigmoid(3 v̂_srᵀ p̂_sr) with its own responses"""
+    edge_distance: float | None = None
+    """FQA_dce: only edges between agents closer than this (normalised units; the thesis used 0.5)"""
+    interactions: bool = True
+    """False: the NoIntr ablation (a_r = 0)"""
+    use_decisions: bool = True
+    """False: the NoDec ablation (responses straight from the edge features, same parameter count)"""
+    inert: bool = False
+    """True: the inert ablation (Δv = 0, the constant-velocity model)"""
+    center: bool = False
+    """subtract each scene's mean last observed position first (translation invariance across scenes)"""
+
+
+@dataclass
+class VLSTMConfig:
+    """The vanilla LSTM baseline: FC 32 + ReLU -> LSTM 64 -> FC 2, agents independent."""
+
+    embedding: int = 32
+    hidden: int = 64
+    center: bool = False
+    """as FQAConfig.center"""
+
+
+@dataclass
+class ConstantVelocityConfig:
+    """The constant-velocity (inertia) model: no parameters."""
+
+    center: bool = False
+
+
+def _mlp(sizes: list[int], final_relu: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for index, (inputs, outputs) in enumerate(itertools.pairwise(sizes)):
+        layers.append(nn.Linear(inputs, outputs))
+        if index < len(sizes) - 2 or final_relu:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def _unit(vectors: torch.Tensor) -> torch.Tensor:
+    return vectors / vectors.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+
+
+class TrajectoryModel(nn.Module):
+    """Base of every model: the inertial rollout; subclasses supply `initial_state` and `step`."""
+
+    kind: str = ""
+    config: Any
+
+    def initial_state(self, agents: int, like: torch.Tensor) -> Any:
+        return None
+
+    def step(
+        self,
+        state: Any,
+        position: torch.Tensor,
+        present: torch.Tensor,
+        velocity: torch.Tensor,
+        batch: SceneBatch,
+    ) -> tuple[Any, torch.Tensor]:
+        """One step for every agent: ([A, 2] position, [A] present, [A, 2] velocity) -> (state, Δv)."""
+        raise NotImplementedError
+
+    def forward(self, batch: SceneBatch, teacher_steps: int, total_steps: int | None = None) -> torch.Tensor:
+        """Next-step predictions [A, total_steps, 2]: row t predicts the position at step t + 1.
+
+        Steps before `teacher_steps` read the ground truth in `batch`; later ones read the model's
+        own predictions, with each agent's mask held at step `teacher_steps - 1`.
+        """
+        positions, mask = batch.positions, batch.mask  # [A, W, 2], [A, W]
+        total = batch.steps - 1 if total_steps is None else total_steps
+        if not 1 <= teacher_steps <= batch.steps:
+            raise ValueError(f"teacher_steps must be in [1, {batch.steps}], got {teacher_steps}")
+        offset = self._scene_offset(batch, teacher_steps) if self.config.center else None
+        if offset is not None:
+            positions = positions - offset
+        agents = batch.agents
+        state = self.initial_state(agents, positions)
+        held = torch.zeros_like(positions[:, 0])  # [A, 2] last position seen (or predicted)
+        velocity = torch.zeros_like(held)  # [A, 2]
+        previous_present = torch.zeros_like(mask[:, 0])  # [A]
+        held_mask = mask[:, teacher_steps - 1]
+        prediction = held
+        outputs = []
+        for t in range(total):
+            if t < teacher_steps:
+                present = mask[:, t]
+                position = torch.where(present[:, None], positions[:, t], held)
+            else:
+                present = held_mask
+                position = torch.where(present[:, None], prediction, held)
+            both = present & previous_present
+            # velocity: updated when present at t-1 and t, reset to 0 when an agent appears, else held
+            velocity = torch.where(
+                both[:, None],
+                position - held,
+                torch.where(present[:, None], torch.zeros_like(held), velocity),
+            )
+            state, delta_v = self.step(state, position, present, velocity, batch)
+            prediction = position + velocity + delta_v * both[:, None]
+            outputs.append(prediction)
+            held = position
+            previous_present = present
+        predicted = torch.stack(outputs, dim=1)  # [A, total, 2]
+        return predicted + offset if offset is not None else predicted
+
+    @staticmethod
+    def _scene_offset(batch: SceneBatch, teacher_steps: int) -> torch.Tensor:
+        """[A, 1, 2]: the mean position of each agent's scene at its last observed step."""
+        last = batch.mask[:, teacher_steps - 1].to(batch.positions.dtype).view(batch.scenes, batch.slots, 1)
+        at_last = batch.positions[:, teacher_steps - 1].view(batch.scenes, batch.slots, 2) * last
+        means = at_last.sum(1) / last.sum(1).clamp_min(1)  # [S, 2]
+        return means.repeat_interleave(batch.slots, dim=0)[:, None]  # [A, 1, 2]
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": self.kind, "config": asdict(self.config)}
+
+
+class ConstantVelocity(TrajectoryModel):
+    """Inertia: p̂_{t+1} = p_t + (p_t - p_{t-1}); velocity reset when an agent appears."""
+
+    kind = "cvm"
+
+    def __init__(self, config: ConstantVelocityConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or ConstantVelocityConfig()
+
+    def step(self, state, position, present, velocity, batch):
+        return state, torch.zeros_like(position)
+
+
+class VLSTM(TrajectoryModel):
+    """Vanilla LSTM: each agent alone, FC 32 + ReLU -> LSTM 64 -> FC 2 (Δv)."""
+
+    kind = "vlstm"
+
+    def __init__(self, config: VLSTMConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or VLSTMConfig()
+        self.embed = nn.Sequential(nn.Linear(2, self.config.embedding), nn.ReLU())
+        self.cell = nn.LSTMCell(self.config.embedding, self.config.hidden)
+        self.out = nn.Linear(self.config.hidden, 2)
+
+    def initial_state(self, agents: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        zeros = like.new_zeros(agents, self.config.hidden)
+        return zeros, zeros
+
+    def step(self, state, position, present, velocity, batch):
+        hidden, cell = self.cell(self.embed(position), state)  # [A, 64]
+        return (hidden, cell), self.out(hidden)
+
+
+class FQA(TrajectoryModel):
+    """Fuzzy Query Attention over all ordered pairs of agents in a scene (SPEC §4).
+
+    Shapes: A agents, E edges, K decisions (8, or 9 with human knowledge), R response size (6).
+    """
+
+    kind = "fqa"
+    EDGE_FEATURES = 8  # p_s, p_r, p_sr, p̂_sr: 4 vectors of 2
+
+    def __init__(self, config: FQAConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config or FQAConfig()
+        hidden = config.hidden
+        self.cell = nn.LSTMCell(2, hidden)
+        features = self.EDGE_FEATURES + 4 * hidden  # [p_s, p_r, p_sr, p̂_sr, h_s, h_r, h_sr, ĥ_sr]
+        self.total_decisions = config.decisions + (1 if config.human_knowledge else 0)
+        response_out = self.total_decisions * config.response_dim
+        if config.use_decisions:
+            self.keys = nn.Linear(features, config.decisions * config.key_dim)
+            self.queries = nn.Linear(features, config.decisions * config.key_dim)
+            self.decision_bias = nn.Parameter(torch.zeros(config.decisions))
+            self.yes = _mlp([2 + hidden, config.response_hidden, response_out], final_relu=True)
+            self.no = _mlp([2 + hidden, config.response_hidden, response_out], final_relu=True)
+        else:
+            # NoDec: one response network on the full features, widened to FQA's parameter count
+            decision_params = (
+                2 * (features * config.decisions * config.key_dim + config.decisions * config.key_dim)
+                + config.decisions
+                + 2
+                * ((2 + hidden + 1) * config.response_hidden + (config.response_hidden + 1) * response_out)
+            )
+            width = round((decision_params - response_out) / (features + 1 + response_out))
+            self.responses = _mlp([features, width, response_out], final_relu=True)
+        self.message = _mlp([response_out, config.attention], final_relu=True)
+        self.attend = _mlp([config.attention, config.attention], final_relu=True)
+        self.update = _mlp([2 + hidden + config.attention, 48, hidden])
+        self.delta_v = _mlp([hidden, 16, 2])
+
+    def initial_state(self, agents: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        zeros = like.new_zeros(agents, self.config.hidden)
+        return zeros, zeros
+
+    def step(self, state, position, present, velocity, batch):
+        config = self.config
+        hidden_tilde, cell = self.cell(position, state)  # [A, H]
+        if not config.interactions:  # NoIntr
+            attention = hidden_tilde.new_zeros(batch.agents, config.attention)
+        elif batch.slots > 1:
+            attention = self._attention(hidden_tilde, position, present, velocity, batch)  # [A, 32]
+        else:  # lone agents: nobody to pool over, so the pooled vector is zero (as with absent senders)
+            pooled = hidden_tilde.new_zeros(batch.agents, config.attention)
+            attention = self.attend(pooled) * present[:, None].to(hidden_tilde.dtype)
+        hidden = hidden_tilde + self.update(torch.cat([position, hidden_tilde, attention], dim=-1))  # [A, H]
+        if config.inert:
+            return (hidden, cell), torch.zeros_like(position)
+        return (hidden, cell), self.delta_v(hidden)
+
+    def _attention(
+        self,
+        hidden: torch.Tensor,
+        position: torch.Tensor,
+        present: torch.Tensor,
+        velocity: torch.Tensor,
+        batch: SceneBatch,
+    ) -> torch.Tensor:
+        """Attention a_r [A, 32] from the fuzzy decisions over every ordered pair of a scene.
+
+        Shapes: S scenes of n slots; pair tensors are [S, n_sender, n_receiver, ...]. Every fully
+        connected layer on the edge features is linear in per-agent terms except for the unit
+        vectors, so those terms are computed per agent and broadcast over pairs: the same function
+        as the reference code, without building the [pairs, 136] features.
+        """
+        config = self.config
+        scenes, slots, size = batch.scenes, batch.slots, config.hidden
+        agent = torch.cat([position, hidden], dim=-1).view(scenes, slots, 2 + size)  # [S, n, 2 + H]
+        difference = agent[:, :, None] - agent[:, None, :]  # [S, n, n, 2 + H]: p_sr, h_sr
+        p_sr = difference[..., :2]
+        units = torch.cat([_unit(p_sr), _unit(difference[..., 2:])], dim=-1)  # [S, n, n, 2 + H]: p̂, ĥ
+        if config.use_decisions:
+            key_query = torch.cat([self.keys.weight, self.queries.weight])  # [2 * 8 * 4, F]
+            key_query_bias = torch.cat([self.keys.bias, self.queries.bias])
+            sender_kq, receiver_kq, unit_kq = _split_edge_weight(key_query, size)
+            detached = agent.detach()  # keys and queries read detached features (reference code)
+            pair_kq = (
+                (detached @ sender_kq.T)[:, :, None]
+                + (detached @ receiver_kq.T)[:, None, :]
+                + units.detach() @ unit_kq.T
+                + key_query_bias
+            )  # [S, n, n, 64]
+            keys, queries = pair_kq.unflatten(-1, (2, config.decisions, config.key_dim)).unbind(-3)
+            decisions = torch.sigmoid((keys * queries).sum(-1) + self.decision_bias)  # [S, n, n, 8]
+            if config.human_knowledge:
+                v = velocity.view(scenes, slots, 2)
+                v_sr = v[:, :, None] - v[:, None, :]  # [S, n, n, 2]
+                known = torch.sigmoid(3 * (_unit(v_sr) * units[..., :2]).sum(-1, keepdim=True)).detach()
+                decisions = torch.cat([decisions, known], dim=-1)  # [S, n, n, 9]
+            # first response layers on [p_sr, h_s]: W_p (p_s - p_r) + W_h h_s, per agent then broadcast
+            first = torch.cat([self.yes[0].weight, self.no[0].weight])  # [2 * width, 2 + H]
+            p_part = agent[..., :2] @ first[:, :2].T  # [S, n, 2 * width]
+            sender_part = p_part + agent[..., 2:] @ first[:, 2:].T  # [S, n, 2 * width]
+            bias = torch.cat([self.yes[0].bias, self.no[0].bias])
+            inner = torch.relu(sender_part[:, :, None] - p_part[:, None, :] + bias)  # [S, n, n, 2 * width]
+            inner_yes, inner_no = inner.chunk(2, dim=-1)
+            shape = (*inner.shape[:-1], self.total_decisions, config.response_dim)
+            yes = torch.relu(self.yes[2](inner_yes)).view(shape)  # [S, n, n, K, R]
+            no = torch.relu(self.no[2](inner_no)).view(shape)  # [S, n, n, K, R]
+            responses = (no + decisions[..., None] * (yes - no)).flatten(-2)  # D V_y + (1 - D) V_n
+        else:
+            # NoDec: the responses straight from the full edge features
+            first, second = self.responses[0], self.responses[2]
+            sender_weight, receiver_weight, unit_weight = _split_edge_weight(first.weight, size)
+            inner = torch.relu(
+                (agent @ sender_weight.T)[:, :, None]
+                + (agent @ receiver_weight.T)[:, None, :]
+                + units @ unit_weight.T
+                + first.bias
+            )  # [S, n, n, width]
+            responses = torch.relu(second(inner))  # [S, n, n, K * R]
+        present_slots = present.view(scenes, slots).to(hidden.dtype)  # [S, n]
+        weight = present_slots[:, :, None] * (1 - torch.eye(slots, dtype=hidden.dtype))  # [S, n, n] no self
+        if config.edge_distance is not None:
+            weight = weight * (p_sr.norm(dim=-1) <= config.edge_distance).to(hidden.dtype)
+        messages = self.message(responses) * weight[..., None]  # [S, n, n, 32], >= 0 after the ReLU
+        # max over senders; zero when a receiver has none (consistent because messages are >= 0)
+        pooled = messages.amax(dim=1)  # [S, n, 32]
+        attention = self.attend(pooled) * present_slots[..., None]  # [S, n, 32]
+        return attention.reshape(scenes * slots, config.attention)
+
+
+def _split_edge_weight(weight: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A weight on [p_s, p_r, p_sr, p̂_sr, h_s, h_r, h_sr, ĥ_sr] as (sender, receiver, unit) weights on
+    [p, h]: W f_sr = W_s [p_s, h_s] + W_r [p_r, h_r] + W_u [p̂_sr, ĥ_sr]."""
+    w_ps, w_pr, w_psr, w_pu = weight[:, 0:2], weight[:, 2:4], weight[:, 4:6], weight[:, 6:8]
+    h0 = 8
+    w_hs, w_hr = weight[:, h0 : h0 + size], weight[:, h0 + size : h0 + 2 * size]
+    w_hsr, w_hu = weight[:, h0 + 2 * size : h0 + 3 * size], weight[:, h0 + 3 * size :]
+    sender = torch.cat([w_ps + w_psr, w_hs + w_hsr], dim=1)  # [out, 2 + H]
+    receiver = torch.cat([w_pr - w_psr, w_hr - w_hsr], dim=1)  # [out, 2 + H]
+    return sender, receiver, torch.cat([w_pu, w_hu], dim=1)
+
+
+MODELS: dict[str, tuple[type[TrajectoryModel], type]] = {
+    "fqa": (FQA, FQAConfig),
+    "vlstm": (VLSTM, VLSTMConfig),
+    "cvm": (ConstantVelocity, ConstantVelocityConfig),
+}
+"""model kind -> (module, config dataclass)"""
+
+
+def build_model(kind: str, config: dict[str, Any] | None = None) -> TrajectoryModel:
+    """A fresh model of `kind` from a config dict (unknown keys are an error, not ignored)."""
+    if kind not in MODELS:
+        raise ValueError(f"unknown model {kind!r}; one of {sorted(MODELS)}")
+    module, config_type = MODELS[kind]
+    names = {field.name for field in fields(config_type)}
+    unknown = set(config or {}) - names
+    if unknown:
+        raise ValueError(f"unknown {kind} options {sorted(unknown)}; known: {sorted(names)}")
+    return module(config_type(**(config or {})))

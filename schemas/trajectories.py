@@ -1,0 +1,275 @@
+"""Trajectory prediction on the wire: scenes, `POST /v1/predictions`, models, and the
+`trajectory.train` / `trajectory.evaluate` job types."""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from schemas.games import StrictInput
+
+MAX_AGENTS = 1000
+"""agents in one scene"""
+MAX_SCENES = 1000
+"""scenes in one batched prediction"""
+MAX_SCENE_POSITIONS = 200_000
+"""agents × observed steps over a whole request"""
+MAX_OBSERVED = 200
+MAX_HORIZON = 100
+MODEL_NAME_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,63}$"
+DATASET_NAMES = ("eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions")
+Point = tuple[float, float]
+
+
+class SceneAgent(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    id: str = Field(min_length=1, max_length=100, description="The agent's id, echoed in the answer.")
+    positions: list[Point | None] = Field(
+        min_length=1,
+        max_length=MAX_OBSERVED,
+        description="Observed [x, y] per step, oldest first; null where the agent was not seen.",
+    )
+
+
+class Scene(BaseModel):
+    """One scene: every agent observed over the same steps (null marks an absent step)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    agents: list[SceneAgent] = Field(min_length=1, max_length=MAX_AGENTS)
+
+    def problems(self, pointer: str) -> list[tuple[str, str]]:
+        """(JSON pointer, message) for everything a model cannot take: ragged steps, non-finite
+        values, agents seen fewer than twice, duplicate ids."""
+        found: list[tuple[str, str]] = []
+        lengths = {len(agent.positions) for agent in self.agents}
+        if len(lengths) > 1:
+            found.append(
+                (
+                    f"{pointer}/agents",
+                    f"every agent needs the same number of steps (null where unseen); got {sorted(lengths)}",
+                )
+            )
+        seen_ids: set[str] = set()
+        for index, agent in enumerate(self.agents):
+            where = f"{pointer}/agents/{index}"
+            if agent.id in seen_ids:
+                found.append((f"{where}/id", f"duplicate agent id {agent.id!r}"))
+            seen_ids.add(agent.id)
+            observed = [point for point in agent.positions if point is not None]
+            if any(not (math.isfinite(x) and math.isfinite(y)) for x, y in observed):
+                found.append((f"{where}/positions", "positions must be finite numbers (use null for unseen)"))
+            elif len(observed) < 2:
+                found.append((f"{where}/positions", "an agent needs at least 2 observed positions"))
+        return found
+
+
+class PredictionRequest(BaseModel):
+    """`POST /v1/predictions`: one `scene`, or many `scenes` predicted in one batch."""
+
+    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+
+    model: str = Field(max_length=64, description="A model name from `GET /v1/models`.")
+    scene: Scene | None = None
+    scenes: list[Scene] | None = Field(default=None, min_length=1, max_length=MAX_SCENES)
+    horizon: int = Field(default=12, ge=1, le=MAX_HORIZON, description="Future steps to predict.")
+
+    @model_validator(mode="after")
+    def _one_of(self) -> PredictionRequest:
+        if (self.scene is None) == (self.scenes is None):
+            raise ValueError("send exactly one of 'scene' and 'scenes'")
+        return self
+
+    def all_scenes(self) -> list[Scene]:
+        return [self.scene] if self.scene is not None else list(self.scenes or [])
+
+    def problems(self) -> list[tuple[str, str]]:
+        if self.scene is not None:
+            found = self.scene.problems("/scene")
+        else:
+            found = [p for i, scene in enumerate(self.scenes or []) for p in scene.problems(f"/scenes/{i}")]
+        positions = sum(len(a.agents) * len(a.agents[0].positions) for a in self.all_scenes())
+        if positions > MAX_SCENE_POSITIONS:
+            found.append(
+                ("", f"{positions:,} agent-steps in one request; the limit is {MAX_SCENE_POSITIONS:,}")
+            )
+        return found
+
+
+class PredictedAgent(BaseModel):
+    id: str
+    predicted: list[Point] = Field(description="`horizon` future [x, y] positions.")
+
+
+class PredictedScene(BaseModel):
+    agents: list[PredictedAgent]
+
+
+class PredictionResponse(BaseModel):
+    model_config = ConfigDict(protected_namespaces=())
+
+    model: str
+    horizon: int
+    agents: list[PredictedAgent] | None = Field(
+        default=None, description="The scene's agents (single scene)."
+    )
+    scenes: list[PredictedScene] | None = Field(default=None, description="Per scene (batched request).")
+    unit: str = Field(default="", description="Units of the positions (those of the model's training data).")
+    elapsed_ms: float = Field(description="Model time, excluding HTTP and queueing.")
+
+
+class ModelInfo(BaseModel):
+    """A trained trajectory model, shipped with the service or registered by a `trajectory.train` job."""
+
+    model_config = ConfigDict(protected_namespaces=())
+
+    name: str
+    kind: str = Field(description="'fqa', 'vlstm' or 'cvm'.")
+    source: Literal["shipped", "trained"]
+    dataset: str
+    fold: str | None = None
+    unit: str = ""
+    scale: float = 1.0
+    observed_steps: int
+    parameters: int
+    config: dict[str, Any] = Field(default_factory=dict)
+    metrics: dict[str, dict[str, float]] = Field(default_factory=dict, description="split -> metric -> value")
+    epochs: int | None = None
+    train_seconds: float | None = None
+    job_id: str | None = None
+    created_at: datetime
+    description: str = ""
+
+
+class ModelList(BaseModel):
+    data: list[ModelInfo]
+
+
+ModelKind = Literal["fqa", "vlstm", "cvm"]
+DatasetName = Literal["eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions"]
+FoldName = Literal["eth", "hotel", "univ", "zara1", "zara2"]
+
+
+class TrainingParams(StrictInput):
+    """SPEC §4's training defaults; `max_seconds` bounds the wall time (the best model so far is kept)."""
+
+    learning_rate: float = Field(default=1e-3, gt=0, le=1)
+    lr_decay: float = Field(default=0.8, gt=0, le=1)
+    lr_decay_every: int = Field(default=5, ge=1)
+    batch_size: int = Field(default=32, ge=1, le=1024)
+    min_epochs: int = Field(default=50, ge=0, le=1000)
+    max_epochs: int = Field(default=100, ge=1, le=1000)
+    patience: int = Field(default=10, ge=1, le=1000)
+    burn_in: bool = True
+    epoch_fraction: float = Field(
+        default=1.0, gt=0, le=1, description="Random fraction of the training scenes visited per epoch."
+    )
+    rotate: bool | None = Field(
+        default=None, description="Random rotation augmentation; default: on for centred models."
+    )
+    max_seconds: float = Field(default=3000, gt=0, le=86_400)
+
+
+class TrajectoryData(StrictInput):
+    """A user's own trajectories: `frame agent x y` rows (text, whitespace separated, or JSON rows)."""
+
+    rows: str | list[tuple[float, float, float, float]] = Field(
+        description="'frame agent x y' lines, or [[frame, agent, x, y], ...]."
+    )
+    protocol: Literal["social_gan", "fqa"] = Field(
+        default="social_gan",
+        description="Windowing: 20 frames, every agent present (social_gan), or the thesis's masks (fqa).",
+    )
+    scale: float = Field(
+        default=1.0, gt=0, description="Divide positions by this before the model sees them."
+    )
+
+
+class TrajectoryTrainInput(StrictInput):
+    """`trajectory.train`: fit a model on a named dataset (or your rows) and register the best checkpoint."""
+
+    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+
+    name: Annotated[str, Field(pattern=MODEL_NAME_PATTERN)] | None = Field(
+        default=None, description="Register the model under this name (default: '<model>-<dataset>-<job>')."
+    )
+    dataset: DatasetName | Literal["custom"] = "fqa_ethucy"
+    fold: FoldName | None = Field(default=None, description="ETH-UCY benchmark fold (eth_ucy only).")
+    data: TrajectoryData | None = Field(default=None, description="Your rows, with dataset 'custom'.")
+    model: ModelKind = "fqa"
+    model_options: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Model config fields, e.g. {'human_knowledge': true} or {'edge_distance': 0.5}.",
+    )
+    training: TrainingParams = Field(default_factory=TrainingParams)
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    synthetic_scenes: int | None = Field(
+        default=None,
+        ge=20,
+        le=20_000,
+        description="Scenes to generate for charges / collisions (default: thesis).",
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrajectoryTrainInput:
+        if self.dataset == "custom" and self.data is None:
+            raise ValueError("dataset 'custom' needs 'data'")
+        if self.dataset != "custom" and self.data is not None:
+            raise ValueError("'data' goes with dataset 'custom'")
+        if self.fold is not None and self.dataset != "eth_ucy":
+            raise ValueError("'fold' applies to dataset 'eth_ucy' only")
+        return self
+
+
+class SplitMetrics(BaseModel):
+    rmse: float | None = Field(
+        default=None, description="Thesis RMSE over every predicted step (data units)."
+    )
+    rmse_future: float | None = Field(default=None, description="RMSE over the steps after T_obs only.")
+    ade: float | None = None
+    fde: float | None = None
+    scenes: int
+    agent_steps: int
+
+
+class TrajectoryTrainOutput(BaseModel):
+    model_config = ConfigDict(protected_namespaces=())
+
+    model: str = Field(description="The registered model's name (use it in POST /v1/predictions).")
+    kind: str
+    dataset: str
+    epochs: int
+    best_epoch: int
+    stop_reason: str
+    train_seconds: float
+    parameters: int
+    metrics: dict[str, SplitMetrics] = Field(description="'val' and 'test' (where the dataset has one).")
+    history: list[dict[str, float]] = Field(description="Per-epoch losses and validation RMSE.")
+
+
+class TrajectoryEvaluateInput(StrictInput):
+    """`trajectory.evaluate`: score a registered model (or 'cvm') on dataset splits."""
+
+    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+
+    model: str = Field(max_length=64, description="A name from GET /v1/models, or 'cvm' (constant velocity).")
+    dataset: DatasetName = "fqa_ethucy"
+    fold: FoldName | None = None
+    splits: list[Literal["train", "val", "test"]] = Field(default_factory=lambda: ["test"], min_length=1)
+    seed: int = Field(default=0, ge=0, description="Seed of the synthetic sets (and of custom splits).")
+    synthetic_scenes: int | None = Field(
+        default=None, ge=20, le=20_000, description="As in trajectory.train."
+    )
+
+
+class TrajectoryEvaluateOutput(BaseModel):
+    model_config = ConfigDict(protected_namespaces=())
+
+    model: str
+    dataset: str
+    fold: str | None = None
+    metrics: dict[str, SplitMetrics]

@@ -1,0 +1,66 @@
+"""/v1/models: trained trajectory models, shipped with the service or registered by training jobs."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import redis.asyncio as aioredis
+from fastapi import APIRouter, Path
+
+from schemas.trajectories import MODEL_NAME_PATTERN, ModelInfo, ModelList
+from service import modelstore
+from service.deps import OwnerDep, StoreDep
+from service.problems import ProblemError, problem_responses
+
+router = APIRouter(prefix="/v1/models", tags=["models"])
+ModelNamePath = Annotated[str, Path(pattern=MODEL_NAME_PATTERN, description="A model name.")]
+
+
+async def registered_models(client: aioredis.Redis) -> dict[str, ModelInfo]:
+    """Shipped models, then trained ones (a trained model never shadows a shipped name)."""
+    try:
+        raw = await client.hgetall(modelstore.MODELS_KEY)
+    except Exception as error:
+        raise ProblemError(
+            503,
+            f"the model registry is unreachable: {error}",
+            code="store_unavailable",
+            headers={"Retry-After": "2"},
+        ) from error
+    trained = {
+        (name.decode() if isinstance(name, bytes) else name): modelstore.decode_info(record)
+        for name, record in raw.items()
+    }
+    return {**trained, **modelstore.shipped_models()}
+
+
+async def find_model(client: aioredis.Redis, name: str) -> ModelInfo | None:
+    shipped = modelstore.shipped_models().get(name)
+    if shipped is not None:
+        return shipped
+    try:
+        record = await client.hget(modelstore.MODELS_KEY, name)
+    except Exception as error:
+        raise ProblemError(
+            503,
+            f"the model registry is unreachable: {error}",
+            code="store_unavailable",
+            headers={"Retry-After": "2"},
+        ) from error
+    return modelstore.decode_info(record) if record else None
+
+
+@router.get("", response_model=ModelList, responses=problem_responses(401, 503))
+async def list_models(store: StoreDep, _owner: OwnerDep) -> ModelList:
+    """Every trajectory model: shipped ones (`source: shipped`) and those trained by jobs."""
+    models = await registered_models(store.redis)
+    return ModelList(data=sorted(models.values(), key=lambda info: (info.source != "shipped", info.name)))
+
+
+@router.get("/{name}", response_model=ModelInfo, responses=problem_responses(401, 404, 503))
+async def get_model(name: ModelNamePath, store: StoreDep, _owner: OwnerDep) -> ModelInfo:
+    """One model: kind, training data, units, validation and test metrics."""
+    info = await find_model(store.redis, name)
+    if info is None:
+        raise ProblemError(404, f"no model {name!r}; GET /v1/models lists them", code="model_not_found")
+    return info

@@ -1,0 +1,126 @@
+"""/v1/predictions: trajectory prediction, answered synchronously by a predictor process."""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+from typing import Annotated
+
+import redis.asyncio as aioredis
+from fastapi import APIRouter, Query, Response
+
+from schemas.problems import FieldError
+from schemas.trajectories import PredictedAgent, PredictedScene, PredictionRequest, PredictionResponse
+from service import modelstore
+from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
+from service.problems import ProblemError, problem_responses
+from service.routes.models import find_model
+
+router = APIRouter(prefix="/v1/predictions", tags=["predictions"])
+PREDICTOR_WINDOW_S = 10.0
+
+
+@router.post(
+    "",
+    response_model=PredictionResponse,
+    dependencies=[JsonBody],
+    responses={
+        200: {
+            "content": {"image/png": {}},
+            "description": "Predicted positions (JSON), or with ?plot=1 a PNG.",
+        },
+        **problem_responses(400, 401, 413, 415, 422, 503),
+    },
+)
+async def predict(
+    body: PredictionRequest,
+    store: StoreDep,
+    prediction_redis: PredictionRedisDep,
+    settings: SettingsDep,
+    _owner: OwnerDep,
+    plot: Annotated[bool, Query(description="Answer with a PNG of observed and predicted paths.")] = False,
+) -> PredictionResponse | Response:
+    """Each agent's next `horizon` positions from a scene's observed positions (or many scenes at once)."""
+    problems = body.problems()
+    if problems:
+        errors = [FieldError(pointer=pointer, message=message) for pointer, message in problems]
+        summary = "; ".join(f"{e.pointer}: {e.message}" for e in errors[:5])
+        raise ProblemError(422, f"the scene is invalid: {summary}", code="invalid_scene", errors=errors)
+    if body.model != "cvm" and await find_model(store.redis, body.model) is None:
+        raise ProblemError(
+            422,
+            f"unknown model {body.model!r}; GET /v1/models lists them",
+            code="unknown_model",
+            errors=[FieldError(pointer="/model", message="not a registered model name")],
+        )
+    scenes = body.all_scenes()
+    reply = await _ask_predictor(prediction_redis, body, settings.prediction_timeout_s)
+    if reply["status"] != 200:
+        raise ProblemError(reply["status"], reply["detail"], code=reply.get("code"))
+    predicted = [
+        PredictedScene(
+            agents=[
+                PredictedAgent(id=agent.id, predicted=[tuple(point) for point in rows])
+                for agent, rows in zip(scene.agents, result, strict=True)
+            ]
+        )
+        for scene, result in zip(scenes, reply["scenes"], strict=True)
+    ]
+    if plot:
+        from forests.render import render_trajectories
+
+        observed = [[agent.positions for agent in scene.agents] for scene in scenes]
+        futures = [[agent.predicted for agent in scene.agents] for scene in predicted]
+        png = render_trajectories(observed[0], futures[0], title=f"{body.model}, {body.horizon} steps")
+        return Response(png, media_type="image/png")
+    single = body.scene is not None
+    return PredictionResponse(
+        model=body.model,
+        horizon=body.horizon,
+        agents=predicted[0].agents if single else None,
+        scenes=None if single else predicted,
+        unit=reply.get("unit", ""),
+        elapsed_ms=reply["elapsed_ms"],
+    )
+
+
+async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeout_s: float) -> dict:
+    """Push the request for any predictor and wait for its answer on a private reply list."""
+    request_id = uuid.uuid4().hex
+    deadline = time.time() + timeout_s
+    request = {
+        "id": request_id,
+        "model": body.model,
+        "horizon": body.horizon,
+        "deadline": deadline,
+        "scenes": [[agent.positions for agent in scene.agents] for scene in body.all_scenes()],
+    }
+    try:
+        alive = await client.zcount(modelstore.PREDICTORS_KEY, time.time() - PREDICTOR_WINDOW_S, "+inf")
+        if not alive:
+            raise ProblemError(
+                503,
+                "no predictor is running (each `interplay worker` starts one; or run `interplay predictor`)",
+                code="no_predictors",
+                headers={"Retry-After": "5"},
+            )
+        await client.rpush(modelstore.PREDICT_QUEUE, json.dumps(request))
+        item = await client.blpop([modelstore.reply_key(request_id)], timeout=timeout_s)
+    except ProblemError:
+        raise
+    except Exception as error:
+        raise ProblemError(
+            503,
+            f"the prediction queue is unreachable: {error}",
+            code="store_unavailable",
+            headers={"Retry-After": "2"},
+        ) from error
+    if item is None:
+        raise ProblemError(
+            503,
+            f"no predictor answered within {timeout_s:g} s; the predictors are busy or down",
+            code="prediction_timeout",
+            headers={"Retry-After": "5"},
+        )
+    return json.loads(item[1])

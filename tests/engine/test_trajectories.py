@@ -1,0 +1,213 @@
+"""Trajectory data, models and training: loader counts and constant-velocity numbers against
+data/README.md's independently reproduced values, FQA's exact shape, batching and checkpoints."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from engine.trajectories.batch import chunks, collate
+from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint
+from engine.trajectories.data import Scene, TrajectoryDataset, load_dataset, parse_rows, rows_dataset
+from engine.trajectories.metrics import counted_steps
+from engine.trajectories.models import FQA, _split_edge_weight, _unit, build_model
+from engine.trajectories.predict import predict_scenes
+from engine.trajectories.train import TrainConfig, Trainer, evaluate
+
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "trajectories"
+
+
+def cvm_metrics(dataset: TrajectoryDataset) -> dict[str, float]:
+    return evaluate(build_model("cvm"), dataset)
+
+
+def test_fqa_ethucy_test_split_matches_the_thesis_protocol_counts_and_inertia_rmse():
+    test = load_dataset("fqa_ethucy", "test", data_root=FIXTURES)
+    assert len(test) == 476  # windows keeping at least one agent (data/README.md)
+    metrics = cvm_metrics(test)
+    assert metrics["rmse"] == pytest.approx(0.576, abs=0.0006)  # Table 4.2, FQA_inert
+
+
+@pytest.mark.parametrize(
+    ("fold", "agents", "ade", "fde"), [("eth", 181, 0.99, 2.23), ("hotel", 1053, 0.32, 0.62)]
+)
+def test_eth_ucy_folds_reproduce_agent_counts_and_constant_velocity_errors(fold, agents, ade, fde):
+    test = load_dataset("eth_ucy", "test", fold, data_root=FIXTURES)
+    assert test.agents == agents
+    assert all(scene.steps == 20 and scene.mask.all() and scene.agents >= 2 for scene in test.scenes)
+    metrics = cvm_metrics(test)
+    assert metrics["ade"] == pytest.approx(ade, abs=0.006)
+    assert metrics["fde"] == pytest.approx(fde, abs=0.006)
+    assert metrics["agents"] == agents
+
+
+def test_fqa_has_the_reference_codes_parameter_count_and_its_variants_match_it():
+    count = lambda model: sum(p.numel() for p in model.parameters())  # noqa: E731
+    assert count(build_model("fqa")) == 28_256  # SPEC §4, response width 41
+    no_decisions = count(build_model("fqa", {"use_decisions": False}))
+    assert abs(no_decisions - 28_256) / 28_256 < 0.01  # NoDec: "same parameter count"
+    assert count(build_model("fqa", {"human_knowledge": True})) > 28_256  # the 9th decision's responses
+    with pytest.raises(ValueError, match="unknown fqa options"):
+        build_model("fqa", {"hiden": 3})
+
+
+def naive_attention(model: FQA, hidden, position, present):
+    """The thesis's formulas with the [pairs, 136] edge features built explicitly."""
+    config = model.config
+    n = position.shape[0]
+    s, r = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+    s, r = s.reshape(-1), r.reshape(-1)
+    p_sr, h_sr = position[s] - position[r], hidden[s] - hidden[r]
+    features = torch.cat(
+        [position[s], position[r], p_sr, _unit(p_sr), hidden[s], hidden[r], h_sr, _unit(h_sr)], -1
+    )
+    keys = model.keys(features).view(-1, config.decisions, config.key_dim)
+    queries = model.queries(features).view(-1, config.decisions, config.key_dim)
+    decisions = torch.sigmoid((keys * queries).sum(-1) + model.decision_bias)
+    response_input = torch.cat([p_sr, hidden[s]], -1)
+    yes = model.yes(response_input).view(-1, config.decisions, config.response_dim)
+    no = model.no(response_input).view(-1, config.decisions, config.response_dim)
+    responses = (decisions[..., None] * yes + (1 - decisions[..., None]) * no).flatten(1)
+    weight = present[s].float() * (s != r).float()
+    messages = model.message(responses) * weight[:, None]
+    pooled = messages.view(n, n, -1).amax(dim=0)  # over senders
+    return model.attend(pooled) * present[:, None].float()
+
+
+def test_fqa_attention_equals_the_formulas_built_from_explicit_edge_features():
+    torch.manual_seed(0)
+    model = build_model("fqa")
+    agents = 6
+    position, hidden = torch.randn(agents, 2), torch.randn(agents, 32)
+    present = torch.tensor([True, True, False, True, True, True])
+    batch = collate([Scene(np.zeros((agents, 3, 2), np.float32), np.ones((agents, 3), bool))])
+    fast = model._attention(hidden, position, present, torch.zeros(agents, 2), batch)
+    assert torch.allclose(fast, naive_attention(model, hidden, position, present), atol=1e-5)
+    sender, receiver, unit = _split_edge_weight(model.keys.weight, 32)
+    assert sender.shape == receiver.shape == unit.shape == (32, 34)
+
+
+def random_scene(generator: np.random.Generator, agents: int, steps: int = 20) -> Scene:
+    start = generator.normal(size=(agents, 1, 2))
+    velocity = generator.normal(scale=0.05, size=(agents, 1, 2))
+    positions = (start + velocity * np.arange(steps)[None, :, None]).astype(np.float32)
+    mask = np.ones((agents, steps), bool)
+    mask[0, :3] = False  # the first agent enters late
+    positions[~mask] = 0
+    return Scene(positions, mask)
+
+
+def test_scenes_of_different_sizes_batched_together_predict_as_they_do_alone():
+    generator = np.random.default_rng(1)
+    torch.manual_seed(1)
+    model = build_model("fqa", {"center": True})
+    scenes = [random_scene(generator, count) for count in (1, 5, 3, 8)]
+    with torch.no_grad():
+        together = model(collate(scenes), 8)  # [4 * 8, 19, 2]
+        for index, scene in enumerate(scenes):
+            alone = model(collate([scene]), 8)
+            slots = together.view(4, 8, 19, 2)[index, : scene.agents]
+            counted = counted_steps(collate([scene]), 8)
+            assert torch.allclose(slots[counted], alone[counted], atol=1e-5)
+
+
+def test_a_single_agent_is_predicted_without_interactions():
+    scene = random_scene(np.random.default_rng(2), 1)
+    torch.manual_seed(2)
+    model = build_model("fqa")
+    with torch.no_grad():
+        before = model(collate([scene]), 8)
+        for layer in (model.keys, model.queries, model.yes[0], model.no[2], model.message[0]):
+            layer.weight.add_(1.0)  # the pair computations cannot matter without a second agent
+        after = model(collate([scene]), 8)
+    assert torch.isfinite(before).all()
+    assert torch.equal(before, after)
+
+
+def test_constant_velocity_resets_an_entering_agents_velocity_and_holds_the_mask_after_t_obs():
+    positions = np.zeros((1, 6, 2), np.float32)
+    positions[0, 2:, 0] = [5.0, 6.0, 7.0, 8.0]  # seen from step 2 on, moving +1 per step
+    mask = np.array([[False, False, True, True, True, True]])
+    batch = collate([Scene(positions, mask)])
+    predicted = build_model("cvm")(batch, teacher_steps=4)  # [1, 5, 2]
+    assert predicted[0, 2, 0] == pytest.approx(5.0)  # just appeared: no velocity yet
+    assert predicted[0, 3, 0] == pytest.approx(7.0)
+    assert predicted[0, 4, 0] == pytest.approx(8.0)  # step 4 is fed the model's own 7.0
+    counted = counted_steps(batch, 4)
+    assert counted[0].tolist() == [False, False, True, True, True]
+
+
+def test_predict_scenes_takes_metres_with_nans_and_returns_the_horizon():
+    observed = np.array([[[0.0, 0.0], [0.4, 0.2], [0.8, 0.4]], [[np.nan, np.nan], [1.0, 1.0], [1.0, 1.5]]])
+    out = predict_scenes(build_model("cvm"), {"scale": 3.0}, [observed], horizon=4)[0]
+    assert out.shape == (2, 4, 2)
+    assert np.allclose(out[0], [[1.2, 0.6], [1.6, 0.8], [2.0, 1.0], [2.4, 1.2]], atol=1e-5)
+    assert np.allclose(out[1, -1], [1.0, 3.5], atol=1e-5)
+
+
+def test_checkpoints_rebuild_the_model_from_their_config_and_load_weights_only():
+    torch.manual_seed(3)
+    model = build_model("fqa", {"human_knowledge": True, "edge_distance": 0.5})
+    blob = checkpoint_bytes(model, {"scale": 2.0, "unit": "m"})
+    loaded, meta = load_checkpoint(blob)
+    assert meta == {"scale": 2.0, "unit": "m"}
+    assert loaded.config == model.config
+    batch = collate([random_scene(np.random.default_rng(3), 4)])
+    with torch.no_grad():
+        assert torch.equal(model(batch, 8), loaded(batch, 8))
+
+
+def test_training_lowers_the_validation_error_and_burn_in_shortens_teacher_forcing():
+    from engine.trajectories.simulate import synthetic_dataset
+
+    train = synthetic_dataset("charges", "train", seed=0, scenes=60)
+    val = synthetic_dataset("charges", "val", seed=0, scenes=60)
+    torch.manual_seed(0)
+    trainer = Trainer(build_model("fqa"), train, val, TrainConfig(max_epochs=4, min_epochs=0, batch_size=8))
+    teacher = []
+    while not trainer.done:
+        teacher.append(trainer.teacher_steps())
+        trainer.step()
+    assert teacher == [24, 23, 22, 21]
+    first, best = trainer.history[0]["val_mse"], trainer.best_val_mse
+    assert best < first
+    assert evaluate(trainer.best_model(), val)["mse"] == pytest.approx(best, rel=1e-4)
+
+
+def test_early_stopping_waits_for_min_epochs_and_patience():
+    trainer = Trainer.__new__(Trainer)
+    trainer.config = TrainConfig(min_epochs=5, patience=2, max_epochs=50)
+    trainer.optimizer = object()
+    trainer.epoch, trainer.best_epoch = 4, 1
+    assert not trainer.done  # stalled, but before min_epochs
+    trainer.epoch = 5
+    assert trainer.done
+    trainer.best_epoch = 4
+    assert not trainer.done
+
+
+def test_user_rows_in_text_or_json_are_windowed_by_the_social_gan_protocol():
+    lines = [
+        f"{frame * 10} {agent} {agent + 0.1 * frame} {0.2 * frame}" for frame in range(25) for agent in (1, 2)
+    ]
+    text_rows = parse_rows("\n".join(lines))
+    json_rows = parse_rows(str([[float(v) for v in line.split()] for line in lines]))
+    assert np.array_equal(text_rows, json_rows)
+    dataset = rows_dataset(text_rows)
+    assert len(dataset) == 6  # 25 frames, windows of 20 at stride 1
+    assert dataset.scenes[0].agents == 2
+    with pytest.raises(ValueError, match="NaN"):
+        parse_rows("0 1 nan 2")
+    with pytest.raises(ValueError, match="frame, agent, x, y"):
+        parse_rows("0 1 2")
+
+
+def test_chunks_respect_the_pair_budget_and_keep_every_scene():
+    generator = np.random.default_rng(4)
+    scenes = [random_scene(generator, int(count)) for count in generator.integers(1, 30, size=40)]
+    parts = chunks(scenes, pair_budget=900)
+    assert sum(part.scenes for part in parts) == 40
+    assert all(part.scenes * part.slots**2 <= 900 or part.scenes == 1 for part in parts)

@@ -1,0 +1,214 @@
+"""Trajectory prediction over HTTP: POST /v1/predictions through a real predictor process, the model
+registry, bad scenes, and `trajectory.train` / `trajectory.evaluate` jobs end to end."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from clients import Client, JobFailed
+from tests.service.test_bad_input import assert_problem
+from tests.stack import Stack
+
+SHIPPED = ["fqa-eth-ucy", "fqa-eth-ucy-eth", "fqa-eth-ucy-hotel", "fqa-eth-ucy-univ", "fqa-eth-ucy-zara1"]
+SHIPPED += ["fqa-eth-ucy-zara2", "fqa-ngsim"]
+
+
+def walking_scene(agents: int = 20, steps: int = 8) -> dict:
+    """Agents on straight lines at constant speed, one of them unseen at the first two steps."""
+    rows = []
+    for index in range(agents):
+        start, velocity = np.array([index * 1.0, 0.0]), np.array([0.3, 0.02 * index])
+        positions = [(start + velocity * t).round(6).tolist() for t in range(steps)]
+        if index == 0:
+            positions[0] = positions[1] = None
+        rows.append({"id": f"p{index}", "positions": positions})
+    return {"agents": rows}
+
+
+def predict(stack: Stack, body: dict, **params: str) -> httpx.Response:
+    """POST a prediction, waiting (up to 60 s) for the stack's predictor to come up."""
+    deadline = time.monotonic() + 60
+    while True:
+        response = httpx.post(f"{stack.url}/v1/predictions", json=body, params=params, timeout=30)
+        waiting = response.status_code == 503 and response.json()["code"] == "no_predictors"
+        if not waiting or time.monotonic() > deadline:
+            return response
+        time.sleep(0.25)
+
+
+def test_constant_velocity_predictions_extrapolate_every_agent_exactly(stack: Stack):
+    response = predict(stack, {"model": "cvm", "scene": walking_scene(), "horizon": 12})
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["model"] == "cvm" and body["horizon"] == 12
+    agents = {agent["id"]: np.array(agent["predicted"]) for agent in body["agents"]}
+    assert len(agents) == 20
+    for index in range(20):
+        expected = np.array([[index + 0.3 * t, 0.02 * index * t] for t in range(8, 20)])
+        assert agents[f"p{index}"].shape == (12, 2)
+        assert np.allclose(agents[f"p{index}"], expected, atol=1e-4)
+
+
+def test_models_lists_every_shipped_model_with_its_metrics(stack: Stack):
+    listing = httpx.get(f"{stack.url}/v1/models").json()["data"]
+    shipped = {model["name"]: model for model in listing if model["source"] == "shipped"}
+    assert set(SHIPPED) <= set(shipped)
+    for name in SHIPPED:
+        assert shipped[name]["kind"] == "fqa"
+        assert shipped[name]["parameters"] == 28_256
+    assert shipped["fqa-eth-ucy-zara1"]["fold"] == "zara1"
+    assert shipped["fqa-eth-ucy-zara1"]["metrics"]["test"]["ade"] > 0
+    one = httpx.get(f"{stack.url}/v1/models/fqa-ngsim").json()
+    assert one["dataset"] == "fqa_ngsim" and one["unit"] == "ft"
+    assert_problem(httpx.get(f"{stack.url}/v1/models/no-such-model"), 404)
+
+
+def test_a_shipped_model_predicts_single_and_batched_scenes_alike(stack: Stack):
+    scene = walking_scene()
+    single = predict(stack, {"model": "fqa-eth-ucy", "scene": scene, "horizon": 12})
+    assert single.status_code == 200, single.text
+    lone = {"agents": [{"id": "alone", "positions": [[0, 0], [0.4, 0.1], [0.8, 0.2]]}]}
+    batched = predict(stack, {"model": "fqa-eth-ucy", "scenes": [lone, scene, lone], "horizon": 12})
+    assert batched.status_code == 200, batched.text
+    scenes = batched.json()["scenes"]
+    assert [len(s["agents"]) for s in scenes] == [1, 20, 1]
+    first = np.array([a["predicted"] for a in single.json()["agents"]])
+    again = np.array([a["predicted"] for a in scenes[1]["agents"]])
+    assert first.shape == (20, 12, 2) and np.isfinite(first).all()
+    assert np.allclose(first, again, atol=1e-4)  # batching with other scenes changes nothing
+    assert single.json()["unit"] == "m"
+    # pedestrians walking straight keep going roughly straight: within 1 m of the line after 4.8 s
+    truth = np.array([[[i + 0.3 * t, 0.02 * i * t] for t in range(8, 20)] for i in range(20)])
+    assert np.abs(first - truth).max() < 1.0
+
+
+def test_plot_answers_a_png_of_the_scene(stack: Stack):
+    response = predict(stack, {"model": "cvm", "scene": walking_scene(5), "horizon": 6}, plot="1")
+    assert response.status_code == 200
+    assert response.headers["content-type"] == "image/png"
+    assert response.content.startswith(b"\x89PNG")
+
+
+@pytest.mark.parametrize(
+    ("body", "status", "pointer"),
+    [
+        (
+            {
+                "model": "cvm",
+                "scene": {
+                    "agents": [
+                        {"id": "a", "positions": [[0, 0], [1, 1]]},
+                        {"id": "b", "positions": [[0, 0], [1, 1], [2, 2]]},
+                    ]
+                },
+            },
+            422,
+            "/scene/agents",
+        ),
+        (
+            {"model": "cvm", "scene": {"agents": [{"id": "a", "positions": [None, [1, 1]]}]}},
+            422,
+            "/scene/agents/0/positions",
+        ),
+        ({"model": "nope", "scene": walking_scene(2)}, 422, "/model"),
+        (
+            {"model": "cvm", "scene": {"agents": [{"id": "a", "positions": [[0, 0], [1, 1]]}] * 10_000}},
+            422,
+            None,
+        ),
+        ({"model": "cvm", "scene": walking_scene(2), "horizon": 0}, 422, None),
+        ({"model": "cvm", "scene": walking_scene(2), "scenes": [walking_scene(2)]}, 422, None),
+        (
+            {
+                "model": "cvm",
+                "scene": {
+                    "agents": [
+                        {"id": "a", "positions": [[0, 0], [1, 1]]},
+                        {"id": "a", "positions": [[0, 0], [1, 1]]},
+                    ]
+                },
+            },
+            422,
+            "/scene/agents/1/id",
+        ),
+    ],
+    ids=[
+        "ragged",
+        "one-observed",
+        "unknown-model",
+        "10000-agents",
+        "horizon-0",
+        "scene-and-scenes",
+        "duplicate-id",
+    ],
+)
+def test_bad_scenes_get_problems_that_point_at_the_fault(
+    stack: Stack, body: dict, status: int, pointer: str | None
+):
+    problem = assert_problem(predict(stack, body), status)
+    if pointer is not None:
+        assert pointer in [error["pointer"] for error in problem.get("errors", [])], problem
+
+
+def test_nan_positions_are_refused(stack: Stack):
+    agents = '[{"id": "a", "positions": [[0, 0], [NaN, 1], [2, 2]]}, '
+    agents += '{"id": "b", "positions": [[0, 1], [1, 1], [2, 1]]}]'
+    text = '{"model": "cvm", "scene": {"agents": ' + agents + "}}"
+    response = httpx.post(
+        f"{stack.url}/v1/predictions", content=text, headers={"content-type": "application/json"}, timeout=30
+    )
+    problem = assert_problem(response, 422)
+    assert "/scene/agents/0/positions" in [error["pointer"] for error in problem["errors"]]
+
+
+def test_a_single_agent_scene_is_valid(stack: Stack):
+    scene = {"agents": [{"id": "solo", "positions": [[0, 0], [0.5, 0], [1.0, 0]]}]}
+    response = predict(stack, {"model": "fqa-eth-ucy", "scene": scene, "horizon": 3})
+    assert response.status_code == 200, response.text
+    assert len(response.json()["agents"][0]["predicted"]) == 3
+
+
+def test_train_registers_a_model_that_predicts_and_evaluates_consistently(client: Client, stack: Stack):
+    trained = client.train(
+        "charges", "fqa", name="test-charges", synthetic_scenes=40, max_epochs=2, min_epochs=0, batch_size=8
+    )
+    assert trained.model == "test-charges" and trained.epochs == 2
+    assert [row["epoch"] for row in trained.history] == [1.0, 2.0]
+    assert trained.metrics["test"].rmse > 0
+    info = client.models.get("test-charges")
+    assert info.source == "trained" and info.job_id == trained.job_id and info.dataset == "charges"
+    job = client.jobs.create(
+        "trajectory.evaluate",
+        {"model": "test-charges", "dataset": "charges", "splits": ["test"], "synthetic_scenes": 40},
+    )
+    evaluated = client.jobs.wait(job.id, timeout=120).output
+    assert evaluated["metrics"]["test"]["rmse"] == pytest.approx(trained.metrics["test"].rmse, rel=1e-5)
+    prediction = client.predict(walking_scene(4), model="test-charges", horizon=5)
+    assert len(prediction.positions["p1"]) == 5
+
+
+def test_train_refuses_a_shipped_name_and_bad_options(client: Client):
+    job = client.jobs.create(
+        "trajectory.train",
+        {"dataset": "charges", "name": "fqa-ngsim", "synthetic_scenes": 20, "training": {"max_epochs": 1}},
+    )
+    with pytest.raises(JobFailed) as raised:
+        client.jobs.wait(job.id, timeout=120)
+    assert "shipped" in str(raised.value)
+    response = httpx.post(
+        f"{client._core.base_url}/v1/jobs",
+        json={"type": "trajectory.train", "input": {"dataset": "fqa_ngsim", "fold": "eth"}},
+    )
+    assert_problem(response, 422)
+
+
+def test_predictions_answer_503_without_a_predictor(make_stack):
+    stack = make_stack({"INTERPLAY_PREDICTOR": "0"}).start()
+    response = httpx.post(f"{stack.url}/v1/predictions", json={"model": "cvm", "scene": walking_scene(2)})
+    problem = assert_problem(response, 503)
+    assert problem["code"] == "no_predictors"
+    assert response.headers["retry-after"]

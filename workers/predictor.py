@@ -1,0 +1,174 @@
+"""The predictor: a long-lived process that answers `POST /v1/predictions` through Redis.
+
+Predictions must answer in milliseconds, which a Celery job (queue, store writes, polling) cannot,
+and the API process never loads torch. So each worker machine also runs this loop (started by
+`interplay worker`, or alone as `interplay predictor`): it pops a request from `ip:predict`, runs
+the model under `torch.inference_mode()` and pushes the answer on the request's reply list. Models
+are loaded once and cached (a retrained model of the same name is reloaded when its registry entry
+changes). More predictor processes simply pop from the same list.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import uuid
+from typing import Any
+
+import numpy as np
+import redis
+import torch
+
+from engine.trajectories.checkpoints import load_checkpoint
+from engine.trajectories.models import TrajectoryModel, build_model
+from engine.trajectories.predict import predict_scenes
+from service import modelstore
+from service.config import get_settings
+from service.logs import configure_logging
+
+log = logging.getLogger(__name__)
+HEARTBEAT_INTERVAL_S = 2.0
+POP_TIMEOUT_S = 1
+
+
+class ModelCache:
+    """name -> (registry record, model, meta); shipped files first, then the trained registry."""
+
+    def __init__(self, client: redis.Redis) -> None:
+        self.redis = client
+        self.models: dict[str, tuple[bytes | str, TrajectoryModel, dict[str, Any]]] = {}
+
+    def get(self, name: str) -> tuple[TrajectoryModel, dict[str, Any]]:
+        if name == "cvm":
+            return build_model("cvm"), {"scale": 1.0, "unit": ""}
+        shipped = modelstore.shipped_models().get(name)
+        record: bytes | str | None = (
+            shipped.model_dump_json() if shipped else self.redis.hget(modelstore.MODELS_KEY, name)
+        )
+        if record is None:
+            raise KeyError(name)
+        cached = self.models.get(name)
+        if cached is not None and cached[0] == record:
+            return cached[1], cached[2]
+        path = modelstore.shipped_checkpoint(name)
+        checkpoint = path.read_bytes() if path else self.redis.get(modelstore.checkpoint_key(name))
+        if checkpoint is None:
+            raise KeyError(name)
+        model, meta = load_checkpoint(checkpoint)
+        self.models[name] = (record, model, meta)
+        return model, meta
+
+
+def answer(cache: ModelCache, request: dict[str, Any]) -> dict[str, Any]:
+    """A request (already validated by the API) -> the reply: predictions or a problem."""
+    try:
+        model, meta = cache.get(request["model"])
+    except KeyError:
+        return {"status": 422, "code": "unknown_model", "detail": f"unknown model {request['model']!r}"}
+    started = time.perf_counter()
+    scenes = [
+        np.asarray(
+            [[(np.nan, np.nan) if point is None else point for point in agent] for agent in scene],
+            dtype=np.float64,
+        )
+        for scene in request["scenes"]
+    ]  # each [N, S, 2]
+    predicted = predict_scenes(model, meta, scenes, int(request["horizon"]))
+    if not all(np.isfinite(result).all() for result in predicted):
+        return {"status": 422, "code": "non_finite_output", "detail": "the model's prediction overflowed"}
+    return {
+        "status": 200,
+        "unit": meta.get("unit", ""),
+        "elapsed_ms": (time.perf_counter() - started) * 1000,
+        "scenes": [np.round(result, 6).tolist() for result in predicted],
+    }
+
+
+def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None:
+    while not stop.is_set():
+        try:
+            item = client.blpop([modelstore.PREDICT_QUEUE], timeout=POP_TIMEOUT_S)
+        except redis.RedisError as error:
+            log.warning("prediction queue unreachable: %s", error)
+            stop.wait(1.0)
+            continue
+        if item is None:
+            continue
+        request = json.loads(item[1])
+        if request.get("deadline", float("inf")) < time.time():
+            continue  # the API gave up on it already
+        try:
+            reply = answer(cache, request)
+        except Exception as error:  # a bad model must not take the predictor down
+            log.exception("prediction failed")
+            reply = {"status": 500, "code": "prediction_failed", "detail": f"{type(error).__name__}: {error}"}
+        key = modelstore.reply_key(request["id"])
+        try:
+            with client.pipeline(transaction=False) as pipe:
+                pipe.rpush(key, json.dumps(reply))
+                pipe.expire(key, modelstore.REPLY_TTL_S)
+                pipe.execute()
+        except redis.RedisError as error:
+            log.warning("could not send a prediction back: %s", error)
+
+
+def heartbeat(client: redis.Redis, stop: threading.Event, name: str) -> None:
+    while not stop.is_set():
+        try:
+            now = time.time()
+            with client.pipeline(transaction=False) as pipe:
+                pipe.zadd(modelstore.PREDICTORS_KEY, {name: now})
+                pipe.zremrangebyscore(modelstore.PREDICTORS_KEY, "-inf", now - 3600)
+                pipe.execute()
+        except redis.RedisError as error:
+            log.warning("predictor heartbeat failed: %s", error)
+        stop.wait(HEARTBEAT_INTERVAL_S)
+
+
+def watch_parent(parent: int, stop: threading.Event) -> None:
+    """Stop when the worker that started this predictor is gone (even if it was SIGKILLed)."""
+    while not stop.wait(1.0):
+        if os.getppid() != parent:
+            log.warning("the worker that started this predictor exited; stopping")
+            stop.set()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="interplay predictor", description=__doc__.splitlines()[0])
+    parser.add_argument("--parent", type=int, help="exit when this process (the worker) is gone")
+    args = parser.parse_args(argv)
+    settings = get_settings()
+    configure_logging("predictor", settings.log_format, settings.log_level)
+    if not settings.redis_url:
+        raise SystemExit("INTERPLAY_REDIS_URL is not set: point the predictor at the job store's Redis")
+    torch.set_num_threads(1)  # small models, latency-bound: threads only add synchronisation
+    client = redis.Redis.from_url(settings.redis_url, socket_timeout=10, socket_connect_timeout=5)
+    name = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    beat = threading.Thread(target=heartbeat, args=(client, stop, name), name="heartbeat", daemon=True)
+    beat.start()
+    if args.parent:
+        threading.Thread(target=watch_parent, args=(args.parent, stop), name="parent", daemon=True).start()
+    cache = ModelCache(client)
+    for shipped in modelstore.shipped_models():  # load now, so the first request is not slow
+        cache.get(shipped)
+    log.info("predictor ready", extra={"predictor": name})
+    try:
+        serve(client, stop, cache)
+    finally:
+        with contextlib.suppress(redis.RedisError):
+            client.zrem(modelstore.PREDICTORS_KEY, name)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
