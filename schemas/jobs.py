@@ -131,4 +131,5 @@ class Readiness(BaseModel):
     status: Literal["ready", "unready"]
     store: bool = Field(description="The job store (Redis) answered.")
     workers: int = Field(description="Workers that sent a heartbeat recently.")
+    predictors: int = Field(default=0, description="Predictors (POST /v1/predictions) alive; not required.")
     detail: str = ""

@@ -13,6 +13,7 @@ import redis.asyncio as aioredis
 
 from schemas.jobs import Event, Job
 from service import jobstore as js
+from service import modelstore
 
 
 class InvalidCursorError(ValueError):
@@ -181,6 +182,9 @@ class JobStore:
 
     async def workers_alive(self, window_s: float) -> int:
         return int(await self.redis.zcount(js.WORKERS_KEY, time.time() - window_s, "+inf"))
+
+    async def predictors_alive(self, window_s: float) -> int:
+        return int(await self.redis.zcount(modelstore.PREDICTORS_KEY, time.time() - window_s, "+inf"))
 
 
 class ForestStore:

@@ -279,12 +279,13 @@ def nba_dataset(
     ends = np.load(folder / f"{stem}_end_times.npy").astype(int).ravel()
     scale = 10.0
     scenes = []
-    starts = np.concatenate([[0], ends[:-1] + 1]) if ends[0] != 0 else ends[:-1]
-    for begin, end in zip(starts, ends, strict=False):
-        play = players[begin : end + 1 : 5]  # [S', 5, 2] at 5 Hz
+    # end_times marks each play's last row (the first entry, -1, is the row before the first play)
+    for first, last in zip(ends[:-1] + 1, np.minimum(ends[1:], len(players) - 1), strict=True):
+        play = players[first : last + 1 : 5]  # [S', 5, 2] at 5 Hz
         for start in range(0, len(play) - window + 1, stride):
             chunk = play[start : start + window].transpose(1, 0, 2) / scale  # [5, window, 2]
-            scenes.append(Scene(chunk.astype(np.float32), np.ones(chunk.shape[:2], dtype=bool)))
+            seen = np.isfinite(chunk).all(axis=-1)  # [5, window]: the tracking drops players at times
+            scenes.append(Scene(np.nan_to_num(chunk).astype(np.float32), seen))
     indices = split_indices(len(scenes))[("val" if split == "validation" else split)]
     return TrajectoryDataset(
         "nba", split, [scenes[i] for i in indices], observed_steps=12, scale=scale, unit="ft"

@@ -97,9 +97,15 @@ class TrajectoryModel(nn.Module):
         present: torch.Tensor,
         velocity: torch.Tensor,
         batch: SceneBatch,
+        prepared: Any,
     ) -> tuple[Any, torch.Tensor]:
-        """One step for every agent: ([A, 2] position, [A] present, [A, 2] velocity) -> (state, Δv)."""
+        """One step for every agent: ([A, 2] position, [A] present, [A, 2] velocity) -> (state, Δv).
+        `prepared` is what `prepare(batch)` computed once for the whole rollout."""
         raise NotImplementedError
+
+    def prepare(self, batch: SceneBatch) -> Any:
+        """Per-rollout constants (e.g. rearranged weights), so steps do not recompute them."""
+        return None
 
     def forward(self, batch: SceneBatch, teacher_steps: int, total_steps: int | None = None) -> torch.Tensor:
         """Next-step predictions [A, total_steps, 2]: row t predicts the position at step t + 1.
@@ -116,6 +122,7 @@ class TrajectoryModel(nn.Module):
             positions = positions - offset
         agents = batch.agents
         state = self.initial_state(agents, positions)
+        prepared = self.prepare(batch)
         held = torch.zeros_like(positions[:, 0])  # [A, 2] last position seen (or predicted)
         velocity = torch.zeros_like(held)  # [A, 2]
         previous_present = torch.zeros_like(mask[:, 0])  # [A]
@@ -136,7 +143,7 @@ class TrajectoryModel(nn.Module):
                 position - held,
                 torch.where(present[:, None], torch.zeros_like(held), velocity),
             )
-            state, delta_v = self.step(state, position, present, velocity, batch)
+            state, delta_v = self.step(state, position, present, velocity, batch, prepared)
             prediction = position + velocity + delta_v * both[:, None]
             outputs.append(prediction)
             held = position
@@ -165,7 +172,7 @@ class ConstantVelocity(TrajectoryModel):
         super().__init__()
         self.config = config or ConstantVelocityConfig()
 
-    def step(self, state, position, present, velocity, batch):
+    def step(self, state, position, present, velocity, batch, prepared):
         return state, torch.zeros_like(position)
 
 
@@ -185,7 +192,7 @@ class VLSTM(TrajectoryModel):
         zeros = like.new_zeros(agents, self.config.hidden)
         return zeros, zeros
 
-    def step(self, state, position, present, velocity, batch):
+    def step(self, state, position, present, velocity, batch, prepared):
         hidden, cell = self.cell(self.embed(position), state)  # [A, 64]
         return (hidden, cell), self.out(hidden)
 
@@ -232,13 +239,13 @@ class FQA(TrajectoryModel):
         zeros = like.new_zeros(agents, self.config.hidden)
         return zeros, zeros
 
-    def step(self, state, position, present, velocity, batch):
+    def step(self, state, position, present, velocity, batch, prepared):
         config = self.config
         hidden_tilde, cell = self.cell(position, state)  # [A, H]
         if not config.interactions:  # NoIntr
             attention = hidden_tilde.new_zeros(batch.agents, config.attention)
         elif batch.slots > 1:
-            attention = self._attention(hidden_tilde, position, present, velocity, batch)  # [A, 32]
+            attention = self._attention(hidden_tilde, position, present, velocity, batch, prepared)  # [A, 32]
         else:  # lone agents: nobody to pool over, so the pooled vector is zero (as with absent senders)
             pooled = hidden_tilde.new_zeros(batch.agents, config.attention)
             attention = self.attend(pooled) * present[:, None].to(hidden_tilde.dtype)
@@ -247,6 +254,29 @@ class FQA(TrajectoryModel):
             return (hidden, cell), torch.zeros_like(position)
         return (hidden, cell), self.delta_v(hidden)
 
+    def prepare(self, batch: SceneBatch) -> dict[str, torch.Tensor]:
+        """The edge layers rearranged into per-agent and per-pair parts, once per rollout."""
+        config, size = self.config, self.config.hidden
+        prepared = {"no_self": 1 - torch.eye(batch.slots, dtype=batch.positions.dtype)}  # [n, n]
+        if config.use_decisions:
+            key_query = torch.cat([self.keys.weight, self.queries.weight])  # [2 * 8 * 4, 8 + 4H]
+            sender, receiver, unit = _split_edge_weight(key_query, size)
+            prepared["agent_kq"] = torch.cat([sender, receiver]).T  # [2 + H, 2 * 64]: sender | receiver
+            prepared["unit_kq"] = unit.T  # [2 + H, 64]
+            prepared["bias_kq"] = torch.cat([self.keys.bias, self.queries.bias])
+            # first response layers on [p_sr, h_s] = W_p p_s + W_h h_s - W_p p_r
+            first = torch.cat([self.yes[0].weight, self.no[0].weight])  # [2 * width, 2 + H]
+            receiver_part = torch.cat([first[:, :2], torch.zeros_like(first[:, 2:])], dim=1)
+            prepared["agent_response"] = torch.cat([first, receiver_part]).T  # [2 + H, 4 * width]
+            prepared["bias_response"] = torch.cat([self.yes[0].bias, self.no[0].bias])
+        else:
+            first = self.responses[0]
+            sender, receiver, unit = _split_edge_weight(first.weight, size)
+            prepared["agent_response"] = torch.cat([sender, receiver]).T  # [2 + H, 2 * width]
+            prepared["unit_response"] = unit.T
+            prepared["bias_response"] = first.bias
+        return prepared
+
     def _attention(
         self,
         hidden: torch.Tensor,
@@ -254,6 +284,7 @@ class FQA(TrajectoryModel):
         present: torch.Tensor,
         velocity: torch.Tensor,
         batch: SceneBatch,
+        prepared: dict[str, torch.Tensor],
     ) -> torch.Tensor:
         """Attention a_r [A, 32] from the fuzzy decisions over every ordered pair of a scene.
 
@@ -269,16 +300,12 @@ class FQA(TrajectoryModel):
         p_sr = difference[..., :2]
         units = torch.cat([_unit(p_sr), _unit(difference[..., 2:])], dim=-1)  # [S, n, n, 2 + H]: p̂, ĥ
         if config.use_decisions:
-            key_query = torch.cat([self.keys.weight, self.queries.weight])  # [2 * 8 * 4, F]
-            key_query_bias = torch.cat([self.keys.bias, self.queries.bias])
-            sender_kq, receiver_kq, unit_kq = _split_edge_weight(key_query, size)
             detached = agent.detach()  # keys and queries read detached features (reference code)
-            pair_kq = (
-                (detached @ sender_kq.T)[:, :, None]
-                + (detached @ receiver_kq.T)[:, None, :]
-                + units.detach() @ unit_kq.T
-                + key_query_bias
-            )  # [S, n, n, 64]
+            sender_kq, receiver_kq = (detached @ prepared["agent_kq"]).chunk(2, dim=-1)  # [S, n, 64] each
+            pair_kq = torch.addmm(
+                prepared["bias_kq"], units.detach().flatten(0, 2), prepared["unit_kq"]
+            ).view(scenes, slots, slots, -1)  # [S, n, n, 64]
+            pair_kq = pair_kq + sender_kq[:, :, None] + receiver_kq[:, None, :]
             keys, queries = pair_kq.unflatten(-1, (2, config.decisions, config.key_dim)).unbind(-3)
             decisions = torch.sigmoid((keys * queries).sum(-1) + self.decision_bias)  # [S, n, n, 8]
             if config.human_knowledge:
@@ -286,30 +313,28 @@ class FQA(TrajectoryModel):
                 v_sr = v[:, :, None] - v[:, None, :]  # [S, n, n, 2]
                 known = torch.sigmoid(3 * (_unit(v_sr) * units[..., :2]).sum(-1, keepdim=True)).detach()
                 decisions = torch.cat([decisions, known], dim=-1)  # [S, n, n, 9]
-            # first response layers on [p_sr, h_s]: W_p (p_s - p_r) + W_h h_s, per agent then broadcast
-            first = torch.cat([self.yes[0].weight, self.no[0].weight])  # [2 * width, 2 + H]
-            p_part = agent[..., :2] @ first[:, :2].T  # [S, n, 2 * width]
-            sender_part = p_part + agent[..., 2:] @ first[:, 2:].T  # [S, n, 2 * width]
-            bias = torch.cat([self.yes[0].bias, self.no[0].bias])
-            inner = torch.relu(sender_part[:, :, None] - p_part[:, None, :] + bias)  # [S, n, n, 2 * width]
+            sender_part, receiver_part = (agent @ prepared["agent_response"]).chunk(2, dim=-1)  # [S, n, 2w]
+            inner = torch.relu(
+                (sender_part + prepared["bias_response"])[:, :, None] - receiver_part[:, None, :]
+            )  # [S, n, n, 2 * width]
             inner_yes, inner_no = inner.chunk(2, dim=-1)
             shape = (*inner.shape[:-1], self.total_decisions, config.response_dim)
             yes = torch.relu(self.yes[2](inner_yes)).view(shape)  # [S, n, n, K, R]
             no = torch.relu(self.no[2](inner_no)).view(shape)  # [S, n, n, K, R]
-            responses = (no + decisions[..., None] * (yes - no)).flatten(-2)  # D V_y + (1 - D) V_n
+            responses = torch.addcmul(no, decisions[..., None], yes - no).flatten(-2)  # D V_y + (1 - D) V_n
         else:
             # NoDec: the responses straight from the full edge features
-            first, second = self.responses[0], self.responses[2]
-            sender_weight, receiver_weight, unit_weight = _split_edge_weight(first.weight, size)
+            sender_part, receiver_part = (agent @ prepared["agent_response"]).chunk(2, dim=-1)
             inner = torch.relu(
-                (agent @ sender_weight.T)[:, :, None]
-                + (agent @ receiver_weight.T)[:, None, :]
-                + units @ unit_weight.T
-                + first.bias
+                torch.addmm(prepared["bias_response"], units.flatten(0, 2), prepared["unit_response"]).view(
+                    scenes, slots, slots, -1
+                )
+                + sender_part[:, :, None]
+                + receiver_part[:, None, :]
             )  # [S, n, n, width]
-            responses = torch.relu(second(inner))  # [S, n, n, K * R]
+            responses = torch.relu(self.responses[2](inner))  # [S, n, n, K * R]
         present_slots = present.view(scenes, slots).to(hidden.dtype)  # [S, n]
-        weight = present_slots[:, :, None] * (1 - torch.eye(slots, dtype=hidden.dtype))  # [S, n, n] no self
+        weight = present_slots[:, :, None] * prepared["no_self"]  # [S, n, n]: present senders, no self-edges
         if config.edge_distance is not None:
             weight = weight * (p_sr.norm(dim=-1) <= config.edge_distance).to(hidden.dtype)
         messages = self.message(responses) * weight[..., None]  # [S, n, n, 32], >= 0 after the ReLU

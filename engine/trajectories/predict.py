@@ -24,6 +24,7 @@ def predict_scenes(
     meta: dict[str, Any],
     scenes: Sequence[np.ndarray],
     horizon: int,
+    pair_budget: int = 16_384,
 ) -> list[np.ndarray]:
     """Each scene `[N, S, 2]` (data units, NaN rows for absent steps) -> `[N, horizon, 2]` predictions.
 
@@ -43,12 +44,24 @@ def predict_scenes(
             positions = np.asarray(scenes[index], dtype=np.float64)  # [N, S, 2]
             mask = ~np.isnan(positions).any(axis=-1)  # [N, S]
             prepared.append(Scene((np.nan_to_num(positions) / scale).astype(np.float32), mask))
-        batch = collate(prepared)
-        predicted = model(
-            batch, teacher_steps=observed, total_steps=observed - 1 + horizon
-        )  # [S*n, S-1+H, 2]
-        future = (predicted[:, observed - 1 :].double() * scale).numpy()  # [S * n, H, 2]
-        future = future.reshape(batch.scenes, batch.slots, horizon, 2)
-        for slot, (index, scene) in enumerate(zip(members, prepared, strict=True)):
-            results[index] = future[slot, : scene.agents]
+        # cut into cache-sized chunks of similar agent counts (little padding), like training
+        order = sorted(range(len(prepared)), key=lambda i: prepared[i].agents)
+        start = 0
+        while start < len(order):
+            slots = prepared[order[start]].agents
+            stop = start + 1
+            while stop < len(order) and (stop - start + 1) * prepared[order[stop]].agents ** 2 <= pair_budget:
+                stop += 1
+            chunk = order[start:stop]
+            batch = collate([prepared[i] for i in chunk])
+            slots = batch.slots
+            predicted = model(
+                batch, teacher_steps=observed, total_steps=observed - 1 + horizon
+            )  # [S*n, ., 2]
+            future = (
+                (predicted[:, observed - 1 :].double() * scale).numpy().reshape(len(chunk), slots, horizon, 2)
+            )
+            for row, local in enumerate(chunk):
+                results[members[local]] = future[row, : prepared[local].agents]
+            start = stop
     return results

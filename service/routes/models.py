@@ -57,7 +57,7 @@ async def list_models(store: StoreDep, _owner: OwnerDep) -> ModelList:
     return ModelList(data=sorted(models.values(), key=lambda info: (info.source != "shipped", info.name)))
 
 
-@router.get("/{name}", response_model=ModelInfo, responses=problem_responses(401, 404, 503))
+@router.get("/{name}", response_model=ModelInfo, responses=problem_responses(401, 404, 422, 503))
 async def get_model(name: ModelNamePath, store: StoreDep, _owner: OwnerDep) -> ModelInfo:
     """One model: kind, training data, units, validation and test metrics."""
     info = await find_model(store.redis, name)

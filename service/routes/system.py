@@ -26,6 +26,7 @@ async def ready(store: StoreDep) -> Readiness:
     try:
         await store.ping()
         workers = await store.workers_alive(HEARTBEAT_WINDOW_S)
+        predictors = await store.predictors_alive(HEARTBEAT_WINDOW_S)
     except Exception as error:
         raise ProblemError(
             503,
@@ -40,7 +41,7 @@ async def ready(store: StoreDep) -> Readiness:
             code="no_workers",
             headers={"Retry-After": "5"},
         )
-    return Readiness(status="ready", store=True, workers=workers)
+    return Readiness(status="ready", store=True, workers=workers, predictors=predictors)
 
 
 @router.get("/job-types", response_model=JobTypeList, responses=problem_responses(401))

@@ -84,7 +84,7 @@ def test_fqa_attention_equals_the_formulas_built_from_explicit_edge_features():
     position, hidden = torch.randn(agents, 2), torch.randn(agents, 32)
     present = torch.tensor([True, True, False, True, True, True])
     batch = collate([Scene(np.zeros((agents, 3, 2), np.float32), np.ones((agents, 3), bool))])
-    fast = model._attention(hidden, position, present, torch.zeros(agents, 2), batch)
+    fast = model._attention(hidden, position, present, torch.zeros(agents, 2), batch, model.prepare(batch))
     assert torch.allclose(fast, naive_attention(model, hidden, position, present), atol=1e-5)
     sender, receiver, unit = _split_edge_weight(model.keys.weight, 32)
     assert sender.shape == receiver.shape == unit.shape == (32, 34)
@@ -211,3 +211,33 @@ def test_chunks_respect_the_pair_budget_and_keep_every_scene():
     parts = chunks(scenes, pair_budget=900)
     assert sum(part.scenes for part in parts) == 40
     assert all(part.scenes * part.slots**2 <= 900 or part.scenes == 1 for part in parts)
+
+
+def test_trajectory_train_handler_fits_a_users_rows_and_registers_the_model():
+    from engine.jobs import NullContext, train_trajectory
+    from schemas.trajectories import TrajectoryTrainInput
+
+    generator = np.random.default_rng(5)
+    lines = []
+    for agent in range(4):
+        start, velocity = generator.normal(size=2), generator.normal(scale=0.1, size=2)
+        lines += [
+            f"{frame} {agent} {start[0] + velocity[0] * frame} {start[1] + velocity[1] * frame}"
+            for frame in range(60)
+        ]
+    params = TrajectoryTrainInput.model_validate(
+        {
+            "name": "mine",
+            "dataset": "custom",
+            "data": {"rows": "\n".join(lines)},
+            "model": "vlstm",
+            "training": {"max_epochs": 2, "min_epochs": 0},
+        }
+    )
+    context = NullContext()
+    output = train_trajectory(params, context)
+    assert output.model == "mine" and output.epochs == 2
+    assert output.metrics["val"].scenes + output.metrics["test"].scenes + 29 == 41  # 70/15/15 of 41 windows
+    checkpoint, info = context.models["mine"]
+    model, meta = load_checkpoint(checkpoint)
+    assert model.kind == "vlstm" and info["dataset"] == "custom" and meta["observed_steps"] == 8

@@ -1,0 +1,109 @@
+"""Prediction latency through HTTP: a 20-agent ETH-UCY-like scene, and 1000 scenes batched vs one by one.
+
+Starts a real stack (embedded Valkey, the API, one worker with its predictor), then
+- times `POST /v1/predictions` for one 20-agent scene (8 observed steps, horizon 12) over a
+  keep-alive connection: median and p90 of `--repeats` calls, and the model's own share;
+- predicts `--scenes` scenes (20 agents, or `--real` ETH-UCY test windows) one request each, then all
+  in one `scenes` request,
+  and prints the per-scene ratio.
+Usage: python bench/predictions.py [--model fqa-eth-ucy] [--repeats 200] [--scenes 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from tests.stack import Stack  # noqa: E402
+
+
+def scene(generator: np.random.Generator, agents: int, steps: int = 8) -> dict:
+    start = generator.uniform(-5, 5, size=(agents, 1, 2))
+    velocity = generator.normal(scale=0.4, size=(agents, 1, 2))
+    paths = start + velocity * np.arange(steps)[None, :, None]
+    return {"agents": [{"id": str(i), "positions": paths[i].round(3).tolist()} for i in range(agents)]}
+
+
+def real_scenes(count: int, generator: np.random.Generator) -> list[dict]:
+    """`count` observed windows (8 steps, metres) drawn from the five ETH-UCY test folds."""
+    from engine.trajectories.data import ETH_UCY_FOLDS, load_dataset
+
+    windows = [w for fold in ETH_UCY_FOLDS for w in load_dataset("eth_ucy", "test", fold).scenes]
+    picked = generator.choice(len(windows), size=count, replace=False)
+    scale = load_dataset("eth_ucy", "test", "eth").scale
+    return [
+        {
+            "agents": [
+                {"id": str(i), "positions": (windows[k].positions[i, :8] * scale).round(3).tolist()}
+                for i in range(windows[k].agents)
+            ]
+        }
+        for k in picked
+    ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="fqa-eth-ucy")
+    parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--scenes", type=int, default=1000)
+    parser.add_argument("--real", action="store_true", help="batch real ETH-UCY test windows (2–50+ agents)")
+    args = parser.parse_args()
+    stack = Stack(Path(tempfile.mkdtemp()), {"INTERPLAY_LOG_LEVEL": "ERROR"}).start()
+    try:
+        generator = np.random.default_rng(0)
+        with httpx.Client(base_url=stack.url, timeout=120) as http:
+            body = {"model": args.model, "scene": scene(generator, 20), "horizon": 12}
+            deadline = time.monotonic() + 90
+            while http.post("/v1/predictions", json=body).status_code == 503 and time.monotonic() < deadline:
+                time.sleep(0.25)  # the predictor is still starting
+            for _ in range(20):
+                http.post("/v1/predictions", json=body)  # warm up
+            wall, model = [], []
+            for _ in range(args.repeats):
+                started = time.perf_counter()
+                response = http.post("/v1/predictions", json=body)
+                wall.append((time.perf_counter() - started) * 1000)
+                model.append(response.json()["elapsed_ms"])
+            wall.sort()
+            print(f"## {args.model}: one 20-agent scene, 8 observed steps, horizon 12 ({args.repeats} calls)")
+            print(
+                f"median {statistics.median(wall):.2f} ms, p90 {wall[int(0.9 * len(wall))]:.2f} ms "
+                f"(model alone: median {statistics.median(model):.2f} ms)"
+            )
+            scenes = (
+                real_scenes(args.scenes, generator)
+                if args.real
+                else [scene(generator, 20) for _ in range(args.scenes)]
+            )
+            started = time.perf_counter()
+            for item in scenes:
+                assert (
+                    http.post("/v1/predictions", json={"model": args.model, "scene": item}).status_code == 200
+                )
+            one_by_one = time.perf_counter() - started
+            started = time.perf_counter()
+            response = http.post("/v1/predictions", json={"model": args.model, "scenes": scenes})
+            batched = time.perf_counter() - started
+            assert response.status_code == 200, response.text
+            print(
+                f"## {args.scenes} {'ETH-UCY test windows' if args.real else '20-agent scenes'}: "
+                f"one by one {one_by_one * 1000 / args.scenes:.2f} ms/scene, "
+                f"batched {batched * 1000 / args.scenes:.3f} ms/scene ({one_by_one / batched:.1f}× faster; "
+                f"model alone {response.json()['elapsed_ms']:.0f} ms)"
+            )
+    finally:
+        stack.stop()
+
+
+if __name__ == "__main__":
+    main()
