@@ -13,7 +13,11 @@ COPY clients clients
 COPY service service
 COPY workers workers
 COPY engine engine
+COPY forests forests
 RUN pip install '.[server,engine]'
+# The shipped trajectory models (read by the API's registry and by the predictors).
+COPY models /app/models
+ENV INTERPLAY_MODELS_DIR=/app/models
 
 RUN useradd --create-home interplay
 USER interplay

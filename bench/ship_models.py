@@ -42,6 +42,13 @@ DESCRIPTIONS = {
 }
 
 
+class PrintingContext(NullContext):
+    """Library context that prints each epoch's progress line (to follow long runs)."""
+
+    def progress(self, fraction: float, message: str, metrics: dict[str, float]) -> None:
+        print(f"  {fraction:5.1%} {message}", file=sys.stderr, flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="+", choices=sorted(SHIPPED))
@@ -52,7 +59,7 @@ def main() -> None:
     args.out.mkdir(exist_ok=True)
     for name in args.names:
         params = TrajectoryTrainInput.model_validate({"name": name, "model": "fqa", **SHIPPED[name]})
-        context = NullContext()
+        context = PrintingContext()
         started = time.perf_counter()
         output = train_trajectory(params, context)
         checkpoint, info = context.models[name]

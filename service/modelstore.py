@@ -15,6 +15,7 @@ the answer. Predictors announce themselves in the sorted set `ip:predictors` (sc
 from __future__ import annotations
 
 import json
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,8 @@ from typing import Any
 from schemas.trajectories import ModelInfo
 from service.jobstore import PREFIX
 
-SHIPPED_DIR = Path(__file__).resolve().parents[1] / "models"
+SHIPPED_DIR = Path(os.environ.get("INTERPLAY_MODELS_DIR") or Path(__file__).resolve().parents[1] / "models")
+"""the checkout's `models/`, or INTERPLAY_MODELS_DIR (the Docker image, installed non-editable)"""
 MODELS_KEY = PREFIX + "models"
 PREDICT_QUEUE = PREFIX + "predict"
 PREDICTORS_KEY = PREFIX + "predictors"

@@ -31,3 +31,10 @@ def test_makefile_offers_run_and_test() -> None:
     text = (ROOT / "Makefile").read_text()
     assert "\nrun:" in text and "\ntest:" in text
     assert "torch==2.13.0" in text
+
+
+def test_the_image_carries_every_package_and_the_shipped_models() -> None:
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    for package in ("schemas", "clients", "service", "workers", "engine", "forests"):
+        assert f"COPY {package} {package}" in dockerfile, package
+    assert "COPY models /app/models" in dockerfile and "INTERPLAY_MODELS_DIR=/app/models" in dockerfile

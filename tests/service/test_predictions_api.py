@@ -212,3 +212,23 @@ def test_predictions_answer_503_without_a_predictor(make_stack):
     problem = assert_problem(response, 503)
     assert problem["code"] == "no_predictors"
     assert response.headers["retry-after"]
+
+
+def test_training_reports_each_epoch_and_cancels_mid_epoch(client: Client):
+    job = client.jobs.create(
+        "trajectory.train",
+        {"dataset": "charges", "synthetic_scenes": 400, "training": {"max_epochs": 500, "min_epochs": 500}},
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        current = client.jobs.get(job.id)
+        if current.metrics.get("epoch", 0) >= 1:
+            break
+        time.sleep(0.2)
+    assert current.metrics["val_rmse"] > 0 and "train_loss" in current.metrics
+    client.jobs.cancel(job.id)
+    started = time.monotonic()
+    while client.jobs.get(job.id).status not in ("canceled", "failed", "succeeded"):
+        assert time.monotonic() - started < 30
+        time.sleep(0.1)
+    assert client.jobs.get(job.id).status == "canceled"
