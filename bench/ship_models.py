@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 from engine.jobs import NullContext, train_trajectory  # noqa: E402
 from schemas.trajectories import TrajectoryTrainInput  # noqa: E402
 
-ETH_UCY_TRAINING = {"min_epochs": 0, "max_epochs": 20, "patience": 5, "epoch_fraction": 0.25}
+ETH_UCY_TRAINING = {"min_epochs": 14, "max_epochs": 20, "patience": 5, "epoch_fraction": 0.25}
 """ETH-UCY: stride-1 windows overlap 19 of 20 frames, so a quarter of them per epoch; budgeted epochs"""
 
 SHIPPED: dict[str, dict] = {
@@ -34,6 +34,21 @@ SHIPPED: dict[str, dict] = {
     },
     "fqa-ngsim": {"dataset": "fqa_ngsim"},
     "fqa-fqa-ethucy": {"dataset": "fqa_ethucy", "training": {"epoch_fraction": 0.25, "max_epochs": 60}},
+}
+FINE_TUNE: dict[str, dict] = {
+    # a second stage from the first stage's weights: it stopped at 50 epochs still improving slowly
+    "fqa-fqa-ethucy": {
+        "dataset": "fqa_ethucy",
+        "init_model": "fqa-fqa-ethucy",
+        "training": {
+            "epoch_fraction": 0.25,
+            "max_epochs": 20,
+            "min_epochs": 0,
+            "patience": 6,
+            "learning_rate": 2e-4,
+            "burn_in": False,
+        },
+    },
 }
 DESCRIPTIONS = {
     "fqa-eth-ucy": "FQA on the training splits of all eight ETH-UCY scenes (metres), for general use.",
@@ -53,12 +68,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="+", choices=sorted(SHIPPED))
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--fine-tune", action="store_true", help="run the second stage (FINE_TUNE) only")
     parser.add_argument("--out", type=Path, default=ROOT / "models")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     args.out.mkdir(exist_ok=True)
     for name in args.names:
-        params = TrajectoryTrainInput.model_validate({"name": name, "model": "fqa", **SHIPPED[name]})
+        recipe = FINE_TUNE[name] if args.fine_tune else SHIPPED[name]
+        params = TrajectoryTrainInput.model_validate({"name": name, "model": "fqa", **recipe})
         context = PrintingContext()
         started = time.perf_counter()
         output = train_trajectory(params, context)

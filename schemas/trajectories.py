@@ -201,6 +201,11 @@ class TrajectoryTrainInput(StrictInput):
     fold: FoldName | None = Field(default=None, description="ETH-UCY benchmark fold (eth_ucy only).")
     data: TrajectoryData | None = Field(default=None, description="Your rows, with dataset 'custom'.")
     model: ModelKind = "fqa"
+    init_model: str | None = Field(
+        default=None,
+        max_length=64,
+        description="Start from this registered model's weights and config (fine-tuning); same kind.",
+    )
     model_options: dict[str, Any] = Field(
         default_factory=dict,
         description="Model config fields, e.g. {'human_knowledge': true} or {'edge_distance': 0.5}.",

@@ -64,6 +64,13 @@ class ProblemError(Exception):
         self.errors, self.headers = errors, headers
 
 
+def store_unavailable(what: str, error: Exception) -> ProblemError:
+    """503 + Retry-After for a Redis that did not answer (`what`: the part that needed it)."""
+    return ProblemError(
+        503, f"{what} is unreachable: {error}", code="store_unavailable", headers={"Retry-After": "2"}
+    )
+
+
 def problem_response(
     status: int,
     detail: str,

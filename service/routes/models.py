@@ -10,7 +10,7 @@ from fastapi import APIRouter, Path
 from schemas.trajectories import MODEL_NAME_PATTERN, ModelInfo, ModelList
 from service import modelstore
 from service.deps import OwnerDep, StoreDep
-from service.problems import ProblemError, problem_responses
+from service.problems import ProblemError, problem_responses, store_unavailable
 
 router = APIRouter(prefix="/v1/models", tags=["models"])
 ModelNamePath = Annotated[str, Path(pattern=MODEL_NAME_PATTERN, description="A model name.")]
@@ -21,12 +21,7 @@ async def registered_models(client: aioredis.Redis) -> dict[str, ModelInfo]:
     try:
         raw = await client.hgetall(modelstore.MODELS_KEY)
     except Exception as error:
-        raise ProblemError(
-            503,
-            f"the model registry is unreachable: {error}",
-            code="store_unavailable",
-            headers={"Retry-After": "2"},
-        ) from error
+        raise store_unavailable("the model registry", error) from error
     trained = {
         (name.decode() if isinstance(name, bytes) else name): modelstore.decode_info(record)
         for name, record in raw.items()
@@ -41,12 +36,7 @@ async def find_model(client: aioredis.Redis, name: str) -> ModelInfo | None:
     try:
         record = await client.hget(modelstore.MODELS_KEY, name)
     except Exception as error:
-        raise ProblemError(
-            503,
-            f"the model registry is unreachable: {error}",
-            code="store_unavailable",
-            headers={"Retry-After": "2"},
-        ) from error
+        raise store_unavailable("the model registry", error) from error
     return modelstore.decode_info(record) if record else None
 
 

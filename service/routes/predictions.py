@@ -14,7 +14,7 @@ from schemas.problems import FieldError
 from schemas.trajectories import PredictedAgent, PredictedScene, PredictionRequest, PredictionResponse
 from service import modelstore
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
-from service.problems import ProblemError, problem_responses
+from service.problems import ProblemError, problem_responses, store_unavailable
 from service.routes.models import find_model
 
 router = APIRouter(prefix="/v1/predictions", tags=["predictions"])
@@ -110,12 +110,7 @@ async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeou
     except ProblemError:
         raise
     except Exception as error:
-        raise ProblemError(
-            503,
-            f"the prediction queue is unreachable: {error}",
-            code="store_unavailable",
-            headers={"Retry-After": "2"},
-        ) from error
+        raise store_unavailable("the prediction queue", error) from error
     if item is None:
         raise ProblemError(
             503,
