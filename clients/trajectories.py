@@ -46,7 +46,7 @@ class Prediction(PredictionResponse):
 
 def train_input(dataset: str, model: str, name: str | None, **options: Any) -> dict[str, Any]:
     """`trajectory.train` input: known top-level fields pass through, the rest are training settings."""
-    top = {"fold", "data", "model_options", "seed", "synthetic_scenes", "training"}
+    top = {"fold", "data", "model_options", "init_model", "seed", "synthetic_scenes", "training"}
     body: dict[str, Any] = {"dataset": dataset, "model": model}
     if name is not None:
         body["name"] = name

@@ -519,13 +519,22 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
         if params.model_options:
             raise ValueError("init_model brings its own config; leave model_options out")
         model = start
+        if params.training.rotate is None:
+            config.rotate = bool(model.config.center)
     context.log(
         f"training {params.model} on {params.dataset}: {len(splits['train'])} train, "
         f"{len(splits['val'])} validation scenes"
     )
-    trainer = Trainer(model, splits["train"], splits["val"], config, should_stop=context.should_stop)
-    budget = Budget(max_iterations=config.max_epochs, max_seconds=params.training.max_seconds)
-    result = run_with_context(trainer, budget, context, "epoch")
+    trainer = Trainer(
+        model,
+        splits["train"],
+        splits["val"],
+        config,
+        should_stop=context.should_stop,
+        max_seconds=params.training.max_seconds,
+        score_initial=params.init_model is not None,
+    )
+    result = run_with_context(trainer, Budget(max_iterations=config.max_epochs), context, "epoch")
     best = trainer.best_model()
     metrics = {
         "val": split_metrics(trainer.best_metrics or evaluate_predictions(best, splits["val"]), splits["val"])
@@ -557,7 +566,7 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
         dataset=params.dataset,
         epochs=trainer.epoch,
         best_epoch=trainer.best_epoch,
-        stop_reason=result.stop_reason,
+        stop_reason="time" if trainer.out_of_time else result.stop_reason,
         train_seconds=trainer.train_seconds,
         parameters=parameter_count(best),
         metrics=metrics,

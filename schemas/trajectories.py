@@ -7,7 +7,7 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, model_validator
 
 from schemas.games import StrictInput
 
@@ -17,6 +17,8 @@ MAX_SCENES = 1000
 """scenes in one batched prediction"""
 MAX_SCENE_POSITIONS = 200_000
 """agents × observed steps over a whole request"""
+MAX_PAIR_STEPS = 10_000_000
+"""Σ over scenes of agents² × (observed + horizon): FQA's cost (~1 µs each on one CPU core)"""
 MAX_OBSERVED = 200
 MAX_HORIZON = 100
 MODEL_NAME_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,63}$"
@@ -93,6 +95,18 @@ class PredictionRequest(BaseModel):
         else:
             found = [p for i, scene in enumerate(self.scenes or []) for p in scene.problems(f"/scenes/{i}")]
         positions = sum(len(a.agents) * len(a.agents[0].positions) for a in self.all_scenes())
+        pair_steps = sum(
+            len(a.agents) ** 2 * (len(a.agents[0].positions) + self.horizon) for a in self.all_scenes()
+        )
+        if pair_steps > MAX_PAIR_STEPS:
+            found.append(
+                (
+                    "",
+                    f"{pair_steps:,} agent-pair steps (agents² × (observed + horizon), summed over scenes) "
+                    f"in one request; the limit is {MAX_PAIR_STEPS:,}: send fewer or smaller scenes, "
+                    "or a shorter horizon",
+                )
+            )
         if positions > MAX_SCENE_POSITIONS:
             found.append(
                 ("", f"{positions:,} agent-steps in one request; the limit is {MAX_SCENE_POSITIONS:,}")
@@ -150,6 +164,36 @@ class ModelList(BaseModel):
 
 
 ModelKind = Literal["fqa", "vlstm", "cvm"]
+
+
+class FQAOptions(StrictInput):
+    """FQA config fields a user may set (engine.trajectories.models.FQAConfig), with sane bounds."""
+
+    hidden: int = Field(default=32, ge=4, le=256)
+    decisions: int = Field(default=8, ge=1, le=32)
+    key_dim: int = Field(default=4, ge=1, le=32)
+    response_dim: int = Field(default=6, ge=1, le=32)
+    response_hidden: int = Field(default=41, ge=4, le=256)
+    attention: int = Field(default=32, ge=4, le=256)
+    human_knowledge: bool = False
+    edge_distance: float | None = Field(default=None, gt=0)
+    interactions: bool = True
+    use_decisions: bool = True
+    inert: bool = False
+    center: bool = False
+
+
+class VLSTMOptions(StrictInput):
+    embedding: int = Field(default=32, ge=4, le=256)
+    hidden: int = Field(default=64, ge=4, le=512)
+    center: bool = False
+
+
+class CVMOptions(StrictInput):
+    center: bool = False
+
+
+MODEL_OPTIONS: dict[str, type[StrictInput]] = {"fqa": FQAOptions, "vlstm": VLSTMOptions, "cvm": CVMOptions}
 DatasetName = Literal["eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions"]
 FoldName = Literal["eth", "hotel", "univ", "zara1", "zara2"]
 
@@ -171,13 +215,18 @@ class TrainingParams(StrictInput):
     rotate: bool | None = Field(
         default=None, description="Random rotation augmentation; default: on for centred models."
     )
-    max_seconds: float = Field(default=3000, gt=0, le=86_400)
+    max_seconds: float = Field(
+        default=3000,
+        gt=0,
+        le=3300,
+        description="Wall-clock budget (checked every batch; the job's limit is 3500 s).",
+    )
 
 
 class TrajectoryData(StrictInput):
     """A user's own trajectories: `frame agent x y` rows (text, whitespace separated, or JSON rows)."""
 
-    rows: str | list[tuple[float, float, float, float]] = Field(
+    rows: str | list[tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]] = Field(
         description="'frame agent x y' lines, or [[frame, agent, x, y], ...]."
     )
     protocol: Literal["social_gan", "fqa"] = Field(
@@ -221,6 +270,9 @@ class TrajectoryTrainInput(StrictInput):
 
     @model_validator(mode="after")
     def _consistent(self) -> TrajectoryTrainInput:
+        MODEL_OPTIONS[self.model].model_validate(self.model_options)  # 422 at submit, not a failed job
+        if self.name == "cvm":
+            raise ValueError("'cvm' is the built-in constant-velocity model; pick another name")
         if self.dataset == "custom" and self.data is None:
             raise ValueError("dataset 'custom' needs 'data'")
         if self.dataset != "custom" and self.data is not None:

@@ -66,12 +66,18 @@ class ModelCache:
         return model, meta
 
 
-def answer(cache: ModelCache, request: dict[str, Any]) -> dict[str, Any]:
+def answer(cache: ModelCache, request: dict[str, Any], seconds_left: float) -> dict[str, Any]:
     """A request (already validated by the API) -> the reply: predictions or a problem."""
     try:
         model, meta = cache.get(request["model"])
     except KeyError:
         return {"status": 422, "code": "unknown_model", "detail": f"unknown model {request['model']!r}"}
+    except redis.RedisError as error:
+        return {
+            "status": 503,
+            "code": "store_unavailable",
+            "detail": f"the model registry is unreachable: {error}",
+        }
     started = time.perf_counter()
     scenes = [
         np.asarray(
@@ -80,7 +86,22 @@ def answer(cache: ModelCache, request: dict[str, Any]) -> dict[str, Any]:
         )
         for scene in request["scenes"]
     ]  # each [N, S, 2]
-    predicted = predict_scenes(model, meta, scenes, int(request["horizon"]))
+    try:
+        predicted = predict_scenes(
+            model, meta, scenes, int(request["horizon"]), deadline=time.monotonic() + seconds_left
+        )
+    except TimeoutError:
+        return {
+            "status": 503,
+            "code": "prediction_timeout",
+            "detail": "the prediction ran past the API's wait",
+        }
+    except MemoryError:
+        return {
+            "status": 413,
+            "code": "too_large",
+            "detail": "the scenes do not fit in memory: send fewer agents",
+        }
     if not all(np.isfinite(result).all() for result in predicted):
         return {"status": 422, "code": "non_finite_output", "detail": "the model's prediction overflowed"}
     return {
@@ -102,10 +123,15 @@ def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None
         if item is None:
             continue
         request = json.loads(item[1])
-        if request.get("deadline", float("inf")) < time.time():
+        try:
+            # deadlines are in the Redis server's clock, so API and predictor machines may disagree
+            seconds_left = request.get("deadline", float("inf")) - redis_now(client)
+        except redis.RedisError:
+            seconds_left = float(request.get("timeout_s", 10.0))
+        if seconds_left <= 0:
             continue  # the API gave up on it already
         try:
-            reply = answer(cache, request)
+            reply = answer(cache, request, seconds_left)
         except Exception as error:  # a bad model must not take the predictor down
             log.exception("prediction failed")
             reply = {"status": 500, "code": "prediction_failed", "detail": f"{type(error).__name__}: {error}"}
@@ -119,10 +145,16 @@ def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None
             log.warning("could not send a prediction back: %s", error)
 
 
+def redis_now(client: redis.Redis) -> float:
+    """The Redis server's clock: the one clock every API process and predictor shares."""
+    seconds, microseconds = client.time()
+    return seconds + microseconds / 1e6
+
+
 def heartbeat(client: redis.Redis, stop: threading.Event, name: str) -> None:
     while not stop.is_set():
         try:
-            now = time.time()
+            now = redis_now(client)
             with client.pipeline(transaction=False) as pipe:
                 pipe.zadd(modelstore.PREDICTORS_KEY, {name: now})
                 pipe.zremrangebyscore(modelstore.PREDICTORS_KEY, "-inf", now - 3600)

@@ -12,7 +12,7 @@ log = logging.getLogger(__name__)
 
 
 class PredictorSupervisor:
-    """Starts the predictor and restarts it if it exits (at most 5 times a minute)."""
+    """Starts the predictor and restarts it if it exits (backing off after 5 restarts a minute)."""
 
     def __init__(self) -> None:
         self.process: subprocess.Popen[bytes] | None = None
@@ -36,9 +36,10 @@ class PredictorSupervisor:
             if self.process is None or self.process.poll() is None:
                 continue
             restarts = [t for t in restarts if time.monotonic() - t < 60] + [time.monotonic()]
-            if len(restarts) > 5:
-                log.error("the predictor keeps exiting; not restarting it")
-                return
+            if len(restarts) > 5:  # crashing in a loop: back off, but never give up on it
+                log.error("the predictor keeps exiting; next restart in 30 s")
+                if self._stopping.wait(30.0):
+                    return
             log.warning("predictor exited with %s; restarting it", self.process.returncode)
             self.process = self._spawn()
 

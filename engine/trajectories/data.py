@@ -302,6 +302,14 @@ def load_dataset(
     if split not in ("train", "val", "validation", "test"):
         raise ValueError(f"unknown split {split!r}: 'train', 'val' or 'test'")
     root = Path(data_root) if data_root else DATA_ROOT
+    if (
+        name not in ("charges", "collisions")
+        and not (root / ("nba_sample" if name == "nba" else name)).is_dir()
+    ):
+        raise ValueError(
+            f"dataset {name!r} is not on this worker: no {root / name}; set INTERPLAY_DATA_ROOT to the "
+            "folder holding eth_ucy/, fqa_ethucy/, fqa_ngsim/ and nba_sample/"
+        )
     if name == "eth_ucy":
         return _cached_eth_ucy(fold, split, root)
     if name in FQA_SCALES:

@@ -257,7 +257,10 @@ class FQA(TrajectoryModel):
     def prepare(self, batch: SceneBatch) -> dict[str, torch.Tensor]:
         """The edge layers rearranged into per-agent and per-pair parts, once per rollout."""
         config, size = self.config, self.config.hidden
-        prepared = {"no_self": 1 - torch.eye(batch.slots, dtype=batch.positions.dtype)}  # [n, n]
+        no_self = 1 - torch.eye(
+            batch.slots, dtype=batch.positions.dtype, device=batch.positions.device
+        )  # [n, n]
+        prepared = {"no_self": no_self}
         if config.use_decisions:
             key_query = torch.cat([self.keys.weight, self.queries.weight])  # [2 * 8 * 4, 8 + 4H]
             sender, receiver, unit = _split_edge_weight(key_query, size)

@@ -6,6 +6,7 @@ are concatenated, edges stay within scenes), and everything runs under `torch.in
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from collections.abc import Sequence
 from typing import Any
@@ -25,11 +26,13 @@ def predict_scenes(
     scenes: Sequence[np.ndarray],
     horizon: int,
     pair_budget: int = 16_384,
+    deadline: float | None = None,
 ) -> list[np.ndarray]:
     """Each scene `[N, S, 2]` (data units, NaN rows for absent steps) -> `[N, horizon, 2]` predictions.
 
-    An agent needs at least one observed position (callers require two for a velocity); agents absent
-    at the last observed step are extrapolated from where they were last seen.
+    An agent needs at least one observed position (callers require two for a velocity). An agent not
+    seen at the last observed step has no state to roll forward, so it is extrapolated at the constant
+    velocity of its last two sightings. `deadline` (time.monotonic()) raises TimeoutError between chunks.
     """
     if horizon < 1:
         raise ValueError("horizon must be at least 1")
@@ -48,6 +51,8 @@ def predict_scenes(
         order = sorted(range(len(prepared)), key=lambda i: prepared[i].agents)
         start = 0
         while start < len(order):
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError("the prediction ran past its deadline")
             slots = prepared[order[start]].agents
             stop = start + 1
             while stop < len(order) and (stop - start + 1) * prepared[order[stop]].agents ** 2 <= pair_budget:
@@ -64,4 +69,20 @@ def predict_scenes(
             for row, local in enumerate(chunk):
                 results[members[local]] = future[row, : prepared[local].agents]
             start = stop
+    for scene, result in zip(scenes, results, strict=True):
+        _extrapolate_departed(np.asarray(scene, dtype=np.float64), result)
     return results
+
+
+def _extrapolate_departed(observed: np.ndarray, future: np.ndarray) -> None:
+    """In place: agents absent at the last observed step continue at their last seen velocity."""
+    seen = ~np.isnan(observed).any(axis=-1)  # [N, S]
+    last_step = observed.shape[1] - 1
+    for agent in np.flatnonzero(~seen[:, -1]):
+        steps = np.flatnonzero(seen[agent])
+        if len(steps) == 0:
+            continue
+        last = observed[agent, steps[-1]]
+        velocity = (last - observed[agent, steps[-2]]) / (steps[-1] - steps[-2]) if len(steps) > 1 else 0.0
+        ahead = np.arange(1, future.shape[1] + 1) + (last_step - steps[-1])  # steps since last seen
+        future[agent] = last + ahead[:, None] * velocity

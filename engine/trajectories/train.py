@@ -83,7 +83,11 @@ class Trainer:
         val_set: TrajectoryDataset,
         config: TrainConfig | None = None,
         should_stop: Callable[[], bool] | None = None,
+        max_seconds: float | None = None,
+        score_initial: bool = False,
     ) -> None:
+        """`max_seconds` is checked every batch (an epoch cut short keeps the best state so far);
+        `score_initial` makes the starting weights the first 'best' (fine-tuning never gets worse)."""
         if not len(train_set) or not len(val_set):
             raise ValueError("training needs at least one training and one validation scene")
         self.model = model
@@ -102,6 +106,12 @@ class Trainer:
         self.best_state = copy.deepcopy(model.state_dict())
         self.history: list[dict[str, float]] = []
         self.train_seconds = 0.0
+        self.max_seconds = max_seconds
+        self.out_of_time = False
+        self.started = time.monotonic()
+        if score_initial:
+            self.best_metrics = evaluate(model, val_set)
+            self.best_val_mse = self.best_metrics["mse"]
 
     @property
     def done(self) -> bool:
@@ -133,6 +143,9 @@ class Trainer:
             for parts in epoch:
                 if self.should_stop is not None and self.should_stop():
                     raise CanceledError(f"canceled in epoch {self.epoch + 1}")
+                if self.max_seconds is not None and time.monotonic() - self.started > self.max_seconds:
+                    self.out_of_time = True  # this epoch is cut short; validation still runs
+                    break
                 train_loss += self._optimizer_step(parts, teacher)
                 seen += 1
         self.train_seconds += time.perf_counter() - started

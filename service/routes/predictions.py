@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 import uuid
 from typing import Annotated
 
@@ -88,16 +87,18 @@ async def predict(
 async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeout_s: float) -> dict:
     """Push the request for any predictor and wait for its answer on a private reply list."""
     request_id = uuid.uuid4().hex
-    deadline = time.time() + timeout_s
     request = {
         "id": request_id,
         "model": body.model,
         "horizon": body.horizon,
-        "deadline": deadline,
+        "timeout_s": timeout_s,
         "scenes": [[agent.positions for agent in scene.agents] for scene in body.all_scenes()],
     }
     try:
-        alive = await client.zcount(modelstore.PREDICTORS_KEY, time.time() - PREDICTOR_WINDOW_S, "+inf")
+        seconds, microseconds = await client.time()  # the shared clock (machines' clocks may differ)
+        now = seconds + microseconds / 1e6
+        request["deadline"] = now + timeout_s
+        alive = await client.zcount(modelstore.PREDICTORS_KEY, now - PREDICTOR_WINDOW_S, "+inf")
         if not alive:
             raise ProblemError(
                 503,

@@ -241,3 +241,10 @@ def test_trajectory_train_handler_fits_a_users_rows_and_registers_the_model():
     checkpoint, info = context.models["mine"]
     model, meta = load_checkpoint(checkpoint)
     assert model.kind == "vlstm" and info["dataset"] == "custom" and meta["observed_steps"] == 8
+
+
+def test_an_agent_gone_at_the_last_observed_step_continues_at_its_last_velocity():
+    observed = np.array([[[0.0, 0.0], [1.0, 0.0], [np.nan, np.nan]], [[0.0, 1.0], [0.0, 2.0], [0.0, 3.0]]])
+    out = predict_scenes(build_model("fqa"), {"scale": 1.0}, [observed], horizon=3)[0]
+    assert np.allclose(out[0], [[3.0, 0.0], [4.0, 0.0], [5.0, 0.0]])  # seen at step 1, moving +1 per step
+    assert np.isfinite(out[1]).all()

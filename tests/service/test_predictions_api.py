@@ -120,6 +120,7 @@ def test_plot_answers_a_png_of_the_scene(stack: Stack):
             422,
             None,
         ),
+        ({"model": "cvm", "scene": walking_scene(1000)}, 422, None),  # 20M agent-pair steps
         ({"model": "cvm", "scene": walking_scene(2), "horizon": 0}, 422, None),
         ({"model": "cvm", "scene": walking_scene(2), "scenes": [walking_scene(2)]}, 422, None),
         (
@@ -141,6 +142,7 @@ def test_plot_answers_a_png_of_the_scene(stack: Stack):
         "one-observed",
         "unknown-model",
         "10000-agents",
+        "too-costly",
         "horizon-0",
         "scene-and-scenes",
         "duplicate-id",
@@ -199,11 +201,17 @@ def test_train_refuses_a_shipped_name_and_bad_options(client: Client):
     with pytest.raises(JobFailed) as raised:
         client.jobs.wait(job.id, timeout=120)
     assert "shipped" in str(raised.value)
-    response = httpx.post(
-        f"{client._core.base_url}/v1/jobs",
-        json={"type": "trajectory.train", "input": {"dataset": "fqa_ngsim", "fold": "eth"}},
-    )
-    assert_problem(response, 422)
+    for bad in (
+        {"dataset": "fqa_ngsim", "fold": "eth"},
+        {"dataset": "charges", "model_options": {"hidden": "x"}},
+        {"dataset": "charges", "model_options": {"hiden": 32}},
+        {"dataset": "charges", "name": "cvm"},
+        {"dataset": "charges", "training": {"max_seconds": 99_999}},
+    ):
+        response = httpx.post(
+            f"{client._core.base_url}/v1/jobs", json={"type": "trajectory.train", "input": bad}
+        )
+        assert_problem(response, 422)
 
 
 def test_predictions_answer_503_without_a_predictor(make_stack):
