@@ -36,6 +36,17 @@ SHIPPED: dict[str, dict] = {
     "fqa-fqa-ethucy": {"dataset": "fqa_ethucy", "training": {"epoch_fraction": 0.25, "max_epochs": 60}},
 }
 FINE_TUNE: dict[str, dict] = {
+    "fqa-ngsim": {
+        "dataset": "fqa_ngsim",
+        "init_model": "fqa-ngsim",
+        "training": {
+            "max_epochs": 20,
+            "min_epochs": 0,
+            "patience": 6,
+            "learning_rate": 2e-4,
+            "burn_in": False,
+        },
+    },
     # a second stage from the first stage's weights: it stopped at 50 epochs still improving slowly
     "fqa-fqa-ethucy": {
         "dataset": "fqa_ethucy",

@@ -10,7 +10,7 @@ import redis.asyncio as aioredis
 from fastapi import APIRouter, Query, Response
 
 from schemas.problems import FieldError
-from schemas.trajectories import PredictedAgent, PredictedScene, PredictionRequest, PredictionResponse
+from schemas.trajectories import PredictionRequest, PredictionResponse
 from service import modelstore
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
 from service.problems import ProblemError, problem_responses, store_unavailable
@@ -57,31 +57,29 @@ async def predict(
     reply = await _ask_predictor(prediction_redis, body, settings.prediction_timeout_s)
     if reply["status"] != 200:
         raise ProblemError(reply["status"], reply["detail"], code=reply.get("code"))
+    # Plain lists straight to JSON: building pydantic objects for every point of a 1000-scene batch
+    # and re-validating them as the response model cost more than the model itself (measured).
     predicted = [
-        PredictedScene(
-            agents=[
-                PredictedAgent(id=agent.id, predicted=[tuple(point) for point in rows])
-                for agent, rows in zip(scene.agents, result, strict=True)
-            ]
-        )
+        [{"id": agent.id, "predicted": rows} for agent, rows in zip(scene.agents, result, strict=True)]
         for scene, result in zip(scenes, reply["scenes"], strict=True)
     ]
     if plot:
         from forests.render import render_trajectories
 
-        observed = [[agent.positions for agent in scene.agents] for scene in scenes]
-        futures = [[agent.predicted for agent in scene.agents] for scene in predicted]
-        png = render_trajectories(observed[0], futures[0], title=f"{body.model}, {body.horizon} steps")
+        observed = [agent.positions for agent in scenes[0].agents]
+        futures = [agent["predicted"] for agent in predicted[0]]
+        png = render_trajectories(observed, futures, title=f"{body.model}, {body.horizon} steps")
         return Response(png, media_type="image/png")
     single = body.scene is not None
-    return PredictionResponse(
-        model=body.model,
-        horizon=body.horizon,
-        agents=predicted[0].agents if single else None,
-        scenes=None if single else predicted,
-        unit=reply.get("unit", ""),
-        elapsed_ms=reply["elapsed_ms"],
-    )
+    content = {
+        "model": body.model,
+        "horizon": body.horizon,
+        "agents": predicted[0] if single else None,
+        "scenes": None if single else [{"agents": agents} for agents in predicted],
+        "unit": reply.get("unit", ""),
+        "elapsed_ms": reply["elapsed_ms"],
+    }
+    return Response(json.dumps(content, separators=(",", ":")), media_type="application/json")
 
 
 async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeout_s: float) -> dict:
