@@ -33,7 +33,7 @@ SHIPPED: dict[str, dict] = {
         for fold in ("eth", "hotel", "univ", "zara1", "zara2")
     },
     "fqa-ngsim": {"dataset": "fqa_ngsim"},
-    "fqa-fqa-ethucy": {"dataset": "fqa_ethucy", "training": {"epoch_fraction": 0.25, "max_epochs": 60}},
+    "fqa-fqa-ethucy": {"dataset": "fqa_ethucy", "training": {"epoch_fraction": 0.5, "max_seconds": 3300}},
 }
 FINE_TUNE: dict[str, dict] = {
     "fqa-ngsim": {
