@@ -102,12 +102,17 @@ def single(seconds: float, samples: int) -> None:
         )
 
 
-def multi(seconds: float, samples: int, forests: tuple[str, ...] = ("F1", "F3")) -> None:
+def multi(
+    seconds: float,
+    samples: int,
+    forests: tuple[str, ...] = ("F1", "F3"),
+    sizes: tuple[int, ...] = (2, 3, 4, 8),
+) -> None:
     print(f"## m = n > 1: DeepFP ({seconds:.0f} s budget) against the best of 20 ring strategies")
     print("| forest | m = n | ring ε_D | DeepFP ε_D | DeepFP s | games | DeepFP / ring |")
     print("|---|---|---|---|---|---|---|")
     for forest in forests:
-        for resources in (2, 3, 4, 8):
+        for resources in sizes:
             ring = ring_baseline(forest, resources, samples)
             out = deepfp(forest, resources, 40_000, seconds, samples)
             print(
@@ -166,6 +171,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=240.0, help="DeepFP's wall-clock budget per run")
     parser.add_argument("--multi-seconds", type=float, default=60.0)
     parser.add_argument("--forests", default="F1,F3", help="forests of the multi part")
+    parser.add_argument("--sizes", default="2,3,4,8", help="m = n values of the multi part")
     parser.add_argument("--samples", type=int, default=5000, help="samples the exact evaluator scores")
     args = parser.parse_args()
     torch.set_num_threads(1)  # one worker process per core, as the service runs them
@@ -173,7 +179,8 @@ def main() -> None:
         if part == "single":
             single(args.seconds, args.samples)
         elif part == "multi":
-            multi(args.multi_seconds, min(args.samples, 2000), tuple(args.forests.split(",")))
+            sizes = tuple(int(size) for size in args.sizes.split(","))
+            multi(args.multi_seconds, min(args.samples, 2000), tuple(args.forests.split(",")), sizes)
         elif part == "memory":
             memory(args.seconds, args.samples)
         elif part == "timing":

@@ -182,7 +182,8 @@ class Trainer:
             if count == 0:
                 continue
             loss = masked_mse(part, self.model(part, teacher), teacher) * (count / total)
-            loss.backward()
+            if loss.requires_grad:  # the inert ablation has parameters but nothing that reaches the loss
+                loss.backward()
             batch_loss += float(loss.detach())
         self.optimizer.step()
         return batch_loss

@@ -248,3 +248,28 @@ def test_an_agent_gone_at_the_last_observed_step_continues_at_its_last_velocity(
     out = predict_scenes(build_model("fqa"), {"scale": 1.0}, [observed], horizon=3)[0]
     assert np.allclose(out[0], [[3.0, 0.0], [4.0, 0.0], [5.0, 0.0]])  # seen at step 1, moving +1 per step
     assert np.isfinite(out[1]).all()
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"human_knowledge": True},
+        {"edge_distance": 0.5},
+        {"interactions": False},
+        {"use_decisions": False},
+        {"inert": True},
+    ],
+    ids=["hk", "dce", "NoIntr", "NoDec", "inert"],
+)
+def test_every_ablation_trains_a_step_and_inert_is_constant_velocity(options):
+    scenes = [random_scene(np.random.default_rng(6), count) for count in (3, 5)]
+    batch = collate(scenes)
+    torch.manual_seed(6)
+    model = build_model("fqa", options)
+    val = TrajectoryDataset("scenes", "val", scenes, observed_steps=8)
+    trainer = Trainer(model, val, val, TrainConfig(max_epochs=1, min_epochs=0, burn_in=False))
+    metrics = trainer.step()
+    assert np.isfinite(metrics["train_loss"]) and np.isfinite(metrics["val_rmse"])
+    if options.get("inert"):
+        with torch.no_grad():
+            assert torch.allclose(model(batch, 8), build_model("cvm")(batch, 8))
