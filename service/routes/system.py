@@ -8,7 +8,7 @@ from schemas.job_types import JOB_TYPES, time_limits
 from schemas.jobs import Health, JobTypeInfo, JobTypeList, Readiness
 from service import __version__
 from service.deps import OwnerDep, SettingsDep, StoreDep
-from service.problems import ProblemError, problem_responses
+from service.problems import ProblemError, problem_responses, store_unavailable
 
 router = APIRouter(prefix="/v1", tags=["system"])
 HEARTBEAT_WINDOW_S = 15.0
@@ -28,12 +28,7 @@ async def ready(store: StoreDep) -> Readiness:
         workers = await store.workers_alive(HEARTBEAT_WINDOW_S)
         predictors = await store.predictors_alive(HEARTBEAT_WINDOW_S)
     except Exception as error:
-        raise ProblemError(
-            503,
-            f"the job store is unreachable: {error}",
-            code="store_unavailable",
-            headers={"Retry-After": "2"},
-        ) from error
+        raise store_unavailable("the job store", error) from error
     if workers == 0:
         raise ProblemError(
             503,
