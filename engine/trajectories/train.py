@@ -114,10 +114,17 @@ class Trainer:
             self.best_val_mse = self.best_metrics["mse"]
 
     @property
+    def burn_in_epochs(self) -> int:
+        """Epochs until the model is fed only T_obs ground-truth steps (0 without burn-in)."""
+        return max(0, self.train_set.steps - 1 - self.train_set.observed_steps) if self.config.burn_in else 0
+
+    @property
     def done(self) -> bool:
         config = self.config
-        stalled = self.epoch - self.best_epoch >= config.patience and self.epoch >= config.min_epochs
-        return self.epoch >= config.max_epochs or stalled or (self.optimizer is None and self.epoch >= 1)
+        settled = self.epoch >= max(config.min_epochs, self.burn_in_epochs)  # never stop mid burn-in
+        stalled = self.epoch - self.best_epoch >= config.patience and settled
+        finished = self.epoch >= config.max_epochs or (self.optimizer is None and self.epoch >= 1)
+        return finished or stalled or self.out_of_time
 
     def teacher_steps(self) -> int:
         """Ground-truth steps fed this epoch: all T at first, one fewer each epoch, never below T_obs."""

@@ -177,16 +177,35 @@ def test_training_lowers_the_validation_error_and_burn_in_shortens_teacher_forci
     assert evaluate(trainer.best_model(), val)["mse"] == pytest.approx(best, rel=1e-4)
 
 
-def test_early_stopping_waits_for_min_epochs_and_patience():
+def stopping_trainer(**config) -> Trainer:
+    """A Trainer with only what `done` reads: 20-step windows, T_obs 8 (so 11 burn-in epochs)."""
     trainer = Trainer.__new__(Trainer)
-    trainer.config = TrainConfig(min_epochs=5, patience=2, max_epochs=50)
-    trainer.optimizer = object()
+    trainer.config = TrainConfig(**config)
+    trainer.train_set = TrajectoryDataset("x", "train", [random_scene(np.random.default_rng(0), 2)], 8)
+    trainer.optimizer, trainer.out_of_time = object(), False
+    return trainer
+
+
+def test_early_stopping_waits_for_min_epochs_and_patience():
+    trainer = stopping_trainer(min_epochs=5, patience=2, max_epochs=50, burn_in=False)
     trainer.epoch, trainer.best_epoch = 4, 1
     assert not trainer.done  # stalled, but before min_epochs
     trainer.epoch = 5
     assert trainer.done
     trainer.best_epoch = 4
     assert not trainer.done
+
+
+def test_training_never_stops_inside_burn_in_but_stops_when_out_of_time():
+    trainer = stopping_trainer(min_epochs=0, patience=2, max_epochs=50)
+    assert trainer.burn_in_epochs == 11
+    trainer.epoch, trainer.best_epoch = 10, 1
+    assert not trainer.done  # stalled for 9 epochs, but the model is still fed extra ground truth
+    trainer.epoch = 11
+    assert trainer.done
+    trainer.epoch, trainer.best_epoch = 3, 3
+    trainer.out_of_time = True
+    assert trainer.done
 
 
 def test_user_rows_in_text_or_json_are_windowed_by_the_social_gan_protocol():
