@@ -26,7 +26,11 @@ from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.exploitability import evaluate
 from engine.solvers.fictitious_play import ContinuousFictitiousPlay, MatrixFictitiousPlay
 from engine.solvers.forest_deepfp import forest_deepfp_solver
-from engine.solvers.forest_exploitability import defender_best_response, evolutionary_exploitability
+from engine.solvers.forest_exploitability import (
+    ForestBestResponse,
+    defender_best_response,
+    evolutionary_exploitability,
+)
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.lp import MatrixLPSolver
 from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint
@@ -327,25 +331,47 @@ def solve_forest_dlp(params: ForestSolveInput, context: JobContext) -> ForestSol
     value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
     assert solver.defender_mix is not None
     bins = solver.defender_mix.reshape(solver.config.angular_bins, solver.config.radial_bins)
-    context.save_artifact(
-        "strategy.png",
-        _picture(data, defender, attacker, attacker_response.point),
-        "image/png",
+    return _forest_output(
+        params,
+        context,
+        data,
+        defender,
+        attacker,
+        attacker_response,
+        value,
+        started,
+        duality_gap=attacker_response.total + defender_response.total,
+        lp_value=solver.value,
+        bin_probabilities=bins.tolist(),
     )
+
+
+def _forest_output(
+    params: ForestSolveInput,
+    context: JobContext,
+    data: ForestData,
+    defender: torch.Tensor,
+    attacker: torch.Tensor,
+    response: ForestBestResponse,
+    value: float,
+    started: float,
+    **algorithm_fields: Any,
+) -> ForestSolveOutput:
+    """What every forest solver answers (samples, ε_D, best response, value) and `strategy.png`,
+    plus its own fields."""
+    context.save_artifact("strategy.png", _picture(data, defender, attacker, response.point), "image/png")
     return ForestSolveOutput(
         algorithm=params.algorithm,
         guards=params.guards,
         lumberjacks=params.lumberjacks,
         defender=_strategy_out(defender),
         attacker=_strategy_out(attacker),
-        exploitability=attacker_response.total,
-        best_response=[list(stop) for stop in attacker_response.action],
+        exploitability=response.total,
+        best_response=[list(stop) for stop in response.action],
         value=value,
-        duality_gap=attacker_response.total + defender_response.total,
-        lp_value=solver.value,
-        bin_probabilities=bins.tolist(),
         wall_time_s=time.monotonic() - started,
         params=params.params.model_dump(),
+        **algorithm_fields,
     )
 
 
@@ -424,19 +450,16 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
             "reward_attacker": -value,
         }
     )
-    context.save_artifact("strategy.png", _picture(data, defender, attacker, response.point), "image/png")
     context.save_artifact("convergence.png", _convergence_picture(convergence), "image/png")
-    return ForestSolveOutput(
-        algorithm=params.algorithm,
-        guards=params.guards,
-        lumberjacks=params.lumberjacks,
-        defender=_strategy_out(defender),
-        attacker=_strategy_out(attacker),
-        exploitability=response.total,
-        best_response=[list(stop) for stop in response.action],
-        value=value,
-        wall_time_s=time.monotonic() - started,
-        params=params.params.model_dump(),
+    return _forest_output(
+        params,
+        context,
+        data,
+        defender,
+        attacker,
+        response,
+        value,
+        started,
         games=solver.games,
         stop_reason=result.stop_reason,
         game_model_error=solver.model_error if math.isfinite(solver.model_error) else None,

@@ -39,30 +39,35 @@ POP_TIMEOUT_S = 1
 
 
 class ModelCache:
-    """name -> (registry record, model, meta); shipped files first, then the trained registry."""
+    """Models by name: the built-in `cvm` and the shipped files, loaded once at start (they cannot
+    change while the process runs); trained ones from Redis, reloaded when their registry record
+    changes (a retrained model of the same name)."""
 
     def __init__(self, client: redis.Redis) -> None:
         self.redis = client
-        self.models: dict[str, tuple[bytes | str, TrajectoryModel, dict[str, Any]]] = {}
+        self.fixed: dict[str, tuple[TrajectoryModel, dict[str, Any]]] = {
+            "cvm": (build_model("cvm"), {"scale": 1.0, "unit": ""})
+        }
+        for name in modelstore.shipped_models():  # now, so the first request is not slow
+            path = modelstore.shipped_checkpoint(name)
+            assert path is not None
+            self.fixed[name] = load_checkpoint(path)
+        self.trained: dict[str, tuple[bytes, TrajectoryModel, dict[str, Any]]] = {}
 
     def get(self, name: str) -> tuple[TrajectoryModel, dict[str, Any]]:
-        if name == "cvm":
-            return build_model("cvm"), {"scale": 1.0, "unit": ""}
-        shipped = modelstore.shipped_models().get(name)
-        record: bytes | str | None = (
-            shipped.model_dump_json() if shipped else self.redis.hget(modelstore.MODELS_KEY, name)
-        )
+        if name in self.fixed:
+            return self.fixed[name]
+        record = self.redis.hget(modelstore.MODELS_KEY, name)
         if record is None:
             raise KeyError(name)
-        cached = self.models.get(name)
+        cached = self.trained.get(name)
         if cached is not None and cached[0] == record:
             return cached[1], cached[2]
-        path = modelstore.shipped_checkpoint(name)
-        checkpoint = path.read_bytes() if path else self.redis.get(modelstore.checkpoint_key(name))
+        checkpoint = self.redis.get(modelstore.checkpoint_key(name))
         if checkpoint is None:
             raise KeyError(name)
         model, meta = load_checkpoint(checkpoint)
-        self.models[name] = (record, model, meta)
+        self.trained[name] = (record, model, meta)
         return model, meta
 
 
@@ -191,8 +196,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.parent:
         threading.Thread(target=watch_parent, args=(args.parent, stop), name="parent", daemon=True).start()
     cache = ModelCache(client)
-    for shipped in modelstore.shipped_models():  # load now, so the first request is not slow
-        cache.get(shipped)
     log.info("predictor ready", extra={"predictor": name})
     try:
         serve(client, stop, cache)

@@ -3,9 +3,9 @@
 Every model sees a `SceneBatch`: `S` scenes of up to `n` agents as `[S * n, W, 2]` positions with a
 presence mask; padding agents are never present, so they send no messages, count in no loss or
 metric and their predictions are dropped. The interaction models view the agents as `[S, n, ...]`
-and compute all ordered pairs by broadcasting, which on a CPU is several times faster than an edge
-list with gathers and scatters (measured in BENCHMARKS.md). Training batches are bucketed by agent
-count (`batches(..., generator)`) so little is padded.
+and compute all ordered pairs by broadcasting (no gathers or scatters, whose backward passes
+dominated an edge-list version). Batches are cut into cache-sized `chunks` of similar agent counts,
+so little is padded; an optimizer step accumulates the gradients of its batch's chunks exactly.
 """
 
 from __future__ import annotations
@@ -45,12 +45,6 @@ class SceneBatch:
         """[S * n] long, the scene of each slot"""
         return torch.arange(self.scenes, device=self.positions.device).repeat_interleave(self.slots)
 
-    @property
-    def real(self) -> torch.Tensor:
-        """[S * n] bool, slots holding a real agent"""
-        slot = torch.arange(self.slots).expand(self.scenes, -1)
-        return (slot < torch.tensor(self.counts)[:, None]).reshape(-1).to(self.positions.device)
-
     def with_positions(self, positions: torch.Tensor) -> SceneBatch:
         return SceneBatch(positions, self.mask, self.scenes, self.slots, self.counts)
 
@@ -84,18 +78,22 @@ PAIR_BUDGET = 8192
 1.4–1.9× faster per pair than whole 32-scene batches of 50-agent scenes on this CPU"""
 
 
-def chunks(scenes: Sequence[Scene], pair_budget: int = PAIR_BUDGET) -> list[SceneBatch]:
-    """`scenes` sorted by agent count and cut into batches of at most `pair_budget` pairs (padding
-    included; a scene larger than the budget gets a batch of its own)."""
-    order = sorted(range(len(scenes)), key=lambda i: scenes[i].agents)
-    groups: list[list[Scene]] = []
-    for index in order:
-        scene = scenes[index]
-        if groups and (len(groups[-1]) + 1) * scene.agents**2 <= pair_budget:
-            groups[-1].append(scene)
+def chunk_indices(counts: Sequence[int], pair_budget: int = PAIR_BUDGET) -> list[list[int]]:
+    """Indices of scenes with these agent counts, sorted by count and grouped so each group holds at
+    most `pair_budget` pairs (padding included; a scene larger than the budget is a group alone)."""
+    groups: list[list[int]] = []
+    for index in sorted(range(len(counts)), key=counts.__getitem__):
+        if groups and (len(groups[-1]) + 1) * counts[index] ** 2 <= pair_budget:
+            groups[-1].append(index)
         else:
-            groups.append([scene])
-    return [collate(group) for group in groups]
+            groups.append([index])
+    return groups
+
+
+def chunks(scenes: Sequence[Scene], pair_budget: int = PAIR_BUDGET) -> list[SceneBatch]:
+    """`scenes` as cache-sized batches of similar agent counts (`chunk_indices`)."""
+    groups = chunk_indices([scene.agents for scene in scenes], pair_budget)
+    return [collate([scenes[i] for i in group]) for group in groups]
 
 
 def training_batches(

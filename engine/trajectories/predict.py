@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from engine.trajectories.batch import collate
+from engine.trajectories.batch import chunk_indices, collate
 from engine.trajectories.data import Scene
 from engine.trajectories.models import TrajectoryModel
 
@@ -47,28 +47,17 @@ def predict_scenes(
             positions = np.asarray(scenes[index], dtype=np.float64)  # [N, S, 2]
             mask = ~np.isnan(positions).any(axis=-1)  # [N, S]
             prepared.append(Scene((np.nan_to_num(positions) / scale).astype(np.float32), mask))
-        # cut into cache-sized chunks of similar agent counts (little padding), like training
-        order = sorted(range(len(prepared)), key=lambda i: prepared[i].agents)
-        start = 0
-        while start < len(order):
+        for chunk in chunk_indices([scene.agents for scene in prepared], pair_budget):
             if deadline is not None and time.monotonic() > deadline:
                 raise TimeoutError("the prediction ran past its deadline")
-            slots = prepared[order[start]].agents
-            stop = start + 1
-            while stop < len(order) and (stop - start + 1) * prepared[order[stop]].agents ** 2 <= pair_budget:
-                stop += 1
-            chunk = order[start:stop]
             batch = collate([prepared[i] for i in chunk])
-            slots = batch.slots
             predicted = model(
                 batch, teacher_steps=observed, total_steps=observed - 1 + horizon
             )  # [S*n, ., 2]
-            future = (
-                (predicted[:, observed - 1 :].double() * scale).numpy().reshape(len(chunk), slots, horizon, 2)
-            )
+            future = (predicted[:, observed - 1 :].double() * scale).numpy()  # [S * n, H, 2]
+            future = future.reshape(len(chunk), batch.slots, horizon, 2)
             for row, local in enumerate(chunk):
                 results[members[local]] = future[row, : prepared[local].agents]
-            start = stop
     for scene, result in zip(scenes, results, strict=True):
         _extrapolate_departed(np.asarray(scene, dtype=np.float64), result)
     return results

@@ -60,13 +60,16 @@ def rotated(batch: SceneBatch, generator: torch.Generator) -> SceneBatch:
 
 @torch.inference_mode()
 def evaluate(
-    model: TrajectoryModel, dataset: TrajectoryDataset, batch_size: int = 64, teacher_steps: int | None = None
+    model: TrajectoryModel,
+    dataset: TrajectoryDataset,
+    pair_budget: int = 16_384,
+    teacher_steps: int | None = None,
 ) -> dict[str, float]:
     """Thesis RMSE (all steps, future only), ADE/FDE and the validation MSE of `model` on `dataset`."""
     model.eval()
     teacher = teacher_steps or dataset.observed_steps
     sums = ErrorSums()
-    for batch in chunks(dataset.scenes, pair_budget=4 * batch_size * 64):
+    for batch in chunks(dataset.scenes, pair_budget):
         sums.add(batch, model(batch, teacher), teacher, dataset.scale)
     metrics = sums.result()
     # the training loss's units: mean squared coordinate error in model units
