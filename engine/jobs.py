@@ -534,16 +534,8 @@ def _trajectory_model(name: str, context: JobContext) -> tuple[TrajectoryModel, 
 
 def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> TrajectoryTrainOutput:
     """Fit a trajectory model (SPEC §4 training), register its best validation checkpoint."""
-    model, splits, config = training_setup(params)
-    if params.init_model is not None:
-        start, _meta = _trajectory_model(params.init_model, context)
-        if start.kind != params.model:
-            raise ValueError(f"init_model {params.init_model!r} is a {start.kind} model, not {params.model}")
-        if params.model_options:
-            raise ValueError("init_model brings its own config; leave model_options out")
-        model = start
-        if params.training.rotate is None:
-            config.rotate = bool(model.config.center)
+    start = _trajectory_model(params.init_model, context)[0] if params.init_model is not None else None
+    model, splits, config = training_setup(params, start)
     context.log(
         f"training {params.model} on {params.dataset}: {len(splits['train'])} train, "
         f"{len(splits['val'])} validation scenes"

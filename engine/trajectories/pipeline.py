@@ -59,8 +59,9 @@ def dataset_splits(
 
 
 def training_setup(
-    params: TrajectoryTrainInput,
+    params: TrajectoryTrainInput, start: TrajectoryModel | None = None
 ) -> tuple[TrajectoryModel, dict[str, TrajectoryDataset], TrainConfig]:
+    """Model (`start`, a registered model to fine-tune, or a new one), splits and training config."""
     if params.dataset == "custom":
         assert params.data is not None  # the schema checks it
         splits = custom_splits(params.data, params.seed)
@@ -71,10 +72,19 @@ def training_setup(
     for split in ("train", "val"):
         if not len(splits[split]):
             raise ValueError(f"the {split} split of {params.dataset} has no scenes")
-    options = dict(params.model_options)
-    if params.dataset == "eth_ucy":
-        options.setdefault("center", True)  # scenes of different places: only relative positions carry over
-    model = build_model(params.model, options)
+    if start is not None:
+        if start.kind != params.model:
+            raise ValueError(f"init_model {params.init_model!r} is a {start.kind} model, not {params.model}")
+        if params.model_options:
+            raise ValueError("init_model brings its own config; leave model_options out")
+        model = start
+    else:
+        options = dict(params.model_options)
+        if params.dataset == "eth_ucy":
+            options.setdefault(
+                "center", True
+            )  # scenes of different places: only relative positions carry over
+        model = build_model(params.model, options)
     training = params.training
     config = TrainConfig(
         learning_rate=training.learning_rate,

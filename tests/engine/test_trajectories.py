@@ -292,3 +292,43 @@ def test_every_ablation_trains_a_step_and_inert_is_constant_velocity(options):
     if options.get("inert"):
         with torch.no_grad():
             assert torch.allclose(model(batch, 8), build_model("cvm")(batch, 8))
+
+
+def test_fine_tuning_starts_from_the_registered_weights_and_never_registers_worse():
+    from engine.jobs import NullContext, train_trajectory
+    from schemas.trajectories import TrajectoryTrainInput
+
+    lines = [
+        f"{frame} {agent} {agent + 0.1 * frame} {0.05 * frame * agent}"
+        for frame in range(40)
+        for agent in range(3)
+    ]
+    data = {"rows": "\n".join(lines)}
+    context = NullContext()
+    base = {"dataset": "custom", "data": data, "model": "vlstm"}
+    train_trajectory(
+        TrajectoryTrainInput.model_validate(
+            {**base, "name": "start", "training": {"max_epochs": 2, "min_epochs": 0}}
+        ),
+        context,
+    )
+    tuned = TrajectoryTrainInput.model_validate(
+        {
+            **base,
+            "name": "tuned",
+            "init_model": "start",
+            "training": {"max_epochs": 1, "min_epochs": 0, "learning_rate": 1e-12, "burn_in": False},
+        }
+    )
+    output = train_trajectory(tuned, context)
+    assert output.best_epoch == 0  # a step of 1e-12 cannot beat the start, so the start is kept
+    start, _ = load_checkpoint(context.models["start"][0])
+    kept, _ = load_checkpoint(context.models["tuned"][0])
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(start.state_dict().values(), kept.state_dict().values(), strict=True)
+    )
+    with pytest.raises(ValueError, match="is a vlstm model"):
+        train_trajectory(
+            TrajectoryTrainInput.model_validate({**base, "model": "fqa", "init_model": "start"}), context
+        )
