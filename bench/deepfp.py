@@ -20,13 +20,17 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.games.forest import TWO_PI, ForestGame
+from engine.games.forest import ForestGame
 from engine.games.forest_presets import preset_forest
 from engine.solvers.base import Budget, run
 from engine.solvers.deepfp import DeepFPConfig
 from engine.solvers.dlp import DLPConfig, DLPSolver
+from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_deepfp import forest_deepfp_solver
 from engine.solvers.forest_exploitability import exploitability
+
+DEFAULTS: dict[str, object] = {"reward_model": "surrogate", "exact_fraction": 0.25}
+"""the service's DeepFP defaults (see README); `--exact-fraction` overrides the second"""
 
 THESIS = {"F1": (88.57, 95.60), "F2": (16.90, 16.38), "F3": (88.72, 72.95), "F4": (30.72, 23.97)}
 """Table 6.1: (DeepFP, DLP) exploitability, m = n = 1"""
@@ -36,7 +40,8 @@ def deepfp(
     forest: str, resources: int, games: int, seconds: float, samples: int, evaluate_every: int = 0, **config
 ) -> dict:
     game = ForestGame(preset_forest(forest), resources, resources)
-    config.setdefault("reward_model", "surrogate")  # the service's default (see README)
+    for key, value in DEFAULTS.items():
+        config.setdefault(key, value)
     solver = forest_deepfp_solver(
         game, DeepFPConfig(max_games=games, **config), evaluate_every=evaluate_every
     )
@@ -65,21 +70,9 @@ def dlp(forest: str, samples: int) -> tuple[float, float]:
 
 
 def ring_baseline(forest: str, resources: int, samples: int, candidates: int = 20, seed: int = 0) -> float:
-    """Best ε_D over `candidates` ring strategies: guard i on a circle of radius r_i at a uniform angle,
-    the radii drawn from the grid {0.05, 0.10, ..., 1.0} (m = 1: that whole 20-point grid)."""
+    """Best ε_D over `candidates` ring strategies (`engine.solvers.forest_baselines`)."""
     game = ForestGame(preset_forest(forest), resources, resources)
-    generator = torch.Generator().manual_seed(seed)
-    grid = torch.arange(1, 21, dtype=torch.float64) * 0.05
-    if resources == 1:
-        radii_sets = grid.reshape(-1, 1)
-    else:
-        radii_sets = grid[torch.randint(20, (candidates, resources), generator=generator)]
-    best = float("inf")
-    for radii in radii_sets:
-        angles = TWO_PI * torch.rand(samples, resources, generator=generator, dtype=torch.float64)
-        guards = torch.stack((radii.expand(samples, -1), angles), dim=-1)  # [S, m, 2]
-        best = min(best, exploitability(game, guards).total)
-    return best
+    return best_ring(game, candidates, samples, seed)[0]
 
 
 def single(seconds: float, samples: int) -> None:
@@ -173,7 +166,11 @@ def main() -> None:
     parser.add_argument("--forests", default="F1,F3", help="forests of the multi part")
     parser.add_argument("--sizes", default="2,3,4,8", help="m = n values of the multi part")
     parser.add_argument("--samples", type=int, default=5000, help="samples the exact evaluator scores")
+    parser.add_argument(
+        "--exact-fraction", type=float, default=DEFAULTS["exact_fraction"], help="0: the thesis's DeepFP"
+    )
     args = parser.parse_args()
+    DEFAULTS["exact_fraction"] = args.exact_fraction
     torch.set_num_threads(1)  # one worker process per core, as the service runs them
     for part in args.parts:
         if part == "single":

@@ -413,6 +413,7 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
     config = DeepFPConfig(
         max_games=settings.games,
         memory_fraction=settings.memory_fraction,
+        exact_fraction=settings.exact_fraction,
         reward_model=settings.reward_model,
         model_pretrain_steps=settings.model_pretrain_steps,
         seed=params.params.seed,

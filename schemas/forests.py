@@ -126,6 +126,13 @@ class DeepFPParams(StrictInput):
         default=1.0, gt=0, le=1, description="η: the belief keeps the most recent η·games games."
     )
     oracle_batch: int = Field(default=3, ge=1, le=32, description="m_D: attacker actions per oracle call.")
+    exact_fraction: FiniteFloat = Field(
+        default=0.25,
+        ge=0,
+        le=1,
+        description="Probability that each lumberjack plays the exact best response to the defender's "
+        "belief instead of the attacker network's (0: the thesis's DeepFP, which can miss whole regions).",
+    )
     reward_model: Literal["surrogate", "learned"] = Field(
         default="surrogate",
         description="What the attacker's best-response network trains against: 'surrogate', the game's "

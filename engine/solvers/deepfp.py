@@ -10,6 +10,12 @@ memories. One `step()` is one game, so budgets, progress and cancellation come f
 
 The game model can be the game's own reward (`reward_model="exact"`) when that is differentiable
 in the networks' actions, as in the simple games of §6.3.1.
+
+Beyond the thesis, a network player can be assisted by an exact best-response oracle
+(`exact_oracles`, `exact_fraction`): each resource (row) of its action comes from the oracle with
+probability `exact_fraction`. A gradient best response can sit in one basin for good: on the
+forest F3 the attacker network never found the centre (a stop at radius 0, the sigmoid's edge),
+so the defender never learned to guard it and ε_D stayed pinned there however long it played.
 """
 
 from __future__ import annotations
@@ -62,6 +68,9 @@ class DeepFPConfig:
     model_pretrain_steps: int = 0
     """game-model steps on uniformly random games before play starts (§6.2.2: the model "can be
     pre-trained"), so it knows the reward landscape beyond where the players have been"""
+    exact_fraction: float = 0.0
+    """for a network player that also has an exact oracle: the probability that each row (resource)
+    of its action is the oracle's best response instead of the network's (0: the thesis's DeepFP)"""
     reward_scale: float = 1.0
     """the game model predicts reward / reward_scale (targets near 1 train best)"""
     seed: int = 0
@@ -72,6 +81,8 @@ class DeepFPConfig:
             raise ValueError("max_games must be at least 1")
         if not 0 < self.memory_fraction <= 1:
             raise ValueError("memory_fraction must be in (0, 1]")
+        if not 0 <= self.exact_fraction <= 1:
+            raise ValueError("exact_fraction must be in [0, 1]")
 
     @property
     def memory_size(self) -> int:
@@ -92,7 +103,12 @@ class DeepFPConfig:
 
 
 class BestResponseOracle(Protocol):
-    """A best response computed, not learned: the player's action against the opponent's belief."""
+    """A best response computed, not learned: the player's action against the opponent's belief.
+
+    An oracle may also define `observe(action [*S_opp], weight)`: the solver then calls it with +1
+    for every opponent action stored in the memory and -1 for every one the memory drops, so the
+    oracle can keep running statistics of the belief instead of rescanning it each game.
+    """
 
     def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
         """opponent_actions [N, *S_opp] (the belief, N >= 1) -> one action [*S_own]."""
@@ -107,12 +123,17 @@ class BeliefMemory:
         self.actions = [torch.zeros(capacity, *shape) for shape in action_shapes]  # [E, *S_p] each
         self.rewards = torch.zeros(capacity, 2)  # [E, 2]
 
-    def store(self, u_defender: Tensor, u_attacker: Tensor, rewards: Tensor) -> None:
+    def store(self, u_defender: Tensor, u_attacker: Tensor, rewards: Tensor) -> tuple[Tensor, Tensor] | None:
+        """Store one game; returns the (defender, attacker) actions it overwrote, if the memory was full."""
+        evicted = None
+        if self.size == self.capacity:
+            evicted = (self.actions[0][self._next].clone(), self.actions[1][self._next].clone())
         self.actions[0][self._next] = u_defender
         self.actions[1][self._next] = u_attacker
         self.rewards[self._next] = rewards
         self._next = (self._next + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+        return evicted
 
     def draw(self, count: int, generator: torch.Generator) -> Tensor:
         """[count] random indices of stored games."""
@@ -163,9 +184,15 @@ class DeepFPSolver:
         oracles: dict[Player, BestResponseOracle] | None = None,
         evaluator: Evaluator | None = None,
         evaluate_every: int = 0,
+        exact_oracles: dict[Player, BestResponseOracle] | None = None,
     ) -> None:
+        """`oracles`: players that play an oracle instead of a network; `exact_oracles`: network
+        players whose rows come from this oracle with probability `config.exact_fraction`."""
         self.game, self.config = game, config or DeepFPConfig()
         self.oracles = dict(oracles or {})
+        self.exact_oracles = {
+            player: oracle for player, oracle in (exact_oracles or {}).items() if player not in self.oracles
+        }
         if len(self.oracles) < 2 and self.config.reward_model == "exact" and not game.info.differentiable:
             raise ValueError(f"the {game.info.name} game's reward is not differentiable: use a learned model")
         if self.config.reward_model == "surrogate" and not hasattr(game, "surrogate_reward"):
@@ -218,10 +245,13 @@ class DeepFPSolver:
             r_defender, r_attacker = self.game.reward(
                 actions[0].unsqueeze(0).double(), actions[1].unsqueeze(0).double()
             )
-        self.memory.store(actions[0], actions[1], torch.stack((r_defender[0], r_attacker[0])).float())
+        evicted = self.memory.store(
+            actions[0], actions[1], torch.stack((r_defender[0], r_attacker[0])).float()
+        )
         self.games += 1
+        self.timings.play += time.perf_counter() - played
+        self._observe(actions, evicted)  # timed as oracle work
         trained = time.perf_counter()
-        self.timings.play += trained - played
         if self.model is not None:
             self._train_model()
         model_done = time.perf_counter()
@@ -249,7 +279,29 @@ class DeepFPSolver:
             self.timings.oracle += time.perf_counter() - started
             return action
         with torch.no_grad():
-            return self.networks[player].sample(1, self.generator)[0]
+            action = self.networks[player].sample(1, self.generator)[0]  # [*S_p]
+        oracle = self.exact_oracles.get(player)
+        if oracle is None or self.config.exact_fraction == 0 or self.memory.size == 0:
+            return action
+        swap = torch.rand(action.shape[0], generator=self.generator) < self.config.exact_fraction  # [rows]
+        if swap.any():
+            started = time.perf_counter()
+            exact = oracle.respond(self.memory.belief(player.opponent), self.generator).to(action.dtype)
+            action = torch.where(swap.view(-1, *[1] * (action.dim() - 1)), exact, action)
+            self.timings.oracle += time.perf_counter() - started
+        return action
+
+    def _observe(self, actions: list[Tensor], evicted: tuple[Tensor, Tensor] | None) -> None:
+        """Tell the oracles that keep belief statistics what the memory gained and lost."""
+        for player, oracle in (*self.oracles.items(), *self.exact_oracles.items()):
+            observe = getattr(oracle, "observe", None)
+            if observe is None:
+                continue
+            started = time.perf_counter()
+            observe(actions[int(player.opponent)], 1.0)
+            if evicted is not None:
+                observe(evicted[int(player.opponent)], -1.0)
+            self.timings.oracle += time.perf_counter() - started
 
     def _predicted_rewards(self, u_defender: Tensor, u_attacker: Tensor) -> Tensor:
         """[B, 2] rewards the best-response networks train against: the game model or the true game."""

@@ -1,5 +1,9 @@
 """DeepFP wired for the forest game (§6.3.2): attacker on a best-response network, defender on the oracle.
 
+The attacker's network is assisted by the exact best response (`ForestAttackerOracle`): with
+`config.exact_fraction` > 0 each lumberjack goes to the exact best stop against the defender's
+whole belief with that probability (see `deepfp`'s docstring for why).
+
 The evaluator that progress reports use is the exact one of `forest_exploitability`, run on the
 defender's belief (thinned to `eval_samples` for speed), plus E[r_A] under both beliefs.
 """
@@ -13,7 +17,7 @@ from engine.games.forest import ForestGame
 from engine.solvers.deepfp import DeepFPConfig, DeepFPSolver, Evaluator
 from engine.solvers.deepfp_nets import PolarCodec, default_reward_scale
 from engine.solvers.forest_exploitability import exploitability
-from engine.solvers.forest_oracle import ForestDefenderOracle
+from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle
 
 
 def forest_evaluator(
@@ -57,4 +61,5 @@ def forest_deepfp_solver(
         oracles={Player.DEFENDER: oracle},
         evaluator=forest_evaluator(game, eval_samples, should_stop) if evaluate_every else None,
         evaluate_every=evaluate_every,
+        exact_oracles={Player.ATTACKER: ForestAttackerOracle(game)} if config.exact_fraction else None,
     )

@@ -1,4 +1,5 @@
-"""The defender's approximate best-response oracle for the forest game (dissertation §6.3.2.1, Algorithm 3).
+"""Best-response oracles for the forest game: the defender's (dissertation §6.3.2.1, Algorithm 3) and
+the attacker's exact one (`ForestAttackerOracle`, below), which DeepFP mixes into its network's play.
 
 Draw m_D attacker actions from the belief; each of their lumberjack stops l has a capture set
 s(l), the guard positions within R_g of its radial path (a capsule, held as a convex polygon),
@@ -19,7 +20,8 @@ Changes from the thesis, for speed and determinism (the oracle runs once per gam
   interior point, and which lumberjacks it catches is decided by the game's exact path test,
   not by the polygons;
 - guards left over once every sampled lumberjack is caught go to the heaviest original sets,
-  so they still stand where the attacker tends to go.
+  so they still stand where the attacker tends to go;
+- identical stops are merged into one of summed weight (the exact attacker response repeats one).
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ import shapely
 import torch
 from torch import Tensor
 
-from engine.games.forest import TWO_PI, ForestGame, path_distance_sq
+from engine.games.forest import TWO_PI, ForestGame, path_distance_sq, polar_to_cartesian
+from engine.solvers.forest_exploitability import polar_grid
 
 
 class ForestDefenderOracle:
@@ -63,12 +66,14 @@ class ForestDefenderOracle:
     def allocate(self, stops: Tensor) -> Tensor:
         """[L, 2] polar lumberjack stops -> [m, 2] polar guard positions."""
         game = self.game
-        stops_np = stops.numpy()
+        # identical stops (the exact best response repeats one) are one set of summed weight:
+        # duplicates would only multiply the candidate intersections
+        stops_np, multiplicity = np.unique(stops.numpy(), axis=0, return_counts=True)
         count = stops_np.shape[0]
         cartesian = np.stack(
             (stops_np[:, 0] * np.cos(stops_np[:, 1]), stops_np[:, 0] * np.sin(stops_np[:, 1])), -1
         )
-        weights = game.chop(torch.from_numpy(cartesian)).numpy() + game.ambush_penalty  # [L]
+        weights = (game.chop(torch.from_numpy(cartesian)).numpy() + game.ambush_penalty) * multiplicity  # [L]
         base = self.capture_sets(stops_np)
         polygons, members = [base], [np.eye(count, dtype=bool)]  # members[k]: [S_k, L] lumberjacks per set
         adjacent = self._axes_close(cartesian, stops_np[:, 1])  # [L, L]
@@ -130,3 +135,51 @@ class ForestDefenderOracle:
         result = torch.tensor(guards, dtype=torch.float64)  # [m, 2]
         result[:, 0] = result[:, 0].clamp(0.0, 1.0)
         return result
+
+
+class ForestAttackerOracle:
+    """The attacker's exact best response to the defender's whole belief, kept up to date per game.
+
+    By separability (SPEC §2, `forest_exploitability`) every lumberjack's best response is the one
+    stop p maximising chop(p)·(1 - P_catch(p)) - r_pen·P_catch(p). The oracle holds, for each stop
+    of a fixed polar grid, how many stored guard placements catch it; `observe` adds or removes
+    one placement ([m, 2], O(grid · m)), so a response is an argmax over the grid, exact against
+    every stored game rather than a sample. The grid's stop is returned for all n lumberjacks
+    (the final evaluator refines around its best cells; here the grid's resolution is enough).
+    """
+
+    def __init__(self, game: ForestGame, radial: int = 101, angular: int = 360) -> None:
+        self.game = game
+        self.stops = polar_grid(radial, angular)  # [C, 2]
+        self._rho = self.stops[:, 0]
+        self._cos, self._sin = torch.cos(self.stops[:, 1]), torch.sin(self.stops[:, 1])
+        self._chop = game.chop(polar_to_cartesian(self.stops)).to(torch.float64)  # [C]
+        self._caught = torch.zeros(self.stops.shape[0], dtype=torch.float64)  # [C] weighted catch counts
+        self._weight = 0.0
+
+    def _catches(self, guards: Tensor) -> Tensor:
+        """[m, 2] polar guards -> [C] whether any of them ambushes a lumberjack stopping at each grid stop."""
+        guards = guards.double()
+        guard_x = (guards[:, 0] * torch.cos(guards[:, 1])).unsqueeze(1)  # [m, 1]
+        guard_y = (guards[:, 0] * torch.sin(guards[:, 1])).unsqueeze(1)  # [m, 1]
+        distance_sq = path_distance_sq(guard_x, guard_y, self._rho, self._cos, self._sin)  # [m, C]
+        return (distance_sq <= self.game.guard_radius**2 + 1e-12).any(0)
+
+    def observe(self, u_defender: Tensor, weight: float) -> None:
+        """Add (weight 1) or remove (weight -1) one stored guard placement [m, 2] from the tally."""
+        self._caught += weight * self._catches(u_defender).to(torch.float64)
+        self._weight += weight
+
+    def values(self) -> Tensor:
+        """[C] one lumberjack's expected score at each grid stop against the observed belief."""
+        catch = self._caught / max(self._weight, 1e-12)  # [C]
+        return self._chop * (1 - catch) - self.game.ambush_penalty * catch
+
+    def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
+        """-> [n, 2] polar: every lumberjack at the best grid stop. Without observations so far (a
+        standalone call), the tally is first built from `opponent_actions` [N, m, 2]."""
+        if self._weight <= 0:
+            for guards in opponent_actions:
+                self.observe(guards, 1.0)
+        best = self.stops[int(self.values().argmax())]
+        return best.expand(self.game.lumberjacks, 2).clone()

@@ -15,9 +15,10 @@ from engine.jobs import continuous_deepfp_solver
 from engine.solvers.base import Budget, run
 from engine.solvers.deepfp import BeliefMemory, DeepFPConfig
 from engine.solvers.dlp import DLPConfig, DLPSolver
+from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_deepfp import forest_deepfp_solver
-from engine.solvers.forest_exploitability import exploitability
-from engine.solvers.forest_oracle import ForestDefenderOracle
+from engine.solvers.forest_exploitability import exploitability, stop_values
+from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle
 
 
 def solve(game, best_responses: tuple[str, str], games: int, seed: int = 0) -> tuple[float, float]:
@@ -166,3 +167,58 @@ def test_deepfp_with_the_learned_game_model_trains_it() -> None:
     rewards = solver.memory.rewards[: solver.memory.size, 1]
     assert solver.model is not None and math.isfinite(solver.model_error)
     assert solver.model_error < float(rewards.var()) * 3  # learned something of the reward's spread
+
+
+def test_the_attacker_oracle_tallies_the_belief_exactly() -> None:
+    game = ForestGame(preset_forest("F3"), guards=2, lumberjacks=3)
+    generator = torch.Generator().manual_seed(0)
+    guards = game.sample_actions(Player.DEFENDER, 50, generator)  # [50, 2, 2]
+    oracle = ForestAttackerOracle(game, radial=21, angular=72)
+    for placement in guards:
+        oracle.observe(placement, 1.0)
+    passing = game.sample_actions(Player.DEFENDER, 5, generator)
+    for sign in (1.0, -1.0):  # stored, then dropped from the memory
+        for placement in passing:
+            oracle.observe(placement, sign)
+    expected = stop_values(game, guards, oracle.stops)  # [C] the exact evaluator on the same grid
+    assert torch.allclose(oracle.values(), expected, atol=1e-9)
+    response = oracle.respond(guards, generator)
+    assert response.shape == (3, 2) and bool((response == response[0]).all())  # separable: one stop
+    assert float(stop_values(game, guards, response[:1])[0]) == pytest.approx(float(expected.max()))
+    fresh = ForestAttackerOracle(game, radial=21, angular=72)  # standalone: tallies the given belief
+    assert torch.equal(fresh.respond(guards, generator), response)
+
+
+def test_deepfp_keeps_the_exact_oracle_in_step_with_a_bounded_memory() -> None:
+    game = ForestGame(preset_forest("F1"), guards=2, lumberjacks=2)
+    config = DeepFPConfig(max_games=400, memory_fraction=0.25, reward_model="surrogate", exact_fraction=0.5)
+    solver = forest_deepfp_solver(game, config)
+    run(solver, Budget(max_iterations=400))
+    oracle = solver.exact_oracles[Player.ATTACKER]
+    belief = solver.memory.belief(Player.DEFENDER).double()  # [100, 2, 2]: 300 games were dropped
+    assert belief.shape[0] == 100
+    assert torch.allclose(oracle.values(), stop_values(game, belief, oracle.stops), atol=1e-9)
+    # about half of the lumberjacks went to a grid stop (the oracle's), the rest where the network sent them
+    stops = solver.memory.actions[1].double().reshape(-1, 2)  # [200, 2]
+    on_grid = ((stops[:, 0] * 100 - (stops[:, 0] * 100).round()).abs() < 1e-3) & (
+        (stops[:, 1] / (TWO_PI / 360) - (stops[:, 1] / (TWO_PI / 360)).round()).abs() < 1e-3
+    )
+    assert 0.35 < float(on_grid.double().mean()) < 0.65
+
+
+def test_exact_responses_let_deepfp_beat_the_best_ring_on_f3() -> None:
+    """F3 (an arch plus a centre), m = n = 2: the thesis's DeepFP never guards the centre, because
+    the attacker network never goes there, so ε_D is exactly n · chop(centre); mixing in the exact
+    best response (the service's default 0.25) finds it, and DeepFP then beats the best of 20 ring
+    strategies (292 on 2000 samples)."""
+    game = ForestGame(preset_forest("F3"), guards=2, lumberjacks=2)
+    ring, _ = best_ring(game, samples=1000)
+    centre = 2 * float(game.chop(torch.zeros(1, 2, dtype=torch.float64))[0])
+    epsilons = {}
+    for fraction in (0.0, 0.25):
+        config = DeepFPConfig(max_games=2000, reward_model="surrogate", exact_fraction=fraction)
+        solver = forest_deepfp_solver(game, config)
+        run(solver, Budget(max_iterations=2000))
+        epsilons[fraction] = exploitability(game, solver.strategy()[0].thinned(1000).samples).total
+    assert epsilons[0.0] == pytest.approx(centre, rel=1e-6) and epsilons[0.0] > ring
+    assert epsilons[0.25] < 0.97 * ring
