@@ -75,14 +75,14 @@ def ring_baseline(forest: str, resources: int, samples: int, candidates: int = 2
     return best_ring(game, candidates, samples, seed)[0]
 
 
-def single(seconds: float, samples: int) -> None:
+def single(seconds: float, samples: int, forests: tuple[str, ...] = ("F1", "F2", "F3", "F4")) -> None:
     print(f"## m = n = 1, DeepFP default budget (40,000 games or {seconds:.0f} s), ε_D on {samples} samples")
     print(
         "| forest | DLP ε_D | DLP s | DeepFP ε_D | DeepFP s | games | ratio | thesis ratio "
         "| ε_D at 10k/20k/30k/40k games (2000 samples) |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    for forest in ("F1", "F2", "F3", "F4"):
+    for forest in forests:
         dlp_epsilon, dlp_seconds = dlp(forest, samples)
         out = deepfp(forest, 1, 40_000, seconds, samples, evaluate_every=5000)
         curve = " / ".join(f"{p[2]:.1f}" for p in out["history"][1::2]) if out["history"] else "-"
@@ -164,6 +164,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=240.0, help="DeepFP's wall-clock budget per run")
     parser.add_argument("--multi-seconds", type=float, default=60.0)
     parser.add_argument("--forests", default="F1,F3", help="forests of the multi part")
+    parser.add_argument("--single-forests", default="F1,F2,F3,F4", help="forests of the single part")
     parser.add_argument("--sizes", default="2,3,4,8", help="m = n values of the multi part")
     parser.add_argument("--samples", type=int, default=5000, help="samples the exact evaluator scores")
     parser.add_argument(
@@ -174,7 +175,7 @@ def main() -> None:
     torch.set_num_threads(1)  # one worker process per core, as the service runs them
     for part in args.parts:
         if part == "single":
-            single(args.seconds, args.samples)
+            single(args.seconds, args.samples, tuple(args.single_forests.split(",")))
         elif part == "multi":
             sizes = tuple(int(size) for size in args.sizes.split(","))
             multi(args.multi_seconds, min(args.samples, 2000), tuple(args.forests.split(",")), sizes)

@@ -127,9 +127,11 @@ class ChopField:
     def __call__(self, stops: Tensor) -> Tensor:
         """[..., 2] cartesian -> [...] bilinear chop mass."""
         scale = (self.size - 1) / 2.0
-        gx = ((stops[..., 0] + 1.0) * scale).clamp(0, self.size - 1 - 1e-6)
-        gy = ((stops[..., 1] + 1.0) * scale).clamp(0, self.size - 1 - 1e-6)
-        x0, y0 = gx.floor().long(), gy.floor().long()
+        gx = ((stops[..., 0] + 1.0) * scale).clamp(0, self.size - 1)
+        gy = ((stops[..., 1] + 1.0) * scale).clamp(0, self.size - 1)
+        # the last cell takes the far edge (fraction 1): a bound like size - 1 - 1e-6 rounds back
+        # to size - 1 in float32, which indexed past the table for stops on the rim (y = 1)
+        x0, y0 = gx.floor().long().clamp(max=self.size - 2), gy.floor().long().clamp(max=self.size - 2)
         fx, fy = (gx - x0).to(self.table.dtype), (gy - y0).to(self.table.dtype)
         flat = self.table.reshape(-1)
         base = y0 * self.size + x0

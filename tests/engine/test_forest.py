@@ -77,6 +77,12 @@ def test_chop_field_is_exact_at_grid_nodes_and_close_between() -> None:
     xy = torch.stack((between[:, 0] * torch.cos(between[:, 1]), between[:, 0] * torch.sin(between[:, 1])), -1)
     error = (game.chop(xy) - forest.chop_mass_exact(xy, 0.04)).abs()
     assert float(error.mean()) < 0.01 * float(game.chop.table.max())
+    # the rim's extreme points, in float32 too (a network's stops): they are nodes, so exact
+    rim = torch.tensor([[0.0, 1.0], [1.0, 0.0], [0.0, -1.0], [-1.0, 0.0]], dtype=torch.float64)
+    for dtype in (torch.float64, torch.float32):
+        torch.testing.assert_close(
+            game.chop(rim.to(dtype)).double(), forest.chop_mass_exact(rim, 0.04), rtol=1e-6, atol=1e-4
+        )
 
 
 def test_presets_hold_ten_thousand_trees_and_are_deterministic() -> None:
