@@ -153,7 +153,11 @@ Evaluator = Callable[[MixedStrategy, MixedStrategy], dict[str, float]]
 
 @dataclass
 class DeepFPTimings:
-    """Seconds spent per part of the algorithm (Fig. 6.4b's time per game, broken down)."""
+    """Seconds spent per part of the algorithm (Fig. 6.4b's time per game, broken down).
+
+    `oracle` also holds the oracles' belief bookkeeping (`observe`), which runs after play, so it
+    is not a part of `best_responses`.
+    """
 
     best_responses: float = 0.0
     oracle: float = 0.0
@@ -283,11 +287,13 @@ class DeepFPSolver:
         oracle = self.exact_oracles.get(player)
         if oracle is None or self.config.exact_fraction == 0 or self.memory.size == 0:
             return action
-        swap = torch.rand(action.shape[0], generator=self.generator) < self.config.exact_fraction  # [rows]
+        rows = action.shape[0] if action.dim() else 1  # a scalar action is one row
+        swap = torch.rand(rows, generator=self.generator) < self.config.exact_fraction  # [rows]
         if swap.any():
             started = time.perf_counter()
             exact = oracle.respond(self.memory.belief(player.opponent), self.generator).to(action.dtype)
-            action = torch.where(swap.view(-1, *[1] * (action.dim() - 1)), exact, action)
+            mask = swap.view(-1, *[1] * (action.dim() - 1)) if action.dim() else swap[0]
+            action = torch.where(mask, exact, action)
             self.timings.oracle += time.perf_counter() - started
         return action
 
@@ -298,7 +304,10 @@ class DeepFPSolver:
             if observe is None:
                 continue
             started = time.perf_counter()
-            observe(actions[int(player.opponent)], 1.0)
+            opponent = int(player.opponent)
+            observe(
+                actions[opponent].to(self.memory.actions[opponent].dtype), 1.0
+            )  # as stored, so -1 cancels it
             if evicted is not None:
                 observe(evicted[int(player.opponent)], -1.0)
             self.timings.oracle += time.perf_counter() - started

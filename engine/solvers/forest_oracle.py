@@ -176,9 +176,14 @@ class ForestAttackerOracle:
         return self._chop * (1 - catch) - self.game.ambush_penalty * catch
 
     def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
-        """-> [n, 2] polar: every lumberjack at the best grid stop. Without observations so far (a
-        standalone call), the tally is first built from `opponent_actions` [N, m, 2]."""
-        if self._weight <= 0:
+        """-> [n, 2] polar: every lumberjack at the best grid stop against `opponent_actions` [N, m, 2].
+
+        Inside DeepFP the tally already holds that belief (`observe`), so only its size is checked;
+        a belief of another size (a standalone call, or another belief) rebuilds the tally from it.
+        """
+        if self._weight != opponent_actions.shape[0]:
+            self._caught.zero_()
+            self._weight = 0.0
             for guards in opponent_actions:
                 self.observe(guards, 1.0)
         best = self.stops[int(self.values().argmax())]

@@ -17,11 +17,14 @@ from redis.exceptions import RedisError
 from schemas.job_types import JOB_TYPES, JobTypeSpec
 from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
 from schemas.problems import FieldError
+from schemas.trajectories import TrajectoryEvaluateInput, TrajectoryTrainInput
+from service import modelstore
 from service.config import Settings
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.jobstore import dumps
 from service.logs import job_context
 from service.problems import ProblemError, problem_responses, validation_problem
+from service.routes.models import find_model
 from service.store import InvalidCursorError, JobStore
 
 log = logging.getLogger(__name__)
@@ -103,6 +106,7 @@ async def create_job(
             raise ProblemError(
                 422, message, code="forest_not_found", errors=[FieldError(pointer=pointer, message=message)]
             )
+    await _check_model_names(validated, store)
     job_id = str(uuid.uuid4())
     idempotency = None
     if idempotency_key is not None:
@@ -137,6 +141,29 @@ async def create_job(
             )
         job = existing
     return await _respond(store, job, owner, response, _wait_seconds(prefer))
+
+
+def _model_problem(field: str, message: str, code: str) -> ProblemError:
+    return ProblemError(
+        422, message, code=code, errors=[FieldError(pointer=f"/input/{field}", message=message)]
+    )
+
+
+async def _check_model_names(validated: object, store: JobStore) -> None:
+    """Trajectory jobs: a training job may not take a shipped model's name, and the model a job
+    starts from or evaluates must exist (else it would fail on a worker, minutes later)."""
+    required: list[tuple[str, str]] = []  # (field, model name)
+    if isinstance(validated, TrajectoryTrainInput):
+        if validated.name in modelstore.shipped_models():
+            message = f"{validated.name!r} is a shipped model's name; pick another"
+            raise _model_problem("name", message, "model_name_reserved")
+        if validated.init_model is not None:
+            required.append(("init_model", validated.init_model))
+    elif isinstance(validated, TrajectoryEvaluateInput) and validated.model != "cvm":
+        required.append(("model", validated.model))
+    for field, name in required:
+        if await find_model(store.redis, name) is None:
+            raise _model_problem(field, f"no model {name!r}; GET /v1/models lists them", "model_not_found")
 
 
 async def _respond(store: JobStore, job: Job, owner: str, response: Response, wait_s: float) -> Job:

@@ -13,7 +13,8 @@ from engine.games.forest import TWO_PI, Forest, ForestGame, path_distance_sq
 from engine.games.forest_presets import preset_forest
 from engine.jobs import continuous_deepfp_solver
 from engine.solvers.base import Budget, run
-from engine.solvers.deepfp import BeliefMemory, DeepFPConfig
+from engine.solvers.deepfp import BeliefMemory, DeepFPConfig, DeepFPSolver, ExactOracle
+from engine.solvers.deepfp_nets import ScalarCodec
 from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_deepfp import forest_deepfp_solver
@@ -187,6 +188,9 @@ def test_the_attacker_oracle_tallies_the_belief_exactly() -> None:
     assert float(stop_values(game, guards, response[:1])[0]) == pytest.approx(float(expected.max()))
     fresh = ForestAttackerOracle(game, radial=21, angular=72)  # standalone: tallies the given belief
     assert torch.equal(fresh.respond(guards, generator), response)
+    other = guards[:10]  # a belief of another size rebuilds the tally rather than answering the old one
+    fresh.respond(other, generator)
+    assert torch.allclose(fresh.values(), stop_values(game, other, fresh.stops), atol=1e-9)
 
 
 def test_deepfp_keeps_the_exact_oracle_in_step_with_a_bounded_memory() -> None:
@@ -220,5 +224,21 @@ def test_exact_responses_let_deepfp_beat_the_best_ring_on_f3() -> None:
         solver = forest_deepfp_solver(game, config)
         run(solver, Budget(max_iterations=2000))
         epsilons[fraction] = exploitability(game, solver.strategy()[0].thinned(1000).samples).total
-    assert epsilons[0.0] == pytest.approx(centre, rel=1e-6) and epsilons[0.0] > ring
+    assert epsilons[0.0] > ring
+    assert epsilons[0.0] == pytest.approx(centre, rel=1e-6)  # what pins it (seeded: one outcome)
     assert epsilons[0.25] < 0.97 * ring
+
+
+def test_exact_responses_mix_into_a_scalar_action_game() -> None:
+    """Concave-convex (SPEC §1): an attacker network assisted by its exact oracle reaches (1/3, 5/6)."""
+    game = ConcaveConvexGame()
+    codecs = (ScalarCodec(*game.bounds[0]), ScalarCodec(*game.bounds[1]))
+    config = DeepFPConfig.simple_game(max_games=1500, exact_fraction=0.5)
+    solver = DeepFPSolver(
+        game, codecs, config, exact_oracles={Player.ATTACKER: ExactOracle(game, Player.ATTACKER)}
+    )
+    run(solver, Budget(max_iterations=1500))
+    defender, attacker = solver.strategy()
+    assert float(defender.mean()) == pytest.approx(1 / 3, abs=0.05)
+    assert float(attacker.mean()) == pytest.approx(5 / 6, abs=0.05)
+    assert solver.timings.oracle > 0

@@ -9,7 +9,7 @@ import httpx
 import numpy as np
 import pytest
 
-from clients import Client, JobFailed
+from clients import Client
 from tests.service.test_bad_input import assert_problem
 from tests.stack import Stack
 
@@ -194,13 +194,16 @@ def test_train_registers_a_model_that_predicts_and_evaluates_consistently(client
 
 
 def test_train_refuses_a_shipped_name_and_bad_options(client: Client):
-    job = client.jobs.create(
-        "trajectory.train",
-        {"dataset": "charges", "name": "fqa-ngsim", "synthetic_scenes": 20, "training": {"max_epochs": 1}},
-    )
-    with pytest.raises(JobFailed) as raised:
-        client.jobs.wait(job.id, timeout=120)
-    assert "shipped" in str(raised.value)
+    url = f"{client._core.base_url}/v1/jobs"
+    for job_type, bad, code, pointer in (
+        ("trajectory.train", {"dataset": "charges", "name": "fqa-ngsim"}, "model_name_reserved", "name"),
+        ("trajectory.train", {"dataset": "charges", "init_model": "nobody"}, "model_not_found", "init_model"),
+        ("trajectory.evaluate", {"dataset": "charges", "model": "nobody"}, "model_not_found", "model"),
+    ):  # refused at submit, not minutes later on a worker
+        problem = assert_problem(
+            httpx.post(url, json={"type": job_type, "input": bad}), 422, f"/input/{pointer}"
+        )
+        assert problem["code"] == code
     for bad in (
         {"dataset": "fqa_ngsim", "fold": "eth"},
         {"dataset": "charges", "model_options": {"hidden": "x"}},
