@@ -195,9 +195,14 @@ class ForestGame:
         stops = torch.stack((cos_phi * rho, sin_phi * rho), dim=-1)  # [B, n, 2]
         return distance_sq, self.chop(stops).to(u_attacker.dtype)
 
+    def ambushes(self, distance_sq: Tensor) -> Tensor:
+        """Whether guards at these squared distances from paths ambush them: within R_g, with a
+        tolerance so a guard exactly at R_g counts whatever the rounding (the one rule everywhere)."""
+        return distance_sq <= self.guard_radius**2 + 1e-12
+
     def _scores(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
         distance_sq, chopped = self._geometry(u_defender, u_attacker)
-        caught = (distance_sq <= self.guard_radius**2 + 1e-12).any(dim=1)  # [B, n]
+        caught = self.ambushes(distance_sq).any(dim=1)  # [B, n]
         return torch.where(caught, -self.ambush_penalty, chopped), caught
 
     def surrogate_reward(

@@ -305,11 +305,10 @@ class DeepFPSolver:
                 continue
             started = time.perf_counter()
             opponent = int(player.opponent)
-            observe(
-                actions[opponent].to(self.memory.actions[opponent].dtype), 1.0
-            )  # as stored, so -1 cancels it
+            # in the stored dtype, so that the -1 of its eviction cancels it exactly
+            observe(actions[opponent].to(self.memory.actions[opponent].dtype), 1.0)
             if evicted is not None:
-                observe(evicted[int(player.opponent)], -1.0)
+                observe(evicted[opponent], -1.0)
             self.timings.oracle += time.perf_counter() - started
 
     def _predicted_rewards(self, u_defender: Tensor, u_attacker: Tensor) -> Tensor:

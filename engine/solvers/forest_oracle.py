@@ -131,7 +131,7 @@ class ForestDefenderOracle:
             x, y = centroids[best]
             guards.append((float(np.hypot(x, y)), float(np.arctan2(y, x)) % TWO_PI))
             distance_sq = path_distance_sq(torch.tensor(x), torch.tensor(y), rho, cos_phi, sin_phi)  # [L]
-            uncaught &= ~(distance_sq <= game.guard_radius**2 + 1e-12).numpy()
+            uncaught &= ~game.ambushes(distance_sq).numpy()
         result = torch.tensor(guards, dtype=torch.float64)  # [m, 2]
         result[:, 0] = result[:, 0].clamp(0.0, 1.0)
         return result
@@ -159,11 +159,11 @@ class ForestAttackerOracle:
 
     def _catches(self, guards: Tensor) -> Tensor:
         """[m, 2] polar guards -> [C] whether any of them ambushes a lumberjack stopping at each grid stop."""
-        guards = guards.double()
-        guard_x = (guards[:, 0] * torch.cos(guards[:, 1])).unsqueeze(1)  # [m, 1]
-        guard_y = (guards[:, 0] * torch.sin(guards[:, 1])).unsqueeze(1)  # [m, 1]
-        distance_sq = path_distance_sq(guard_x, guard_y, self._rho, self._cos, self._sin)  # [m, C]
-        return (distance_sq <= self.game.guard_radius**2 + 1e-12).any(0)
+        guard_xy = polar_to_cartesian(guards.double()).unsqueeze(-1)  # [m, 2, 1]
+        distance_sq = path_distance_sq(
+            guard_xy[:, 0], guard_xy[:, 1], self._rho, self._cos, self._sin
+        )  # [m, C]
+        return self.game.ambushes(distance_sq).any(0)
 
     def observe(self, u_defender: Tensor, weight: float) -> None:
         """Add (weight 1) or remove (weight -1) one stored guard placement [m, 2] from the tally."""

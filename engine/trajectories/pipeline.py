@@ -80,10 +80,8 @@ def training_setup(
         model = start
     else:
         options = dict(params.model_options)
-        if params.dataset == "eth_ucy":
-            options.setdefault(
-                "center", True
-            )  # scenes of different places: only relative positions carry over
+        if params.dataset == "eth_ucy":  # scenes of different places: only relative positions carry over
+            options.setdefault("center", True)
         model = build_model(params.model, options)
     training = params.training
     config = TrainConfig(
