@@ -20,6 +20,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import pydantic_core
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -57,21 +58,32 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--scenes", type=int, default=1000)
     parser.add_argument("--real", action="store_true", help="batch real ETH-UCY test windows (2–50+ agents)")
+    parser.add_argument(
+        "--stdlib-json", action="store_true", help="encode bodies with json.dumps (httpx's json=) instead"
+    )
     args = parser.parse_args()
+
+    def post(http: httpx.Client, body: dict) -> httpx.Response:
+        """As the client library sends it (pydantic-core's JSON), or with the stdlib's encoder."""
+        if args.stdlib_json:
+            return http.post("/v1/predictions", json=body)
+        content = pydantic_core.to_json(body)
+        return http.post("/v1/predictions", content=content, headers={"content-type": "application/json"})
+
     stack = Stack(Path(tempfile.mkdtemp()), {"INTERPLAY_LOG_LEVEL": "ERROR"}).start()
     try:
         generator = np.random.default_rng(0)
         with httpx.Client(base_url=stack.url, timeout=120) as http:
             body = {"model": args.model, "scene": scene(generator, 20), "horizon": 12}
             deadline = time.monotonic() + 90
-            while http.post("/v1/predictions", json=body).status_code == 503 and time.monotonic() < deadline:
+            while post(http, body).status_code == 503 and time.monotonic() < deadline:
                 time.sleep(0.25)  # the predictor is still starting
             for _ in range(20):
-                http.post("/v1/predictions", json=body)  # warm up
+                post(http, body)  # warm up
             wall, model = [], []
             for _ in range(args.repeats):
                 started = time.perf_counter()
-                response = http.post("/v1/predictions", json=body)
+                response = post(http, body)
                 wall.append((time.perf_counter() - started) * 1000)
                 model.append(response.json()["elapsed_ms"])
             wall.sort()
@@ -87,12 +99,10 @@ def main() -> None:
             )
             started = time.perf_counter()
             for item in scenes:
-                assert (
-                    http.post("/v1/predictions", json={"model": args.model, "scene": item}).status_code == 200
-                )
+                assert post(http, {"model": args.model, "scene": item}).status_code == 200
             one_by_one = time.perf_counter() - started
             started = time.perf_counter()
-            response = http.post("/v1/predictions", json={"model": args.model, "scenes": scenes})
+            response = post(http, {"model": args.model, "scenes": scenes})
             batched = time.perf_counter() - started
             assert response.status_code == 200, response.text
             print(

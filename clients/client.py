@@ -18,7 +18,15 @@ import httpx
 
 from clients.errors import APIError, JobCanceled, JobFailed, JobTimeout
 from clients.forests import Forests, ForestSolution
-from clients.trajectories import Models, Prediction, SceneLike, TrainedModel, scene_body, train_input
+from clients.trajectories import (
+    Models,
+    Prediction,
+    SceneLike,
+    TrainedModel,
+    json_request,
+    scene_body,
+    train_input,
+)
 from schemas.forests import ForestInfo
 from schemas.jobs import Event, Job, JobList
 
@@ -185,15 +193,18 @@ class Client:
         """Future positions of every agent in `scene` ({"agents": [...]}, {id: positions} or an
         [N, S, 2] array with NaN for unseen steps); `plot=True` returns the PNG instead."""
         body = {"model": model, "scene": scene_body(scene), "horizon": horizon}
-        response = self.request("POST", "/v1/predictions", json=body, params={"plot": 1} if plot else None)
-        return response.content if plot else Prediction.model_validate(response.json())
+        response = self.request(
+            "POST", "/v1/predictions", params={"plot": 1} if plot else None, **json_request(body)
+        )
+        return response.content if plot else Prediction.model_validate_json(response.content)
 
     def predict_many(
         self, scenes: Sequence[SceneLike], model: str = "fqa-eth-ucy", horizon: int = 12
     ) -> Prediction:
         """Many scenes in one batched call (`.scenes[i].agents`)."""
         body = {"model": model, "scenes": [scene_body(scene) for scene in scenes], "horizon": horizon}
-        return Prediction.model_validate(self.request("POST", "/v1/predictions", json=body).json())
+        response = self.request("POST", "/v1/predictions", **json_request(body))
+        return Prediction.model_validate_json(response.content)
 
     def train(
         self,
@@ -339,7 +350,8 @@ class AsyncClient:
 
     async def predict(self, scene: SceneLike, model: str = "fqa-eth-ucy", horizon: int = 12) -> Prediction:
         body = {"model": model, "scene": scene_body(scene), "horizon": horizon}
-        return Prediction.model_validate((await self.request("POST", "/v1/predictions", json=body)).json())
+        response = await self.request("POST", "/v1/predictions", **json_request(body))
+        return Prediction.model_validate_json(response.content)
 
     async def train(
         self,

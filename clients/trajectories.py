@@ -6,6 +6,8 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
+import pydantic_core
+
 from schemas.trajectories import ModelInfo, ModelList, PredictionResponse, TrajectoryTrainOutput
 
 if TYPE_CHECKING:
@@ -34,6 +36,12 @@ def scene_body(scene: SceneLike) -> dict[str, Any]:
             for index, path in enumerate(scene.tolist() if hasattr(scene, "tolist") else scene)
         ]
     return {"agents": [{"id": str(key), "positions": [_point(p) for p in path]} for key, path in items]}
+
+
+def json_request(body: Any) -> dict[str, Any]:
+    """httpx arguments sending `body` as JSON written by pydantic-core (Rust): several times faster
+    than the stdlib's for a 1000-scene batch, and it keeps NaN as NaN (the server refuses it)."""
+    return {"content": pydantic_core.to_json(body), "headers": {"content-type": "application/json"}}
 
 
 class Prediction(PredictionResponse):

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
+import gc
 import logging
 import os
 import signal
@@ -23,6 +23,7 @@ import uuid
 from typing import Any
 
 import numpy as np
+import orjson
 import redis
 import torch
 
@@ -113,7 +114,8 @@ def answer(cache: ModelCache, request: dict[str, Any], seconds_left: float) -> d
         "status": 200,
         "unit": meta.get("unit", ""),
         "elapsed_ms": (time.perf_counter() - started) * 1000,
-        "scenes": [np.round(result, 6).tolist() for result in predicted],
+        # arrays, not lists: orjson writes them ~10× faster than json.dumps writes the nested lists
+        "scenes": [np.ascontiguousarray(np.round(result, 6)) for result in predicted],
     }
 
 
@@ -127,27 +129,38 @@ def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None
             continue
         if item is None:
             continue
-        request = json.loads(item[1])
+        # a big batch is ~1M acyclic lists: the collector's full passes over them cost as much as
+        # the model (measured), so it is paused while one request is handled
+        gc.disable()
         try:
-            # deadlines are in the Redis server's clock, so API and predictor machines may disagree
-            seconds_left = request.get("deadline", float("inf")) - redis_now(client)
-        except redis.RedisError:
-            seconds_left = float(request.get("timeout_s", 10.0))
-        if seconds_left <= 0:
-            continue  # the API gave up on it already
-        try:
-            reply = answer(cache, request, seconds_left)
-        except Exception as error:  # a bad model must not take the predictor down
-            log.exception("prediction failed")
-            reply = {"status": 500, "code": "prediction_failed", "detail": f"{type(error).__name__}: {error}"}
-        key = modelstore.reply_key(request["id"])
-        try:
-            with client.pipeline(transaction=False) as pipe:
-                pipe.rpush(key, json.dumps(reply))
-                pipe.expire(key, modelstore.REPLY_TTL_S)
-                pipe.execute()
-        except redis.RedisError as error:
-            log.warning("could not send a prediction back: %s", error)
+            handle(client, cache, item[1])
+        finally:
+            gc.enable()
+
+
+def handle(client: redis.Redis, cache: ModelCache, message: bytes) -> None:
+    """Answer one queued request on its reply list."""
+    request = orjson.loads(message)
+    try:
+        # deadlines are in the Redis server's clock, so API and predictor machines may disagree
+        seconds_left = request.get("deadline", float("inf")) - redis_now(client)
+    except redis.RedisError:
+        seconds_left = float(request.get("timeout_s", 10.0))
+    if seconds_left <= 0:
+        return  # the API gave up on it already
+    try:
+        reply = answer(cache, request, seconds_left)
+    except Exception as error:  # a bad model must not take the predictor down
+        log.exception("prediction failed")
+        reply = {"status": 500, "code": "prediction_failed", "detail": f"{type(error).__name__}: {error}"}
+    key = modelstore.reply_key(request["id"])
+    try:
+        with client.pipeline(transaction=False) as pipe:
+            pipe.rpush(key, orjson.dumps(reply, option=orjson.OPT_SERIALIZE_NUMPY))
+            pipe.expire(key, modelstore.REPLY_TTL_S)
+            pipe.execute()
+    except redis.RedisError as error:
+        log.warning("could not send a prediction back: %s", error)
 
 
 def redis_now(client: redis.Redis) -> float:

@@ -21,6 +21,7 @@ from schemas.trajectories import TrajectoryEvaluateInput, TrajectoryTrainInput
 from service import modelstore
 from service.config import Settings
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
+from service.fastjson import FastJSONRoute
 from service.jobstore import dumps
 from service.logs import job_context
 from service.problems import ProblemError, problem_responses, validation_problem
@@ -28,7 +29,7 @@ from service.routes.models import find_model
 from service.store import InvalidCursorError, JobStore
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"], route_class=FastJSONRoute)
 
 MAX_WAIT_S = 60.0
 UUID_PATTERN = r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"

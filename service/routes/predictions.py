@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import uuid
 from typing import Annotated
 
+import orjson
 import redis.asyncio as aioredis
 from fastapi import APIRouter, Query, Response
 
@@ -13,10 +13,11 @@ from schemas.problems import FieldError
 from schemas.trajectories import PredictionRequest, PredictionResponse
 from service import modelstore
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
+from service.fastjson import FastJSONRoute
 from service.problems import ProblemError, problem_responses, store_unavailable
 from service.routes.models import find_model
 
-router = APIRouter(prefix="/v1/predictions", tags=["predictions"])
+router = APIRouter(prefix="/v1/predictions", tags=["predictions"], route_class=FastJSONRoute)
 PREDICTOR_WINDOW_S = 10.0
 
 
@@ -57,7 +58,7 @@ async def predict(
     reply = await _ask_predictor(prediction_redis, body, settings.prediction_timeout_s)
     if reply["status"] != 200:
         raise ProblemError(reply["status"], reply["detail"], code=reply.get("code"))
-    # Plain lists straight to JSON: building pydantic objects for every point of a 1000-scene batch
+    # Plain lists straight to orjson: building pydantic objects for every point of a 1000-scene batch
     # and re-validating them as the response model cost more than the model itself (measured).
     predicted = [
         [{"id": agent.id, "predicted": rows} for agent, rows in zip(scene.agents, result, strict=True)]
@@ -79,7 +80,7 @@ async def predict(
         "unit": reply.get("unit", ""),
         "elapsed_ms": reply["elapsed_ms"],
     }
-    return Response(json.dumps(content, separators=(",", ":")), media_type="application/json")
+    return Response(orjson.dumps(content), media_type="application/json")
 
 
 async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeout_s: float) -> dict:
@@ -104,7 +105,7 @@ async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeou
                 code="no_predictors",
                 headers={"Retry-After": "5"},
             )
-        await client.rpush(modelstore.PREDICT_QUEUE, json.dumps(request))
+        await client.rpush(modelstore.PREDICT_QUEUE, orjson.dumps(request))
         item = await client.blpop([modelstore.reply_key(request_id)], timeout=timeout_s)
     except ProblemError:
         raise
@@ -117,4 +118,4 @@ async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeou
             code="prediction_timeout",
             headers={"Retry-After": "5"},
         )
-    return json.loads(item[1])
+    return orjson.loads(item[1])

@@ -53,6 +53,26 @@ def test_constant_velocity_predictions_extrapolate_every_agent_exactly(stack: St
         assert np.allclose(agents[f"p{index}"], expected, atol=1e-4)
 
 
+def test_a_big_batch_takes_the_fast_path_and_stays_exact(client: Client, stack: Stack):
+    """400 scenes (~0.6 MB: parsed by orjson, handled with the collector paused) through the client
+    library; constant velocity must still extrapolate every agent of every scene exactly."""
+    from service.fastjson import BIG_BODY_BYTES
+
+    scenes = [walking_scene(20) for _ in range(400)]
+    for number, scene in enumerate(scenes):  # each scene shifted, so a mix-up between scenes shows
+        for agent in scene["agents"]:
+            agent["positions"] = [None if p is None else [p[0] + number, p[1]] for p in agent["positions"]]
+    assert len(httpx.Request("POST", "/", json={"scenes": scenes}).content) > BIG_BODY_BYTES
+    predict(stack, {"model": "cvm", "scene": walking_scene(2)})  # the predictor is up
+    answer = client.predict_many(scenes, model="cvm", horizon=12)
+    assert answer.scenes is not None and len(answer.scenes) == 400
+    for number, scene in enumerate(answer.scenes):
+        for index, agent in enumerate(scene.agents):
+            expected = [[number + index + 0.3 * t, 0.02 * index * t] for t in range(8, 20)]
+            assert agent.id == f"p{index}"
+            assert np.allclose(agent.predicted, expected, atol=1e-4)
+
+
 def test_models_lists_every_shipped_model_with_its_metrics(stack: Stack):
     listing = httpx.get(f"{stack.url}/v1/models").json()["data"]
     shipped = {model["name"]: model for model in listing if model["source"] == "shipped"}
