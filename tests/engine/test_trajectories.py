@@ -31,6 +31,13 @@ def test_fqa_ethucy_test_split_matches_the_thesis_protocol_counts_and_inertia_rm
     assert metrics["rmse"] == pytest.approx(0.576, abs=0.0006)  # Table 4.2, FQA_inert
 
 
+def test_fqa_ngsim_test_split_matches_the_thesis_protocol_counts_and_inertia_rmse():
+    test = load_dataset("fqa_ngsim", "test", data_root=FIXTURES)
+    assert 840 <= len(test) <= 860  # "about 850 test windows" (data/README.md)
+    assert all(scene.steps == 21 for scene in test.scenes)
+    assert cvm_metrics(test)["rmse"] == pytest.approx(6.155, abs=0.008)  # 6.15-6.16; thesis 6.159
+
+
 @pytest.mark.parametrize(
     ("fold", "agents", "ade", "fde"), [("eth", 181, 0.99, 2.23), ("hotel", 1053, 0.32, 0.62)]
 )
