@@ -41,7 +41,17 @@ def scene_body(scene: SceneLike) -> dict[str, Any]:
 def json_request(body: Any) -> dict[str, Any]:
     """httpx arguments sending `body` as JSON written by pydantic-core (Rust): several times faster
     than the stdlib's for a 1000-scene batch, and it keeps NaN as NaN (the server refuses it)."""
-    return {"content": pydantic_core.to_json(body), "headers": {"content-type": "application/json"}}
+    return {
+        "content": pydantic_core.to_json(body, fallback=_plain),
+        "headers": {"content-type": "application/json"},
+    }
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars and arrays inside a scene as plain numbers and lists."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 class Prediction(PredictionResponse):

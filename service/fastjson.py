@@ -1,11 +1,16 @@
-"""Big JSON bodies, fast: parsed with orjson, handled with the cyclic garbage collector paused.
+"""Big JSON bodies, fast: parsed with orjson, with the cyclic garbage collector kept off them.
 
-The big bodies (1000-scene predictions, forest tree lists) are mostly numbers. For a 4 MB batch of
+The big bodies (1000-scene predictions, trajectory rows) are mostly numbers. For a 4 MB batch of
 1000 scenes (measured, 2026-12-12):
 - the stdlib parser took 263 ms, orjson 43 ms;
 - the garbage collector's full passes over the ~1M lists such a request creates (none of them in
-  cycles) doubled the whole API call: 788 ms with it, ~430 ms with it paused.
-Routers opt in with `APIRouter(route_class=FastJSONRoute)`.
+  a cycle) doubled the whole API call: 788 ms with it, ~430 ms with it paused. Most of that was
+  during parsing and FastAPI's validation of the parsed body.
+So a big body is parsed with the collector paused, then frozen (`gc.freeze()`: later collections
+skip it, and everything else alive then) until its request ends (`gc.unfreeze()`); handlers wrap
+their own heavy synchronous steps in `gc_paused()`. Neither a pause nor a freeze stops the collector
+across an `await` for new objects, so a slow upload or a long wait for a worker costs other
+requests nothing. Routers opt in with `APIRouter(route_class=FastJSONRoute)`.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import json
+import re
 from collections.abc import Callable, Coroutine, Iterator
 from typing import Any
 
@@ -21,15 +27,18 @@ from fastapi import Request, Response
 from fastapi.routing import APIRoute
 
 BIG_BODY_BYTES = 256 * 1024
-"""requests above this run with the garbage collector paused"""
+"""bodies above this are parsed with the collector paused"""
+LONG_DIGITS = re.compile(rb"\d{19}")
+"""a run this long may be an integer beyond 64 bits, which orjson reads as a float (silently)"""
 _pauses = 0
 _was_enabled = True
 
 
 @contextlib.contextmanager
 def gc_paused() -> Iterator[None]:
-    """Pause the cyclic collector (reference counting still frees everything acyclic). Nests, and
-    concurrent requests on one event loop share the pause: it ends when the last of them does."""
+    """Pause the cyclic collector (reference counting still frees everything acyclic); nests.
+    Use it around synchronous code only: a pause held across an `await` would hold it for every
+    other request on the event loop too."""
     global _pauses, _was_enabled
     if _pauses == 0:
         _was_enabled = gc.isenabled()
@@ -43,24 +52,48 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
+def loads(body: bytes) -> Any:
+    """JSON as the stdlib reads it, at orjson's speed where the two agree: NaN / Infinity literals
+    (which orjson refuses) and integers of 19+ digits (which orjson turns into floats) go to the
+    stdlib, so their answers stay what they were (e.g. a 422 pointing at a NaN)."""
+    if LONG_DIGITS.search(body) is None:
+        try:
+            return orjson.loads(body)
+        except orjson.JSONDecodeError:
+            pass
+    return json.loads(body)
+
+
+def dumps(content: Any) -> bytes:
+    """Compact JSON; the stdlib for what orjson refuses (strings with lone surrogates)."""
+    try:
+        return orjson.dumps(content)
+    except TypeError:
+        return json.dumps(content, separators=(",", ":")).encode()
+
+
+def freeze_validated(request: Request) -> None:
+    """Freeze again once the handler runs, for a request whose body was frozen: the validated models
+    (as many objects again) then stay out of the collections too, until the request ends."""
+    if getattr(request, "froze", False):
+        gc.freeze()
+
+
 class FastJSONRequest(Request):
+    froze = False
+    """whether this request froze the collector's tracked objects (to unfreeze when it ends)"""
+
     async def json(self) -> Any:
         if not hasattr(self, "_json"):
             body = await self.body()
-            try:
-                self._json = orjson.loads(body)
-            except orjson.JSONDecodeError:
-                # NaN / Infinity literals and >64-bit integers, which orjson refuses: the stdlib's
-                # reading (or its error message) keeps the old answers, e.g. a 422 pointing at a NaN
-                self._json = json.loads(body)
+            if len(body) < BIG_BODY_BYTES:
+                self._json = loads(body)
+            else:
+                with gc_paused():
+                    self._json = loads(body)
+                gc.freeze()  # validation next allocates ~as much again: let its collections skip these
+                self.froze = True
         return self._json
-
-
-def _declared_length(request: Request) -> int:
-    try:
-        return int(request.headers.get("content-length", "0"))
-    except ValueError:
-        return 0
 
 
 class FastJSONRoute(APIRoute):
@@ -68,10 +101,13 @@ class FastJSONRoute(APIRoute):
         handler = super().get_route_handler()
 
         async def fast_json_handler(request: Request) -> Response:
-            fast = FastJSONRequest(request.scope, request.receive)
-            if _declared_length(request) < BIG_BODY_BYTES:
+            fast = FastJSONRequest(request.scope, request.receive, request._send)
+            try:
                 return await handler(fast)
-            with gc_paused():
-                return await handler(fast)
+            finally:
+                if fast.froze:
+                    # every frozen request thaws everything when it ends, so cyclic garbage frozen
+                    # with it waits one request at most, however many overlap
+                    gc.unfreeze()
 
         return fast_json_handler

@@ -140,7 +140,12 @@ def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None
 
 def handle(client: redis.Redis, cache: ModelCache, message: bytes) -> None:
     """Answer one queued request on its reply list."""
-    request = orjson.loads(message)
+    try:
+        request = orjson.loads(message)
+        key = modelstore.reply_key(request["id"])
+    except (orjson.JSONDecodeError, KeyError, TypeError) as error:  # not from our API: drop it, stay up
+        log.warning("dropped an unreadable prediction request: %s", error)
+        return
     try:
         # deadlines are in the Redis server's clock, so API and predictor machines may disagree
         seconds_left = request.get("deadline", float("inf")) - redis_now(client)
@@ -153,10 +158,16 @@ def handle(client: redis.Redis, cache: ModelCache, message: bytes) -> None:
     except Exception as error:  # a bad model must not take the predictor down
         log.exception("prediction failed")
         reply = {"status": 500, "code": "prediction_failed", "detail": f"{type(error).__name__}: {error}"}
-    key = modelstore.reply_key(request["id"])
+    try:
+        payload = orjson.dumps(reply, option=orjson.OPT_SERIALIZE_NUMPY)
+    except TypeError as error:  # e.g. a model answering an unusual dtype: a problem, not a dead predictor
+        log.exception("could not serialise a prediction")
+        payload = orjson.dumps(
+            {"status": 500, "code": "prediction_failed", "detail": f"unserialisable: {error}"}
+        )
     try:
         with client.pipeline(transaction=False) as pipe:
-            pipe.rpush(key, orjson.dumps(reply, option=orjson.OPT_SERIALIZE_NUMPY))
+            pipe.rpush(key, payload)
             pipe.expire(key, modelstore.REPLY_TTL_S)
             pipe.execute()
     except redis.RedisError as error:

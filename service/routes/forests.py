@@ -19,10 +19,9 @@ from forests.render import render_forest
 from schemas.forests import UUID_PATTERN, ForestCreate, ForestInfo
 from schemas.problems import FieldError
 from service.deps import ForestStoreDep, OwnerDep
-from service.fastjson import FastJSONRoute
 from service.problems import ProblemError, problem_responses, validation_problem
 
-router = APIRouter(prefix="/v1/forests", tags=["forests"], route_class=FastJSONRoute)
+router = APIRouter(prefix="/v1/forests", tags=["forests"])
 ForestIdPath = Annotated[str, Path(pattern=UUID_PATTERN, description="The forest id returned at upload.")]
 MAX_TREES_TOTAL = 1e9
 

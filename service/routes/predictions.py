@@ -7,13 +7,13 @@ from typing import Annotated
 
 import orjson
 import redis.asyncio as aioredis
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Query, Request, Response
 
 from schemas.problems import FieldError
 from schemas.trajectories import PredictionRequest, PredictionResponse
-from service import modelstore
+from service import fastjson, modelstore
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
-from service.fastjson import FastJSONRoute
+from service.fastjson import FastJSONRoute, gc_paused
 from service.problems import ProblemError, problem_responses, store_unavailable
 from service.routes.models import find_model
 
@@ -34,6 +34,7 @@ PREDICTOR_WINDOW_S = 10.0
     },
 )
 async def predict(
+    request: Request,
     body: PredictionRequest,
     store: StoreDep,
     prediction_redis: PredictionRedisDep,
@@ -42,7 +43,9 @@ async def predict(
     plot: Annotated[bool, Query(description="Answer with a PNG of observed and predicted paths.")] = False,
 ) -> PredictionResponse | Response:
     """Each agent's next `horizon` positions from a scene's observed positions (or many scenes at once)."""
-    problems = body.problems()
+    fastjson.freeze_validated(request)  # a big batch: ~1M acyclic objects the collector would walk
+    with gc_paused():
+        problems = body.problems()
     if problems:
         errors = [FieldError(pointer=pointer, message=message) for pointer, message in problems]
         summary = "; ".join(f"{e.pointer}: {e.message}" for e in errors[:5])
@@ -54,25 +57,30 @@ async def predict(
             code="unknown_model",
             errors=[FieldError(pointer="/model", message="not a registered model name")],
         )
-    scenes = body.all_scenes()
-    reply = await _ask_predictor(prediction_redis, body, settings.prediction_timeout_s)
-    if reply["status"] != 200:
-        raise ProblemError(reply["status"], reply["detail"], code=reply.get("code"))
-    # Plain lists straight to orjson: building pydantic objects for every point of a 1000-scene batch
-    # and re-validating them as the response model cost more than the model itself (measured).
-    predicted = [
-        [{"id": agent.id, "predicted": rows} for agent, rows in zip(scene.agents, result, strict=True)]
-        for scene, result in zip(scenes, reply["scenes"], strict=True)
-    ]
-    if plot:
-        from forests.render import render_trajectories
+    raw = await _ask_predictor(prediction_redis, body, settings.prediction_timeout_s)
+    with gc_paused():
+        reply = orjson.loads(raw)
+        if reply["status"] != 200:
+            raise ProblemError(reply["status"], reply["detail"], code=reply.get("code"))
+        if plot:
+            return _plot(body, reply)
+        # Plain lists straight to JSON: building pydantic objects for every point of a 1000-scene
+        # batch and re-validating them as the response model cost more than the model (measured).
+        return Response(fastjson.dumps(_content(body, reply)), media_type="application/json")
 
-        observed = [agent.positions for agent in scenes[0].agents]
-        futures = [agent["predicted"] for agent in predicted[0]]
-        png = render_trajectories(observed, futures, title=f"{body.model}, {body.horizon} steps")
-        return Response(png, media_type="image/png")
+
+def _predicted(body: PredictionRequest, reply: dict) -> list[list[dict]]:
+    """Per scene, each agent's id with its predicted rows."""
+    return [
+        [{"id": agent.id, "predicted": rows} for agent, rows in zip(scene.agents, result, strict=True)]
+        for scene, result in zip(body.all_scenes(), reply["scenes"], strict=True)
+    ]
+
+
+def _content(body: PredictionRequest, reply: dict) -> dict:
+    predicted = _predicted(body, reply)
     single = body.scene is not None
-    content = {
+    return {
         "model": body.model,
         "horizon": body.horizon,
         "agents": predicted[0] if single else None,
@@ -80,11 +88,20 @@ async def predict(
         "unit": reply.get("unit", ""),
         "elapsed_ms": reply["elapsed_ms"],
     }
-    return Response(orjson.dumps(content), media_type="application/json")
 
 
-async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeout_s: float) -> dict:
-    """Push the request for any predictor and wait for its answer on a private reply list."""
+def _plot(body: PredictionRequest, reply: dict) -> Response:
+    from forests.render import render_trajectories
+
+    first = body.all_scenes()[0]
+    observed = [agent.positions for agent in first.agents]
+    futures = [agent["predicted"] for agent in _predicted(body, reply)[0]]
+    png = render_trajectories(observed, futures, title=f"{body.model}, {body.horizon} steps")
+    return Response(png, media_type="image/png")
+
+
+async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeout_s: float) -> bytes:
+    """Push the request for any predictor and wait for its answer (JSON) on a private reply list."""
     request_id = uuid.uuid4().hex
     request = {
         "id": request_id,
@@ -118,4 +135,4 @@ async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeou
             code="prediction_timeout",
             headers={"Retry-After": "5"},
         )
-    return orjson.loads(item[1])
+    return item[1]

@@ -1,21 +1,118 @@
-"""The garbage-collector pause of big JSON requests: nested and overlapping pauses end together."""
+"""The orjson route class answers exactly as FastAPI's own route, and its collector pauses end.
+
+Two tiny apps, one with `FastJSONRoute` and one with FastAPI's `APIRoute`, both with the service's
+error handlers, get the same awkward bodies; every answer must match, status and body.
+"""
 
 from __future__ import annotations
 
+import asyncio
 import gc
+import json
+from typing import Any
 
+import httpx
 import pytest
+from fastapi import APIRouter, FastAPI
+from fastapi.routing import APIRoute
+from pydantic import BaseModel
 
-from service.fastjson import gc_paused
+from service import fastjson
+from service.fastjson import BIG_BODY_BYTES, FastJSONRoute, gc_paused
+from service.problems import install_handlers
+
+
+class Payload(BaseModel):
+    values: list[float | None] = []
+    count: int = 0
+    name: str = ""
+    extra: dict[str, Any] = {}
+
+
+def make_app(route_class: type[APIRoute]) -> FastAPI:
+    app = FastAPI()
+    install_handlers(app)
+    router = APIRouter(route_class=route_class)
+
+    @router.post("/echo")
+    async def echo(payload: Payload) -> dict:
+        return {**payload.model_dump(), "gc_enabled": gc.isenabled()}
+
+    app.include_router(router)
+    return app
+
+
+def answers(route_class: type[APIRoute], bodies: list[bytes]) -> list[tuple[int, Any]]:
+    async def run() -> list[tuple[int, Any]]:
+        transport = httpx.ASGITransport(app=make_app(route_class))
+        async with httpx.AsyncClient(transport=transport, base_url="http://test") as client:
+            results = []
+            for body in bodies:
+                response = await client.post(
+                    "/echo", content=body, headers={"content-type": "application/json"}
+                )
+                results.append((response.status_code, response.json()))
+            return results
+
+    return asyncio.run(run())
+
+
+AWKWARD = [
+    b'{"values": [1.5, null, 2]}',
+    b'{"values": [NaN, 1]}',  # orjson refuses NaN literals: the stdlib reads it, pydantic decides
+    b'{"values": [Infinity]}',
+    b'{"values": [1e400]}',
+    b'{"count": 18446744073709551616}',  # 2**64: orjson would make it a float
+    b'{"count": -9223372036854775809}',
+    b'{"extra": {"big": 123456789012345678901234567890}}',
+    b'{"values": [0.12345678901234567890123]}',
+    b'{"count": 1, "count": 2}',
+    b'{"name": "caf\xc3\xa9"}',
+    b'\xef\xbb\xbf{"count": 1}',  # a byte-order mark
+    b'{"values": [1,',
+    b"\xff",
+    b"[]",
+]
+
+
+def test_the_route_class_answers_every_awkward_body_as_fastapis_own():
+    assert answers(FastJSONRoute, AWKWARD) == answers(APIRoute, AWKWARD)
+
+
+def test_a_big_body_is_parsed_with_the_collector_paused_and_the_handler_runs_with_it_on():
+    body = json.dumps({"values": [0.25] * (BIG_BODY_BYTES // 5)}).encode()
+    assert len(body) > BIG_BODY_BYTES
+    seen = []
+    original = fastjson.loads
+
+    def spying_loads(raw: bytes) -> Any:
+        seen.append(gc.isenabled())
+        return original(raw)
+
+    fastjson.loads = spying_loads
+    try:
+        (status, echoed), (small_status, small) = answers(FastJSONRoute, [body, b'{"count": 3}'])
+    finally:
+        fastjson.loads = original
+    assert seen == [False, True]  # paused for the big body only
+    assert status == small_status == 200 and echoed["values"][-1] == 0.25 and small["count"] == 3
+    assert echoed["gc_enabled"] and small["gc_enabled"] and gc.isenabled()
 
 
 def test_the_collector_comes_back_when_the_last_pause_ends_even_after_an_error():
     assert gc.isenabled()
     with gc_paused():
         assert not gc.isenabled()
-        with gc_paused():  # a second big request on the same event loop
+        with gc_paused():
             assert not gc.isenabled()
-        assert not gc.isenabled()  # the first one is still running
+        assert not gc.isenabled()  # the outer pause is still on
+    assert gc.isenabled()
+    first, second = gc_paused(), gc_paused()
+    first.__enter__()
+    second.__enter__()
+    first.__exit__(None, None, None)  # ends before the one opened after it
+    assert not gc.isenabled()
+    second.__exit__(None, None, None)
     assert gc.isenabled()
     with pytest.raises(RuntimeError), gc_paused():
         raise RuntimeError("the handler failed")
@@ -30,3 +127,10 @@ def test_a_collector_disabled_before_stays_disabled():
         assert not gc.isenabled()
     finally:
         gc.enable()
+
+
+def test_dumps_writes_what_orjson_refuses():
+    assert json.loads(fastjson.dumps({"id": "\ud83d", "x": [1.5, None]})) == {
+        "id": "\ud83d",
+        "x": [1.5, None],
+    }
