@@ -32,21 +32,11 @@ SHIPPED: dict[str, dict] = {
         f"fqa-eth-ucy-{fold}": {"dataset": "eth_ucy", "fold": fold, "training": ETH_UCY_TRAINING}
         for fold in ("eth", "hotel", "univ", "zara1", "zara2")
     },
-    "fqa-ngsim": {"dataset": "fqa_ngsim"},
+    # seeds 0, 1, 2 trained with SPEC's recipe; seed 1 had the best validation RMSE (BENCHMARKS.md)
+    "fqa-ngsim": {"dataset": "fqa_ngsim", "seed": 1},
     "fqa-fqa-ethucy": {"dataset": "fqa_ethucy", "training": {"epoch_fraction": 0.5, "max_seconds": 3300}},
 }
 FINE_TUNE: dict[str, dict] = {
-    "fqa-ngsim": {
-        "dataset": "fqa_ngsim",
-        "init_model": "fqa-ngsim",
-        "training": {
-            "max_epochs": 20,
-            "min_epochs": 0,
-            "patience": 6,
-            "learning_rate": 2e-4,
-            "burn_in": False,
-        },
-    },
     # a second stage from the first stage's weights: it stopped at 50 epochs still improving slowly
     "fqa-fqa-ethucy": {
         "dataset": "fqa_ethucy",

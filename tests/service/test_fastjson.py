@@ -1,4 +1,4 @@
-"""The orjson route class answers exactly as FastAPI's own route, and its collector pauses end.
+"""The orjson route class answers exactly as FastAPI's own route; its collector pauses and freezes end.
 
 Two tiny apps, one with `FastJSONRoute` and one with FastAPI's `APIRoute`, both with the service's
 error handlers, get the same awkward bodies; every answer must match, status and body.
@@ -36,7 +36,7 @@ def make_app(route_class: type[APIRoute]) -> FastAPI:
 
     @router.post("/echo")
     async def echo(payload: Payload) -> dict:
-        return {**payload.model_dump(), "gc_enabled": gc.isenabled()}
+        return {**payload.model_dump(), "gc_enabled": gc.isenabled(), "frozen": gc.get_freeze_count()}
 
     app.include_router(router)
     return app
@@ -97,6 +97,8 @@ def test_a_big_body_is_parsed_with_the_collector_paused_and_the_handler_runs_wit
     assert seen == [False, True]  # paused for the big body only
     assert status == small_status == 200 and echoed["values"][-1] == 0.25 and small["count"] == 3
     assert echoed["gc_enabled"] and small["gc_enabled"] and gc.isenabled()
+    assert echoed["frozen"] > 0 and small["frozen"] == 0  # the big body (and all else alive) frozen
+    assert gc.get_freeze_count() == 0  # and thawed when its request ended
 
 
 def test_the_collector_comes_back_when_the_last_pause_ends_even_after_an_error():
