@@ -187,6 +187,11 @@ class VLSTMOptions(StrictInput):
     embedding: int = Field(default=32, ge=4, le=256)
     hidden: int = Field(default=64, ge=4, le=512)
     center: bool = False
+    inertia: bool = Field(
+        default=False,
+        description="False: the thesis's baseline (predicts the offset from [p, mask]); "
+        "true: predicts Δv on top of constant velocity, as FQA does.",
+    )
 
 
 class CVMOptions(StrictInput):

@@ -28,7 +28,10 @@ def load_checkpoint(source: bytes | Path | str) -> tuple[TrajectoryModel, dict[s
     payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     if payload.get("format") != FORMAT_VERSION:
         raise ValueError(f"unsupported checkpoint format {payload.get('format')!r}")
-    model = build_model(payload["kind"], payload["config"])
+    config = dict(payload["config"])
+    if payload["kind"] == "vlstm":
+        config.setdefault("inertia", True)  # written before the option: those were all inertial
+    model = build_model(payload["kind"], config)
     model.load_state_dict(payload["state_dict"])
     model.eval()
     return model, payload["meta"]

@@ -1,9 +1,10 @@
 """Trajectory models: Fuzzy Query Attention (FQA), the vanilla LSTM and the constant-velocity model.
 
 Kamra, Zhu, Trivedi, Zhang, Liu, "Multi-agent Trajectory Prediction with Fuzzy Query Attention",
-NeurIPS 2020 (the dissertation's chapter 4; SPEC §4). Every model predicts the next position as an
-offset from the current one, p̂_{t+1} = p_t + ṽ_t + Δv_t with ṽ_t = p_t - p_{t-1}, and differs only
-in how it computes Δv_t. The shared `rollout` feeds ground truth for the first `teacher_steps` steps
+NeurIPS 2020 (the dissertation's chapter 4; SPEC §4). FQA and CVM predict the next position as an
+offset from the current one, p̂_{t+1} = p_t + ṽ_t + Δv_t with ṽ_t = p_t - p_{t-1}, and differ only
+in how they compute Δv_t; the thesis's VLSTM baseline predicts the whole offset (p̂_{t+1} = p_t +
+FC(...), as its reference code), and with `inertia` it computes a Δv like the others. The shared `rollout` feeds ground truth for the first `teacher_steps` steps
 and the model's own predictions after that, holding each agent's mask from the last observed step.
 
 This module holds only the modules and their configs; training, data and checkpoints live elsewhere.
@@ -59,6 +60,10 @@ class VLSTMConfig:
     hidden: int = 64
     center: bool = False
     """as FQAConfig.center"""
+    inertia: bool = False
+    """False: the thesis's baseline, as in the reference code — [p_t, mask] in, the offset out,
+    p̂_{t+1} = p_t + FC(...) (§4.3.1.1). True: our variant inside the inertial rollout of FQA,
+    p̂_{t+1} = p_t + ṽ_t + Δv_t from p_t alone (a much stronger baseline on pedestrians)"""
 
 
 @dataclass
@@ -86,6 +91,11 @@ class TrajectoryModel(nn.Module):
 
     kind: str = ""
     config: Any
+
+    @property
+    def inertial(self) -> bool:
+        """Whether `step` returns Δv on top of constant velocity (else the whole offset)."""
+        return True
 
     def initial_state(self, agents: int, like: torch.Tensor) -> Any:
         return None
@@ -144,7 +154,10 @@ class TrajectoryModel(nn.Module):
                 torch.where(present[:, None], torch.zeros_like(held), velocity),
             )
             state, delta_v = self.step(state, position, present, velocity, batch, prepared)
-            prediction = position + velocity + delta_v * both[:, None]
+            if self.inertial:
+                prediction = position + velocity + delta_v * both[:, None]
+            else:  # delta_v is the whole offset
+                prediction = position + delta_v
             outputs.append(prediction)
             held = position
             previous_present = present
@@ -177,23 +190,38 @@ class ConstantVelocity(TrajectoryModel):
 
 
 class VLSTM(TrajectoryModel):
-    """Vanilla LSTM: each agent alone, FC 32 + ReLU -> LSTM 64 -> FC 2 (Δv)."""
+    """Vanilla LSTM: each agent alone, FC 32 + ReLU -> LSTM 64 -> FC 2.
+
+    As the reference code (`VanillaLSTM.py`, `cfg_vlstm.py`: input [p, mask] of size 4, `rel_out`):
+    an absent agent's position reads 0 with its mask 0, and the output is the offset to the next
+    position. With `inertia` it reads p_t only and outputs Δv inside the inertial rollout.
+    """
 
     kind = "vlstm"
 
     def __init__(self, config: VLSTMConfig | None = None) -> None:
         super().__init__()
         self.config = config or VLSTMConfig()
-        self.embed = nn.Sequential(nn.Linear(2, self.config.embedding), nn.ReLU())
+        inputs = 2 if self.config.inertia else 4
+        self.embed = nn.Sequential(nn.Linear(inputs, self.config.embedding), nn.ReLU())
         self.cell = nn.LSTMCell(self.config.embedding, self.config.hidden)
         self.out = nn.Linear(self.config.hidden, 2)
+
+    @property
+    def inertial(self) -> bool:
+        return self.config.inertia
 
     def initial_state(self, agents: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         zeros = like.new_zeros(agents, self.config.hidden)
         return zeros, zeros
 
     def step(self, state, position, present, velocity, batch, prepared):
-        hidden, cell = self.cell(self.embed(position), state)  # [A, 64]
+        if self.config.inertia:
+            inputs = position
+        else:
+            seen = present[:, None].to(position.dtype)  # [A, 1]
+            inputs = torch.cat([position * seen, seen, seen], dim=-1)  # [A, 4]: as the reference's
+        hidden, cell = self.cell(self.embed(inputs), state)  # [A, 64]
         return (hidden, cell), self.out(hidden)
 
 

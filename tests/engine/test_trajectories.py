@@ -147,6 +147,35 @@ def test_constant_velocity_resets_an_entering_agents_velocity_and_holds_the_mask
     assert counted[0].tolist() == [False, False, True, True, True]
 
 
+def test_the_thesis_vlstm_predicts_the_offset_and_the_inertial_variant_adds_constant_velocity():
+    positions = np.zeros((1, 6, 2), np.float32)
+    positions[0, 2:, 0] = [5.0, 6.0, 7.0, 8.0]  # as above: seen from step 2, moving +1 per step
+    batch = collate([Scene(positions, np.array([[False, False, True, True, True, True]]))])
+    thesis, inertial = build_model("vlstm"), build_model("vlstm", {"inertia": True})
+    assert thesis.embed[0].in_features == 4 and inertial.embed[0].in_features == 2  # [p, mask] vs p
+    for model in (thesis, inertial):
+        torch.nn.init.zeros_(model.out.weight)
+        torch.nn.init.zeros_(model.out.bias)  # output 0: what the rollout alone predicts
+    with torch.no_grad():
+        offset, with_velocity = thesis(batch, teacher_steps=4), inertial(batch, teacher_steps=4)
+    counted = counted_steps(batch, 4)[0]
+    assert offset[0, counted, 0].tolist() == [5.0, 6.0, 6.0]  # p̂_{t+1} = p_t, then its own 6.0 held
+    assert torch.equal(with_velocity, build_model("cvm")(batch, teacher_steps=4))
+
+
+def test_vlstm_checkpoints_from_before_the_inertia_option_load_as_inertial():
+    import io
+
+    model = build_model("vlstm", {"inertia": True})
+    config = {key: value for key, value in model.describe()["config"].items() if key != "inertia"}
+    buffer = io.BytesIO()
+    torch.save(
+        {"kind": "vlstm", "config": config, "state_dict": model.state_dict(), "meta": {}, "format": 1}, buffer
+    )
+    loaded, _ = load_checkpoint(buffer.getvalue())
+    assert loaded.config.inertia and loaded.embed[0].in_features == 2
+
+
 def test_predict_scenes_takes_metres_with_nans_and_returns_the_horizon():
     observed = np.array([[[0.0, 0.0], [0.4, 0.2], [0.8, 0.4]], [[np.nan, np.nan], [1.0, 1.0], [1.0, 1.5]]])
     out = predict_scenes(build_model("cvm"), {"scale": 3.0}, [observed], horizon=4)[0]
