@@ -4,8 +4,9 @@ Kamra, Zhu, Trivedi, Zhang, Liu, "Multi-agent Trajectory Prediction with Fuzzy Q
 NeurIPS 2020 (the dissertation's chapter 4; SPEC §4). FQA and CVM predict the next position as an
 offset from the current one, p̂_{t+1} = p_t + ṽ_t + Δv_t with ṽ_t = p_t - p_{t-1}, and differ only
 in how they compute Δv_t; the thesis's VLSTM baseline predicts the whole offset (p̂_{t+1} = p_t +
-FC(...), as its reference code), and with `inertia` it computes a Δv like the others. The shared `rollout` feeds ground truth for the first `teacher_steps` steps
-and the model's own predictions after that, holding each agent's mask from the last observed step.
+FC(...), as its reference code), and with `inertia` it computes a Δv like the others. The shared
+rollout feeds ground truth for the first `teacher_steps` steps and the model's own predictions after
+that, holding each agent's mask from the last observed step.
 
 This module holds only the modules and their configs; training, data and checkpoints live elsewhere.
 """
