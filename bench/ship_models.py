@@ -32,7 +32,7 @@ SHIPPED: dict[str, dict] = {
         f"fqa-eth-ucy-{fold}": {"dataset": "eth_ucy", "fold": fold, "training": ETH_UCY_TRAINING}
         for fold in ("eth", "hotel", "univ", "zara1", "zara2")
     },
-    # seeds 0, 1, 2 trained with SPEC's recipe; seed 1 had the best validation RMSE (BENCHMARKS.md)
+    # seeds 0–4 trained with SPEC's recipe; seed 1 had the best validation RMSE (BENCHMARKS.md)
     "fqa-ngsim": {"dataset": "fqa_ngsim", "seed": 1},
     "fqa-fqa-ethucy": {"dataset": "fqa_ethucy", "training": {"epoch_fraction": 0.5, "max_seconds": 3300}},
 }
