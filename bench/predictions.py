@@ -20,10 +20,10 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-import pydantic_core
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from clients.trajectories import json_request  # noqa: E402
 from tests.stack import Stack  # noqa: E402
 
 
@@ -67,8 +67,7 @@ def main() -> None:
         """As the client library sends it (pydantic-core's JSON), or with the stdlib's encoder."""
         if args.stdlib_json:
             return http.post("/v1/predictions", json=body)
-        content = pydantic_core.to_json(body)
-        return http.post("/v1/predictions", content=content, headers={"content-type": "application/json"})
+        return http.post("/v1/predictions", **json_request(body))
 
     stack = Stack(Path(tempfile.mkdtemp()), {"INTERPLAY_LOG_LEVEL": "ERROR"}).start()
     try:

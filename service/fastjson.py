@@ -15,41 +15,22 @@ requests nothing. Routers opt in with `APIRouter(route_class=FastJSONRoute)`.
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import json
 import re
-from collections.abc import Callable, Coroutine, Iterator
+from collections.abc import Callable, Coroutine
 from typing import Any
 
 import orjson
 from fastapi import Request, Response
 from fastapi.routing import APIRoute
 
+from service.gcpause import gc_paused
+
 BIG_BODY_BYTES = 256 * 1024
 """bodies above this are parsed with the collector paused"""
 LONG_DIGITS = re.compile(rb"\d{19}")
 """a run this long may be an integer beyond 64 bits, which orjson reads as a float (silently)"""
-_pauses = 0
-_was_enabled = True
-
-
-@contextlib.contextmanager
-def gc_paused() -> Iterator[None]:
-    """Pause the cyclic collector (reference counting still frees everything acyclic); nests.
-    Use it around synchronous code only: a pause held across an `await` would hold it for every
-    other request on the event loop too."""
-    global _pauses, _was_enabled
-    if _pauses == 0:
-        _was_enabled = gc.isenabled()
-        gc.disable()
-    _pauses += 1
-    try:
-        yield
-    finally:
-        _pauses -= 1
-        if _pauses == 0 and _was_enabled:
-            gc.enable()
 
 
 def loads(body: bytes) -> Any:

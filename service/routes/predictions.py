@@ -13,7 +13,8 @@ from schemas.problems import FieldError
 from schemas.trajectories import PredictionRequest, PredictionResponse
 from service import fastjson, modelstore
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
-from service.fastjson import FastJSONRoute, gc_paused
+from service.fastjson import FastJSONRoute
+from service.gcpause import gc_paused
 from service.problems import ProblemError, problem_responses, store_unavailable
 from service.routes.models import find_model
 

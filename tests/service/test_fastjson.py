@@ -18,7 +18,8 @@ from fastapi.routing import APIRoute
 from pydantic import BaseModel
 
 from service import fastjson
-from service.fastjson import BIG_BODY_BYTES, FastJSONRoute, gc_paused
+from service.fastjson import BIG_BODY_BYTES, FastJSONRoute
+from service.gcpause import gc_paused
 from service.problems import install_handlers
 
 

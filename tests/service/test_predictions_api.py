@@ -53,9 +53,10 @@ def test_constant_velocity_predictions_extrapolate_every_agent_exactly(stack: St
         assert np.allclose(agents[f"p{index}"], expected, atol=1e-4)
 
 
-def test_a_big_batch_takes_the_fast_path_and_stays_exact(client: Client, stack: Stack):
-    """400 scenes (~0.6 MB: parsed by orjson, handled with the collector paused) through the client
-    library; constant velocity must still extrapolate every agent of every scene exactly."""
+def test_a_big_batch_through_the_client_stays_exact_and_in_order(client: Client, stack: Stack):
+    """400 scenes (~0.6 MB, so over the big-body size) through the client library, the API and the
+    predictor's numpy-to-JSON answer: constant velocity must extrapolate every agent of every scene
+    exactly, in order. (That big bodies are paused and frozen is checked in test_fastjson.py.)"""
     from service.fastjson import BIG_BODY_BYTES
 
     scenes = [walking_scene(20) for _ in range(400)]
