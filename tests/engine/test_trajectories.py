@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from engine.trajectories.batch import chunks, collate
-from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint
+from engine.trajectories.checkpoints import FORMAT_VERSION, checkpoint_bytes, load_checkpoint
 from engine.trajectories.data import Scene, TrajectoryDataset, load_dataset, parse_rows, rows_dataset
 from engine.trajectories.metrics import counted_steps
 from engine.trajectories.models import FQA, _split_edge_weight, _unit, build_model
@@ -170,7 +170,14 @@ def test_vlstm_checkpoints_from_before_the_inertia_option_load_as_inertial():
     config = {key: value for key, value in model.describe()["config"].items() if key != "inertia"}
     buffer = io.BytesIO()
     torch.save(
-        {"kind": "vlstm", "config": config, "state_dict": model.state_dict(), "meta": {}, "format": 1}, buffer
+        {
+            "kind": "vlstm",
+            "config": config,
+            "state_dict": model.state_dict(),
+            "meta": {},
+            "format": FORMAT_VERSION,
+        },
+        buffer,
     )
     loaded, _ = load_checkpoint(buffer.getvalue())
     assert loaded.config.inertia and loaded.embed[0].in_features == 2
