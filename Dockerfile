@@ -10,6 +10,8 @@ RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
 COPY pyproject.toml README.md ./
 COPY schemas schemas
 COPY clients clients
+COPY core core
+COPY cli cli
 COPY service service
 COPY workers workers
 COPY engine engine

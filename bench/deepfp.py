@@ -66,7 +66,7 @@ def dlp(forest: str, samples: int) -> tuple[float, float]:
     solver = DLPSolver(game, DLPConfig(samples=samples))
     solver.step()
     elapsed = time.perf_counter() - started
-    return exploitability(game, solver.strategy()[0]).total, elapsed
+    return exploitability(game, solver.strategy()[0].samples).total, elapsed
 
 
 def ring_baseline(forest: str, resources: int, samples: int, candidates: int = 20, seed: int = 0) -> float:

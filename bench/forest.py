@@ -82,7 +82,7 @@ def dlp() -> None:
         started = time.perf_counter()
         solver = DLPSolver(game)
         solver.step()
-        defender, attacker = solver.strategy()
+        defender, attacker = (mix.samples for mix in solver.strategy())
         epsilon_d = exploitability(game, defender).total
         wall = time.perf_counter() - started
         epsilon_a = defender_best_response(game, attacker).total

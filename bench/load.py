@@ -42,7 +42,7 @@ def start_service(port: int, data_dir: str, concurrency: int) -> subprocess.Pope
     }
     env.pop("INTERPLAY_REDIS_URL", None)  # the embedded default
     process = subprocess.Popen(
-        [sys.executable, "-m", "clients.cli", "serve"],
+        [sys.executable, "-m", "cli", "serve"],
         env=env,
         cwd=ROOT,
         stdout=subprocess.PIPE,

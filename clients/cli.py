@@ -1,7 +1,7 @@
-"""`interplay`: serve, worker, submit, status, wait, job-types.
+"""The client's commands of `interplay`: submit, status, wait, job-types (httpx and pydantic only).
 
-serve/worker need the server extras (`pip install 'interplay[server,engine]'`); the other
-commands need only the client.
+The server's commands (serve, worker, predictor) live in `cli.main`, which adds them to this
+parser; `python -m clients.cli` runs the client's commands alone.
 """
 
 from __future__ import annotations
@@ -16,68 +16,6 @@ from typing import Any
 from clients.client import Client
 from clients.errors import APIError, JobCanceled, JobFailed, JobTimeout
 from schemas.jobs import Job
-
-
-def _cmd_serve(args: argparse.Namespace) -> int:
-    from service.config import get_settings
-    from service.embedded import serve
-    from service.logs import configure_logging
-
-    settings = get_settings()
-    if args.host:
-        settings.host = args.host
-    if args.port:
-        settings.port = args.port
-    configure_logging("supervisor", "text", settings.log_level)  # a person reads this terminal
-    return serve(settings, workers=args.workers)
-
-
-def _cmd_worker(args: argparse.Namespace) -> int:
-    from service.celeryconf import QUEUE
-    from service.config import get_settings
-
-    settings = get_settings()
-    predictor = None
-    if settings.predictor and not args.no_predictor:
-        from workers.supervise import PredictorSupervisor
-
-        predictor = PredictorSupervisor().start()  # before torch loads: the child starts clean
-    from workers.app import WORKER_NAME, app
-
-    concurrency = args.concurrency or settings.worker_concurrency
-    try:
-        _run_celery(app, WORKER_NAME, QUEUE, args.loglevel, concurrency)
-    finally:
-        if predictor is not None:
-            predictor.stop()
-    return 0
-
-
-def _cmd_predictor(_args: argparse.Namespace) -> int:
-    from workers.predictor import main
-
-    return main([])
-
-
-def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurrency: int) -> None:
-    WORKER_NAME, QUEUE = worker_name, queue  # noqa: N806 - the names Celery's options read best with
-    app.worker_main(
-        [
-            "worker",
-            "--loglevel",
-            loglevel,
-            "--concurrency",
-            str(concurrency),
-            "-Q",
-            QUEUE,
-            "-n",
-            f"{WORKER_NAME}@%h",
-            "--pool",
-            "prefork",
-            "--without-gossip",
-            "--without-mingle",
-        ]
-    )
 
 
 def _read_input(value: str) -> dict[str, Any]:
@@ -144,25 +82,12 @@ def _cmd_job_types(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="interplay", description=__doc__.splitlines()[0])
-    commands = parser.add_subparsers(dest="command", required=True)
-    serve = commands.add_parser("serve", help="run the service (embedded Redis unless INTERPLAY_REDIS_URL)")
-    serve.add_argument("--host")
-    serve.add_argument("--port", type=int)
-    serve.add_argument("--workers", type=int, default=1, help="worker processes to start")
-    serve.set_defaults(func=_cmd_serve)
-    worker = commands.add_parser("worker", help="run a Celery worker against INTERPLAY_REDIS_URL")
-    worker.add_argument("--concurrency", type=int)
-    worker.add_argument("--loglevel", default="INFO")
-    worker.add_argument(
-        "--no-predictor",
-        action="store_true",
-        help="do not start a predictor (POST /v1/predictions) beside it",
+def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
+    """The `interplay` parser with the client's commands, and its subcommands for others to extend."""
+    parser = argparse.ArgumentParser(
+        prog="interplay", description="Interplay: game solving and trajectory prediction."
     )
-    worker.set_defaults(func=_cmd_worker)
-    predictor = commands.add_parser("predictor", help="answer POST /v1/predictions from INTERPLAY_REDIS_URL")
-    predictor.set_defaults(func=_cmd_predictor)
+    commands = parser.add_subparsers(dest="command", required=True)
     for name, func, help_text in [
         ("submit", _cmd_submit, "create a job"),
         ("status", _cmd_status, "show a job"),
@@ -180,11 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
             command.add_argument("job_id")
         if name in ("submit", "wait"):
             command.add_argument("--timeout", type=float)
-    return parser
+    return parser, commands
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
+    args = (parser or build_parser()[0]).parse_args(argv)
     try:
         return args.func(args)
     except APIError as error:

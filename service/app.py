@@ -9,9 +9,9 @@ from contextlib import asynccontextmanager
 import redis.asyncio as aioredis
 from fastapi import FastAPI
 
+from core.config import Settings, get_settings
+from core.logs import configure_logging
 from service import __version__
-from service.config import Settings, get_settings
-from service.logs import configure_logging
 from service.middleware import AccessLogMiddleware, BodySizeLimitMiddleware
 from service.problems import install_handlers
 from service.queue import TaskMessages

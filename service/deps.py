@@ -8,7 +8,7 @@ from typing import Annotated
 import redis.asyncio as aioredis
 from fastapi import Depends, Header, Request
 
-from service.config import Settings
+from core.config import Settings
 from service.problems import ProblemError
 from service.queue import TaskMessages
 from service.store import ForestStore, JobStore, owner_of

@@ -25,7 +25,7 @@ import orjson
 from fastapi import Request, Response
 from fastapi.routing import APIRoute
 
-from service.gcpause import gc_paused
+from core.gcpause import gc_paused
 
 BIG_BODY_BYTES = 256 * 1024
 """bodies above this are parsed with the collector paused"""

@@ -18,9 +18,9 @@ import socket
 from celery import Celery
 from kombu.serialization import dumps as kombu_dumps
 
+from core.celery_app import QUEUE, make_celery
+from core.config import Settings
 from schemas.job_types import JobTypeSpec, time_limits
-from service.celeryconf import QUEUE, make_celery
-from service.config import Settings
 
 
 class TaskMessages:

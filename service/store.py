@@ -1,4 +1,4 @@
-"""The API's side of the job store (async Redis client); layout and scripts in `service.jobstore`."""
+"""The API's side of the job store (async Redis client); layout and scripts in `core.jobstore`."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from typing import Any
 
 import redis.asyncio as aioredis
 
+from core import jobstore as js
+from core import modelstore
 from schemas.jobs import Event, Job
-from service import jobstore as js
-from service import modelstore
 
 
 class InvalidCursorError(ValueError):

@@ -15,7 +15,7 @@ from pathlib import Path
 import httpx
 import redis
 
-from service.embedded import EmbeddedRedis, api_command, free_port, stop_process, worker_command
+from cli.embedded import EmbeddedRedis, api_command, free_port, stop_process, worker_command
 
 ROOT = Path(__file__).resolve().parents[1]
 

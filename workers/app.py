@@ -1,77 +1,35 @@
 """The Celery app of the workers: `celery -A workers.app worker`, or `interplay worker`.
 
-One task per job type, registered by the type's task name; each is `workers.tasks.execute`.
+The app declares its task module (`include=["workers.tasks"]`); Celery imports it when the worker
+starts, before the pool forks, so the engine (torch) is loaded once. `workers.tasks` imports this
+module, never the other way round.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import os
-import socket
 import threading
-import uuid
-from functools import lru_cache
 
 import redis
-from celery import Celery, Task
-from celery.exceptions import TimeLimitExceeded
+from celery import Celery
 from celery.signals import setup_logging, worker_ready, worker_shutdown
 
-from schemas.job_types import JOB_TYPES
-from schemas.problems import Problem
-from service.celeryconf import make_celery
-from service.config import get_settings
-from service.logs import configure_logging, job_context
-from workers.store import WorkerStore
+from core.celery_app import make_celery
+from core.config import get_settings
+from core.logs import configure_logging
+from workers.runtime import WORKER_NAME, get_store
 
 log = logging.getLogger(__name__)
 HEARTBEAT_INTERVAL_S = 5.0
-WORKER_NAME = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
-
-
-@lru_cache
-def get_store() -> WorkerStore:
-    settings = get_settings()
-    if not settings.redis_url:
-        raise RuntimeError("INTERPLAY_REDIS_URL is not set")
-    client = redis.Redis.from_url(
-        settings.redis_url, socket_timeout=10, socket_connect_timeout=5, health_check_interval=30
-    )
-    return WorkerStore(client)
-
-
-class JobTask(Task):
-    """Base task: a hard time limit (the process is killed) still leaves the job `failed`."""
-
-    def on_failure(self, exc, task_id, args, kwargs, einfo) -> None:
-        if not isinstance(exc, TimeLimitExceeded):
-            return
-        job_id = args[0] if args else task_id
-        with job_context(job_id):
-            store = get_store()
-            problem = Problem.make(
-                500,
-                "time_limit_exceeded",
-                "Time limit exceeded",
-                f"the job ran past its hard time limit ({exc}) and was killed",
-            )
-            store.finish(job_id, store.attempt(job_id), "failed", error=problem, message=problem.detail)
-            log.error("hard time limit exceeded")
+TASK_MODULES = ["workers.tasks"]
 
 
 def create_celery() -> Celery:
     settings = get_settings()
     if not settings.redis_url:
         raise RuntimeError("INTERPLAY_REDIS_URL is not set: point workers at the job store's Redis")
-    app = make_celery(settings, settings.redis_url)
-    from workers.tasks import execute  # imports the engine (torch) once, before the pool forks
-
-    for spec in JOB_TYPES.values():
-        app.task(name=spec.task_name, base=JobTask, bind=True, acks_late=True, reject_on_worker_lost=True)(
-            execute
-        )
-    return app
+    return make_celery(settings, settings.redis_url, include=TASK_MODULES)
 
 
 @setup_logging.connect

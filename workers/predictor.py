@@ -26,13 +26,13 @@ import orjson
 import redis
 import torch
 
+from core import modelstore
+from core.config import get_settings
+from core.gcpause import gc_paused
+from core.logs import configure_logging
 from engine.trajectories.checkpoints import load_checkpoint
 from engine.trajectories.models import TrajectoryModel, build_model
 from engine.trajectories.predict import predict_scenes
-from service import modelstore
-from service.config import get_settings
-from service.gcpause import gc_paused
-from service.logs import configure_logging
 
 log = logging.getLogger(__name__)
 HEARTBEAT_INTERVAL_S = 2.0

@@ -1,4 +1,4 @@
-"""The workers' side of the job store (sync Redis client); layout and scripts in `service.jobstore`."""
+"""The workers' side of the job store (sync Redis client); layout and scripts in `core.jobstore`."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from typing import Any
 
 import redis
 
+from core import jobstore as js
+from core import modelstore
 from schemas.problems import Problem
-from service import jobstore as js
-from service import modelstore
 
 
 class WorkerStore:

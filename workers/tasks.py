@@ -1,38 +1,54 @@
-"""`execute`: the one Celery task body. Input -> engine handler -> output, via the job store."""
+"""`execute`: the one Celery task body (input -> engine handler -> output, via the job store),
+registered under every job type's task name on `workers.app.app`."""
 
 from __future__ import annotations
 
 import logging
 import os
-import signal
 import time
 from typing import Any
 
 import redis
 from billiard.exceptions import SoftTimeLimitExceeded
 from celery import Task
-from celery.exceptions import Reject
-from pydantic import BaseModel, ValidationError
+from celery.exceptions import Reject, TimeLimitExceeded
+from pydantic import ValidationError
 
+from core.config import get_settings
+from core.logs import job_context
 from engine.jobs import HANDLERS, JobCanceledError
 from schemas.job_types import JOB_TYPES
 from schemas.problems import Problem
-from service.config import get_settings
-from service.jobstore import dumps
-from service.logs import job_context
+from workers.app import app
 from workers.context import TaskContext
+from workers.outputs import NonFiniteOutputError, checked_output
+from workers.runtime import WORKER_NAME, get_store
 from workers.store import WorkerStore
 
 log = logging.getLogger(__name__)
 
 
-def _crash(_params: Any, _context: TaskContext) -> None:
-    """debug.crash: die the way a segfault or the OOM killer would, mid-job."""
-    os.kill(os.getpid(), signal.SIGKILL)
+class UnknownJobTypeError(LookupError):
+    """The message names a job type this worker has no spec or handler for (a newer API, a typo)."""
 
 
-class NonFiniteOutputError(ValueError):
-    pass
+class JobTask(Task):
+    """Base task: a hard time limit (the process is killed) still leaves the job `failed`."""
+
+    def on_failure(self, exc, task_id, args, kwargs, einfo) -> None:  # type: ignore[no-untyped-def]
+        if not isinstance(exc, TimeLimitExceeded):
+            return
+        job_id = args[0] if args else task_id
+        with job_context(job_id):
+            store = get_store()
+            problem = Problem.make(
+                500,
+                "time_limit_exceeded",
+                "Time limit exceeded",
+                f"the job ran past its hard time limit ({exc}) and was killed",
+            )
+            store.finish(job_id, store.attempt(job_id), "failed", error=problem, message=problem.detail)
+            log.error("hard time limit exceeded")
 
 
 def _finish(store: WorkerStore, job_id: str, attempt: int, status: str, **fields: Any) -> None:
@@ -49,20 +65,7 @@ def _finish(store: WorkerStore, job_id: str, attempt: int, status: str, **fields
     store.finish(job_id, attempt, status, **fields)  # the last try raises to the caller
 
 
-def _checked_output(output: BaseModel) -> dict[str, Any]:
-    result = output.model_dump(mode="json")
-    try:
-        dumps(result)
-    except ValueError as error:
-        raise NonFiniteOutputError(
-            "the result overflowed to a non-finite number; rescale the input (e.g. smaller payoffs)"
-        ) from error
-    return result
-
-
 def execute(task: Task, job_id: str) -> None:
-    from workers.app import WORKER_NAME, get_store
-
     job_type = task.name.removeprefix("interplay.")
     with job_context(job_id):
         try:
@@ -75,17 +78,20 @@ def execute(task: Task, job_id: str) -> None:
 
 
 def _run(task: Task, store: WorkerStore, worker: str, job_id: str, job_type: str) -> None:
-    spec = JOB_TYPES[job_type]
     outcome, attempt = store.start(job_id, worker, os.getpid(), get_settings().max_attempts)
     if outcome != "run":
         log.warning("not running job: %s", outcome, extra={"attempt": attempt})
         return
     log.info("job started", extra={"attempt": attempt, "job_type": job_type})
     context = TaskContext(store, job_id, attempt)
-    handler = _crash if job_type == "debug.crash" else HANDLERS[job_type]
     try:
-        params = spec.input_model.model_validate(store.input(job_id))
-        output = _checked_output(handler(params, context))
+        if job_type not in JOB_TYPES or job_type not in HANDLERS:
+            raise UnknownJobTypeError(
+                f"this worker has no handler for job type {job_type!r} (it knows {sorted(HANDLERS)}); "
+                "the API and the workers run different versions"
+            )
+        params = JOB_TYPES[job_type].input_model.model_validate(store.input(job_id))
+        output = checked_output(HANDLERS[job_type](params, context))
     except JobCanceledError as canceled:
         _finish(store, job_id, attempt, "canceled", message=str(canceled))
         log.info("job canceled")
@@ -101,6 +107,10 @@ def _run(task: Task, store: WorkerStore, worker: str, job_id: str, job_type: str
         log.error("job hit its soft time limit")
     except redis.RedisError:
         raise
+    except UnknownJobTypeError as error:
+        problem = Problem.make(500, "unknown_job_type", "Unknown job type", str(error))
+        _finish(store, job_id, attempt, "failed", error=problem, message=problem.detail)
+        log.error("no handler for the job's type")
     except NonFiniteOutputError as error:
         problem = Problem.make(422, "non_finite_output", "Non-finite result", str(error))
         _finish(store, job_id, attempt, "failed", error=problem, message=problem.detail)
@@ -116,3 +126,14 @@ def _run(task: Task, store: WorkerStore, worker: str, job_id: str, job_type: str
     else:
         _finish(store, job_id, attempt, "succeeded", output=output, message="succeeded")
         log.info("job succeeded")
+
+
+def register_tasks() -> None:
+    """One Celery task per job type, named by the type's task name, each running `execute`."""
+    for spec in JOB_TYPES.values():
+        app.task(name=spec.task_name, base=JobTask, bind=True, acks_late=True, reject_on_worker_lost=True)(
+            execute
+        )
+
+
+register_tasks()

@@ -22,17 +22,22 @@ class CanceledError(Exception):
 
 
 @runtime_checkable
-class Solver(Protocol):
-    """One algorithm, advanced one iteration at a time."""
+class Stepper(Protocol):
+    """Anything `run()` can drive: a solver, a trainer, a drill; advanced one iteration at a time."""
 
     @property
     def done(self) -> bool:
-        """True once the solver has converged (an exact solver after its one step)."""
+        """True once it has converged (an exact solver after its one step)."""
         ...
 
     def step(self) -> dict[str, float]:
         """Run one iteration; return its metrics (e.g. {'duality_gap': ...})."""
         ...
+
+
+@runtime_checkable
+class Solver(Stepper, Protocol):
+    """A game-solving algorithm: a `Stepper` whose state is a pair of mixed strategies."""
 
     def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
         """The current (defender, attacker) mixed strategies."""
@@ -62,7 +67,7 @@ class RunResult:
 
 
 def run(
-    solver: Solver,
+    solver: Stepper,
     budget: Budget,
     on_progress: ProgressCallback | None = None,
     should_stop: Callable[[], bool] | None = None,

@@ -14,10 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.optimize import linprog
 from torch import Tensor
 
+from engine.games.base import MixedStrategy
 from engine.games.forest import TWO_PI, ForestGame
+from engine.solvers.lp import solve_zero_sum
 
 
 @dataclass(frozen=True)
@@ -59,29 +60,6 @@ def payoff_matrix(game: ForestGame, config: DLPConfig, generator: torch.Generato
     return payoff.numpy()
 
 
-def solve_lp(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(defender mix π, attacker mix, value) of max_π min_j Σ_i π_i R_ij (interior point; dense LP)."""
-    rows, cols = payoff.shape
-    cost = np.zeros(rows + 1)
-    cost[-1] = -1.0
-    a_ub = np.hstack([-payoff.T, np.ones((cols, 1))])
-    a_eq = np.hstack([np.ones((1, rows)), np.zeros((1, 1))])
-    result = linprog(
-        cost,
-        A_ub=a_ub,
-        b_ub=np.zeros(cols),
-        A_eq=a_eq,
-        b_eq=[1.0],
-        bounds=[(0.0, None)] * rows + [(None, None)],
-        method="highs-ipm",
-    )
-    if result.status != 0:
-        raise RuntimeError(f"the LP solver failed: {result.message}")
-    defender = np.clip(result.x[:rows], 0, None)
-    attacker = np.clip(-result.ineqlin.marginals, 0, None)
-    return defender / defender.sum(), attacker / attacker.sum(), float(result.x[-1])
-
-
 class DLPSolver:
     """One `step()`: build R, solve the LP. `strategy()` then samples both mixes."""
 
@@ -100,7 +78,8 @@ class DLPSolver:
 
     def step(self) -> dict[str, float]:
         payoff = payoff_matrix(self.game, self.config, self.generator)
-        self.defender_mix, self.attacker_mix, self.value = solve_lp(payoff)
+        # Interior point: the 1440 × 1440 dense LP solves faster than with simplex.
+        self.defender_mix, self.attacker_mix, self.value = solve_zero_sum(payoff, method="highs-ipm")
         return {"lp_value": self.value}
 
     def sample(self, mix: np.ndarray, count: int) -> Tensor:
@@ -108,9 +87,11 @@ class DLPSolver:
         bins = torch.multinomial(torch.from_numpy(mix), count, replacement=True, generator=self.generator)
         return bin_points(bins, self.config, self.generator).unsqueeze(1)
 
-    def strategy(self) -> tuple[Tensor, Tensor]:
+    def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
+        """`config.samples` equally likely samples of each side's mix, [samples, 1, 2] each."""
         if self.defender_mix is None or self.attacker_mix is None:
             raise RuntimeError("call step() first")
-        return self.sample(self.defender_mix, self.config.samples), self.sample(
-            self.attacker_mix, self.config.samples
+        return (
+            MixedStrategy(self.sample(self.defender_mix, self.config.samples)),
+            MixedStrategy(self.sample(self.attacker_mix, self.config.samples)),
         )

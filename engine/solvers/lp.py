@@ -16,8 +16,12 @@ from engine.games.base import MixedStrategy, Player
 from engine.games.matrix import MatrixGame
 
 
-def solve_zero_sum(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(row strategy, column strategy, value) of the zero-sum game with row payoffs `payoff` [rows, cols]."""
+def solve_zero_sum(payoff: np.ndarray, method: str = "highs") -> tuple[np.ndarray, np.ndarray, float]:
+    """(row strategy, column strategy, value) of the zero-sum game with row payoffs `payoff` [rows, cols].
+
+    `method` is scipy's HiGHS variant: "highs" picks one, "highs-ipm" (interior point) suits large
+    dense games such as DLP's.
+    """
     rows, cols = payoff.shape
     # Variables (x_1..x_rows, v); minimise -v.
     cost = np.zeros(rows + 1)
@@ -27,7 +31,7 @@ def solve_zero_sum(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     b_ub = np.zeros(cols)
     a_eq = np.hstack([np.ones((1, rows)), np.zeros((1, 1))])
     bounds = [(0.0, None)] * rows + [(None, None)]
-    result = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=[1.0], bounds=bounds, method="highs")
+    result = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=[1.0], bounds=bounds, method=method)
     if result.status != 0:
         raise RuntimeError(f"the LP solver failed: {result.message}")
     row_strategy = np.clip(result.x[:rows], 0.0, None)

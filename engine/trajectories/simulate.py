@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.trajectories.data import Scene, TrajectoryDataset, split_indices
+from engine.trajectories.scenes import Scene, TrajectoryDataset, split_indices
 
 GENERATOR_VERSION = "1"
 """part of the cache key: bump it whenever a generator's output changes"""

@@ -14,16 +14,16 @@ from fastapi import APIRouter, Header, Path, Query, Response
 from pydantic import ValidationError
 from redis.exceptions import RedisError
 
+from core import modelstore
+from core.config import Settings
+from core.jobstore import dumps
+from core.logs import job_context
 from schemas.job_types import JOB_TYPES, JobTypeSpec
 from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
 from schemas.problems import FieldError
 from schemas.trajectories import TrajectoryEvaluateInput, TrajectoryTrainInput
-from service import modelstore
-from service.config import Settings
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
-from service.jobstore import dumps
-from service.logs import job_context
 from service.problems import ProblemError, problem_responses, validation_problem
 from service.routes.models import find_model
 from service.store import InvalidCursorError, JobStore

@@ -7,8 +7,8 @@ from typing import Annotated
 import redis.asyncio as aioredis
 from fastapi import APIRouter, Path
 
+from core import modelstore
 from schemas.trajectories import MODEL_NAME_PATTERN, ModelInfo, ModelList
-from service import modelstore
 from service.deps import OwnerDep, StoreDep
 from service.problems import ProblemError, problem_responses, store_unavailable
 

@@ -9,12 +9,13 @@ import orjson
 import redis.asyncio as aioredis
 from fastapi import APIRouter, Query, Request, Response
 
+from core import modelstore
+from core.gcpause import gc_paused
 from schemas.problems import FieldError
 from schemas.trajectories import PredictionRequest, PredictionResponse
-from service import fastjson, modelstore
+from service import fastjson
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
-from service.gcpause import gc_paused
 from service.problems import ProblemError, problem_responses, store_unavailable
 from service.routes.models import find_model
 

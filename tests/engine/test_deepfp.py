@@ -154,7 +154,7 @@ def test_deepfp_on_the_forest_comes_near_the_lp_in_a_few_thousand_games() -> Non
     epsilon = exploitability(game, defender.thinned(2000).samples).total
     lp = DLPSolver(game, DLPConfig(samples=2000))
     lp.step()
-    assert -lp.value <= epsilon < 1.2 * exploitability(game, lp.strategy()[0]).total
+    assert -lp.value <= epsilon < 1.2 * exploitability(game, lp.strategy()[0].samples).total
     assert [point.games for point in solver.history] == [1500, 3000]
     assert solver.history[-1].metrics["exploitability"] == pytest.approx(epsilon, rel=0.05)
     assert solver.timings.oracle > 0 and solver.timings.br_networks > 0

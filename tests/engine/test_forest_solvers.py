@@ -73,7 +73,7 @@ def test_dlp_value_and_exploitability_agree_up_to_the_discretisation_gap() -> No
     game = ForestGame(preset_forest("F1"), ambush_penalty=4.0)
     solver = DLPSolver(game, DLPConfig(samples=1000, seed=0))
     solver.step()
-    defender, attacker = solver.strategy()
+    defender, attacker = (mix.samples for mix in solver.strategy())
     assert defender.shape == (1000, 1, 2) and attacker.shape == (1000, 1, 2)
     epsilon_defender = exploitability(game, defender).total
     epsilon_attacker = defender_best_response(game, attacker).total

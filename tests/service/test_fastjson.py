@@ -17,9 +17,9 @@ from fastapi import APIRouter, FastAPI
 from fastapi.routing import APIRoute
 from pydantic import BaseModel
 
+from core.gcpause import gc_paused
 from service import fastjson
 from service.fastjson import BIG_BODY_BYTES, FastJSONRoute
-from service.gcpause import gc_paused
 from service.problems import install_handlers
 
 

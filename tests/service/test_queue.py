@@ -6,9 +6,9 @@ import base64
 import json
 from pathlib import Path
 
+from cli.embedded import EmbeddedRedis
+from core.config import Settings
 from schemas.job_types import JOB_TYPES
-from service.config import Settings
-from service.embedded import EmbeddedRedis
 from service.queue import TaskMessages
 
 VOLATILE_HEADERS = {"origin"}

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import redis.asyncio as aioredis
 
-from service.embedded import EmbeddedRedis
+from cli.embedded import EmbeddedRedis
 from service.store import JobStore
 
 

@@ -13,7 +13,7 @@ import httpx
 import pytest
 
 from clients import Client, JobCanceled, JobFailed
-from service import jobstore
+from core import jobstore
 from tests.stack import Stack, worker_children
 
 pytestmark = pytest.mark.slow

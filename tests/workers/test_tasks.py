@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pydantic import BaseModel
 
-from workers.tasks import NonFiniteOutputError, _checked_output
+from workers.outputs import NonFiniteOutputError, checked_output
 
 
 class Output(BaseModel):
@@ -13,6 +13,6 @@ class Output(BaseModel):
 
 
 def test_non_finite_output_is_refused_with_a_clear_error() -> None:
-    assert _checked_output(Output(value=1.5)) == {"value": 1.5}
+    assert checked_output(Output(value=1.5)) == {"value": 1.5}
     with pytest.raises(NonFiniteOutputError, match="non-finite"):
-        _checked_output(Output(value=float("inf")))
+        checked_output(Output(value=float("inf")))

@@ -20,8 +20,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from core.jobstore import PREFIX
 from schemas.trajectories import ModelInfo
-from service.jobstore import PREFIX
 
 SHIPPED_DIR = Path(os.environ.get("INTERPLAY_MODELS_DIR") or Path(__file__).resolve().parents[1] / "models")
 """the checkout's `models/`, or INTERPLAY_MODELS_DIR (the Docker image, installed non-editable)"""

@@ -22,7 +22,7 @@ from pathlib import Path
 import httpx
 import redis
 
-from service.config import Settings
+from core.config import Settings
 
 log = logging.getLogger(__name__)
 logging.getLogger("httpx").setLevel(logging.WARNING)
@@ -122,7 +122,7 @@ def stop_process(process: subprocess.Popen[bytes] | None, timeout_s: float = 15.
 
 
 def worker_command(concurrency: int) -> list[str]:
-    return [sys.executable, "-m", "clients.cli", "worker", "--concurrency", str(concurrency)]
+    return [sys.executable, "-m", "cli", "worker", "--concurrency", str(concurrency)]
 
 
 def api_command(host: str, port: int, processes: int = 1) -> list[str]:

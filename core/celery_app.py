@@ -10,7 +10,7 @@ from typing import Any
 
 from celery import Celery
 
-from service.config import Settings
+from core.config import Settings
 
 QUEUE = "interplay"
 

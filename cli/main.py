@@ -1,0 +1,100 @@
+"""`interplay`: serve, worker, predictor (server extras) and submit, status, wait, job-types (client)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from clients import cli as client_cli
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from cli.embedded import serve
+    from core.config import get_settings
+    from core.logs import configure_logging
+
+    settings = get_settings()
+    if args.host:
+        settings.host = args.host
+    if args.port:
+        settings.port = args.port
+    configure_logging("supervisor", "text", settings.log_level)  # a person reads this terminal
+    return serve(settings, workers=args.workers)
+
+
+def _cmd_worker(args: argparse.Namespace) -> int:
+    from core.celery_app import QUEUE
+    from core.config import get_settings
+
+    settings = get_settings()
+    predictor = None
+    if settings.predictor and not args.no_predictor:
+        from workers.supervise import PredictorSupervisor
+
+        predictor = PredictorSupervisor().start()  # before torch loads: the child starts clean
+    from workers.app import app
+    from workers.runtime import WORKER_NAME
+
+    concurrency = args.concurrency or settings.worker_concurrency
+    try:
+        _run_celery(app, WORKER_NAME, QUEUE, args.loglevel, concurrency)
+    finally:
+        if predictor is not None:
+            predictor.stop()
+    return 0
+
+
+def _cmd_predictor(_args: argparse.Namespace) -> int:
+    from workers.predictor import main
+
+    return main([])
+
+
+def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurrency: int) -> None:
+    app.worker_main(
+        [
+            "worker",
+            "--loglevel",
+            loglevel,
+            "--concurrency",
+            str(concurrency),
+            "-Q",
+            queue,
+            "-n",
+            f"{worker_name}@%h",
+            "--pool",
+            "prefork",
+            "--without-gossip",
+            "--without-mingle",
+        ]
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser, commands = client_cli.build_parser()
+    serve = commands.add_parser("serve", help="run the service (embedded Redis unless INTERPLAY_REDIS_URL)")
+    serve.add_argument("--host")
+    serve.add_argument("--port", type=int)
+    serve.add_argument("--workers", type=int, default=1, help="worker processes to start")
+    serve.set_defaults(func=_cmd_serve)
+    worker = commands.add_parser("worker", help="run a Celery worker against INTERPLAY_REDIS_URL")
+    worker.add_argument("--concurrency", type=int)
+    worker.add_argument("--loglevel", default="INFO")
+    worker.add_argument(
+        "--no-predictor",
+        action="store_true",
+        help="do not start a predictor (POST /v1/predictions) beside it",
+    )
+    worker.set_defaults(func=_cmd_worker)
+    predictor = commands.add_parser("predictor", help="answer POST /v1/predictions from INTERPLAY_REDIS_URL")
+    predictor.set_defaults(func=_cmd_predictor)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    return client_cli.main(argv, build_parser())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

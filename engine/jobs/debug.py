@@ -1,0 +1,40 @@
+"""Drill jobs (offered only with INTERPLAY_DEBUG_JOBS): a sleep through the real loop, and a crash."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+from engine.jobs.context import JobContext, run_with_context
+from engine.solvers.base import Budget
+from schemas.games import CrashInput, DebugOutput, SleepInput
+
+
+class SleepStepper:
+    """Every step is a sleep: drives the real loop for progress and cancel drills."""
+
+    done = False
+
+    def __init__(self, pause_s: float) -> None:
+        self.pause_s = pause_s
+
+    def step(self) -> dict[str, float]:
+        time.sleep(self.pause_s)
+        return {}
+
+
+def sleep(params: SleepInput, context: JobContext) -> DebugOutput:
+    """debug.sleep: the shared loop over `steps` sleeps, so cancellation is exercised for real."""
+    stepper = SleepStepper(params.seconds / params.steps)
+    result = run_with_context(stepper, Budget(max_iterations=params.steps), context, "sleep")
+    return DebugOutput(detail={"slept_s": result.elapsed_s, "steps": result.iterations})
+
+
+def crash(_params: CrashInput, _context: JobContext) -> DebugOutput:
+    """debug.crash: die the way a segfault or the OOM killer would, mid-job."""
+    os.kill(os.getpid(), signal.SIGKILL)
+    raise AssertionError("unreachable: SIGKILL cannot be caught")
+
+
+HANDLERS = {"debug.sleep": sleep, "debug.crash": crash}

@@ -1,0 +1,282 @@
+"""`forest.solve` (DLP, DeepFP) and `forest.evaluate`: the forest security game (SPEC §2).
+
+Every solver answers the same output (`forest_output`): samples of both sides, the exact
+attacker best response and ε_D, the value and `strategy.png`, plus fields of its own.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from engine.games.base import MixedStrategy, expected_rewards
+from engine.games.forest import Forest, ForestGame, polar_to_cartesian
+from engine.jobs.context import JobContext, run_with_context, scaled
+from engine.solvers.base import Budget
+from engine.solvers.deepfp import DeepFPConfig
+from engine.solvers.dlp import DLPConfig, DLPSolver
+from engine.solvers.forest_deepfp import forest_deepfp_solver
+from engine.solvers.forest_exploitability import (
+    ForestBestResponse,
+    defender_best_response,
+    evolutionary_exploitability,
+)
+from engine.solvers.forest_exploitability import exploitability as forest_exploitability
+from forests.records import ForestData
+from forests.render import render_curves, render_forest
+from schemas.forests import (
+    ForestEvaluateInput,
+    ForestEvaluateOutput,
+    ForestParams,
+    ForestSolveInput,
+    ForestSolveOutput,
+    StrategyOut,
+)
+
+
+def forest_from_data(data: ForestData) -> Forest:
+    if data.trees is not None:
+        return Forest.from_trees(data.trees)
+    if data.density is None:
+        raise ValueError("the forest has neither trees nor a density")
+    return Forest.from_density(data.density, data.trees_total)
+
+
+def build_forest_game(data: ForestData, guards: int, lumberjacks: int, params: ForestParams) -> ForestGame:
+    return ForestGame(
+        forest_from_data(data),
+        guards=guards,
+        lumberjacks=lumberjacks,
+        guard_radius=params.guard_radius,
+        chop_radius=params.chop_radius,
+        ambush_penalty=params.ambush_penalty,
+    )
+
+
+def resource_densities(samples: torch.Tensor, bins: int = 40) -> list[list[list[float]]]:
+    """Per resource, a [bins, bins] histogram of its cartesian positions (row 0 at y = +1), summing to 1."""
+    xy = polar_to_cartesian(samples)  # [S, k, 2]
+    column = ((xy[..., 0] + 1) / 2 * bins).long().clamp(0, bins - 1)  # [S, k]
+    row = ((1 - xy[..., 1]) / 2 * bins).long().clamp(0, bins - 1)
+    grids = []
+    for resource in range(samples.shape[1]):
+        counts = torch.bincount(row[:, resource] * bins + column[:, resource], minlength=bins * bins)
+        grids.append((counts.double() / samples.shape[0]).reshape(bins, bins).tolist())
+    return grids
+
+
+def _strategy_out(samples: torch.Tensor) -> StrategyOut:
+    return StrategyOut(samples=samples.tolist(), density=resource_densities(samples))
+
+
+def _picture(
+    data: ForestData,
+    defender: torch.Tensor,
+    attacker: torch.Tensor | None,
+    best_stop: tuple[float, float],
+) -> bytes:
+    shown = slice(0, 400)  # enough samples to see the mix, few enough to see the forest
+    return render_forest(
+        density=data.density,
+        trees=data.trees,
+        guards=defender[shown].reshape(-1, 2).tolist(),
+        lumberjacks=[] if attacker is None else attacker[shown].reshape(-1, 2).tolist(),
+        best_response=[best_stop],
+    )
+
+
+def solve_forest_dlp(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    started = time.monotonic()
+    data = context.forest(params.forest)
+    game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
+    solver = DLPSolver(game, DLPConfig(samples=params.params.samples, seed=params.params.seed))
+    context.progress(0.05, "dlp: building the 1440 × 1440 bin payoff matrix and solving the LP", {})
+    run_with_context(solver, Budget(max_iterations=1), context, "dlp")
+    defender_mix, attacker_mix = solver.strategy()
+    defender, attacker = defender_mix.samples, attacker_mix.samples  # [S, 1, 2] each
+    context.progress(0.7, "evaluating: exact best responses of both sides", {"lp_value": solver.value})
+    attacker_response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    # ε_A's search plays every guard candidate against each attacker sample: 2000 of them are plenty
+    defender_response = defender_best_response(game, attacker[:: max(1, attacker.shape[0] // 2000)])
+    value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
+    assert solver.defender_mix is not None
+    bins = solver.defender_mix.reshape(solver.config.angular_bins, solver.config.radial_bins)
+    return forest_output(
+        params,
+        context,
+        data,
+        defender,
+        attacker,
+        attacker_response,
+        value,
+        started,
+        duality_gap=attacker_response.total + defender_response.total,
+        lp_value=solver.value,
+        bin_probabilities=bins.tolist(),
+    )
+
+
+def forest_output(
+    params: ForestSolveInput,
+    context: JobContext,
+    data: ForestData,
+    defender: torch.Tensor,
+    attacker: torch.Tensor,
+    response: ForestBestResponse,
+    value: float,
+    started: float,
+    **algorithm_fields: Any,
+) -> ForestSolveOutput:
+    """What every forest solver answers (samples, ε_D, best response, value) and `strategy.png`,
+    plus its own fields."""
+    context.save_artifact("strategy.png", _picture(data, defender, attacker, response.point), "image/png")
+    return ForestSolveOutput(
+        algorithm=params.algorithm,
+        guards=params.guards,
+        lumberjacks=params.lumberjacks,
+        defender=_strategy_out(defender),
+        attacker=_strategy_out(attacker),
+        exploitability=response.total,
+        best_response=[list(stop) for stop in response.action],
+        value=value,
+        wall_time_s=time.monotonic() - started,
+        params=params.params.model_dump(),
+        **algorithm_fields,
+    )
+
+
+def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestEvaluateOutput:
+    started = time.monotonic()
+    samples = torch.tensor(params.defender.polar(), dtype=torch.float64)  # [S, m, 2]
+    data = context.forest(params.forest)
+    game = build_forest_game(data, samples.shape[1], params.lumberjacks, params.params)
+    context.progress(0.1, f"evaluating {samples.shape[0]} defender samples ({params.method})", {})
+    exact = (
+        forest_exploitability(game, samples, should_stop=context.should_stop)
+        if params.method in ("exact", "both")
+        else None
+    )
+    evolutionary = (
+        evolutionary_exploitability(game, samples, seed=params.params.seed)
+        if params.method in ("evolutionary", "both")
+        else None
+    )
+    chosen = exact or evolutionary
+    assert chosen is not None
+    context.save_artifact("strategy.png", _picture(data, samples, None, chosen.point), "image/png")
+    return ForestEvaluateOutput(
+        exploitability=chosen.total,
+        best_response=[list(chosen.point)] * params.lumberjacks,
+        per_lumberjack=chosen.value,
+        method=params.method,
+        evolutionary_exploitability=evolutionary.total if evolutionary is not None else None,
+        wall_time_s=time.monotonic() - started,
+    )
+
+
+def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    """DeepFP (Algorithm 2 with the oracle of Algorithm 3), then the exact evaluator on its beliefs."""
+    started = time.monotonic()
+    data = context.forest(params.forest)
+    game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
+    settings = params.deepfp
+    config = DeepFPConfig(
+        max_games=settings.games,
+        memory_fraction=settings.memory_fraction,
+        exact_fraction=settings.exact_fraction,
+        reward_model=settings.reward_model,
+        model_pretrain_steps=settings.model_pretrain_steps,
+        seed=params.params.seed,
+    )
+    solver = forest_deepfp_solver(
+        game,
+        config,
+        oracle_batch=settings.oracle_batch,
+        evaluate_every=settings.evaluate_every,
+        eval_samples=settings.evaluation_samples,
+        should_stop=context.should_stop,
+    )
+    budget = Budget(max_iterations=settings.games, max_seconds=settings.max_seconds)
+    result = run_with_context(solver, budget, context, "deepfp", report=scaled(context.progress, 0.9))
+    context.progress(
+        0.9, f"evaluating: the exact best response to {params.params.samples} belief samples", {}
+    )
+    defender_belief, attacker_belief = solver.strategy()
+    defender = _belief_samples(defender_belief, params.params.samples)  # [S, m, 2]
+    attacker = _belief_samples(attacker_belief, params.params.samples)  # [S, n, 2]
+    evaluation_started = time.perf_counter()
+    response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
+    solver.timings.evaluation += time.perf_counter() - evaluation_started
+    convergence = [
+        {"games": float(point.games), "elapsed_s": point.elapsed_s, **point.metrics}
+        for point in solver.history
+    ]
+    convergence.append(
+        {
+            "games": float(solver.games),
+            "elapsed_s": result.elapsed_s,
+            "exploitability": response.total,
+            "reward_defender": value,
+            "reward_attacker": -value,
+        }
+    )
+    context.save_artifact("convergence.png", _convergence_picture(convergence), "image/png")
+    return forest_output(
+        params,
+        context,
+        data,
+        defender,
+        attacker,
+        response,
+        value,
+        started,
+        games=solver.games,
+        stop_reason=result.stop_reason,
+        game_model_error=solver.model_error if math.isfinite(solver.model_error) else None,
+        convergence=convergence,
+        timings=solver.timings.as_dict(),
+    )
+
+
+def _belief_samples(belief: MixedStrategy, count: int) -> torch.Tensor:
+    """Exactly `count` samples of an empirical belief: evenly thinned, or each game repeated in turn
+    when fewer games were played (a solve stopped early by its clock): the same distribution."""
+    played = belief.samples.shape[0]
+    if played >= count:
+        return belief.thinned(count).samples
+    return belief.samples[torch.arange(count) % played]
+
+
+def _convergence_picture(convergence: list[dict[str, float]]) -> bytes:
+    return render_curves(
+        [
+            (
+                "exploitability ε_D (exact, on the defender's belief)",
+                [(point["games"], point["exploitability"]) for point in convergence],
+            ),
+            (
+                "expected attacker reward E[r_A] under both beliefs",
+                [(point["games"], point["reward_attacker"]) for point in convergence],
+            ),
+        ],
+        x_label="games",
+    )
+
+
+FOREST_SOLVERS: dict[str, Callable[[ForestSolveInput, JobContext], ForestSolveOutput]] = {
+    "dlp": solve_forest_dlp,
+    "deepfp": solve_forest_deepfp,
+}
+"""forest.solve's algorithms by name (`ForestSolveInput.algorithm`)"""
+
+
+def solve_forest(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    return FOREST_SOLVERS[params.algorithm](params, context)
+
+
+HANDLERS = {"forest.solve": solve_forest, "forest.evaluate": evaluate_forest}
