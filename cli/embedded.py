@@ -147,7 +147,8 @@ def wait_ready(url: str, timeout_s: float, processes: list[subprocess.Popen[byte
     while time.monotonic() < deadline:
         for process in processes:
             if process.poll() is not None:
-                raise RuntimeError(f"{' '.join(map(str, process.args[:4]))} exited with {process.returncode}")
+                command = process.args if isinstance(process.args, list) else [process.args]
+                raise RuntimeError(f"{' '.join(map(str, command[:4]))} exited with {process.returncode}")
         try:
             if httpx.get(f"{url}/v1/ready", timeout=1.0).status_code == 200:
                 return

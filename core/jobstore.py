@@ -94,7 +94,7 @@ def decode_job(raw: dict[bytes | str, bytes | str], base_url: str = "/v1") -> Jo
     return Job(
         id=job_id,
         type=fields["type"],
-        status=fields["status"],  # type: ignore[arg-type]
+        status=fields["status"],
         input=fields.get("input") or {},
         output=fields.get("output"),
         error=Problem.model_validate(fields["error"]) if fields.get("error") else None,
@@ -102,9 +102,9 @@ def decode_job(raw: dict[bytes | str, bytes | str], base_url: str = "/v1") -> Jo
         metrics=fields.get("metrics") or {},
         metadata=fields.get("metadata"),
         attempt=int(fields.get("attempt", 0)),
-        created_at=fields["created_at"],  # type: ignore[arg-type]
-        started_at=fields.get("started_at") or None,  # type: ignore[arg-type]
-        completed_at=fields.get("completed_at") or None,  # type: ignore[arg-type]
+        created_at=fields["created_at"],
+        started_at=fields.get("started_at") or None,
+        completed_at=fields.get("completed_at") or None,
         artifacts=fields.get("artifacts") or [],
         urls=links,
     )

@@ -50,8 +50,9 @@ def preset_density(name: str, size: int = PRESET_GRID) -> np.ndarray:
         ring = (radius > 0.45) & (radius < 0.8) & (angle > np.pi / 3)  # the sector [0°, 60°) is treeless
         density = ring.astype(float)
     else:
-        density = 0.02 + sum(
+        patches = [
             6.0 * _bump(x, y, 0.6 * np.cos(a), 0.6 * np.sin(a), 0.08)
             for a in (np.pi / 2, 7 * np.pi / 6, 11 * np.pi / 6)
-        )
+        ]
+        density = 0.02 + np.sum(patches, axis=0)
     return density

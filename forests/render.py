@@ -101,14 +101,14 @@ def render_curves(
         def pixel(
             x: float,
             y: float,
-            x_low=x_low,
-            x_high=x_high,
-            y_low=y_low,
-            y_high=y_high,
-            top=plot_top,
-            bottom=plot_bottom,
-            left=left,
-            right=right,
+            x_low: float = x_low,
+            x_high: float = x_high,
+            y_low: float = y_low,
+            y_high: float = y_high,
+            top: float = plot_top,
+            bottom: float = plot_bottom,
+            left: float = left,
+            right: float = right,
         ) -> tuple[float, float]:
             return (
                 left + (x - x_low) / (x_high - x_low) * (right - left),

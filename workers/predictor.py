@@ -19,7 +19,7 @@ import socket
 import threading
 import time
 import uuid
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import orjson
@@ -58,13 +58,13 @@ class ModelCache:
     def get(self, name: str) -> tuple[TrajectoryModel, dict[str, Any]]:
         if name in self.fixed:
             return self.fixed[name]
-        record = self.redis.hget(modelstore.MODELS_KEY, name)
+        record = cast(bytes | None, self.redis.hget(modelstore.MODELS_KEY, name))
         if record is None:
             raise KeyError(name)
         cached = self.trained.get(name)
         if cached is not None and cached[0] == record:
             return cached[1], cached[2]
-        checkpoint = self.redis.get(modelstore.checkpoint_key(name))
+        checkpoint = cast(bytes | None, self.redis.get(modelstore.checkpoint_key(name)))
         if checkpoint is None:
             raise KeyError(name)
         model, meta = load_checkpoint(checkpoint)
@@ -122,7 +122,9 @@ def answer(cache: ModelCache, request: dict[str, Any], seconds_left: float) -> d
 def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None:
     while not stop.is_set():
         try:
-            item = client.blpop([modelstore.PREDICT_QUEUE], timeout=POP_TIMEOUT_S)
+            item = cast(
+                tuple[bytes, bytes] | None, client.blpop([modelstore.PREDICT_QUEUE], timeout=POP_TIMEOUT_S)
+            )
         except redis.RedisError as error:
             log.warning("prediction queue unreachable: %s", error)
             stop.wait(1.0)

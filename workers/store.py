@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import time
-from typing import Any
+from typing import Any, cast
 
 import redis
 
@@ -54,7 +54,8 @@ class WorkerStore:
         return int(self.redis.hget(js.job_key(job_id), "attempt") or 0)
 
     def status_and_attempt(self, job_id: str) -> tuple[str | None, int]:
-        status, attempt = self.redis.hmget(js.job_key(job_id), ["status", "attempt"])
+        fields = self.redis.hmget(js.job_key(job_id), ["status", "attempt"])
+        status, attempt = cast(list[bytes | None], fields)
         return (status.decode() if status else None), int(attempt or 0)
 
     def progress(
@@ -98,7 +99,7 @@ class WorkerStore:
         )
 
     def forest(self, forest_id: str) -> dict[str, bytes]:
-        record = self.redis.hgetall(js.forest_key(forest_id))
+        record = cast(dict[bytes, bytes], self.redis.hgetall(js.forest_key(forest_id)))
         if not record:
             raise ValueError(f"forest {forest_id!r} no longer exists")
         return {key.decode(): value for key, value in record.items()}
@@ -124,7 +125,7 @@ class WorkerStore:
         path = modelstore.shipped_checkpoint(name)
         if path is not None:
             return path.read_bytes()
-        return self.redis.get(modelstore.checkpoint_key(name))
+        return cast(bytes | None, self.redis.get(modelstore.checkpoint_key(name)))
 
     def heartbeat(self, worker: str) -> None:
         now = time.time()

@@ -23,7 +23,15 @@ class ScalarActionGame:
         low, high = self.bounds[int(player)]
         return low + (high - low) * torch.rand(count, generator=generator, dtype=torch.float64)
 
+    def reward(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
+        """[B], [B] -> (r_defender [B], r_attacker [B])."""
+        raise NotImplementedError
+
     def best_response_to_mean(self, player: Player, opponent_mean: float) -> float:
+        raise NotImplementedError
+
+    def analytic_equilibrium(self) -> tuple[float, float]:
+        """The game's Nash equilibrium in closed form (SPEC §1)."""
         raise NotImplementedError
 
     def best_response(self, player: Player, opponent: MixedStrategy) -> BestResponse:

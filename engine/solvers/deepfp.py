@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -185,10 +185,10 @@ class DeepFPSolver:
         game: Game,
         codecs: tuple[ActionCodec, ActionCodec],
         config: DeepFPConfig | None = None,
-        oracles: dict[Player, BestResponseOracle] | None = None,
+        oracles: Mapping[Player, BestResponseOracle] | None = None,
         evaluator: Evaluator | None = None,
         evaluate_every: int = 0,
-        exact_oracles: dict[Player, BestResponseOracle] | None = None,
+        exact_oracles: Mapping[Player, BestResponseOracle] | None = None,
     ) -> None:
         """`oracles`: players that play an oracle instead of a network; `exact_oracles`: network
         players whose rows come from this oracle with probability `config.exact_fraction`."""

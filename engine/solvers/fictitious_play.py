@@ -78,7 +78,8 @@ class ContinuousFictitiousPlay:
         self.game = game
         self.target = target
         if initial is None:
-            initial = tuple(0.5 * (low + high) for low, high in game.bounds)  # type: ignore[assignment]
+            (low_d, high_d), (low_a, high_a) = game.bounds
+            initial = (0.5 * (low_d + high_d), 0.5 * (low_a + high_a))
         self._initial = (game.clip(Player.DEFENDER, initial[0]), game.clip(Player.ATTACKER, initial[1]))
         self._history: list[tuple[float, float]] = []
         self._sums = [0.0, 0.0]

@@ -122,7 +122,7 @@ class ForestDefenderOracle:
         rho, cos_phi, sin_phi = (
             torch.from_numpy(v) for v in (stops[:, 0], np.cos(stops[:, 1]), np.sin(stops[:, 1]))
         )
-        guards = []
+        guards: list[tuple[float, float]] = []
         for _ in range(game.guards):
             remaining = members @ (weights * uncaught)  # [S]
             best = int(np.argmax(remaining))

@@ -83,6 +83,13 @@ def _mlp(sizes: list[int], final_relu: bool = False) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def _linear(mlp: nn.Sequential, index: int) -> nn.Linear:
+    """The `index`-th layer of an `_mlp`, which is a Linear (Sequential's indexing types it Module)."""
+    layer = mlp[index]
+    assert isinstance(layer, nn.Linear)
+    return layer
+
+
 def _unit(vectors: torch.Tensor) -> torch.Tensor:
     return vectors / vectors.norm(dim=-1, keepdim=True).clamp_min(1e-8)
 
@@ -186,7 +193,15 @@ class ConstantVelocity(TrajectoryModel):
         super().__init__()
         self.config = config or ConstantVelocityConfig()
 
-    def step(self, state, position, present, velocity, batch, prepared):
+    def step(
+        self,
+        state: Any,
+        position: torch.Tensor,
+        present: torch.Tensor,
+        velocity: torch.Tensor,
+        batch: SceneBatch,
+        prepared: Any,
+    ) -> tuple[Any, torch.Tensor]:
         return state, torch.zeros_like(position)
 
 
@@ -216,7 +231,15 @@ class VLSTM(TrajectoryModel):
         zeros = like.new_zeros(agents, self.config.hidden)
         return zeros, zeros
 
-    def step(self, state, position, present, velocity, batch, prepared):
+    def step(
+        self,
+        state: Any,
+        position: torch.Tensor,
+        present: torch.Tensor,
+        velocity: torch.Tensor,
+        batch: SceneBatch,
+        prepared: Any,
+    ) -> tuple[Any, torch.Tensor]:
         if self.config.inertia:
             inputs = position
         else:
@@ -268,7 +291,15 @@ class FQA(TrajectoryModel):
         zeros = like.new_zeros(agents, self.config.hidden)
         return zeros, zeros
 
-    def step(self, state, position, present, velocity, batch, prepared):
+    def step(
+        self,
+        state: Any,
+        position: torch.Tensor,
+        present: torch.Tensor,
+        velocity: torch.Tensor,
+        batch: SceneBatch,
+        prepared: Any,
+    ) -> tuple[Any, torch.Tensor]:
         config = self.config
         hidden_tilde, cell = self.cell(position, state)  # [A, H]
         if not config.interactions:  # NoIntr
@@ -297,16 +328,16 @@ class FQA(TrajectoryModel):
             prepared["unit_kq"] = unit.T  # [2 + H, 64]
             prepared["bias_kq"] = torch.cat([self.keys.bias, self.queries.bias])
             # first response layers on [p_sr, h_s] = W_p p_s + W_h h_s - W_p p_r
-            first = torch.cat([self.yes[0].weight, self.no[0].weight])  # [2 * width, 2 + H]
+            first = torch.cat([_linear(self.yes, 0).weight, _linear(self.no, 0).weight])  # [2 * width, 2 + H]
             receiver_part = torch.cat([first[:, :2], torch.zeros_like(first[:, 2:])], dim=1)
             prepared["agent_response"] = torch.cat([first, receiver_part]).T  # [2 + H, 4 * width]
-            prepared["bias_response"] = torch.cat([self.yes[0].bias, self.no[0].bias])
+            prepared["bias_response"] = torch.cat([_linear(self.yes, 0).bias, _linear(self.no, 0).bias])
         else:
-            first = self.responses[0]
-            sender, receiver, unit = _split_edge_weight(first.weight, size)
+            first_layer = _linear(self.responses, 0)
+            sender, receiver, unit = _split_edge_weight(first_layer.weight, size)
             prepared["agent_response"] = torch.cat([sender, receiver]).T  # [2 + H, 2 * width]
             prepared["unit_response"] = unit.T
-            prepared["bias_response"] = first.bias
+            prepared["bias_response"] = first_layer.bias
         return prepared
 
     def _attention(

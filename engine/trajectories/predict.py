@@ -45,7 +45,7 @@ def predict_scenes(
         prepared = []
         for index in members:
             positions = np.asarray(scenes[index], dtype=np.float64)  # [N, S, 2]
-            mask = ~np.isnan(positions).any(axis=-1)  # [N, S]
+            mask = np.asarray(~np.isnan(positions).any(axis=-1))  # [N, S]
             prepared.append(Scene((np.nan_to_num(positions) / scale).astype(np.float32), mask))
         for chunk in chunk_indices([scene.agents for scene in prepared], pair_budget):
             if deadline is not None and time.monotonic() > deadline:

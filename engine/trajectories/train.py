@@ -186,6 +186,7 @@ class Trainer:
             parts = [rotated(part, self.torch_generator) for part in parts]
         counts = [int(counted_steps(part, teacher).sum()) for part in parts]
         total = max(sum(counts), 1)
+        assert self.optimizer is not None  # step() trains only models with parameters
         self.optimizer.zero_grad(set_to_none=True)
         batch_loss = 0.0
         for part, count in zip(parts, counts, strict=True):
