@@ -1,0 +1,25 @@
+# Generated from clients/_async/trajectories.py by scripts/unasync.py: do not edit.
+"""`client.models`: the trajectory models the service can predict with (shipped and trained)."""
+
+from __future__ import annotations
+
+import builtins
+from typing import TYPE_CHECKING
+
+from schemas.trajectories import ModelInfo, ModelList
+
+if TYPE_CHECKING:
+    from clients._sync.client import Client
+
+
+class Models:
+    def __init__(self, client: Client) -> None:
+        self._client = client
+
+    def list(self) -> builtins.list[ModelInfo]:
+        response = self._client.request("GET", "/v1/models")
+        return ModelList.model_validate(response.json()).data
+
+    def get(self, name: str) -> ModelInfo:
+        response = self._client.request("GET", f"/v1/models/{name}")
+        return ModelInfo.model_validate(response.json())

@@ -1,0 +1,1 @@
+"""Developer scripts (not installed): `python scripts/<name>.py` from the repository root."""
