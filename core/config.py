@@ -33,9 +33,8 @@ class Settings(BaseSettings):
     worker_concurrency: int = Field(default=2, ge=1)
     """processes per worker (Celery prefork pool)"""
     prediction_timeout_s: float = 30.0
-    """POST /v1/predictions waits this long for a predictor before answering 503: the largest batch
-    allowed (MAX_PAIR_STEPS, 10M agent-pair steps) takes FQA 10–20 s on one core of this project's
-    machines, and a 1000-window ETH-UCY batch timed out at 10 s on a slow hour (measured)"""
+    """POST /v1/predictions waits this long for a predictor before answering 503: above what the
+    largest batch allowed (MAX_PAIR_STEPS, 10M agent-pair steps) takes FQA on one core (BENCHMARKS.md)"""
     predictor: bool = True
     """`interplay worker` also starts a predictor process (answers POST /v1/predictions)"""
     redis_timeout_s: float = 2.0

@@ -1,12 +1,9 @@
 """Big JSON bodies, fast: parsed with orjson, with the cyclic garbage collector kept off them.
 
-The big bodies (1000-scene predictions, trajectory rows) are mostly numbers. For a 4 MB batch of
-1000 scenes (measured, 2026-12-12):
-- the stdlib parser took 263 ms, orjson 43 ms;
-- the garbage collector's full passes over the ~1M lists such a request creates (none of them in
-  a cycle) doubled the whole API call: 788 ms with it, ~430 ms with it paused. Most of that was
-  during parsing and FastAPI's validation of the parsed body.
-So a big body is parsed with the collector paused, then frozen (`gc.freeze()`: later collections
+The big bodies (1000-scene predictions, trajectory rows) are mostly numbers in ~1M lists, none
+of them in a cycle: the stdlib parser is ~6× slower than orjson on them, and the collector's full
+passes over them cost as much as the rest of the call (BENCHMARKS.md, "orjson, and the collector
+kept off big bodies"). So a big body is parsed with the collector paused, then frozen (`gc.freeze()`: later collections
 skip it, and everything else alive then) until its request ends (`gc.unfreeze()`); handlers wrap
 their own heavy synchronous steps in `gc_paused()`. Neither a pause nor a freeze stops the collector
 across an `await` for new objects, so a slow upload or a long wait for a worker costs other

@@ -13,9 +13,8 @@ in the networks' actions, as in the simple games of §6.3.1.
 
 Beyond the thesis, a network player can be assisted by an exact best-response oracle
 (`exact_oracles`, `exact_fraction`): each resource (row) of its action comes from the oracle with
-probability `exact_fraction`. A gradient best response can sit in one basin for good: on the
-forest F3 the attacker network never found the centre (a stop at radius 0, the sigmoid's edge),
-so the defender never learned to guard it and ε_D stayed pinned there however long it played.
+probability `exact_fraction`, because a gradient best response can sit in one basin for good
+(docs/forest.md says where that happened and what it cost).
 """
 
 from __future__ import annotations

@@ -74,8 +74,8 @@ def collate(scenes: Sequence[Scene]) -> SceneBatch:
 
 
 PAIR_BUDGET = 8192
-"""agent pairs (slots²) per forward chunk: pair tensors of this size stay in cache, which measured
-1.4–1.9× faster per pair than whole 32-scene batches of 50-agent scenes on this CPU"""
+"""agent pairs (slots²) per forward chunk: pair tensors of this size stay in cache (faster per pair
+than whole 32-scene batches of 50-agent scenes: BENCHMARKS.md)"""
 
 
 def chunk_indices(counts: Sequence[int], pair_budget: int = PAIR_BUDGET) -> list[list[int]]:
