@@ -3,11 +3,11 @@
 The big bodies (1000-scene predictions, trajectory rows) are mostly numbers in ~1M lists, none
 of them in a cycle: the stdlib parser is ~6× slower than orjson on them, and the collector's full
 passes over them cost as much as the rest of the call (BENCHMARKS.md, "orjson, and the collector
-kept off big bodies"). So a big body is parsed with the collector paused, then frozen (`gc.freeze()`: later collections
-skip it, and everything else alive then) until its request ends (`gc.unfreeze()`); handlers wrap
-their own heavy synchronous steps in `gc_paused()`. Neither a pause nor a freeze stops the collector
-across an `await` for new objects, so a slow upload or a long wait for a worker costs other
-requests nothing. Routers opt in with `APIRouter(route_class=FastJSONRoute)`.
+kept off big bodies"). So a big body is parsed with the collector paused, then frozen
+(`gc.freeze()`: later collections skip it, and everything else alive then) until its request ends
+(`gc.unfreeze()`); handlers wrap their own heavy synchronous steps in `gc_paused()`. Neither a
+pause nor a freeze stops the collector across an `await` for new objects, so a slow upload or a
+long wait for a worker costs other requests nothing. Routers opt in with `APIRouter(route_class=FastJSONRoute)`.
 """
 
 from __future__ import annotations
