@@ -7,7 +7,8 @@ kept off big bodies"). So a big body is parsed with the collector paused, then f
 (`gc.freeze()`: later collections skip it, and everything else alive then) until its request ends
 (`gc.unfreeze()`); handlers wrap their own heavy synchronous steps in `gc_paused()`. Neither a
 pause nor a freeze stops the collector across an `await` for new objects, so a slow upload or a
-long wait for a worker costs other requests nothing. Routers opt in with `APIRouter(route_class=FastJSONRoute)`.
+long wait for a worker costs other requests nothing. Routers opt in with
+`APIRouter(route_class=FastJSONRoute)`.
 """
 
 from __future__ import annotations
