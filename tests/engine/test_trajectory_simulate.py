@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from engine.trajectories import collisions
 from engine.trajectories import simulate as sim
 from engine.trajectories.data import load_dataset
 from engine.trajectories.simulate import (
@@ -175,7 +176,7 @@ def bounce(x, v, centres=None, radii=None, steps=3):
     centres = np.zeros((1, 2)) if centres is None else np.asarray(centres, dtype=float)
     radii = np.zeros(1) if radii is None else np.asarray(radii, dtype=float)
     balls = len(x)
-    (positions, velocities), hits = sim._bounce(
+    (positions, velocities), hits = collisions._bounce(
         np.asarray(x, dtype=float)[..., None].copy(),
         np.asarray(v, dtype=float)[..., None].copy(),
         centres[..., None],
