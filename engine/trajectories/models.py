@@ -9,6 +9,7 @@ rollout feeds ground truth for the first `teacher_steps` steps and the model's o
 that, holding each agent's mask from the last observed step.
 
 This module holds only the modules and their configs; training, data and checkpoints live elsewhere.
+It is over 400 lines on purpose: as nanoGPT's model.py, every model beside its config, read as one.
 """
 
 from __future__ import annotations
