@@ -205,7 +205,8 @@ FORBIDDEN: dict[str, frozenset[str]] = {
 # package -> all it may import besides the standard library: what installs with the base package.
 ONLY: dict[str, frozenset[str]] = {
     "schemas": frozenset({"schemas", "pydantic"}),
-    "clients": frozenset({"clients", "schemas", "httpx", "pydantic"}),
+    # pydantic_core is pydantic's own engine, installed with it (the client serialises with it)
+    "clients": frozenset({"clients", "schemas", "httpx", "pydantic", "pydantic_core"}),
 }
 
 
