@@ -4,7 +4,7 @@
 After httpcore's scripts/unasync.py: each generated file is its source with token substitutions
 (`async def` -> `def`, `await x` -> `x`, `AsyncClient` -> `Client`, ...) and a header saying it is
 generated. `--check` writes nothing and exits 1 when a generated file is missing, stale or edited,
-or a file in the target has no source; CI and tests/clients/test_unasync.py run it.
+or a file in the target has no source (tests/clients/test_unasync.py runs it).
 
     python scripts/unasync.py            # regenerate clients/_sync/
     python scripts/unasync.py --check    # exit 1 if clients/_sync/ is not what this would write
