@@ -5,16 +5,17 @@ from __future__ import annotations
 import json
 import math
 from datetime import datetime
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from schemas.forests import UUID_PATTERN
 from schemas.problems import Problem
 
 JobStatus = Literal["queued", "running", "canceling", "succeeded", "failed", "canceled"]
 FINISHED_STATUSES: frozenset[str] = frozenset({"succeeded", "failed", "canceled"})
 EventLevel = Literal["debug", "info", "warning", "error"]
-EVENT_LEVELS: frozenset[str] = frozenset(EventLevel.__args__)
+EVENT_LEVELS: frozenset[str] = frozenset(get_args(EventLevel))
 
 
 MAX_METADATA_DEPTH = 16
@@ -70,7 +71,7 @@ class Progress(BaseModel):
 class Job(BaseModel):
     """A job, the unit of every long computation."""
 
-    id: str
+    id: str = Field(json_schema_extra={"pattern": UUID_PATTERN})
     type: str
     status: JobStatus
     input: dict[str, Any]

@@ -7,9 +7,9 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, model_validator
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, Strict, model_validator
 
-from schemas.games import StrictInput
+from schemas.games import StrictInput, when
 
 MAX_AGENTS = 1000
 """agents in one scene"""
@@ -23,24 +23,29 @@ MAX_OBSERVED = 200
 MAX_HORIZON = 100
 MODEL_NAME_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,63}$"
 DATASET_NAMES = ("eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions")
-Point = tuple[float, float]
+Point = Annotated[tuple[float, float], Strict(False)]
+"""[x, y]: a JSON array, also where the model is strict (strict tuples take tuple objects only)"""
 
 
 class SceneAgent(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # Strict, as the whole request: JSON's own types only ("1" is no number), as the document says.
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     id: str = Field(min_length=1, max_length=100, description="The agent's id, echoed in the answer.")
     positions: list[Point | None] = Field(
         min_length=1,
         max_length=MAX_OBSERVED,
-        description="Observed [x, y] per step, oldest first; null where the agent was not seen.",
+        description="Observed [x, y] per step, oldest first; null where the agent was not seen "
+        "(at least 2 steps observed).",
+        # Checked with the scene's other rules in Scene.problems; stated here for the document.
+        json_schema_extra={"contains": {"type": "array"}, "minContains": 2},
     )
 
 
 class Scene(BaseModel):
     """One scene: every agent observed over the same steps (null marks an absent step)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     agents: list[SceneAgent] = Field(min_length=1, max_length=MAX_AGENTS)
 
@@ -73,9 +78,22 @@ class Scene(BaseModel):
 class PredictionRequest(BaseModel):
     """`POST /v1/predictions`: one `scene`, or many `scenes` predicted in one batch."""
 
-    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        protected_namespaces=(),
+        # Exactly one of the two, as _one_of checks; null counts as absent.
+        json_schema_extra={
+            "oneOf": [
+                {"required": ["scene"], "properties": {"scene": {"type": "object"}}},
+                {"required": ["scenes"], "properties": {"scenes": {"type": "array"}}},
+            ]
+        },
+    )
 
-    model: str = Field(max_length=64, description="A model name from `GET /v1/models`.")
+    model: str = Field(
+        pattern=MODEL_NAME_PATTERN, description="A model name from `GET /v1/models`, or 'cvm'."
+    )
     scene: Scene | None = None
     scenes: list[Scene] | None = Field(default=None, min_length=1, max_length=MAX_SCENES)
     horizon: int = Field(default=12, ge=1, le=MAX_HORIZON, description="Future steps to predict.")
@@ -201,6 +219,12 @@ class CVMOptions(StrictInput):
 MODEL_OPTIONS: dict[str, type[StrictInput]] = {"fqa": FQAOptions, "vlstm": VLSTMOptions, "cvm": CVMOptions}
 DatasetName = Literal["eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions"]
 FoldName = Literal["eth", "hotel", "univ", "zara1", "zara2"]
+SplitName = Literal["train", "val", "test"]
+
+
+def _test_split_only() -> list[SplitName]:
+    return ["test"]
+
 
 
 class TrainingParams(StrictInput):
@@ -243,10 +267,35 @@ class TrajectoryData(StrictInput):
     )
 
 
+def _training_rules(schema: dict[str, Any]) -> None:
+    """What TrajectoryTrainInput._consistent checks, for the document: the options of the model's
+    kind (fqa by default), 'data' exactly with dataset 'custom', 'fold' only with 'eth_ucy'."""
+    options = {
+        kind: {"properties": {"model_options": model.model_json_schema()}}
+        for kind, model in MODEL_OPTIONS.items()
+    }
+    schema["allOf"] = [
+        {"if": {"properties": {"model": {"const": "fqa"}}}, "then": options["fqa"]},  # absent = fqa
+        when("model", "vlstm", options["vlstm"]),
+        when("model", "cvm", options["cvm"]),
+        when(
+            "dataset",
+            "custom",
+            {"required": ["data"], "properties": {"data": {"type": "object"}}},
+            {"properties": {"data": {"type": "null"}}},
+        ),
+        {
+            "if": {"required": ["fold"], "properties": {"fold": {"type": "string"}}},
+            "then": {"required": ["dataset"], "properties": {"dataset": {"const": "eth_ucy"}}},
+        },
+    ]
+    schema["properties"]["name"]["not"] = {"enum": ["cvm"]}
+
+
 class TrajectoryTrainInput(StrictInput):
     """`trajectory.train`: fit a model on a named dataset (or your rows) and register the best checkpoint."""
 
-    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+    model_config = ConfigDict(extra="forbid", protected_namespaces=(), json_schema_extra=_training_rules)
 
     name: Annotated[str, Field(pattern=MODEL_NAME_PATTERN)] | None = Field(
         default=None, description="Register the model under this name (default: '<model>-<dataset>-<job>')."
@@ -255,9 +304,8 @@ class TrajectoryTrainInput(StrictInput):
     fold: FoldName | None = Field(default=None, description="ETH-UCY benchmark fold (eth_ucy only).")
     data: TrajectoryData | None = Field(default=None, description="Your rows, with dataset 'custom'.")
     model: ModelKind = "fqa"
-    init_model: str | None = Field(
+    init_model: Annotated[str, Field(pattern=MODEL_NAME_PATTERN)] | None = Field(
         default=None,
-        max_length=64,
         description="Start from this registered model's weights and config (fine-tuning); same kind.",
     )
     model_options: dict[str, Any] = Field(
@@ -275,7 +323,8 @@ class TrajectoryTrainInput(StrictInput):
 
     @model_validator(mode="after")
     def _consistent(self) -> TrajectoryTrainInput:
-        MODEL_OPTIONS[self.model].model_validate(self.model_options)  # 422 at submit, not a failed job
+        # 422 at submit, not a failed job; strict, as the rest of the input: 32, not "32"
+        MODEL_OPTIONS[self.model].model_validate(self.model_options, strict=True)
         if self.name == "cvm":
             raise ValueError("'cvm' is the built-in constant-velocity model; pick another name")
         if self.dataset == "custom" and self.data is None:
@@ -318,10 +367,12 @@ class TrajectoryEvaluateInput(StrictInput):
 
     model_config = ConfigDict(extra="forbid", protected_namespaces=())
 
-    model: str = Field(max_length=64, description="A name from GET /v1/models, or 'cvm' (constant velocity).")
+    model: str = Field(
+        pattern=MODEL_NAME_PATTERN, description="A name from GET /v1/models, or 'cvm' (constant velocity)."
+    )
     dataset: DatasetName = "fqa_ethucy"
     fold: FoldName | None = None
-    splits: list[Literal["train", "val", "test"]] = Field(default_factory=lambda: ["test"], min_length=1)
+    splits: list[SplitName] = Field(default_factory=_test_split_only, min_length=1)
     seed: int = Field(default=0, ge=0, description="Seed of the synthetic sets (and of custom splits).")
     synthetic_scenes: int | None = Field(
         default=None, ge=20, le=20_000, description="As in trajectory.train."
