@@ -186,7 +186,8 @@ class CoverageForest:
         mass = torch.zeros(grid.bins * grid.bins, dtype=torch.float64)
         mass.index_add_(0, flat, torch.ones(len(kept), dtype=torch.float64))
         sums = torch.zeros(grid.bins * grid.bins, 2, dtype=torch.float64).index_add_(0, flat, kept)
-        anchors = torch.where(mass[:, None] > 0, sums / mass.clamp(min=1)[:, None], grid.centres.reshape(-1, 2))
+        centroids = sums / mass.clamp(min=1)[:, None]
+        anchors = torch.where(mass[:, None] > 0, centroids, grid.centres.reshape(-1, 2))
         return cls(
             geometry,
             grid,
