@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationInfo, field_validator
 
-from schemas.games import StrictInput
+from schemas.games import Integer, StrictInput, when, when_given
 
 MAX_TREES = 100_000
 MAX_RESOURCES = 64
@@ -21,12 +21,27 @@ UUID_PATTERN = r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
 ForestId = Annotated[str, Field(pattern=UUID_PATTERN, description="A forest id from `POST /v1/forests`.")]
 
 
+UnitCoordinate = Annotated[FiniteFloat, Field(ge=-1, le=1)]
+"""x or y of a point in the unit disk (being inside the disk itself is checked per point)"""
+
+
 class ForestCreate(BaseModel):
     """JSON body of `POST /v1/forests`: a tree list or a preset (images go as multipart)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(
+        extra="forbid",
+        allow_inf_nan=False,
+        # Exactly one of the two, as the route checks; null counts as absent. (if/then/else rather
+        # than oneOf: client generators read a oneOf beside properties as a union of its branches.)
+        json_schema_extra=when_given(
+            "trees",
+            "array",
+            {"properties": {"preset": {"type": "null"}}},
+            {"required": ["preset"], "properties": {"preset": {"type": "string"}}},
+        ),
+    )
 
-    trees: list[tuple[FiniteFloat, FiniteFloat]] | None = Field(
+    trees: list[tuple[UnitCoordinate, UnitCoordinate]] | None = Field(
         default=None,
         min_length=1,
         max_length=MAX_TREES,
@@ -39,7 +54,7 @@ class ForestCreate(BaseModel):
 
 
 class ForestInfo(BaseModel):
-    id: str
+    id: str = Field(json_schema_extra={"pattern": UUID_PATTERN})
     kind: Literal["image", "trees", "preset"]
     trees_total: float = Field(description="Trees in the forest (a density's total mass).")
     preset: str | None = None
@@ -61,17 +76,38 @@ class ForestParams(StrictInput):
         description="R_l, in [0.01, 0.2]: chop fields are exact on a 0.005 grid; their cost grows as R_l²",
     )
     ambush_penalty: FiniteFloat = Field(default=4.0, ge=0, le=1e6, description="r_pen")
-    samples: int = Field(default=1000, ge=1000, le=20_000, description="Samples of each mixed strategy.")
-    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    samples: Integer = Field(default=1000, ge=1000, le=20_000, description="Samples of each mixed strategy.")
+    seed: Integer = Field(default=0, ge=0, le=2**31 - 1)
 
 
 class PolarStrategy(BaseModel):
     """A mixed strategy as samples of pure actions: samples[k][resource] = [radius, angle] (polar)
     or [x, y] (cartesian); either way every position lies in the unit disk."""
 
-    model_config = ConfigDict(allow_inf_nan=False)
+    model_config = ConfigDict(
+        allow_inf_nan=False,
+        # _inside_the_disk for polar samples (cartesian ones need x² + y² <= 1: not expressible).
+        json_schema_extra={
+            "allOf": [
+                when(
+                    "coordinates",
+                    "cartesian",
+                    {},
+                    {
+                        "properties": {
+                            "samples": {
+                                "items": {"items": {"prefixItems": [{"minimum": 0, "maximum": 1 + 1e-9}]}}
+                            }
+                        }
+                    },
+                )
+            ]
+        },
+    )
 
-    samples: list[list[tuple[FiniteFloat, FiniteFloat]]] = Field(min_length=1, max_length=MAX_SAMPLES)
+    samples: list[
+        Annotated[list[tuple[FiniteFloat, FiniteFloat]], Field(min_length=1, max_length=MAX_RESOURCES)]
+    ] = Field(min_length=1, max_length=MAX_SAMPLES)
     coordinates: Literal["polar", "cartesian"] = Field(default="polar", validate_default=True)
 
     @field_validator("samples")
@@ -114,7 +150,7 @@ class PolarStrategy(BaseModel):
 class DeepFPParams(StrictInput):
     """DeepFP's settings for `forest.solve` (SPEC §2.2); defaults finish in 5 minutes on 2 cores."""
 
-    games: int = Field(default=40_000, ge=10, le=400_000, description="max_games: the game budget.")
+    games: Integer = Field(default=40_000, ge=10, le=400_000, description="max_games: the game budget.")
     max_seconds: FiniteFloat = Field(
         default=240.0,
         gt=0,
@@ -125,7 +161,9 @@ class DeepFPParams(StrictInput):
     memory_fraction: FiniteFloat = Field(
         default=1.0, gt=0, le=1, description="η: the belief keeps the most recent η·games games."
     )
-    oracle_batch: int = Field(default=3, ge=1, le=32, description="m_D: attacker actions per oracle call.")
+    oracle_batch: Integer = Field(
+        default=3, ge=1, le=32, description="m_D: attacker actions per oracle call."
+    )
     exact_fraction: FiniteFloat = Field(
         default=0.25,
         ge=0,
@@ -138,32 +176,51 @@ class DeepFPParams(StrictInput):
         description="What the attacker's best-response network trains against: 'surrogate', the game's "
         "reward with a soft ambush (differentiable, fast); 'learned', the thesis's game-model network.",
     )
-    model_pretrain_steps: int = Field(
+    model_pretrain_steps: Integer = Field(
         default=2000,
         ge=0,
         le=100_000,
         description="'learned': game-model steps on random games before play starts.",
     )
-    evaluate_every: int = Field(
+    evaluate_every: Integer = Field(
         default=2000,
         ge=0,
         le=400_000,
         description="Games between exploitability estimates in progress events (0: only at the end).",
     )
-    evaluation_samples: int = Field(
+    evaluation_samples: Integer = Field(
         default=2000, ge=100, le=20_000, description="Belief samples used by the progress estimates."
     )
 
 
 class ForestSolveInput(StrictInput):
+    model_config = ConfigDict(
+        # _dlp_is_single_resource, for the document (deepfp is the default).
+        json_schema_extra={
+            "allOf": [
+                when(
+                    "algorithm",
+                    "dlp",
+                    {"properties": {"guards": {"const": 1}, "lumberjacks": {"const": 1}}},
+                    {
+                        "properties": {
+                            "guards": {"maximum": MAX_DEEPFP_RESOURCES},
+                            "lumberjacks": {"maximum": MAX_DEEPFP_RESOURCES},
+                        }
+                    },
+                )
+            ]
+        }
+    )
+
     algorithm: Literal["deepfp", "dlp"] = Field(
         default="deepfp",
         description="'deepfp': Deep Fictitious Play with the best-response oracle (any m, n <= 16); "
         "'dlp': the discretised LP baseline (m = n = 1 only).",
     )
     forest: ForestId
-    guards: int = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
-    lumberjacks: int = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
+    guards: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
+    lumberjacks: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
     params: ForestParams = Field(default_factory=ForestParams)
     deepfp: DeepFPParams = Field(default_factory=DeepFPParams, description="DeepFP's settings.")
 
@@ -179,7 +236,7 @@ class ForestSolveInput(StrictInput):
 
 class ForestEvaluateInput(StrictInput):
     forest: ForestId
-    lumberjacks: int = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
+    lumberjacks: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
     defender: PolarStrategy
     method: Literal["exact", "evolutionary", "both"] = Field(
         default="exact",

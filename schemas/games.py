@@ -4,12 +4,32 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    ValidationInfo,
+    field_validator,
+)
 
 MAX_MATRIX_SIDE = 1000
 MAX_PAYOFF = 1e12
 """|payoff| bound: sums over two million fictitious-play iterations stay far from overflow"""
 BoundedFloat = Annotated[float, Field(ge=-MAX_PAYOFF, le=MAX_PAYOFF, allow_inf_nan=False)]
+
+
+def _whole_number_as_int(value: Any) -> Any:
+    """12.0 as 12: JSON Schema's integer is any number without a fraction, which strict validation
+    (int objects only) would refuse."""
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+Integer = Annotated[int, BeforeValidator(_whole_number_as_int)]
+"""an integer field of a request, as the document's `integer` (12 and 12.0; not "12" nor true)"""
+OptionalInteger = Annotated[int | None, BeforeValidator(_whole_number_as_int)]
+"""Integer or null (not `Integer | None`: its bounds would reach the JSON schema as 'ge', 'le')"""
 
 
 class StrictInput(BaseModel):
@@ -18,8 +38,34 @@ class StrictInput(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
+def when(
+    field: str, value: str, then: dict[str, Any], otherwise: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """JSON Schema for `if field == value then ... else ...` (an absent field takes the `else`),
+    to state in the document the rules that a model's validators check across fields."""
+    rule: dict[str, Any] = {
+        "if": {"required": [field], "properties": {field: {"const": value}}},
+        "then": then,
+    }
+    if otherwise is not None:
+        rule["else"] = otherwise
+    return rule
+
+
+def when_given(field: str, json_type: str, then: dict[str, Any], otherwise: dict[str, Any]) -> dict[str, Any]:
+    """JSON Schema for `if field is given (as json_type, not null) then ... else ...`."""
+    return {
+        "if": {"required": [field], "properties": {field: {"type": json_type}}},
+        "then": then,
+        "else": otherwise,
+    }
+
+
+PayoffRow = Annotated[list[BoundedFloat], Field(min_length=1, max_length=MAX_MATRIX_SIDE)]
+
+
 class MatrixSolveInput(StrictInput):
-    payoff: list[list[BoundedFloat]] = Field(
+    payoff: list[PayoffRow] = Field(
         min_length=1,
         max_length=MAX_MATRIX_SIDE,
         description="The row player's payoffs A[i][j] (zero-sum: the column player gets -A[i][j]); "
@@ -29,7 +75,7 @@ class MatrixSolveInput(StrictInput):
     algorithm: Literal["lp", "fictitious_play"] = Field(
         default="lp", description="'lp': exact (HiGHS); 'fictitious_play': Brown's iterative method."
     )
-    iterations: int = Field(
+    iterations: Integer = Field(
         default=20_000, ge=1, le=2_000_000, description="Fictitious play: the iteration budget."
     )
     target_gap: FiniteFloat | None = Field(
@@ -78,6 +124,38 @@ CONTINUOUS_PARAMS: dict[str, dict[str, float]] = {"concave_convex": {}, "cournot
 
 
 class ContinuousSolveInput(StrictInput):
+    model_config = ConfigDict(
+        # What _params_for_game and _deepfp_games check, but c < a when both are given.
+        json_schema_extra={
+            "allOf": [
+                when("game", "concave_convex", {"properties": {"params": {"maxProperties": 0}}}),
+                when(
+                    "game",
+                    "cournot",
+                    {
+                        "properties": {
+                            "params": {
+                                "propertyNames": {"enum": ["a", "c"]},
+                                "properties": {"a": {"exclusiveMinimum": 0}, "c": {"minimum": 0}},
+                                "allOf": [  # the default of the one left out: a = 2, c = 1
+                                    {
+                                        "if": {"not": {"required": ["c"]}},
+                                        "then": {"properties": {"a": {"exclusiveMinimum": 1}}},
+                                    },
+                                    {
+                                        "if": {"not": {"required": ["a"]}},
+                                        "then": {"properties": {"c": {"exclusiveMaximum": 2}}},
+                                    },
+                                ],
+                            }
+                        }
+                    },
+                ),
+                when("algorithm", "deepfp", {"properties": {"iterations": {"maximum": 200_000}}}),
+            ]
+        }
+    )
+
     game: Literal["concave_convex", "cournot"] = Field(description="Which game of SPEC §1.")
     params: dict[str, BoundedFloat] = Field(
         default_factory=dict,
@@ -94,8 +172,8 @@ class ContinuousSolveInput(StrictInput):
         description="DeepFP: per player, a best-response network (one sigmoid layer from 2-D noise, "
         "trained on the exact reward) or the exact best-response oracle of SPEC §1.",
     )
-    seed: int = Field(default=0, ge=0, le=2**31 - 1, description="DeepFP: the random seed.")
-    iterations: int = Field(
+    seed: Integer = Field(default=0, ge=0, le=2**31 - 1, description="DeepFP: the random seed.")
+    iterations: Integer = Field(
         default=20_000,
         ge=1,
         le=2_000_000,
@@ -153,7 +231,7 @@ class SleepInput(StrictInput):
     """Debug job: sleeps in `steps` equal slices, reporting progress and honouring cancellation."""
 
     seconds: FiniteFloat = Field(default=1.0, ge=0, le=60)
-    steps: int = Field(default=10, ge=1, le=10_000)
+    steps: Integer = Field(default=10, ge=1, le=10_000)
 
 
 class CrashInput(StrictInput):

@@ -128,3 +128,8 @@ def time_limits(spec: JobTypeSpec, max_job_seconds: float) -> tuple[float, float
     hard = min(spec.time_limit_s, max_job_seconds)
     soft = min(spec.soft_time_limit_s, hard * 0.95)
     return soft, hard
+
+
+def offered_job_types(debug_jobs: bool) -> list[JobTypeSpec]:
+    """The job types a deployment offers: the debug ones only when INTERPLAY_DEBUG_JOBS is on."""
+    return [spec for spec in JOB_TYPES.values() if debug_jobs or not spec.debug]

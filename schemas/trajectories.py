@@ -9,7 +9,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, Strict, model_validator
 
-from schemas.games import StrictInput, when
+from schemas.games import Integer, OptionalInteger, StrictInput, when, when_given
 
 MAX_AGENTS = 1000
 """agents in one scene"""
@@ -82,13 +82,14 @@ class PredictionRequest(BaseModel):
         extra="forbid",
         strict=True,
         protected_namespaces=(),
-        # Exactly one of the two, as _one_of checks; null counts as absent.
-        json_schema_extra={
-            "oneOf": [
-                {"required": ["scene"], "properties": {"scene": {"type": "object"}}},
-                {"required": ["scenes"], "properties": {"scenes": {"type": "array"}}},
-            ]
-        },
+        # Exactly one of the two, as _one_of checks; null counts as absent (if/then/else, as in
+        # ForestCreate).
+        json_schema_extra=when_given(
+            "scene",
+            "object",
+            {"properties": {"scenes": {"type": "null"}}},
+            {"required": ["scenes"], "properties": {"scenes": {"type": "array"}}},
+        ),
     )
 
     model: str = Field(
@@ -96,7 +97,7 @@ class PredictionRequest(BaseModel):
     )
     scene: Scene | None = None
     scenes: list[Scene] | None = Field(default=None, min_length=1, max_length=MAX_SCENES)
-    horizon: int = Field(default=12, ge=1, le=MAX_HORIZON, description="Future steps to predict.")
+    horizon: Integer = Field(default=12, ge=1, le=MAX_HORIZON, description="Future steps to predict.")
 
     @model_validator(mode="after")
     def _one_of(self) -> PredictionRequest:
@@ -187,12 +188,12 @@ ModelKind = Literal["fqa", "vlstm", "cvm"]
 class FQAOptions(StrictInput):
     """FQA config fields a user may set (engine.trajectories.models.FQAConfig), with sane bounds."""
 
-    hidden: int = Field(default=32, ge=4, le=256)
-    decisions: int = Field(default=8, ge=1, le=32)
-    key_dim: int = Field(default=4, ge=1, le=32)
-    response_dim: int = Field(default=6, ge=1, le=32)
-    response_hidden: int = Field(default=41, ge=4, le=256)
-    attention: int = Field(default=32, ge=4, le=256)
+    hidden: Integer = Field(default=32, ge=4, le=256)
+    decisions: Integer = Field(default=8, ge=1, le=32)
+    key_dim: Integer = Field(default=4, ge=1, le=32)
+    response_dim: Integer = Field(default=6, ge=1, le=32)
+    response_hidden: Integer = Field(default=41, ge=4, le=256)
+    attention: Integer = Field(default=32, ge=4, le=256)
     human_knowledge: bool = False
     edge_distance: float | None = Field(default=None, gt=0)
     interactions: bool = True
@@ -202,8 +203,8 @@ class FQAOptions(StrictInput):
 
 
 class VLSTMOptions(StrictInput):
-    embedding: int = Field(default=32, ge=4, le=256)
-    hidden: int = Field(default=64, ge=4, le=512)
+    embedding: Integer = Field(default=32, ge=4, le=256)
+    hidden: Integer = Field(default=64, ge=4, le=512)
     center: bool = False
     inertia: bool = Field(
         default=False,
@@ -226,17 +227,16 @@ def _test_split_only() -> list[SplitName]:
     return ["test"]
 
 
-
 class TrainingParams(StrictInput):
     """SPEC §4's training defaults; `max_seconds` bounds the wall time (the best model so far is kept)."""
 
     learning_rate: float = Field(default=1e-3, gt=0, le=1)
     lr_decay: float = Field(default=0.8, gt=0, le=1)
-    lr_decay_every: int = Field(default=5, ge=1)
-    batch_size: int = Field(default=32, ge=1, le=1024)
-    min_epochs: int = Field(default=50, ge=0, le=1000)
-    max_epochs: int = Field(default=100, ge=1, le=1000)
-    patience: int = Field(default=10, ge=1, le=1000)
+    lr_decay_every: Integer = Field(default=5, ge=1)
+    batch_size: Integer = Field(default=32, ge=1, le=1024)
+    min_epochs: Integer = Field(default=50, ge=0, le=1000)
+    max_epochs: Integer = Field(default=100, ge=1, le=1000)
+    patience: Integer = Field(default=10, ge=1, le=1000)
     burn_in: bool = True
     epoch_fraction: float = Field(
         default=1.0, gt=0, le=1, description="Random fraction of the training scenes visited per epoch."
@@ -313,8 +313,8 @@ class TrajectoryTrainInput(StrictInput):
         description="Model config fields, e.g. {'human_knowledge': true} or {'edge_distance': 0.5}.",
     )
     training: TrainingParams = Field(default_factory=TrainingParams)
-    seed: int = Field(default=0, ge=0, le=2**31 - 1)
-    synthetic_scenes: int | None = Field(
+    seed: Integer = Field(default=0, ge=0, le=2**31 - 1)
+    synthetic_scenes: OptionalInteger = Field(
         default=None,
         ge=20,
         le=20_000,
@@ -373,8 +373,8 @@ class TrajectoryEvaluateInput(StrictInput):
     dataset: DatasetName = "fqa_ethucy"
     fold: FoldName | None = None
     splits: list[SplitName] = Field(default_factory=_test_split_only, min_length=1)
-    seed: int = Field(default=0, ge=0, description="Seed of the synthetic sets (and of custom splits).")
-    synthetic_scenes: int | None = Field(
+    seed: Integer = Field(default=0, ge=0, description="Seed of the synthetic sets (and of custom splits).")
+    synthetic_scenes: OptionalInteger = Field(
         default=None, ge=20, le=20_000, description="As in trajectory.train."
     )
 
