@@ -6,6 +6,7 @@ import base64
 import binascii
 import hashlib
 import json
+import re
 import time
 from typing import Any
 
@@ -27,19 +28,24 @@ def owner_of(api_key: str | None) -> str:
     return hashlib.sha256(api_key.encode()).hexdigest()[:24]
 
 
+CURSOR_PATTERN = r"^[A-Za-z0-9_-]{76}$"
+"""a cursor: an index member (20-digit time, ':', job UUID: 57 bytes) in unpadded base64url"""
+
+
 def encode_cursor(member: str) -> str:
     return base64.urlsafe_b64encode(member.encode()).decode().rstrip("=")
 
 
-def decode_cursor(cursor: str) -> str:
-    try:
-        member = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
-    except (binascii.Error, UnicodeDecodeError, ValueError) as error:
-        raise InvalidCursorError("cursor is not one this API returned") from error
-    head, _, tail = member.partition(":")
-    if not (head.isdigit() and len(head) == 20 and tail):
+def decode_cursor(cursor: str) -> bytes:
+    """The index position a cursor names. Any string of CURSOR_PATTERN names one (the listing goes
+    on below those bytes in the index's order), so the pattern in the OpenAPI document is exactly
+    what this accepts; a cursor this API issued names the last job of the page before."""
+    if re.fullmatch(CURSOR_PATTERN, cursor) is None:
         raise InvalidCursorError("cursor is not one this API returned")
-    return member
+    try:
+        return base64.urlsafe_b64decode(cursor)
+    except (binascii.Error, ValueError) as error:  # unreachable for the pattern; kept as a guard
+        raise InvalidCursorError("cursor is not one this API returned") from error
 
 
 class JobStore:
@@ -110,7 +116,7 @@ class JobStore:
         scan_limit: int = 2000,
     ) -> tuple[list[Job], str | None]:
         """Newest first. Filters scan at most `scan_limit` entries per call, then hand back a cursor."""
-        upper = f"({decode_cursor(cursor)}" if cursor else "+"
+        upper: str | bytes = b"(" + decode_cursor(cursor) if cursor else "+"
         found: list[Job] = []
         scanned = 0
         last_member: str | None = None
