@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -33,6 +34,7 @@ TITLES = {
     500: "Internal error",
     503: "Service unavailable",
 }
+HTTP_METHODS = frozenset({"get", "put", "post", "delete", "options", "head", "patch", "trace"})
 CODES = {
     400: "bad_request",
     401: "unauthorized",
@@ -115,6 +117,23 @@ def validation_problem(error: ValidationError, prefix: Sequence[Any]) -> Problem
     return ProblemError(422, f"the request is invalid: {summary}", errors=errors)
 
 
+def documented_methods(app: FastAPI, path: str) -> list[str]:
+    """The methods the OpenAPI document gives the path (a path template's `{name}` matches one
+    segment): the same list clients see, whatever the router's internal layout."""
+    templates: list[tuple[re.Pattern[str], list[str]]] | None = getattr(app.state, "path_methods", None)
+    if templates is None:
+        templates = []
+        for template, item in app.openapi().get("paths", {}).items():
+            pattern = "/".join(
+                "[^/]+" if part.startswith("{") and part.endswith("}") else re.escape(part)
+                for part in template.split("/")
+            )
+            methods = sorted(method.upper() for method in item if method in HTTP_METHODS)
+            templates.append((re.compile(pattern), methods))
+        app.state.path_methods = templates
+    return next((methods for pattern, methods in templates if pattern.fullmatch(path)), [])
+
+
 def install_handlers(app: FastAPI) -> None:
     @app.exception_handler(ProblemError)
     async def _problem(request: Request, exc: ProblemError) -> JSONResponse:
@@ -138,9 +157,13 @@ def install_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         detail = exc.detail if isinstance(exc.detail, str) else TITLES.get(exc.status_code, "error")
-        return problem_response(
-            exc.status_code, detail, request.url.path, headers=getattr(exc, "headers", None)
-        )
+        headers = getattr(exc, "headers", None)
+        methods = documented_methods(request.app, request.url.path) if exc.status_code == 405 else []
+        if methods:
+            # Starlette names the methods of the first route that matched the path only; a path
+            # with GET and DELETE routes must list both (RFC 9110 §15.5.6).
+            headers = {**(headers or {}), "Allow": ", ".join(methods)}
+        return problem_response(exc.status_code, detail, request.url.path, headers=headers)
 
     @app.exception_handler(RedisConnectionError)
     @app.exception_handler(RedisTimeoutError)
@@ -163,10 +186,10 @@ def install_handlers(app: FastAPI) -> None:
 
 
 def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
-    """OpenAPI entries for the problem responses a route really returns."""
+    """OpenAPI entries for the problem responses a route really returns: problem+json only (a
+    `model` here would also document an application/json body that is never sent)."""
     return {
         status: {
-            "model": Problem,
             "description": TITLES.get(status, "Error"),
             "content": {PROBLEM_CONTENT_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}},
         }
