@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 import redis.asyncio as aioredis
 from fastapi import FastAPI
@@ -13,6 +14,7 @@ from core.config import Settings, get_settings
 from core.logs import configure_logging
 from service import __version__
 from service.middleware import AccessLogMiddleware, BodySizeLimitMiddleware
+from service.openapi import build_openapi, operation_id
 from service.problems import install_handlers
 from service.queue import TaskMessages
 from service.routes import forests, jobs, models, predictions, system
@@ -60,8 +62,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description="Game solving and trajectory prediction for interacting multi-agent systems. "
         "Every long computation is a job: POST /v1/jobs, then poll, wait or stream its events.",
         lifespan=lifespan,
+        generate_unique_id_function=operation_id,
     )
     app.state.settings = settings
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = build_openapi(app, settings)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to finish the document
     install_handlers(app)
     app.include_router(jobs.router)
     app.include_router(forests.router)

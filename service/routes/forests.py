@@ -24,6 +24,7 @@ from service.problems import ProblemError, problem_responses, validation_problem
 router = APIRouter(prefix="/v1/forests", tags=["forests"])
 ForestIdPath = Annotated[str, Path(pattern=UUID_PATTERN, description="The forest id returned at upload.")]
 MAX_TREES_TOTAL = 1e9
+IMAGE_FIELDS = ("file", "density", "trees_total")
 
 UPLOAD_BODY = {
     "requestBody": {
@@ -34,6 +35,7 @@ UPLOAD_BODY = {
                 "schema": {
                     "type": "object",
                     "required": ["file"],
+                    "additionalProperties": False,
                     "properties": {
                         "file": {
                             "type": "string",
@@ -48,11 +50,14 @@ UPLOAD_BODY = {
                         },
                         "trees_total": {
                             "type": "number",
+                            "exclusiveMinimum": 0,
+                            "maximum": MAX_TREES_TOTAL,
                             "default": PRESET_TREES,
                             "description": "trees in the whole forest",
                         },
                     },
-                }
+                },
+                "encoding": {"file": {"contentType": "image/png, image/jpeg"}},
             },
         },
     }
@@ -79,6 +84,13 @@ async def _from_image(request: Request) -> tuple[str, float, bytes, dict]:
         form = await request.form(max_files=1, max_fields=4)
     except Exception as error:  # malformed multipart of any kind
         raise ProblemError(400, f"the multipart body could not be parsed: {error}") from error
+    unknown = sorted(set(form.keys()) - set(IMAGE_FIELDS))
+    if unknown:
+        raise ProblemError(
+            422,
+            f"unknown multipart field(s) {unknown}; send {', '.join(IMAGE_FIELDS)}",
+            errors=[FieldError(pointer=f"/{name}", message="unknown field") for name in unknown],
+        )
     upload = form.get("file")
     if not isinstance(upload, UploadFile):
         raise ProblemError(
@@ -86,10 +98,10 @@ async def _from_image(request: Request) -> tuple[str, float, bytes, dict]:
             "send the image as the multipart field 'file'",
             errors=[FieldError(pointer="/file", message="required: a PNG or JPEG file")],
         )
-    trees_are = str(form.get("density") or "dark")
+    trees_are = str(form.get("density", "dark"))
     try:
-        trees_total = float(form.get("trees_total") or PRESET_TREES)
-    except ValueError:
+        trees_total = float(str(form.get("trees_total", PRESET_TREES)))
+    except ValueError:  # an empty field too: a number is what the document promises to take
         trees_total = float("nan")
     if not 0 < trees_total <= MAX_TREES_TOTAL:  # also rejects NaN
         raise ProblemError(
@@ -116,11 +128,11 @@ async def _from_image(request: Request) -> tuple[str, float, bytes, dict]:
 
 def _from_json(raw: bytes) -> tuple[str, float, bytes, dict]:
     try:
-        body = json.loads(raw)
+        json.loads(raw)  # malformed JSON is a 400 here too, with the stdlib's message as elsewhere
     except (ValueError, RecursionError) as error:
         raise ProblemError(400, f"the body is not valid JSON: {error}", code="malformed_json") from error
-    try:
-        forest = ForestCreate.model_validate(body)
+    try:  # strict, from the text: JSON's own types only ("0.5" is no coordinate), as the document says
+        forest = ForestCreate.model_validate_json(raw, strict=True)
     except ValidationError as error:
         raise validation_problem(error, ()) from error
     if (forest.trees is None) == (forest.preset is None):
@@ -142,6 +154,7 @@ def _from_json(raw: bytes) -> tuple[str, float, bytes, dict]:
 
 @router.post(
     "",
+    operation_id="forests-upload",
     status_code=201,
     response_model=ForestInfo,
     openapi_extra=UPLOAD_BODY,
@@ -164,7 +177,12 @@ async def create_forest(
     return _info(record)
 
 
-@router.get("/{forest_id}", response_model=ForestInfo, responses=problem_responses(401, 404, 422, 503))
+@router.get(
+    "/{forest_id}",
+    operation_id="forests-get",
+    response_model=ForestInfo,
+    responses=problem_responses(401, 404, 422, 503),
+)
 async def get_forest(forest_id: ForestIdPath, forests: ForestStoreDep, owner: OwnerDep) -> ForestInfo:
     """A forest's metadata."""
     record = await forests.get(forest_id, owner)
@@ -180,9 +198,13 @@ def _render(record: dict) -> bytes:
 
 @router.get(
     "/{forest_id}/image.png",
+    operation_id="forests-image",
     response_class=Response,
     responses={
-        200: {"content": {"image/png": {}}, "description": "The forest, drawn."},
+        200: {
+            "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "The forest, drawn.",
+        },
         **problem_responses(401, 404, 422, 503),
     },
 )

@@ -3,22 +3,23 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import hashlib
 import logging
 import re
 import time
 import uuid
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Header, Path, Query, Response
-from pydantic import ValidationError
+from fastapi import APIRouter, Header, Path, Query, Request, Response
+from pydantic import BaseModel, TypeAdapter, ValidationError, create_model
 from redis.exceptions import RedisError
 
 from core import modelstore
 from core.config import Settings
 from core.jobstore import dumps
 from core.logs import job_context
-from schemas.job_types import JOB_TYPES, JobTypeSpec
+from schemas.job_types import JobTypeSpec, offered_job_types
 from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
 from schemas.problems import FieldError
 from schemas.trajectories import TrajectoryEvaluateInput, TrajectoryTrainInput
@@ -26,7 +27,7 @@ from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, Settin
 from service.fastjson import FastJSONRoute
 from service.problems import ProblemError, problem_responses, validation_problem
 from service.routes.models import find_model
-from service.store import InvalidCursorError, JobStore
+from service.store import CURSOR_PATTERN, InvalidCursorError, JobStore
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], route_class=FastJSONRoute)
@@ -34,13 +35,15 @@ router = APIRouter(prefix="/v1/jobs", tags=["jobs"], route_class=FastJSONRoute)
 MAX_WAIT_S = 60.0
 UUID_PATTERN = r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
 JobId = Annotated[str, Path(pattern=UUID_PATTERN, description="The job id (a UUID) returned at creation.")]
+BINARY = {"schema": {"type": "string", "format": "binary"}}
 PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
 
 
 def _job_type(name: str, settings: Settings) -> JobTypeSpec:
-    spec = JOB_TYPES.get(name)
-    if spec is None or (spec.debug and not settings.debug_jobs):
-        known = ", ".join(n for n, s in JOB_TYPES.items() if settings.debug_jobs or not s.debug)
+    offered = {spec.name: spec for spec in offered_job_types(settings.debug_jobs)}
+    spec = offered.get(name)
+    if spec is None:
+        known = ", ".join(offered)
         raise ProblemError(
             422,
             f"unknown job type {name!r}; known types: {known}",
@@ -48,6 +51,15 @@ def _job_type(name: str, settings: Settings) -> JobTypeSpec:
             errors=[FieldError(pointer="/type", message=f"must be one of: {known}")],
         )
     return spec
+
+
+@functools.cache
+def _strict_input(spec: JobTypeSpec) -> TypeAdapter[Any]:
+    """Reads `input` of a job's JSON body as `spec`'s input model, strictly: JSON's own types only
+    (no "5" or true for a number), so what the OpenAPI document calls invalid is refused. Read from
+    the JSON text, where arrays may be tuples and NaN literals still fail as not finite."""
+    body = create_model(f"{spec.input_model.__name__}Body", input=(spec.input_model, ...))
+    return TypeAdapter(body)
 
 
 def _wait_seconds(prefer: str | None) -> float:
@@ -70,6 +82,7 @@ async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: f
 
 @router.post(
     "",
+    operation_id="jobs-create",
     status_code=202,
     response_model=Job,
     dependencies=[JsonBody],
@@ -80,6 +93,7 @@ async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: f
 )
 async def create_job(
     body: JobCreate,
+    request: Request,
     response: Response,
     store: StoreDep,
     messages: MessagesDep,
@@ -96,9 +110,9 @@ async def create_job(
     """Create a job; it is queued at once and run by the next free worker."""
     spec = _job_type(body.type, settings)
     try:
-        validated = spec.input_model.model_validate(body.input)
+        validated: BaseModel = _strict_input(spec).validate_json(await request.body(), strict=True).input
     except ValidationError as error:
-        raise validation_problem(error, ("input",)) from error
+        raise validation_problem(error, ()) from error
     if spec.forest_field is not None:
         forest_id = getattr(validated, spec.forest_field)
         if not await forests.exists(forest_id, owner):
@@ -177,7 +191,7 @@ async def _respond(store: JobStore, job: Job, owner: str, response: Response, wa
     return job
 
 
-@router.get("", response_model=JobList, responses=problem_responses(401, 422, 503))
+@router.get("", operation_id="jobs-list", response_model=JobList, responses=problem_responses(401, 422, 503))
 async def list_jobs(
     store: StoreDep,
     owner: OwnerDep,
@@ -185,7 +199,7 @@ async def list_jobs(
     type: Annotated[str | None, Query(max_length=100, description="Only jobs of this type.")] = None,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
     cursor: Annotated[
-        str | None, Query(max_length=200, description="`next_cursor` of the previous page.")
+        str | None, Query(pattern=CURSOR_PATTERN, description="`next_cursor` of the previous page.")
     ] = None,
 ) -> JobList:
     """List your jobs, newest first."""
@@ -205,13 +219,20 @@ async def _owned(store: JobStore, job_id: str, owner: str) -> Job:
     return job
 
 
-@router.get("/{job_id}", response_model=Job, responses=problem_responses(401, 404, 422, 503))
+@router.get(
+    "/{job_id}", operation_id="jobs-get", response_model=Job, responses=problem_responses(401, 404, 422, 503)
+)
 async def get_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Job:
     """One job: status, progress, output or error."""
     return await _owned(store, job_id, owner)
 
 
-@router.post("/{job_id}/cancel", response_model=Job, responses=problem_responses(401, 404, 409, 422, 503))
+@router.post(
+    "/{job_id}/cancel",
+    operation_id="jobs-cancel",
+    response_model=Job,
+    responses=problem_responses(401, 404, 409, 422, 503),
+)
 async def cancel_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Job:
     """Cancel: a queued job at once, a running one at its solver's next check (status `canceling`)."""
     job = await _owned(store, job_id, owner)
@@ -223,7 +244,12 @@ async def cancel_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Job:
     return await _owned(store, job.id, owner)
 
 
-@router.get("/{job_id}/events", response_model=list[Event], responses=problem_responses(401, 404, 422, 503))
+@router.get(
+    "/{job_id}/events",
+    operation_id="jobs-events",
+    response_model=list[Event],
+    responses=problem_responses(401, 404, 422, 503),
+)
 async def job_events(
     job_id: JobId,
     store: StoreDep,
@@ -238,17 +264,18 @@ async def job_events(
 
 @router.get(
     "/{job_id}/artifacts/{name}",
+    operation_id="jobs-artifact",
     response_class=Response,
     responses={
         200: {
             "description": "The file, with its media type.",
-            "content": {"application/octet-stream": {}, "image/png": {}, "application/json": {}},
+            "content": {"application/octet-stream": BINARY, "image/png": BINARY, "application/json": {}},
         },
         **problem_responses(401, 404, 422, 503),
     },
 )
 async def job_artifact(
-    job_id: JobId, name: Annotated[str, Path(max_length=200)], store: StoreDep, owner: OwnerDep
+    job_id: JobId, name: Annotated[str, Path(min_length=1, max_length=200)], store: StoreDep, owner: OwnerDep
 ) -> Response:
     """A file the job produced (plots as PNG, large JSON)."""
     await _owned(store, job_id, owner)
@@ -261,6 +288,7 @@ async def job_artifact(
 
 @router.delete(
     "/{job_id}",
+    operation_id="jobs-delete",
     status_code=204,
     response_class=Response,
     responses=problem_responses(401, 404, 409, 422, 503),

@@ -40,14 +40,19 @@ async def find_model(client: aioredis.Redis, name: str) -> ModelInfo | None:
     return modelstore.decode_info(record) if record else None
 
 
-@router.get("", response_model=ModelList, responses=problem_responses(401, 503))
+@router.get("", operation_id="models-list", response_model=ModelList, responses=problem_responses(401, 503))
 async def list_models(store: StoreDep, _owner: OwnerDep) -> ModelList:
     """Every trajectory model: shipped ones (`source: shipped`) and those trained by jobs."""
     models = await registered_models(store.redis)
     return ModelList(data=sorted(models.values(), key=lambda info: (info.source != "shipped", info.name)))
 
 
-@router.get("/{name}", response_model=ModelInfo, responses=problem_responses(401, 404, 422, 503))
+@router.get(
+    "/{name}",
+    operation_id="models-get",
+    response_model=ModelInfo,
+    responses=problem_responses(401, 404, 422, 503),
+)
 async def get_model(name: ModelNamePath, store: StoreDep, _owner: OwnerDep) -> ModelInfo:
     """One model: kind, training data, units, validation and test metrics."""
     info = await find_model(store.redis, name)

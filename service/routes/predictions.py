@@ -25,11 +25,12 @@ PREDICTOR_WINDOW_S = 10.0
 
 @router.post(
     "",
+    operation_id="predictions-create",
     response_model=PredictionResponse,
     dependencies=[JsonBody],
     responses={
         200: {
-            "content": {"image/png": {}},
+            "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
             "description": "Predicted positions (JSON), or with ?plot=1 a PNG.",
         },
         **problem_responses(400, 401, 413, 415, 422, 503),

@@ -14,13 +14,13 @@ router = APIRouter(prefix="/v1", tags=["system"])
 HEARTBEAT_WINDOW_S = 15.0
 
 
-@router.get("/health", response_model=Health)
+@router.get("/health", operation_id="health", response_model=Health)
 async def health() -> Health:
     """Liveness: the API process answers."""
     return Health(status="ok", version=__version__)
 
 
-@router.get("/ready", response_model=Readiness, responses=problem_responses(503))
+@router.get("/ready", operation_id="ready", response_model=Readiness, responses=problem_responses(503))
 async def ready(store: StoreDep) -> Readiness:
     """Readiness: the job store answers and at least one worker sent a heartbeat recently."""
     try:
@@ -39,7 +39,9 @@ async def ready(store: StoreDep) -> Readiness:
     return Readiness(status="ready", store=True, workers=workers, predictors=predictors)
 
 
-@router.get("/job-types", response_model=JobTypeList, responses=problem_responses(401))
+@router.get(
+    "/job-types", operation_id="job-types-list", response_model=JobTypeList, responses=problem_responses(401)
+)
 async def job_types(settings: SettingsDep, _owner: OwnerDep) -> JobTypeList:
     """Every job type with its input and output JSON schemas and time limits."""
     entries = []
