@@ -1,0 +1,196 @@
+"""Schemathesis hooks (loaded through `schemathesis.toml`): the server's rules that JSON Schema
+cannot express, each with the reason.
+
+The OpenAPI document states every rule it can, so a schema-valid request the server refuses is a
+failure (`positive_data_acceptance`), unless every error of the refusal is one of INEXPRESSIBLE
+below: a refusal for any other reason still fails the run. Self-contained (schemathesis loads this
+file by path, outside the project's packages).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import schemathesis
+
+
+def _any_body(body: Any) -> bool:
+    return True
+
+
+class Inexpressible(NamedTuple):  # not a dataclass: schemathesis loads this file outside sys.modules
+    status: int
+    code: str
+    pointer: str
+    """regex for the error's JSON pointer (the whole pointer)"""
+    message: str
+    """regex searched in the error's message (or the problem's detail when it has no errors)"""
+    reason: str
+    """why JSON Schema cannot state it"""
+    applies: Callable[[Any], bool] = _any_body
+    """whether the rule can apply to this request body (for rules of one variant only)"""
+
+
+def _cartesian(body: Any) -> bool:
+    return (
+        isinstance(body, dict)
+        and (body.get("input") or {}).get("defender", {}).get("coordinates") == "cartesian"
+    )
+
+
+INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
+    "jobs-create": [
+        Inexpressible(
+            422,
+            "forest_not_found",
+            "/input/forest",
+            "no forest",
+            "a forest id must name a forest the caller uploaded: state, not shape",
+        ),
+        Inexpressible(
+            422,
+            "model_not_found",
+            "/input/(init_model|model)",
+            "no model",
+            "a model name must be registered; trained models come and go",
+        ),
+        Inexpressible(
+            422,
+            "idempotency_key_reused",
+            "",
+            "differs from the first use",
+            "an Idempotency-Key already used with another body: depends on earlier requests",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/payoff",
+            "rows must be equal",
+            "the payoff matrix must be rectangular: JSON Schema cannot compare the lengths of rows",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/params",
+            r"0 <= c < a",
+            "cournot needs c < a: JSON Schema cannot compare two values (each bound alone is stated)",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/metadata",
+            "deeper than|larger than",
+            "metadata is at most 16 levels deep and 64 KiB as JSON: no JSON Schema bound on depth or size",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/defender/samples",
+            r"but sample 0 has|samples × resources",
+            "every sample holds as many resources as the first, and samples × resources <= 200,000: "
+            "JSON Schema cannot compare lengths or multiply them",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/defender/coordinates",
+            r"outside \[0, 1\]",
+            "a cartesian position must lie in the unit disk (x² + y² <= 1): not linear in x and y",
+            _cartesian,
+        ),
+    ],
+    "predictions-create": [
+        Inexpressible(
+            422,
+            "unknown_model",
+            "/model",
+            "not a registered model",
+            "the model must be registered; trained models come and go",
+        ),
+        Inexpressible(
+            422,
+            "invalid_scene",
+            r"/scenes?(/\d+)?/agents",
+            "the same number of steps",
+            "every agent of a scene has as many steps as the others: lengths cannot be compared",
+        ),
+        Inexpressible(
+            422,
+            "invalid_scene",
+            r"/scenes?(/\d+)?/agents/\d+/id",
+            "duplicate agent id",
+            "agent ids are unique in a scene: uniqueItems compares whole agents, not one field",
+        ),
+        Inexpressible(
+            422,
+            "invalid_scene",
+            "",
+            "agent-steps in one request|agent-pair steps",
+            "the request's cost (agents × steps, agents² × steps over all scenes) is bounded: "
+            "JSON Schema cannot sum or multiply over arrays",
+        ),
+    ],
+    "forests-upload": [
+        Inexpressible(
+            422,
+            "validation_error",
+            r"/trees/\d+",
+            "outside the unit disk",
+            "a tree must lie in the unit disk (x² + y² <= 1): not linear in x and y "
+            "(each coordinate's [-1, 1] is stated)",
+        ),
+        Inexpressible(
+            415,
+            "unsupported_media_type",
+            "/file",
+            "PNG or JPEG",
+            "the file must decode as a PNG or JPEG: a binary's format is not JSON Schema's",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/file",
+            "pixels|decoded|no trees",
+            "the image is 16² to 4096² pixels, decodes whole, and has trees in its inscribed circle",
+        ),
+    ],
+}
+
+
+def _body(case: Any) -> Any:
+    return case.body if isinstance(case.body, dict) else None
+
+
+def explained(operation_id: str, status: int, problem: Any, body: Any) -> bool:
+    """Whether every error of this refusal is one of the operation's inexpressible rules."""
+    rules = [
+        rule for rule in INEXPRESSIBLE.get(operation_id, []) if rule.status == status and rule.applies(body)
+    ]
+    if not rules or not isinstance(problem, dict):
+        return False
+    errors = problem.get("errors") or [{"pointer": "", "message": problem.get("detail", "")}]
+    return all(
+        any(
+            rule.code == problem.get("code")
+            and re.fullmatch(rule.pointer, str(error.get("pointer", ""))) is not None
+            and re.search(rule.message, str(error.get("message", ""))) is not None
+            for rule in rules
+        )
+        for error in errors
+    )
+
+
+@schemathesis.hook
+def filter_failure(context: Any, failure: Any, case: Any, response: Any) -> bool:
+    """Keeps every failure but a schema-valid request refused only for inexpressible rules."""
+    if type(failure).__name__ != "RejectedPositiveData":
+        return True
+    try:
+        problem = json.loads(response.content)
+    except ValueError:
+        return True
+    operation_id = str(case.operation.definition.raw.get("operationId", ""))
+    return not explained(operation_id, response.status_code, problem, _body(case))
