@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Mapping
 from datetime import UTC, datetime
 from typing import Any
 
@@ -75,7 +76,8 @@ def make_event(type_: str, message: str, level: str = "info", data: dict[str, An
     )
 
 
-def decode_job(raw: dict[bytes | str, bytes | str], base_url: str = "/v1") -> Job:
+def decode_job(raw: Mapping[Any, Any], base_url: str = "/v1") -> Job:
+    """A job from its hash as Redis returns it (bytes or str keys and values)."""
     fields = {
         (k.decode() if isinstance(k, bytes) else k): (v.decode() if isinstance(v, bytes) else v)
         for k, v in raw.items()

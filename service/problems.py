@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -97,7 +97,7 @@ def json_pointer(location: Sequence[Any]) -> str:
     return "".join("/" + str(part).replace("~", "~0").replace("/", "~1") for part in location)
 
 
-def field_errors(errors: Sequence[dict[str, Any]], prefix: Sequence[Any] = ()) -> list[FieldError]:
+def field_errors(errors: Sequence[Mapping[str, Any]], prefix: Sequence[Any] = ()) -> list[FieldError]:
     """Pydantic errors as (pointer, message) pairs; request locations ('body', 'query') are folded in."""
     result = []
     for error in errors:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import builtins
 import hashlib
 import json
 import re
@@ -96,7 +97,7 @@ class JobStore:
 
     async def get(self, job_id: str, owner: str) -> Job | None:
         raw = await self.redis.hgetall(js.job_key(job_id))
-        if not raw or raw.get(b"owner", b"").decode() != owner:
+        if not raw or _text(raw.get(b"owner")) != owner:
             return None
         return js.decode_job(raw)
 
@@ -114,7 +115,7 @@ class JobStore:
         limit: int,
         cursor: str | None,
         scan_limit: int = 2000,
-    ) -> tuple[list[Job], str | None]:
+    ) -> tuple[builtins.list[Job], str | None]:
         """Newest first. Filters scan at most `scan_limit` entries per call, then hand back a cursor."""
         upper: str | bytes = b"(" + decode_cursor(cursor) if cursor else "+"
         found: list[Job] = []
@@ -125,7 +126,7 @@ class JobStore:
             members = await self.redis.zrevrangebylex(js.index_key(owner), upper, "-", start=0, num=batch)
             if not members:
                 return found, None
-            decoded = [m.decode() for m in members]
+            decoded = [_text(m) for m in members]
             raws = await self.get_many([m.split(":", 1)[1] for m in decoded])
             for member, raw in zip(decoded, raws, strict=True):
                 scanned += 1
@@ -173,7 +174,7 @@ class JobStore:
             )
         ).decode()
 
-    async def events(self, job_id: str, after: int, limit: int) -> list[Event]:
+    async def events(self, job_id: str, after: int, limit: int) -> builtins.list[Event]:
         raw = await self.redis.lrange(js.events_key(job_id), after, after + limit - 1)
         return js.decode_events(raw, first_seq=after + 1)
 
@@ -222,7 +223,8 @@ class ForestStore:
             "grid_size": str(grid_size or ""),
             "tree_count": str(tree_count or ""),
         }
-        await self.redis.hset(js.forest_key(forest_id), mapping={**fields, "data": data})
+        mapping: dict[str, str | bytes] = {**fields, "data": data}
+        await self.redis.hset(js.forest_key(forest_id), mapping=mapping)  # type: ignore[arg-type]
         return fields
 
     async def get(self, forest_id: str, owner: str, with_data: bool = False) -> dict[str, object] | None:
@@ -239,7 +241,7 @@ class ForestStore:
         ]
         values = await self.redis.hmget(js.forest_key(forest_id), [*names, *(["data"] if with_data else [])])
         record = dict(zip(names, values, strict=False))
-        if not record.get("id") or (record["owner"] or b"").decode() != owner:
+        if not record.get("id") or _text(record["owner"]) != owner:
             return None
         decoded: dict[str, object] = {k: v.decode() if isinstance(v, bytes) else v for k, v in record.items()}
         if with_data:
@@ -247,4 +249,11 @@ class ForestStore:
         return decoded
 
     async def exists(self, forest_id: str, owner: str) -> bool:
-        return (await self.redis.hget(js.forest_key(forest_id), "owner") or b"").decode() == owner
+        return _text(await self.redis.hget(js.forest_key(forest_id), "owner")) == owner
+
+
+def _text(value: bytes | str | None) -> str:
+    """A Redis reply as text (the async client returns bytes; None for a missing field)."""
+    if value is None:
+        return ""
+    return value.decode() if isinstance(value, bytes) else value

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import uuid
-from typing import Annotated
+from typing import Annotated, cast
 
 import orjson
 import redis.asyncio as aioredis
@@ -126,7 +126,10 @@ async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeou
                 headers={"Retry-After": "5"},
             )
         await client.rpush(modelstore.PREDICT_QUEUE, orjson.dumps(request))
-        item = await client.blpop([modelstore.reply_key(request_id)], timeout=timeout_s)
+        item = cast(
+            "tuple[bytes, bytes] | None",
+            await client.blpop([modelstore.reply_key(request_id)], timeout=timeout_s),
+        )
     except ProblemError:
         raise
     except Exception as error:
