@@ -1,0 +1,878 @@
+"""The coverage games' job types (SPEC §3, chapter 7): `coverage.solve`, `coverage.evaluate`, and the
+coverage forest they play on.
+
+A coverage forest is `{"boundary", "density", "geographic"?}` or a stored forest's id (its disc is
+the boundary, its trees or density the density):
+
+- `boundary`: a ring `[[x, y], ...]` or a GeoJSON Polygon / MultiPolygon (holes allowed), in [-1, 1]²,
+  or in lon/lat degrees when `geographic` is true or the GeoJSON names CRS84 / EPSG:4326 in a `crs`
+  member. Geographic forests are projected into the square (`schemas.geometry.Projection`).
+- `density`: `{"trees": [[x, y], ...]}` (each tree weighs 1), `{"grid": [[...]], "total": T}` (a raster,
+  row 0 at the bottom: y = -1, or the boundary box's south edge when geographic; T trees in all inside
+  the forest) or `{"uniform": T}`.
+
+Everything decidable about an input is decided here, at submit: shapes, caps, coordinate ranges and
+the geometry's validity (`schemas.geometry`, pure Python). Each rule JSON Schema can state is in the
+models' schemas too; the others are listed in tests/service/schemathesis_hooks.py.
+
+Union-typed fields (`forest`, `boundary`) are read by a wrap validator that picks the branch by the
+JSON type, so errors point into the input (`/input/forest/boundary/coordinates/1/3/0`), not at
+a union member's name.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    TypeAdapter,
+    ValidationError,
+    ValidatorFunctionWrapHandler,
+    WrapValidator,
+    model_validator,
+)
+
+from schemas.forests import UUID_PATTERN
+from schemas.games import Integer, OptionalInteger, StrictInput, when, when_given
+from schemas.geometry import Projection, polygon_problem
+
+MAX_VERTICES = 10_000
+"""boundary vertices in all (rings and polygons together)"""
+MAX_RINGS = 100
+"""rings in all (shells and holes)"""
+MAX_TREES = 100_000
+MAX_GRID_SIDE = 1000
+MAX_MASS = 1e9
+"""a density's total trees"""
+DEFAULT_TREES = 10_000.0
+MAX_DRONES = 16
+MAX_LUMBERJACKS = 16
+"""as engine.coverage.rewards (the schemas cannot import it; a test checks they agree)"""
+DEFAULT_BINS = 200
+MIN_BINS, MAX_BINS = 20, 400
+"""bins per side of the discretisation: every reward batch grows with its square"""
+MAX_SAMPLES = 10_000
+MAX_SAMPLE_POSITIONS = 20_000
+"""samples × resources of a strategy to evaluate"""
+MAX_LATITUDE = 85.0
+"""geographic forests: |latitude| at most this (an equirectangular projection fails at the poles)"""
+SURVEILLANCE_ALGORITHMS = ("gen", "ga-diff", "agen-diff", "ga-nn", "ga-gnn", "agen-nn", "agen-gnn")
+GENETIC_ALGORITHMS = ("gen", "agen-diff", "agen-nn", "agen-gnn")
+"""their `population` is Algorithm 4's K, a multiple of 3"""
+ADVERSARIAL_ALGORITHMS = ("deepfp",)
+GEOGRAPHIC_CRS = (
+    "urn:ogc:def:crs:OGC:1.3:CRS84",
+    "urn:ogc:def:crs:OGC::CRS84",
+    "http://www.opengis.net/def/crs/OGC/1.3/CRS84",
+    "OGC:CRS84",
+    "CRS84",
+    "urn:ogc:def:crs:EPSG::4326",
+    "http://www.opengis.net/def/crs/EPSG/0/4326",
+    "EPSG:4326",
+)
+"""`crs.properties.name` values that mark a GeoJSON boundary as lon/lat"""
+
+Loc = tuple[int | str, ...]
+LONGITUDE: dict[str, Any] = {"minimum": -180, "maximum": 180}
+LATITUDE: dict[str, Any] = {"minimum": -MAX_LATITUDE, "maximum": MAX_LATITUDE}
+UNIT: dict[str, Any] = {"minimum": -1, "maximum": 1}
+HEIGHT: dict[str, Any] = {"minimum": 0, "maximum": 1}
+
+
+def invalid(loc: Loc, message: str, value: Any = None) -> ValidationError:
+    """A value error at `loc` (relative to the model or field raising it), as a ValueError raised in a
+    validator would be at the field itself."""
+    return ValidationError.from_exception_data(
+        "coverage", [{"type": "value_error", "loc": loc, "input": value, "ctx": {"error": message}}]
+    )
+
+
+Vertex = Annotated[
+    list[FiniteFloat],
+    Field(
+        min_length=2,
+        max_length=2,
+        json_schema_extra={"prefixItems": [LONGITUDE, LATITUDE]},
+        description="[x, y] in [-1, 1]², or [lon, lat] when geographic",
+    ),
+]
+GeoPosition = Annotated[
+    list[FiniteFloat],
+    Field(
+        min_length=2,
+        max_length=3,
+        json_schema_extra={"prefixItems": [LONGITUDE, LATITUDE]},
+        description="[x, y] (or [lon, lat]); a third value (altitude) is ignored",
+    ),
+]
+Ring = Annotated[list[Vertex], Field(min_length=3, max_length=MAX_VERTICES)]
+GeoRing = Annotated[list[GeoPosition], Field(min_length=3, max_length=MAX_VERTICES)]
+GeoPolygonRings = Annotated[list[GeoRing], Field(min_length=1, max_length=MAX_RINGS)]
+
+
+# --- the forest --------------------------------------------------------------------------------
+
+
+class GeoJSONCrsName(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: Literal[GEOGRAPHIC_CRS] = Field(description="A lon/lat CRS: CRS84 or EPSG:4326.")  # type: ignore[valid-type]
+
+
+class GeoJSONCrs(BaseModel):
+    """GeoJSON 2008's named CRS member; only lon/lat CRSs are accepted (RFC 7946 drops the member)."""
+
+    model_config = ConfigDict(extra="forbid")
+    type: Literal["name"]
+    properties: GeoJSONCrsName
+
+
+class GeoJSONPolygon(BaseModel):
+    """A GeoJSON Polygon: the shell, then holes (rings may be closed or open)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    type: Literal["Polygon"]
+    coordinates: GeoPolygonRings
+    bbox: list[FiniteFloat] | None = Field(default=None, min_length=4, max_length=6)
+    crs: GeoJSONCrs | None = None
+
+
+class GeoJSONMultiPolygon(BaseModel):
+    """A GeoJSON MultiPolygon: disjoint polygons, each a shell then holes."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    type: Literal["MultiPolygon"]
+    coordinates: list[GeoPolygonRings] = Field(min_length=1, max_length=MAX_RINGS)
+    bbox: list[FiniteFloat] | None = Field(default=None, min_length=4, max_length=6)
+    crs: GeoJSONCrs | None = None
+
+
+_RING: TypeAdapter[list[list[float]]] = TypeAdapter(Ring)
+_POLYGON = TypeAdapter(GeoJSONPolygon)
+_MULTIPOLYGON = TypeAdapter(GeoJSONMultiPolygon)
+BoundaryValue = list[list[float]] | GeoJSONPolygon | GeoJSONMultiPolygon
+
+
+def _boundary(value: Any, handler: ValidatorFunctionWrapHandler) -> BoundaryValue:
+    """A ring for an array, the GeoJSON geometry its `type` names for an object."""
+    if isinstance(value, GeoJSONPolygon | GeoJSONMultiPolygon):
+        return value
+    if isinstance(value, list | tuple):
+        return _RING.validate_python(list(value), strict=True)
+    if isinstance(value, dict):
+        kind = value.get("type")
+        if kind == "Polygon":
+            return _POLYGON.validate_python(value, strict=True)
+        if kind == "MultiPolygon":
+            return _MULTIPOLYGON.validate_python(value, strict=True)
+        raise invalid(("type",), "a GeoJSON boundary is a 'Polygon' or a 'MultiPolygon' geometry", kind)
+    raise invalid(
+        (), "the boundary is a ring [[x, y], ...] or a GeoJSON Polygon / MultiPolygon object", value
+    )
+
+
+Boundary = Annotated[
+    Ring | GeoJSONPolygon | GeoJSONMultiPolygon,
+    WrapValidator(_boundary),
+    Field(
+        description="The forest's outline: a ring [[x, y], ...] (closed or not) or a GeoJSON Polygon / "
+        f"MultiPolygon with holes; at most {MAX_VERTICES:,} vertices and {MAX_RINGS} rings in all. "
+        "Rings may not cross or touch (each other or themselves); holes lie inside their shell."
+    ),
+]
+
+GridValue = Annotated[FiniteFloat, Field(ge=0, le=1e12)]
+GridRow = Annotated[list[GridValue], Field(min_length=1, max_length=MAX_GRID_SIDE)]
+
+
+class CoverageDensity(StrictInput):
+    """Exactly one of `trees`, `grid` (with `total`) or `uniform`."""
+
+    model_config = ConfigDict(
+        # _one_kind, for the document: trees alone, grid with total, or uniform alone (null is absent).
+        json_schema_extra=when_given(
+            "trees",
+            "array",
+            {
+                "properties": {
+                    "grid": {"type": "null"},
+                    "total": {"type": "null"},
+                    "uniform": {"type": "null"},
+                }
+            },
+            when_given(
+                "grid",
+                "array",
+                {
+                    "required": ["total"],
+                    "properties": {"total": {"type": "number"}, "uniform": {"type": "null"}},
+                },
+                {
+                    "required": ["uniform"],
+                    "properties": {"uniform": {"type": "number"}, "total": {"type": "null"}},
+                },
+            ),
+        )
+    )
+
+    trees: list[Vertex] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_TREES,
+        description=f"Tree positions (1 to {MAX_TREES:,}), each weighing 1; trees outside the boundary "
+        "are dropped.",
+    )
+    grid: list[GridRow] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_GRID_SIDE,
+        json_schema_extra={"contains": {"contains": {"exclusiveMinimum": 0}}},
+        description=f"A density raster (rectangular, up to {MAX_GRID_SIDE}×{MAX_GRID_SIDE}, >= 0, some "
+        "value > 0), row 0 at the bottom, over [-1, 1]² (geographic: over the boundary's lon/lat box).",
+    )
+    total: FiniteFloat | None = Field(
+        default=None, gt=0, le=MAX_MASS, description="With `grid`: the trees inside the forest in all."
+    )
+    uniform: FiniteFloat | None = Field(
+        default=None, gt=0, le=MAX_MASS, description="A uniform density: this many trees in the forest."
+    )
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> CoverageDensity:
+        given = [name for name in ("trees", "grid", "uniform") if getattr(self, name) is not None]
+        if len(given) != 1:
+            raise invalid((), "give exactly one of trees, grid (with total) or uniform", given)
+        if (self.grid is None) != (self.total is None):
+            raise invalid(("total",), "total goes with grid (and only with it)", self.total)
+        if self.grid is not None:
+            width = len(self.grid[0])
+            for index, row in enumerate(self.grid):
+                if len(row) != width:
+                    raise invalid(
+                        ("grid", index), f"row {index} has {len(row)} values but row 0 has {width}", len(row)
+                    )
+            if not any(value > 0 for row in self.grid for value in row):
+                raise invalid(("grid",), "the grid is zero everywhere: no trees", None)
+        return self
+
+    @property
+    def kind(self) -> Literal["trees", "grid", "uniform"]:
+        return "trees" if self.trees is not None else "grid" if self.grid is not None else "uniform"
+
+
+def _default_density() -> CoverageDensity:
+    return CoverageDensity(uniform=DEFAULT_TREES)
+
+
+def _unit_positions(depth: int) -> dict[str, Any]:
+    """JSON Schema: positions nested `depth` arrays deep have x, y in [-1, 1]."""
+    schema: dict[str, Any] = {"prefixItems": [UNIT, UNIT]}
+    for _ in range(depth):
+        schema = {"items": schema}
+    return schema
+
+
+def _geojson_type(name: str) -> dict[str, Any]:
+    return {"type": "object", "required": ["type"], "properties": {"type": {"const": name}}}
+
+
+GEOGRAPHIC: dict[str, Any] = {
+    "anyOf": [
+        {"required": ["geographic"], "properties": {"geographic": {"const": True}}},
+        {
+            "required": ["boundary"],
+            "properties": {
+                "boundary": {"type": "object", "required": ["crs"], "properties": {"crs": {"type": "object"}}}
+            },
+        },
+    ]
+}
+"""JSON Schema: a forest object in lon/lat (the flag, or a GeoJSON boundary with a crs)"""
+UNIT_FOREST: dict[str, Any] = {
+    "properties": {
+        "boundary": {
+            "allOf": [
+                {"if": {"type": "array"}, "then": _unit_positions(1)},
+                {"if": _geojson_type("Polygon"), "then": {"properties": {"coordinates": _unit_positions(2)}}},
+                {
+                    "if": _geojson_type("MultiPolygon"),
+                    "then": {"properties": {"coordinates": _unit_positions(3)}},
+                },
+            ]
+        },
+        "density": {"properties": {"trees": _unit_positions(1)}},
+    }
+}
+"""JSON Schema: a forest object not in lon/lat has its coordinates in [-1, 1]"""
+
+
+class CoverageForestInput(StrictInput):
+    """A coverage forest Q ⊂ [-1, 1]² (or in lon/lat, projected there) with its tree density."""
+
+    model_config = ConfigDict(
+        json_schema_extra={"allOf": [{"if": GEOGRAPHIC, "then": {}, "else": UNIT_FOREST}]}
+    )
+
+    boundary: Boundary
+    density: CoverageDensity = Field(
+        default_factory=_default_density,
+        description=f'The trees: {{"trees": [[x, y], ...]}}, {{"grid": [[...]], "total": T}} or '
+        f'{{"uniform": T}} (default: uniform, {DEFAULT_TREES:,.0f} trees).',
+    )
+    geographic: bool = Field(
+        default=False,
+        description="Coordinates are [lon, lat] degrees (also implied by a GeoJSON crs member): projected "
+        f"equirectangularly into [-1, 1]² keeping the aspect; |lat| <= {MAX_LATITUDE:g}.",
+    )
+
+    @property
+    def is_geographic(self) -> bool:
+        return self.geographic or (not isinstance(self.boundary, list) and self.boundary.crs is not None)
+
+    def polygons(self) -> list[list[list[list[float]]]]:
+        """polygons[p][r][v] = [x, y] (ring 0 of each polygon its shell), in the input's coordinates."""
+        if isinstance(self.boundary, GeoJSONPolygon):
+            rings = [self.boundary.coordinates]
+        elif isinstance(self.boundary, GeoJSONMultiPolygon):
+            rings = self.boundary.coordinates
+        else:
+            rings = [[self.boundary]]
+        return [[[position[:2] for position in ring] for ring in polygon] for polygon in rings]
+
+    def boundary_loc(self, loc: tuple[int, ...]) -> Loc:
+        """(polygon, ring, vertex, coordinate...) -> the location of that part of `boundary`."""
+        if isinstance(self.boundary, GeoJSONMultiPolygon):
+            return ("boundary", "coordinates", *loc)
+        if isinstance(self.boundary, GeoJSONPolygon):
+            return ("boundary", "coordinates", *loc[1:])
+        return ("boundary", *loc[2:])
+
+    def projection(self) -> Projection | None:
+        """lon/lat -> [-1, 1]² for a geographic forest (fitted to its boundary), else None."""
+        if not self.is_geographic:
+            return None
+        return Projection.fit(vertex for polygon in self.polygons() for ring in polygon for vertex in ring)
+
+    @model_validator(mode="after")
+    def _valid_geometry(self) -> CoverageForestInput:
+        polygons = self.polygons()
+        vertices = sum(len(ring) for polygon in polygons for ring in polygon)
+        rings = sum(len(polygon) for polygon in polygons)
+        if vertices > MAX_VERTICES:
+            raise invalid(("boundary",), f"the boundary has {vertices} vertices; at most {MAX_VERTICES:,}")
+        if rings > MAX_RINGS:
+            raise invalid(("boundary",), f"the boundary has {rings} rings; at most {MAX_RINGS}")
+        geographic = self.is_geographic
+        for p, polygon in enumerate(polygons):
+            for r, ring in enumerate(polygon):
+                for v, (x, y) in enumerate(ring):
+                    out_of_range = _coordinate_problem(x, y, geographic)
+                    if out_of_range is not None:
+                        axis, message = out_of_range
+                        raise invalid(self.boundary_loc((p, r, v, axis)), f"vertex {v}: {message}", [x, y])
+        problem = polygon_problem(polygons)
+        if problem is not None:
+            raise invalid(self.boundary_loc(problem.loc), problem.message)
+        for index, (x, y) in enumerate(self.density.trees or []):
+            coordinate = _coordinate_problem(x, y, geographic)
+            if coordinate is not None:
+                axis, message = coordinate
+                raise invalid(("density", "trees", index, axis), f"tree {index}: {message}", [x, y])
+        return self
+
+
+def _coordinate_problem(x: float, y: float, geographic: bool) -> tuple[int, str] | None:
+    """(axis, why) when (x, y) is out of range: [-1, 1]², or lon/lat when geographic."""
+    if geographic:
+        if not -180 <= x <= 180:
+            return 0, f"longitude {x:g} is outside [-180, 180]"
+        if not -MAX_LATITUDE <= y <= MAX_LATITUDE:
+            return 1, f"latitude {y:g} is outside [-{MAX_LATITUDE:g}, {MAX_LATITUDE:g}]"
+        return None
+    for axis, value in enumerate((x, y)):
+        if not -1 <= value <= 1:
+            return axis, f"{'xy'[axis]} = {value:g} is outside [-1, 1] (set geographic for lon/lat)"
+    return None
+
+
+ForestId = Annotated[str, Field(pattern=UUID_PATTERN)]
+_FOREST_ID: TypeAdapter[str] = TypeAdapter(ForestId)
+_FOREST = TypeAdapter(CoverageForestInput)
+
+
+def _forest(value: Any, handler: ValidatorFunctionWrapHandler) -> str | CoverageForestInput:
+    if isinstance(value, CoverageForestInput):
+        return value
+    if isinstance(value, str):
+        return _FOREST_ID.validate_python(value, strict=True)
+    if isinstance(value, dict):
+        return _FOREST.validate_python(value, strict=True)
+    raise invalid(
+        (), "the forest is an id from POST /v1/forests or an object with a boundary and a density", value
+    )
+
+
+CoverageForestField = Annotated[
+    ForestId | CoverageForestInput,
+    WrapValidator(_forest),
+    Field(
+        description="A forest id from `POST /v1/forests` (its disc and trees), or "
+        '{"boundary": ..., "density": ..., "geographic"?: bool}.'
+    ),
+]
+
+
+# --- game constants and budgets -------------------------------------------------------------------
+
+
+class CoverageGameParams(StrictInput):
+    """SPEC §3's constants (names as engine.coverage.rewards.CoverageParams)."""
+
+    view_angle: FiniteFloat = Field(
+        default=math.pi / 6, gt=0, le=1.4, description="θ (radians): a drone at height h sees radius h·tan θ."
+    )
+    optimal_height: FiniteFloat = Field(default=0.2, gt=0, le=1, description="h_opt, where P_H = 1.")
+    quality_sharpness: FiniteFloat = Field(
+        default=4.0, gt=0, le=50, description="K in P_H(h) = exp(K(h_opt - h))·(h/h_opt)^(K·h_opt)."
+    )
+    chop_radius: FiniteFloat = Field(default=0.1, ge=0.01, le=0.5, description="R_L, a lumberjack's disc.")
+    capture_rate: FiniteFloat = Field(default=3.0, ge=0, le=100, description="K_a in P_C.")
+    chop_value: FiniteFloat = Field(
+        default=0.1, gt=0, le=1000, description="κ: a lumberjack scores κ × the trees in its disc."
+    )
+    intrinsic_weight: FiniteFloat = Field(
+        default=0.001, ge=0, le=1, description="μ: the defender learns on r_D + μ·r_D,1p (never reported)."
+    )
+    overlap_normaliser: FiniteFloat | None = Field(
+        default=None, gt=0, le=10, description="The α normaliser of P_C (null: π R_L², the chop disc's area)."
+    )
+    boundary_points: Integer = Field(
+        default=256, ge=16, le=4096, description="Points per circle of the coverage gradient's boundary term."
+    )
+
+
+class CoverageBudget(StrictInput):
+    """How long a solve may run. Unset counts are the service's defaults for the algorithm."""
+
+    iterations: OptionalInteger = Field(
+        default=None,
+        ge=1,
+        le=100_000,
+        description="gen / agen: generations (default 1000 / 30); ga: ascent steps (1000); deepfp: "
+        "fictitious-play iterations (300).",
+    )
+    max_seconds: FiniteFloat = Field(
+        default=240.0,
+        gt=0,
+        le=3600,
+        description="Wall-clock budget of the search (clamped to the job type's time limit, less time "
+        "for the evaluation); a solve stopped by it returns its strategy so far.",
+    )
+    gradient_steps: OptionalInteger = Field(
+        default=None, ge=0, le=1000, description="agen: ascent steps per member per generation (30)."
+    )
+    inner_steps: OptionalInteger = Field(
+        default=None, ge=0, le=1000, description="deepfp: Adam steps per best response per iteration (30)."
+    )
+
+
+NOT_ADVERSARIAL: dict[str, Any] = {
+    "not": {"required": ["mode"], "properties": {"mode": {"const": "adversarial"}}}
+}
+GENETIC: dict[str, Any] = {
+    "allOf": [
+        NOT_ADVERSARIAL,
+        {
+            "anyOf": [
+                {"not": {"required": ["algorithm"]}},
+                {"properties": {"algorithm": {"enum": [None, *GENETIC_ALGORITHMS]}}},
+            ]
+        },
+    ]
+}
+"""JSON Schema: a solve by gen or agen (agen-diff is the surveillance default)"""
+
+
+class CoverageSolveInput(StrictInput):
+    model_config = ConfigDict(
+        # _consistent, for the document: each mode's algorithms and fields; gen / agen's K.
+        json_schema_extra={
+            "allOf": [
+                when(
+                    "mode",
+                    "adversarial",
+                    {"properties": {"algorithm": {"enum": [*ADVERSARIAL_ALGORITHMS, None]}}},
+                    {
+                        "properties": {
+                            "algorithm": {"enum": [*SURVEILLANCE_ALGORITHMS, None]},
+                            **{
+                                name: {"type": "null"}
+                                for name in ("lumberjacks", "best_response", "reward_model", "method")
+                            },
+                        }
+                    },
+                ),
+                {"if": GENETIC, "then": {"properties": {"population": {"multipleOf": 3}}}},
+            ]
+        }
+    )
+
+    forest: CoverageForestField
+    mode: Literal["surveillance", "adversarial"] = Field(
+        default="surveillance",
+        description="'surveillance': m drones maximise the trees they see (one player); 'adversarial': "
+        "drones against n lumberjacks (zero-sum).",
+    )
+    drones: Integer = Field(default=1, ge=1, le=MAX_DRONES, description="m")
+    lumberjacks: OptionalInteger = Field(
+        default=None, ge=1, le=MAX_LUMBERJACKS, description="n (adversarial only; default 1)."
+    )
+    algorithm: Literal[(*SURVEILLANCE_ALGORITHMS, *ADVERSARIAL_ALGORITHMS)] | None = Field(  # type: ignore[valid-type]
+        default=None,
+        description="surveillance: gen, ga-diff, agen-diff (default), ga-nn, ga-gnn, agen-nn, agen-gnn "
+        "(search, then gradients from the framework or a learned nn / gnn reward model); adversarial: "
+        "deepfp (the default).",
+    )
+    best_response: Literal["pop", "brnet"] | None = Field(
+        default=None,
+        description="deepfp: 'pop' (K deterministic best responses per player, default) or 'brnet' "
+        "(DeepFP's best-response network).",
+    )
+    population: OptionalInteger = Field(
+        default=None,
+        ge=1,
+        le=48,
+        description="K: gen / agen's population (a multiple of 3, default 6), ga's restarts (6), deepfp "
+        "pop's best responses per player (4); unused by brnet.",
+    )
+    reward_model: Literal["diff", "nn"] | None = Field(
+        default=None,
+        description="deepfp: what best responses climb: 'diff' (the framework, default) or 'nn' (a learned "
+        "reward model).",
+    )
+    method: Literal["grid", "gradient", "both"] | None = Field(
+        default=None,
+        description="adversarial: how the final ε_D is found: 'grid' (dense grid + refinement, default), "
+        "'gradient' (the thesis's 30 gradient-ascent restarts) or 'both' (the larger).",
+    )
+    params: CoverageGameParams = Field(default_factory=CoverageGameParams)
+    budget: CoverageBudget = Field(default_factory=CoverageBudget)
+    bins: Integer = Field(
+        default=DEFAULT_BINS, ge=MIN_BINS, le=MAX_BINS, description="Bins per side of the discretisation."
+    )
+    samples: Integer = Field(
+        default=1000,
+        ge=1,
+        le=MAX_SAMPLES,
+        description="adversarial: samples of each mixed strategy returned (the beliefs, evenly thinned or "
+        "each entry repeated equally).",
+    )
+    seed: Integer = Field(default=0, ge=0, le=2**31 - 1)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> CoverageSolveInput:
+        if self.mode == "surveillance":
+            for name in ("lumberjacks", "best_response", "reward_model", "method"):
+                if getattr(self, name) is not None:
+                    raise invalid((name,), f"{name} is for mode 'adversarial' only", getattr(self, name))
+            self.algorithm = self.algorithm or "agen-diff"
+            if self.algorithm not in SURVEILLANCE_ALGORITHMS:
+                raise invalid(
+                    ("algorithm",),
+                    f"surveillance algorithms: {', '.join(SURVEILLANCE_ALGORITHMS)}",
+                    self.algorithm,
+                )
+            if self.algorithm in GENETIC_ALGORITHMS and self.population is not None and self.population % 3:
+                raise invalid(
+                    ("population",), f"{self.algorithm}'s population is a multiple of 3", self.population
+                )
+        else:
+            self.algorithm = self.algorithm or "deepfp"
+            if self.algorithm not in ADVERSARIAL_ALGORITHMS:
+                raise invalid(("algorithm",), "adversarial algorithms: deepfp", self.algorithm)
+            self.lumberjacks = self.lumberjacks or 1
+            self.best_response = self.best_response or "pop"
+            self.reward_model = self.reward_model or "diff"
+            self.method = self.method or "grid"
+            if self.best_response == "pop" and self.population is None:
+                self.population = 4
+        return self
+
+
+# --- evaluation -------------------------------------------------------------------------------------
+
+Drone = Annotated[
+    list[FiniteFloat],
+    Field(
+        min_length=3,
+        max_length=3,
+        json_schema_extra={"prefixItems": [LONGITUDE, LATITUDE, HEIGHT]},
+        description="[x, y, h], h in [0, 1]; [lon, lat, h] for 'lonlat'",
+    ),
+]
+Lumberjack = Annotated[
+    list[FiniteFloat],
+    Field(
+        min_length=2,
+        max_length=2,
+        json_schema_extra={"prefixItems": [LONGITUDE, LATITUDE]},
+        description="[x, y], or [lon, lat] for 'lonlat'",
+    ),
+]
+Coordinates = Literal["cartesian", "lonlat"]
+LONLAT: dict[str, Any] = {"required": ["coordinates"], "properties": {"coordinates": {"const": "lonlat"}}}
+
+
+def _samples_rules() -> dict[str, Any]:
+    """JSON Schema: cartesian samples (the default) have x, y in [-1, 1]."""
+    unit = {"prefixItems": [UNIT, UNIT]}
+    return {
+        "allOf": [{"if": LONLAT, "then": {}, "else": {"properties": {"samples": {"items": {"items": unit}}}}}]
+    }
+
+
+def _check_samples(samples: list[list[list[float]]], coordinates: str, what: str) -> None:
+    """Rectangular, within the caps, and in range (heights in [0, 1], cartesian x, y in [-1, 1])."""
+    width = len(samples[0])
+    if width * len(samples) > MAX_SAMPLE_POSITIONS:
+        raise invalid(
+            ("samples",),
+            f"samples × {what}s is {width * len(samples)}; at most {MAX_SAMPLE_POSITIONS:,}",
+            len(samples),
+        )
+    for index, sample in enumerate(samples):
+        if len(sample) != width:
+            raise invalid(
+                ("samples", index),
+                f"sample {index} has {len(sample)} {what}s but sample 0 has {width}",
+                len(sample),
+            )
+        for resource, position in enumerate(sample):
+            if len(position) == 3 and not 0 <= position[2] <= 1:
+                raise invalid(
+                    ("samples", index, resource, 2),
+                    f"sample {index}, {what} {resource}: height {position[2]:g} is outside [0, 1]",
+                    position[2],
+                )
+            problem = _coordinate_problem(position[0], position[1], coordinates == "lonlat")
+            if problem is not None:
+                axis, message = problem
+                raise invalid(
+                    ("samples", index, resource, axis),
+                    f"sample {index}, {what} {resource}: {message}",
+                    position,
+                )
+
+
+class CoverageDroneSamples(StrictInput):
+    """A defender mixed strategy as samples: samples[k][i] = [x, y, h] of drone i."""
+
+    model_config = ConfigDict(json_schema_extra=_samples_rules())
+
+    samples: list[Annotated[list[Drone], Field(min_length=1, max_length=MAX_DRONES)]] = Field(
+        min_length=1,
+        max_length=MAX_SAMPLES,
+        description=f"Equally likely placements, each 1 to {MAX_DRONES} drones (the same number in every "
+        f"sample); samples × drones <= {MAX_SAMPLE_POSITIONS:,}.",
+    )
+    coordinates: Coordinates = Field(
+        default="cartesian", description="'cartesian' ([-1, 1]²) or 'lonlat' (a geographic forest's degrees)."
+    )
+
+    @model_validator(mode="after")
+    def _in_range(self) -> CoverageDroneSamples:
+        _check_samples(self.samples, self.coordinates, "drone")
+        return self
+
+
+class CoverageLumberjackSamples(StrictInput):
+    """An attacker mixed strategy as samples: samples[k][j] = [x, y] of lumberjack j."""
+
+    model_config = ConfigDict(json_schema_extra=_samples_rules())
+
+    samples: list[Annotated[list[Lumberjack], Field(min_length=1, max_length=MAX_LUMBERJACKS)]] = Field(
+        min_length=1,
+        max_length=MAX_SAMPLES,
+        description=f"Equally likely actions, each 1 to {MAX_LUMBERJACKS} lumberjacks (the same number in "
+        f"every sample); samples × lumberjacks <= {MAX_SAMPLE_POSITIONS:,}.",
+    )
+    coordinates: Coordinates = "cartesian"
+
+    @model_validator(mode="after")
+    def _in_range(self) -> CoverageLumberjackSamples:
+        _check_samples(self.samples, self.coordinates, "lumberjack")
+        return self
+
+
+LONLAT_SAMPLES: dict[str, Any] = {
+    "anyOf": [
+        {"required": ["defender"], "properties": {"defender": LONLAT}},
+        {"required": ["attacker"], "properties": {"attacker": {"type": "object", **LONLAT}}},
+    ]
+}
+
+
+class CoverageEvaluateInput(StrictInput):
+    model_config = ConfigDict(
+        # _consistent, for the document: adversarial-only fields; lon/lat samples need a geographic forest.
+        json_schema_extra={
+            "allOf": [
+                when(
+                    "mode",
+                    "adversarial",
+                    {},
+                    {
+                        "properties": {
+                            name: {"type": "null"} for name in ("attacker", "lumberjacks", "method")
+                        }
+                    },
+                ),
+                {"if": LONLAT_SAMPLES, "then": {"properties": {"forest": {"type": "object", **GEOGRAPHIC}}}},
+            ]
+        }
+    )
+
+    forest: CoverageForestField
+    mode: Literal["surveillance", "adversarial"] = "surveillance"
+    defender: CoverageDroneSamples
+    attacker: CoverageLumberjackSamples | None = Field(
+        default=None,
+        description="adversarial: the attacker's strategy (without it, rewards are against the best "
+        "response).",
+    )
+    lumberjacks: OptionalInteger = Field(
+        default=None,
+        ge=1,
+        le=MAX_LUMBERJACKS,
+        description="adversarial: n (default: the attacker samples' width, else 1).",
+    )
+    method: Literal["grid", "gradient", "both"] | None = Field(
+        default=None, description="adversarial: how ε_D is found (default 'grid')."
+    )
+    params: CoverageGameParams = Field(default_factory=CoverageGameParams)
+    bins: Integer = Field(default=DEFAULT_BINS, ge=MIN_BINS, le=MAX_BINS)
+    seed: Integer = Field(default=0, ge=0, le=2**31 - 1)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> CoverageEvaluateInput:
+        if self.mode == "surveillance":
+            for name in ("attacker", "lumberjacks", "method"):
+                if getattr(self, name) is not None:
+                    raise invalid((name,), f"{name} is for mode 'adversarial' only", None)
+        else:
+            width = len(self.attacker.samples[0]) if self.attacker is not None else None
+            if width is not None and self.lumberjacks is not None and self.lumberjacks != width:
+                raise invalid(
+                    ("lumberjacks",),
+                    f"lumberjacks is {self.lumberjacks} but the attacker samples hold {width} lumberjacks",
+                    self.lumberjacks,
+                )
+            self.lumberjacks = self.lumberjacks or width or 1
+            self.method = self.method or "grid"
+        lonlat = [
+            (name, strategy)
+            for name, strategy in (("defender", self.defender), ("attacker", self.attacker))
+            if strategy is not None and strategy.coordinates == "lonlat"
+        ]
+        if lonlat:
+            projection = self.forest.projection() if isinstance(self.forest, CoverageForestInput) else None
+            if projection is None:
+                raise invalid(
+                    (lonlat[0][0], "coordinates"), "lon/lat samples need a geographic forest object", "lonlat"
+                )
+            for name, strategy in lonlat:
+                for index, sample in enumerate(strategy.samples):
+                    for resource, position in enumerate(sample):
+                        x, y = projection.forward(position[0], position[1])
+                        if not (-1 <= x <= 1 and -1 <= y <= 1):
+                            raise invalid(
+                                (name, "samples", index, resource),
+                                f"sample {index}, position {resource} lies outside the forest's square once "
+                                "projected",
+                                position,
+                            )
+        return self
+
+
+# --- outputs ---------------------------------------------------------------------------------------
+
+
+class CoverageStrategy(BaseModel):
+    samples: list[list[list[float]]] = Field(
+        description="samples[k][i]: drone [x, y, h] or lumberjack [x, y], in [-1, 1]²."
+    )
+    coordinates: Literal["cartesian"] = "cartesian"
+    samples_lonlat: list[list[list[float]]] | None = Field(
+        default=None, description="Geographic forests: the same samples as [lon, lat(, h)]."
+    )
+
+
+class CoverageProjection(BaseModel):
+    """How a geographic forest was projected: x = (lon - lon0)·cos(lat0)·scale, y = (lat - lat0)·scale."""
+
+    lon0: float
+    lat0: float
+    scale: float = Field(description="Square units per degree of latitude.")
+    metres_per_unit: float = Field(description="Metres per square unit (heights h too are in these units).")
+
+
+class CoverageSolveOutput(BaseModel):
+    mode: Literal["surveillance", "adversarial"]
+    algorithm: str
+    drones: int
+    lumberjacks: int | None = None
+    defender: CoverageStrategy = Field(description="Surveillance: one sample, the placement found.")
+    attacker: CoverageStrategy | None = None
+    reward: float | None = Field(
+        default=None, description="Surveillance: r_D,1p, the trees the placement sees (expected)."
+    )
+    coverage_fraction: float | None = Field(default=None, description="Surveillance: reward / trees_total.")
+    exploitability: float | None = Field(
+        default=None,
+        description="Adversarial: ε_D, the attacker's best-response reward to the defender samples.",
+    )
+    best_response: list[list[float]] | None = Field(
+        default=None, description="Adversarial: the attacker's best response, n × [x, y]."
+    )
+    best_response_lonlat: list[list[float]] | None = None
+    rewards: list[float] | None = Field(
+        default=None, description="Adversarial: [E r_D, E r_A] under the returned strategies (no μ term)."
+    )
+    value: float | None = Field(default=None, description="Adversarial: E[r_D], as rewards[0].")
+    exploitability_method: str | None = None
+    trees_total: float = Field(description="The trees inside the forest (after clipping to the boundary).")
+    iterations: int
+    stop_reason: str = Field(description="'iterations', 'time' (the max_seconds budget) or 'converged'.")
+    wall_time_s: float
+    solve_seconds: float = Field(description="Seconds of the search alone.")
+    max_seconds: float = Field(description="The search's wall-clock budget after clamping.")
+    convergence: list[dict[str, float]] = Field(default_factory=list)
+    timings: dict[str, float] = Field(default_factory=dict)
+    params: dict[str, Any]
+    bins: int
+    projection: CoverageProjection | None = None
+
+
+class CoverageEvaluateOutput(BaseModel):
+    mode: Literal["surveillance", "adversarial"]
+    reward: float | None = Field(default=None, description="Surveillance: mean r_D,1p over the samples.")
+    sample_rewards: list[float] | None = Field(
+        default=None, description="Surveillance: r_D,1p of each sample."
+    )
+    rewards: list[float] | None = Field(
+        default=None,
+        description="Adversarial: [r_D, r_A] against the attacker samples (or the best response).",
+    )
+    rewards_against: Literal["attacker", "best_response"] | None = None
+    exploitability: float | None = Field(default=None, description="Adversarial: ε_D.")
+    best_response: list[list[float]] | None = None
+    best_response_lonlat: list[list[float]] | None = None
+    method: str | None = None
+    samples_used: int = Field(description="Defender samples the expectations were taken over.")
+    trees_total: float
+    wall_time_s: float
+    projection: CoverageProjection | None = None
