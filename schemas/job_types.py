@@ -10,6 +10,12 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel
 
+from schemas.coverage import (
+    CoverageEvaluateInput,
+    CoverageEvaluateOutput,
+    CoverageSolveInput,
+    CoverageSolveOutput,
+)
 from schemas.forests import ForestEvaluateInput, ForestEvaluateOutput, ForestSolveInput, ForestSolveOutput
 from schemas.games import (
     ContinuousSolveInput,
@@ -41,7 +47,8 @@ class JobTypeSpec:
     debug: bool = False
     """only offered when INTERPLAY_DEBUG_JOBS is on (tests and fault drills)"""
     forest_field: str | None = None
-    """input field holding a forest id, checked to exist (and be the caller's) at submit time"""
+    """input field holding a forest id, checked to exist (and be the caller's) at submit time; a field
+    that may also hold an inline forest (coverage jobs) is checked only when it is an id (a string)"""
 
     @property
     def task_name(self) -> str:
@@ -81,6 +88,26 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             "Score a defender strategy (samples) on a forest: exact exploitability and best response.",
             ForestEvaluateInput,
             ForestEvaluateOutput,
+            soft_time_limit_s=600,
+            time_limit_s=630,
+            forest_field="forest",
+        ),
+        JobTypeSpec(
+            "coverage.solve",
+            "Drone coverage of a polygonal forest: surveillance placements (gen / ga / agen) or drones "
+            "against lumberjacks (DeepFP), with exploitability.",
+            CoverageSolveInput,
+            CoverageSolveOutput,
+            soft_time_limit_s=900,
+            time_limit_s=930,
+            forest_field="forest",
+        ),
+        JobTypeSpec(
+            "coverage.evaluate",
+            "Score drone placements on a coverage forest: surveillance reward, or rewards and exploitability "
+            "against lumberjacks.",
+            CoverageEvaluateInput,
+            CoverageEvaluateOutput,
             soft_time_limit_s=600,
             time_limit_s=630,
             forest_field="forest",

@@ -113,14 +113,14 @@ async def create_job(
         validated: BaseModel = _strict_input(spec).validate_json(await request.body(), strict=True).input
     except ValidationError as error:
         raise validation_problem(error, ()) from error
-    if spec.forest_field is not None:
-        forest_id = getattr(validated, spec.forest_field)
-        if not await forests.exists(forest_id, owner):
-            message = f"no forest {forest_id!r}: upload one with POST /v1/forests"
-            pointer = f"/input/{spec.forest_field}"
-            raise ProblemError(
-                422, message, code="forest_not_found", errors=[FieldError(pointer=pointer, message=message)]
-            )
+    forest_id = getattr(validated, spec.forest_field) if spec.forest_field is not None else None
+    # an id is checked; coverage jobs may carry their forest inline instead
+    if isinstance(forest_id, str) and not await forests.exists(forest_id, owner):
+        message = f"no forest {forest_id!r}: upload one with POST /v1/forests"
+        pointer = f"/input/{spec.forest_field}"
+        raise ProblemError(
+            422, message, code="forest_not_found", errors=[FieldError(pointer=pointer, message=message)]
+        )
     await _check_model_names(validated, store)
     job_id = str(uuid.uuid4())
     idempotency = None
