@@ -14,9 +14,11 @@ from typing import Any, Literal, overload
 
 import httpx
 
+from clients._sync.coverage import CoverageEvaluation, CoverageSolution
 from clients._sync.forests import Forests, ForestSolution
 from clients._sync.trajectories import Models
 from clients._wire.core import ClientCore, ProgressHook
+from clients._wire.coverage import ForestLike, StrategyLike, evaluate_coverage_input, solve_coverage_input
 from clients._wire.forests import solve_input
 from clients._wire.trajectories import (
     Prediction,
@@ -97,6 +99,48 @@ class Client:
         solution = ForestSolution.model_validate({**(finished.output or {}), "job_id": job.id})
         solution._client = self
         return solution
+
+    def solve_coverage(
+        self,
+        forest: ForestLike,
+        mode: str = "surveillance",
+        drones: int = 1,
+        lumberjacks: int | None = None,
+        algorithm: str | None = None,
+        timeout: float | None = None,
+        budget: dict[str, Any] | None = None,
+        params: dict[str, Any] | None = None,
+        **options: Any,
+    ) -> CoverageSolution:
+        """Solve a drone coverage game (`coverage.solve`) and wait. `forest`: an uploaded forest (or its
+        id) or {"boundary": ring | GeoJSON, "density": {...}}; `budget`: {"iterations", "max_seconds",
+        ...}; `params`: game constants; `options`: best_response, population, reward_model, method,
+        bins, samples, seed."""
+        request = solve_coverage_input(forest, mode, drones, lumberjacks, algorithm, budget, params, options)
+        job = self.jobs.create("coverage.solve", request)
+        finished = self.jobs.wait(job.id, timeout=timeout)
+        solution = CoverageSolution.model_validate({**(finished.output or {}), "job_id": job.id})
+        solution._client = self
+        return solution
+
+    def evaluate_coverage(
+        self,
+        forest: ForestLike,
+        defender: StrategyLike,
+        mode: str = "surveillance",
+        attacker: StrategyLike | None = None,
+        timeout: float | None = None,
+        **options: Any,
+    ) -> CoverageEvaluation:
+        """Score drone samples on a coverage forest (`coverage.evaluate`) and wait; `defender` and
+        `attacker` as a solve's strategy, {"samples": ..., "coordinates"?} or the samples alone.
+        `options`: lumberjacks, method, params, bins, seed."""
+        request = evaluate_coverage_input(forest, defender, mode, attacker, options)
+        job = self.jobs.create("coverage.evaluate", request)
+        finished = self.jobs.wait(job.id, timeout=timeout)
+        evaluation = CoverageEvaluation.model_validate({**(finished.output or {}), "job_id": job.id})
+        evaluation._client = self
+        return evaluation
 
     # The overloads let a type checker see a `Prediction` without plot and PNG bytes with plot=True.
     @overload

@@ -60,7 +60,15 @@ def as_sync(signature: inspect.Signature) -> str:
 
 def test_every_twin_pair_is_found() -> None:
     names = {sync.__name__ for sync, _ in PAIRS}
-    assert names == {"Client", "Jobs", "Forests", "ForestSolution", "Models"}
+    assert names == {
+        "Client",
+        "Jobs",
+        "Forests",
+        "ForestSolution",
+        "Models",
+        "CoverageSolution",
+        "CoverageEvaluation",
+    }
     assert (Client, AsyncClient) in PAIRS
     assert clients.Client.__module__ == "clients._sync.client"  # the public name is the generated one
 
