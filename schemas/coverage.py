@@ -78,10 +78,11 @@ GEOGRAPHIC_CRS = (
 """`crs.properties.name` values that mark a GeoJSON boundary as lon/lat"""
 
 Loc = tuple[int | str, ...]
-LONGITUDE: dict[str, Any] = {"minimum": -180, "maximum": 180}
-LATITUDE: dict[str, Any] = {"minimum": -MAX_LATITUDE, "maximum": MAX_LATITUDE}
-UNIT: dict[str, Any] = {"minimum": -1, "maximum": 1}
-HEIGHT: dict[str, Any] = {"minimum": 0, "maximum": 1}
+# Position schemas state the type too: with prefixItems, `items` covers only the entries after them.
+LONGITUDE: dict[str, Any] = {"type": "number", "minimum": -180, "maximum": 180}
+LATITUDE: dict[str, Any] = {"type": "number", "minimum": -MAX_LATITUDE, "maximum": MAX_LATITUDE}
+UNIT: dict[str, Any] = {"type": "number", "minimum": -1, "maximum": 1}
+HEIGHT: dict[str, Any] = {"type": "number", "minimum": 0, "maximum": 1}
 
 
 def invalid(loc: Loc, message: str, value: Any = None) -> ValidationError:

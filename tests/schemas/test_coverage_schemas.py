@@ -285,6 +285,7 @@ def test_the_json_schema_states_the_rules_it_can() -> None:
         assert schema_verdict(CoverageSolveInput, document) and pointers(SOLVE, document) == [], document
     evaluations = [
         {"forest": forest, "defender": {"samples": [[[0, 0, 1.5]]]}},
+        {"forest": forest, "defender": {"samples": [[[None, None, None]]]}},  # prefixItems state the type
         {"forest": forest, "defender": {"samples": [[[0, 0, 0.5]]], "coordinates": "lonlat"}},
         {"forest": forest, "defender": {"samples": [[[0, 0, 0.5]]]}, "method": "grid"},
         {"forest": forest, "mode": "adversarial", "defender": {"samples": [[[0, 0, 0.5]]]}, "method": "both"},
