@@ -41,6 +41,10 @@ def _cartesian(body: Any) -> bool:
     )
 
 
+def _coverage(body: Any) -> bool:
+    return isinstance(body, dict) and str(body.get("type", "")).startswith("coverage.")
+
+
 INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
     "jobs-create": [
         Inexpressible(
@@ -100,6 +104,52 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
             r"outside \[0, 1\]",
             "a cartesian position must lie in the unit disk (x² + y² <= 1): not linear in x and y",
             _cartesian,
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            r"/input/forest/boundary(/coordinates)?(/\d+){0,3}",
+            r"crosses or touches itself|may not cross or touch|folds back|at least 3 distinct|encloses no "
+            r"area|outside its shell|inside hole|overlaps polygon|vertices; at most|rings; at most",
+            "a coverage boundary must be a valid polygon (simple rings that meet nowhere, holes inside their "
+            "shell and outside each other, disjoint parts) with at most 10,000 vertices and 100 rings in "
+            "all: geometry, and sums over arrays, are beyond JSON Schema",
+            _coverage,
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            r"/input/forest/density/grid/\d+",
+            "but row 0 has",
+            "a coverage density grid must be rectangular: JSON Schema cannot compare the lengths of rows",
+            _coverage,
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            r"/input/(defender|attacker)/samples(/\d+)?",
+            r"but sample 0 has|samples × (drone|lumberjack)s is",
+            "coverage samples hold as many drones (lumberjacks) as the first, and samples × resources <= "
+            "20,000: JSON Schema cannot compare lengths or multiply them",
+            _coverage,
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            r"/input/(defender|attacker)/samples/\d+/\d+",
+            "outside the forest's square once projected",
+            "lon/lat samples must project into the geographic forest's square, which is fitted to the "
+            "boundary's extent: a bound computed from other values",
+            _coverage,
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/lumberjacks",
+            "but the attacker samples hold",
+            "coverage.evaluate's lumberjacks, when given, must equal the attacker samples' width: a number "
+            "compared with an array's length",
+            _coverage,
         ),
     ],
     "predictions-create": [
