@@ -457,14 +457,15 @@ class CoverageGameParams(StrictInput):
 
 
 class CoverageBudget(StrictInput):
-    """How long a solve may run. Unset counts are the service's defaults for the algorithm."""
+    """How long a solve may run. Unset counts are the service's defaults for the algorithm
+    (engine/solvers/coverage_search.py SERVICE_OVERRIDES, CoverageDeepFPConfig.service)."""
 
     iterations: OptionalInteger = Field(
         default=None,
         ge=1,
         le=100_000,
-        description="gen / agen: generations (default 1000 / 30); ga: ascent steps (1000); deepfp: "
-        "fictitious-play iterations (300).",
+        description="gen / agen: generations; ga: ascent steps; deepfp: fictitious-play iterations "
+        "(default: the service's budget for the algorithm).",
     )
     max_seconds: FiniteFloat = Field(
         default=240.0,
@@ -474,10 +475,10 @@ class CoverageBudget(StrictInput):
         "for the evaluation); a solve stopped by it returns its strategy so far.",
     )
     gradient_steps: OptionalInteger = Field(
-        default=None, ge=0, le=1000, description="agen: ascent steps per member per generation (30)."
+        default=None, ge=0, le=1000, description="agen: ascent steps per member per generation."
     )
     inner_steps: OptionalInteger = Field(
-        default=None, ge=0, le=1000, description="deepfp: Adam steps per best response per iteration (30)."
+        default=None, ge=0, le=1000, description="deepfp: Adam steps per best response per iteration."
     )
 
 
