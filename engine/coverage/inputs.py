@@ -1,4 +1,4 @@
-"""`CoverageForest`s from what jobs are given: a wire forest (`schemas.coverage.CoverageForestInput`,
+"""`CoverageForest`s from what jobs are given: a wire forest (`schemas.coverage_forest.CoverageForestInput`,
 validated at submit) or a stored forest (`forests.records.ForestData`: its disc and its trees).
 
 Geographic forests are projected into [-1, 1]² by the same `Projection` the schema checked samples
@@ -17,7 +17,7 @@ from shapely.geometry.base import BaseGeometry
 
 from engine.coverage.field import CoverageForest, Grid, disc_forest_geometry
 from forests.records import ForestData
-from schemas.coverage import CoverageForestInput
+from schemas.coverage_forest import CoverageForestInput
 from schemas.geometry import Projection
 
 Rings = list[list[list[tuple[float, float]]]]
