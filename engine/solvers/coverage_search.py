@@ -261,11 +261,13 @@ def learned_reward(
     game: SurveillanceGame, kind: RewardModelKind, config: SurveillanceConfig
 ) -> LearnedReward:
     """An untrained nn / gnn reward model for `game`, fitted inside the first steps of its solver."""
-    torch.manual_seed(config.seed)  # weight initialisation
+    with torch.random.fork_rng(devices=[]):  # seeded weights, the global generator left as it was
+        torch.manual_seed(config.seed)
+        model = reward_model(kind, game.drones)
     generator = torch.Generator().manual_seed(config.seed + 1)
     trainer = RewardModelTrainer(
         game,
-        reward_model(kind, game.drones),
+        model,
         iterations=config.reward_model_iterations,
         samples=config.reward_model_samples,
         batch=config.reward_model_batch,
@@ -313,27 +315,22 @@ def _is_solver(search: SurveillanceSearch) -> Solver:
     return search  # mypy checks that a search is a `Solver`
 
 
+_SERVICE_MODELS = {"reward_model_iterations": 5000, "reward_model_samples": 4096}
+_SERVICE_AGEN = {"iterations": 40, "gradient_steps": 25}
 SERVICE_OVERRIDES: dict[str, dict[str, int]] = {
     "gen": {},
     "ga-diff": {},
-    "agen-diff": {"iterations": 30, "gradient_steps": 30},
-    "ga-nn": {"reward_model_iterations": 5000, "reward_model_samples": 4096},
-    "ga-gnn": {"reward_model_iterations": 5000, "reward_model_samples": 4096},
-    "agen-nn": {
-        "iterations": 30,
-        "gradient_steps": 30,
-        "reward_model_iterations": 5000,
-        "reward_model_samples": 4096,
-    },
-    "agen-gnn": {
-        "iterations": 30,
-        "gradient_steps": 30,
-        "reward_model_iterations": 5000,
-        "reward_model_samples": 4096,
-    },
+    "agen-diff": _SERVICE_AGEN,
+    "ga-nn": _SERVICE_MODELS,
+    "ga-gnn": _SERVICE_MODELS,
+    "agen-nn": {**_SERVICE_AGEN, **_SERVICE_MODELS},
+    "agen-gnn": {**_SERVICE_AGEN, **_SERVICE_MODELS},
 }
-"""the service's default budgets: each fits well inside five minutes at m = 8 on 200 × 200 bins on
-two CPU cores (BENCHMARKS.md, "Areal surveillance")"""
+"""the service's default budgets where SPEC's would take far too long on CPU: gen and ga-diff keep
+SPEC's 1000 iterations; agen runs 40 generations of 25 ascent steps (SPEC: 1000 of 100); the
+reward models fit 5000 steps on 4096 placements (SPEC: 100,000 steps). Each solve then takes
+about two minutes or less at m = 8 on 200 × 200 bins on one CPU thread (BENCHMARKS.md, "Areal
+surveillance"), against the issue's five."""
 
 
 def service_config(algorithm: str, **overrides: object) -> SurveillanceConfig:
