@@ -136,9 +136,15 @@ class CoverageDeepFPConfig:
 
     @classmethod
     def service(cls, **overrides: Any) -> CoverageDeepFPConfig:
-        """The service's default budget: 300 iterations × 30 inner steps, pop4, diff. An m = n = 2
-        solve on a 200 × 200 forest takes ~3–4 min on a shared 2-core VM (BENCHMARKS.md)."""
-        settings: dict[str, Any] = {"iterations": 300, "inner_steps": 30, "evaluate_every": 50}
+        """The service's default budget: 300 iterations × 30 inner steps at lr 0.003 (pop4, diff), 11× fewer
+        steps than the thesis's, so a larger step; evaluated every 50 iterations. BENCHMARKS.md has its
+        time and quality for m = n = 2 on a 200 × 200 forest."""
+        settings: dict[str, Any] = {
+            "iterations": 300,
+            "inner_steps": 30,
+            "learning_rate": 3e-3,
+            "evaluate_every": 50,
+        }
         settings.update(overrides)
         return cls(**settings)
 
