@@ -393,7 +393,6 @@ class CoverageDeepFP:
         bins = config.intrinsic_bins
         self.intrinsic_forest = game.forest if bins is None else coarsen(game.forest, bins)
         self.generator = torch.Generator().manual_seed(config.seed)
-        torch.manual_seed(config.seed)  # network initialisation
         shapes = game.info.action_shapes
         self.memory = BeliefMemory(config.capacity, shapes)
         self._chop = torch.zeros(config.capacity, game.lumberjacks, dtype=torch.float64)
@@ -408,25 +407,30 @@ class CoverageDeepFP:
         self.optimizers: dict[Player, torch.optim.Optimizer] = {}
         self.populations: dict[Player, Population] = {}
         self.played = {Player.DEFENDER: 0, Player.ATTACKER: 0}
-        for player in Player:
-            if config.best_response == "brnet":
-                codec: DroneCodec | LumberjackCodec = (
-                    DroneCodec(game.drones)
-                    if player is Player.DEFENDER
-                    else LumberjackCodec(game.lumberjacks)
-                )
-                net = BestResponseNet(codec, config.noise_dim, (config.hidden,))
-                self.networks[player] = net
-                self.optimizers[player] = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
-            else:
-                low, high = self._box(player)
-                initial = game.sample_actions(player, config.population, self.generator)  # [K, *S]
-                self.populations[player] = Population(initial, low, high, config.learning_rate)
         self.model: AdversarialRewardNet | None = None
         self.model_error = math.nan
-        if config.reward_model == "nn":
-            self.model = AdversarialRewardNet(game.drones, game.lumberjacks, self._reward_scale())
-            self.model_optimizer = torch.optim.Adam(self.model.parameters(), lr=config.model_learning_rate)
+        # networks initialised from the seed without moving torch's global generator
+        with torch.random.fork_rng():
+            torch.manual_seed(config.seed)
+            for player in Player:
+                if config.best_response == "brnet":
+                    codec: DroneCodec | LumberjackCodec = (
+                        DroneCodec(game.drones)
+                        if player is Player.DEFENDER
+                        else LumberjackCodec(game.lumberjacks)
+                    )
+                    net = BestResponseNet(codec, config.noise_dim, (config.hidden,))
+                    self.networks[player] = net
+                    self.optimizers[player] = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+                else:
+                    low, high = self._box(player)
+                    initial = game.sample_actions(player, config.population, self.generator)  # [K, *S]
+                    self.populations[player] = Population(initial, low, high, config.learning_rate)
+            if config.reward_model == "nn":
+                self.model = AdversarialRewardNet(game.drones, game.lumberjacks, self._reward_scale())
+                self.model_optimizer = torch.optim.Adam(
+                    self.model.parameters(), lr=config.model_learning_rate
+                )
 
     # --- rewards ---------------------------------------------------------------------------------
 

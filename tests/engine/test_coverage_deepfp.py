@@ -331,7 +331,9 @@ def test_one_iteration_stores_one_game_and_keeps_the_best_half_of_the_population
 
 def test_the_same_seed_gives_the_same_solve() -> None:
     game = AdversarialCoverageGame(two_clusters(40), 1, 1)
+    state = torch.random.get_rng_state()
     first, _ = solve(game, iterations=4, inner_steps=3, best_response="brnet")
+    assert torch.equal(torch.random.get_rng_state(), state)  # torch's global generator is left alone
     second, _ = solve(game, iterations=4, inner_steps=3, best_response="brnet")
     assert torch.equal(first.strategy()[0].samples, second.strategy()[0].samples)
 
