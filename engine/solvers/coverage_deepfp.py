@@ -1,5 +1,8 @@
 """DeepFP for adversarial coverage (dissertation §7.2.6, Algorithm 5, Appendix B.1.2; SPEC §3).
 
+Over 400 lines for now: the solver, its two best-response kinds and its learned reward model; the
+windowed reward kernels here belong in `engine.coverage` beside the framework (a later move).
+
 Fictitious play between m drones and n lumberjacks: each player's belief is the memory of the
 actions it played. One iteration (`step()`) stores both current best responses in the memory, then
 improves each player's best response by `inner_steps` Adam steps (lr 0.001, batch 16 opponent
