@@ -144,6 +144,7 @@ def test_surrogate_reward_matches_the_game_away_from_the_ambush_boundary() -> No
         assert float((ahead - behind) / 2e-4) == pytest.approx(float(stop.grad[0, 0, axis]), rel=0.05)
 
 
+@pytest.mark.timeout(900)  # 100–250 s of real DeepFP games; the default 300 s bites on a loaded machine
 def test_deepfp_on_the_forest_comes_near_the_lp_in_a_few_thousand_games() -> None:
     game = ForestGame(preset_forest("F1"))
     config = DeepFPConfig(max_games=3000, reward_model="surrogate")
@@ -210,6 +211,7 @@ def test_deepfp_keeps_the_exact_oracle_in_step_with_a_bounded_memory() -> None:
     assert 0.35 < float(on_grid.double().mean()) < 0.65
 
 
+@pytest.mark.timeout(900)  # 100–250 s of real DeepFP games; the default 300 s bites on a loaded machine
 def test_exact_responses_let_deepfp_beat_the_best_ring_on_f3() -> None:
     """F3 (an arch plus a centre), m = n = 2: the thesis's DeepFP never guards the centre, because
     the attacker network never goes there, so ε_D is exactly n · chop(centre); mixing in the exact
