@@ -69,6 +69,10 @@ class SurveillanceConfig:
     """nn / gnn: Adam learning rate of the fit"""
     search_dtype: Literal["float32", "float64"] = "float32"
     """precision of fitness evaluations and gradient steps (kept placements are re-scored in float64)"""
+    screen: int = 0
+    """start from the best of this many uniform placements instead of the first ones drawn (0: as
+    Algorithm 4). Local moves never reach a far tree cluster, so without a screen a search can end
+    below the best of as many random placements (BENCHMARKS.md, "a forest the searches never saw")"""
     seed: int = 0
     """seeds initial placements, crossover, mutation and the reward models' data and weights"""
 
@@ -79,6 +83,8 @@ class SurveillanceConfig:
             raise ValueError("population must be a positive multiple of 3")
         if self.restarts < 1 or self.gradient_steps < 0:
             raise ValueError("restarts must be at least 1 and gradient_steps at least 0")
+        if self.screen < 0:
+            raise ValueError("screen must be at least 0")
         if not 0 <= self.crossover_probability <= 1:
             raise ValueError("crossover_probability must be in [0, 1]")
 
@@ -176,6 +182,13 @@ class SurveillanceSearch:
     def done(self) -> bool:
         return self.iteration >= self.config.iterations
 
+    def initial_placements(self, count: int) -> Tensor:
+        """[count, m, 3] starting placements: uniform, or the best `count` of `config.screen` uniform ones."""
+        drawn = sample_drones(max(count, self.config.screen), self.game.drones, self.generator)
+        if drawn.shape[0] > count:
+            drawn = drawn[self.exact_rewards(drawn).topk(count).indices]
+        return drawn.to(self.config.dtype)
+
     def exact_rewards(self, drones: Tensor) -> Tensor:
         """[B, m, 3] -> [B] the framework reward in the search precision."""
         with torch.no_grad():
@@ -203,7 +216,7 @@ class GeneticSearch(SurveillanceSearch):
         self, game: SurveillanceGame, config: SurveillanceConfig, climb: Climbable | None = None
     ) -> None:
         super().__init__(game, config, climb)
-        self.population = sample_drones(config.population, game.drones, self.generator).to(config.dtype)
+        self.population = self.initial_placements(config.population)
         self.fitness = self.exact_rewards(self.population)  # [K]
         self.incumbent.offer(self.population, self.fitness)
 
@@ -233,7 +246,7 @@ class GradientAscent(SurveillanceSearch):
 
     def __init__(self, game: SurveillanceGame, config: SurveillanceConfig, climb: Climbable) -> None:
         super().__init__(game, config, climb)
-        start = sample_drones(config.restarts, game.drones, self.generator).to(config.dtype)
+        start = self.initial_placements(config.restarts)
         self.point = start.requires_grad_(True)  # [R, m, 3]
         self.optimizer = torch.optim.Adam([self.point], lr=config.learning_rate, maximize=True)
         self.incumbent.offer(start, self.exact_rewards(start))
@@ -317,18 +330,20 @@ def _is_solver(search: SurveillanceSearch) -> Solver:
 
 _SERVICE_MODELS = {"reward_model_iterations": 5000, "reward_model_samples": 4096}
 _SERVICE_AGEN = {"iterations": 40, "gradient_steps": 25}
+_SERVICE_SCREEN = {"screen": 4096}
 SERVICE_OVERRIDES: dict[str, dict[str, int]] = {
-    "gen": {},
-    "ga-diff": {},
-    "agen-diff": _SERVICE_AGEN,
-    "ga-nn": _SERVICE_MODELS,
-    "ga-gnn": _SERVICE_MODELS,
-    "agen-nn": {**_SERVICE_AGEN, **_SERVICE_MODELS},
-    "agen-gnn": {**_SERVICE_AGEN, **_SERVICE_MODELS},
+    "gen": _SERVICE_SCREEN,
+    "ga-diff": _SERVICE_SCREEN,
+    "agen-diff": {**_SERVICE_AGEN, **_SERVICE_SCREEN},
+    "ga-nn": {**_SERVICE_MODELS, **_SERVICE_SCREEN},
+    "ga-gnn": {**_SERVICE_MODELS, **_SERVICE_SCREEN},
+    "agen-nn": {**_SERVICE_AGEN, **_SERVICE_MODELS, **_SERVICE_SCREEN},
+    "agen-gnn": {**_SERVICE_AGEN, **_SERVICE_MODELS, **_SERVICE_SCREEN},
 }
 """the service's default budgets where SPEC's would take far too long on CPU: gen and ga-diff keep
 SPEC's 1000 iterations; agen runs 40 generations of 25 ascent steps (SPEC: 1000 of 100); the
-reward models fit 5000 steps on 4096 placements (SPEC: 100,000 steps). Each solve then takes
+reward models fit 5000 steps on 4096 placements (SPEC: 100,000 steps); every search starts from
+the best of 4096 uniform placements (one batched reward call). Each solve then takes
 about two minutes or less at m = 8 on 200 × 200 bins on one CPU thread (BENCHMARKS.md, "Areal
 surveillance"), against the issue's five."""
 

@@ -285,6 +285,31 @@ def test_the_registry_and_the_service_defaults() -> None:
         iterations=1000, population=6, gradient_steps=100, reward_model_iterations=100_000
     )
     assert service_config("agen-diff", seed=4).seed == 4
-    assert service_config("gen") == SurveillanceConfig()
+    # gen keeps SPEC's budget; every service search starts from a screen of random placements
+    assert service_config("gen") == SurveillanceConfig(screen=4096)
+    assert all(service_config(name).screen == 4096 for name in SURVEILLANCE_ALGORITHMS)
     with pytest.raises(ValueError):
         SurveillanceConfig(population=5)
+
+
+def test_a_screened_start_beats_the_best_random_placement_on_far_apart_clusters() -> None:
+    """Two tight tree clusters in opposite corners of a comb-shaped forest: local moves from
+    uniform starts never reach them, so unscreened gen ends below the best of as many random
+    placements; the screened start must not (the trivial baseline: best of 2000 uniform placements)."""
+    comb = shapely.union_all(
+        [shapely.box(-0.9, -0.9, 0.9, -0.5)]
+        + [shapely.box(x, -0.5, x + 0.25, 0.9) for x in (-0.9, -0.15, 0.6)]
+    )
+    rng = np.random.default_rng(123)
+    trees = np.concatenate(
+        [
+            rng.normal([-0.78, 0.7], 0.05, (3000, 2)),
+            rng.normal([0.72, 0.7], 0.05, (3000, 2)),
+            rng.uniform(-1, 1, (2000, 2)),
+        ]
+    )
+    game = SurveillanceGame(CoverageForest.from_trees(comb, torch.tensor(trees), Grid(100)), 4)
+    generator = torch.Generator().manual_seed(1)
+    baseline = float(game.coverage(sample_drones(2000, 4, generator)).max())
+    search = SURVEILLANCE_ALGORITHMS["gen"](game, SurveillanceConfig(iterations=200, screen=2000))
+    assert run(search, Budget(search.total_steps)).metrics["reward"] >= baseline
