@@ -172,6 +172,67 @@ class CoverageForest:
         row, column, inside = self.grid.bin_of(points)
         return self.density.to(points.dtype)[row, column] * inside
 
+    def window(self, points: Tensor, radius: float) -> tuple[Tensor, Tensor, Tensor]:
+        """The bins around each point that can lie within `radius` of it.
+
+        points [..., 2] -> (mass, anchor x, anchor y), each [..., W, W] with W = 2w + 1,
+        w = window_reach(radius): a bin's mass sits inside the bin, so a bin more than w rows or
+        columns from the point's own bin is farther than `radius`. Bins off the grid are padding
+        with no mass."""
+        w = self.window_reach(radius)
+        pad, mass, x, y = self._padded(w)
+        row, column, _ = self.grid.bin_of(points.detach().clamp(-1.0, 1.0))  # [...]
+        offsets = torch.arange(-w, w + 1) + pad
+        rows = row[..., None, None] + offsets[:, None]  # [..., W, 1]
+        columns = column[..., None, None] + offsets[None, :]  # [..., 1, W]
+        return mass[rows, columns], x[rows, columns], y[rows, columns]
+
+    def window_reach(self, radius: float) -> int:
+        """w: the rows and columns either side of a point's bin that `window` takes for `radius`."""
+        return math.floor(radius / self.grid.width) + 1
+
+    def _padded(self, w: int) -> tuple[int, Tensor, Tensor, Tensor]:
+        """(pad, mass, anchor x, anchor y), the maps padded by at least `w` empty bins per side,
+        built once per forest (forests are immutable) and rebuilt only for a wider window."""
+        cached: tuple[int, Tensor, Tensor, Tensor] | None = self.__dict__.get("_padded_maps")
+        if cached is None or cached[0] < w:
+            # wide enough for the highest drone's disc (radius tan θ ≤ tan 60°) unless asked for more
+            pad = max(w, math.ceil(2.0 / self.grid.width) // 2 + 2)
+            anchors = self.grid.centres if self.anchors is None else self.anchors  # [B1, B2, 2]
+            sides = (pad, pad, pad, pad)
+            mass, x, y = (
+                torch.nn.functional.pad(t, sides) for t in (self.mass, anchors[..., 0], anchors[..., 1])
+            )
+            cached = (pad, mass, x, y)
+            object.__setattr__(self, "_padded_maps", cached)  # a cache on a frozen dataclass
+        return cached
+
+    def coarsened(self, bins: int) -> CoverageForest:
+        """The forest on a coarser grid of about `bins` per side (a divisor of its own): each coarse
+        bin holds the mass of the fine bins it covers, at their mass-weighted centroid (so still
+        inside it). The same forest for any integral, with disc edges resolved to the coarse bins."""
+        fine = self.grid.bins
+        factor = max(
+            (f for f in range(1, fine + 1) if fine % f == 0 and fine // f >= min(bins, fine)), default=1
+        )
+        if factor == 1:
+            return self
+        coarse = fine // factor
+        anchors = self.grid.centres if self.anchors is None else self.anchors  # [B1, B2, 2]
+
+        def pool(t: Tensor) -> Tensor:  # [B1, B2, ...] -> [b1, b2, ...] sums over factor × factor blocks
+            shaped = t.reshape(coarse, factor, coarse, factor, *t.shape[2:])
+            return shaped.sum(dim=(1, 3))
+
+        mass = pool(self.mass)
+        centroids = pool(anchors * self.mass[..., None]) / mass.clamp(min=1e-300)[..., None]
+        grid = Grid(coarse)
+        coarse_anchors = torch.where(mass[..., None] > 0, centroids, grid.centres)
+        classes = self.classes.reshape(coarse, factor, coarse, factor)
+        lowest, highest = classes.amin(dim=(1, 3)), classes.amax(dim=(1, 3))
+        pooled = torch.where(lowest == highest, lowest, torch.full_like(lowest, BOUNDARY))
+        return CoverageForest(self.geometry, grid, mass, pooled, self.trees, coarse_anchors)
+
     @classmethod
     def from_trees(cls, geometry: BaseGeometry, trees: Tensor, grid: Grid | None = None) -> CoverageForest:
         """Trees [T, 2] weigh 1 each; those outside Q are dropped."""

@@ -1,7 +1,7 @@
 """DeepFP for adversarial coverage (dissertation §7.2.6, Algorithm 5, Appendix B.1.2; SPEC §3).
 
-Over 400 lines for now: the solver, its two best-response kinds and its learned reward model; the
-windowed reward kernels here belong in `engine.coverage` beside the framework (a later move).
+Over 400 lines: the solver, its two best-response kinds and its learned reward model, which share
+the memory and the inner loop.
 
 Fictitious play between m drones and n lumberjacks: each player's belief is the memory of the
 actions it played. One iteration (`step()`) stores both current best responses in the memory, then
@@ -30,10 +30,8 @@ player per iteration, with stochastic networks only; §7.2.6 needs 100 inner ste
 populations, the intrinsic term and rewards batched over populations × opponent samples. The memory
 (`BeliefMemory`) and the networks (`BestResponseNet`, `mlp`) are DeepFP's.
 
-Speed: a 200 × 200 forest holds up to 40,000 bins; summing every bin for every action (as
-`engine.coverage.rewards` does) made one inner step ~80 ms. The solver sums only the bins near each
-disc (`WindowedSurveillance`, `coverage_exploitability.WindowedChopValue`): the same sums and the
-same theorem gradients, 5–30× faster.
+Speed: a lumberjack's chop value is computed once per stored action, and the intrinsic term is
+integrated on a coarsened forest (`intrinsic_bins`).
 """
 
 from __future__ import annotations
@@ -46,20 +44,11 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
-from engine.coverage.field import BOUNDARY, CoverageForest, Grid
 from engine.coverage.game import AdversarialCoverageGame
-from engine.coverage.rewards import CoverageParams, SurveillanceReward, sensing_quality, sensing_quality_slope
+from engine.coverage.rewards import attacker_rewards, chop_values, surveillance_reward
 from engine.games.base import MixedStrategy, Player
 from engine.solvers.base import Solver
-from engine.solvers.coverage_exploitability import (
-    StopCheck,
-    attacker_rewards,
-    bin_window,
-    chop_values,
-    exploitability,
-    square_grid,
-    thin,
-)
+from engine.solvers.coverage_exploitability import StopCheck, exploitability, square_grid, thin
 from engine.solvers.deepfp import BeliefMemory
 from engine.solvers.deepfp_nets import BestResponseNet, mlp
 
@@ -150,121 +139,6 @@ class CoverageDeepFPConfig:
         }
         settings.update(overrides)
         return cls(**settings)
-
-
-# --- the surveillance term, windowed ---------------------------------------------------------------
-
-
-def _windows(drones: Tensor, forest: CoverageForest, params: CoverageParams) -> tuple[Tensor, Tensor, Tensor]:
-    """Every drone's window of bins, wide enough for the batch's largest disc.
-
-    drones [B, m, 3] -> (mass, anchor x, anchor y), each [B, m, P] with P = W²."""
-    radius = float(drones[..., 2].detach().max()) * params.tan_view
-    maps = bin_window(forest, drones[..., :2], radius)  # [B, m, W, W] each
-    mass, x, y = (t.flatten(-2).to(drones.dtype) for t in maps)
-    return mass, x, y
-
-
-def _miss_in_windows(drones: Tensor, x: Tensor, y: Tensor, params: CoverageParams) -> tuple[Tensor, Tensor]:
-    """(miss [B, m(i), P, m(j)] = 1 - P_H(h_j)·1[q ∈ S_j] at drone i's window points, inside [same])."""
-    radius = drones[..., 2] * params.tan_view  # [B, m]
-    dx = x[..., None] - drones[:, None, None, :, 0]  # [B, m, P, m]
-    dy = y[..., None] - drones[:, None, None, :, 1]
-    inside = dx * dx + dy * dy <= radius[:, None, None, :].square()
-    quality = sensing_quality(drones[..., 2], params)  # [B, m]
-    return 1 - quality[:, None, None, :] * inside, inside
-
-
-def _window_bins(drones: Tensor, forest: CoverageForest, params: CoverageParams) -> int:
-    """P, the bins in each drone's window for this batch."""
-    w = math.floor(float(drones[..., 2].detach().max()) * params.tan_view / forest.grid.width) + 1
-    return (2 * w + 1) ** 2
-
-
-class WindowedSurveillance(SurveillanceReward):
-    """`SurveillanceReward` (r_D,1p = ∫_Q cvg ρ, drones [B, m, 3] -> [B]) summed over a window of bins
-    around each drone. A bin inside c discs is met in c windows, so each meeting counts 1/c; the
-    backward is the same coverage gradient theorem (interior term over the window, boundary term on
-    each circle)."""
-
-    @staticmethod
-    def forward(ctx: Any, drones: Tensor, forest: CoverageForest, params: CoverageParams) -> Tensor:
-        ctx.forest, ctx.params = forest, params
-        ctx.save_for_backward(drones)
-        mass, x, y = _windows(drones, forest, params)  # [B, m, P] each
-        miss, inside = _miss_in_windows(drones, x, y, params)  # [B, m, P, m]
-        ctx.windows = (mass, miss)  # constants of the backward
-        own = torch.eye(drones.shape[1], dtype=torch.bool)[None, :, None, :]  # [1, m, 1, m]
-        in_own = (inside & own).any(-1)  # [B, m, P]: q ∈ S_i
-        share = in_own / inside.sum(-1).clamp(min=1)  # [B, m, P]: 1/c for the discs holding q
-        return (share * mass * (1 - miss.prod(-1))).sum((-1, -2))
-
-    @staticmethod
-    def backward(ctx: Any, grad_output: Tensor) -> tuple[Tensor, None, None]:
-        (drones,) = ctx.saved_tensors
-        forest, params = ctx.forest, ctx.params
-        height = drones[..., 2]
-        quality = sensing_quality(height, params)  # [B, m]
-        mass, miss = ctx.windows  # [B, m, P], [B, m(i), P, m(j)]
-        own = torch.eye(drones.shape[1], dtype=torch.bool)[None, :, None, :]
-        others = torch.where(own, torch.ones_like(miss), miss).prod(-1)  # [B, m, P]: Π_{j≠i} miss_j
-        covering = (torch.where(own, miss, torch.ones_like(miss)) < 1).any(-1)  # [B, m, P]: in S_i, P_i > 0
-        interior = (others * covering * mass).sum(-1) * sensing_quality_slope(height, params)  # [B, m]
-        # boundary term, as `rewards._surveillance_gradient`: (f(u) - f(u\i)) ρ on ∂S_i
-        radius = height * params.tan_view  # [B, m]
-        count = params.boundary_points
-        angles = torch.arange(count, dtype=drones.dtype) * (2 * math.pi / count)
-        normals = torch.stack((torch.cos(angles), torch.sin(angles)), dim=-1)  # [L, 2]
-        circle = drones[..., None, :2] + radius[..., None, None] * normals  # [B, m, L, 2]
-        arc = radius * (2 * math.pi / count)  # [B, m]
-        density = forest.density_at(circle)  # [B, m, L]
-        dx = circle[:, :, :, None, 0] - drones[:, None, None, :, 0]  # [B, m(i), L, m(j)]
-        dy = circle[:, :, :, None, 1] - drones[:, None, None, :, 1]
-        covers = dx * dx + dy * dy <= radius[:, None, None, :].square()
-        factors = 1 - quality[:, None, None, :] * covers
-        factors = torch.where(own, torch.ones_like(factors), factors)
-        gain = quality[..., None] * factors.prod(-1) * density  # [B, m, L]
-        position = (gain[..., None] * normals).sum(-2) * arc[..., None]  # [B, m, 2]
-        height_boundary = gain.sum(-1) * arc * params.tan_view  # [B, m]
-        gradient = torch.cat([position, (interior + height_boundary)[..., None]], dim=-1)
-        return gradient * grad_output[:, None, None], None, None
-
-
-def surveillance(drones: Tensor, forest: CoverageForest, params: CoverageParams) -> Tensor:
-    """r_D,1p for drones [..., m, 3] -> [...], differentiable by the theorem: windowed, unless the
-    windows would hold more bins than the forest's bins with trees (high drones on a sparse forest)."""
-    shape = drones.shape[:-2]
-    flat = drones.reshape(-1, *drones.shape[-2:])
-    kernel: type[SurveillanceReward] = WindowedSurveillance
-    if _window_bins(flat, forest, params) >= forest.active[1].numel():
-        kernel = SurveillanceReward
-    values: Tensor = kernel.apply(flat, forest, params)
-    return values.reshape(shape)
-
-
-def coarsen(forest: CoverageForest, bins: int) -> CoverageForest:
-    """The forest on a coarser grid of about `bins` per side (a divisor of its own): each coarse bin
-    holds the mass of the fine bins it covers, at their mass-weighted centroid (so still inside it).
-    The same forest for any integral, with disc edges resolved to the coarse bins only."""
-    fine = forest.grid.bins
-    factor = max((f for f in range(1, fine + 1) if fine % f == 0 and fine // f >= min(bins, fine)), default=1)
-    if factor == 1:
-        return forest
-    coarse = fine // factor
-    anchors = forest.grid.centres if forest.anchors is None else forest.anchors  # [B1, B2, 2]
-
-    def pool(t: Tensor) -> Tensor:  # [B1, B2, ...] -> [b1, b2, ...] sums over factor × factor blocks
-        shaped = t.reshape(coarse, factor, coarse, factor, *t.shape[2:])
-        return shaped.sum(dim=(1, 3))
-
-    mass = pool(forest.mass)
-    centroids = pool(anchors * forest.mass[..., None]) / mass.clamp(min=1e-300)[..., None]
-    grid = Grid(coarse)
-    anchors = torch.where(mass[..., None] > 0, centroids, grid.centres)
-    classes = forest.classes.reshape(coarse, factor, coarse, factor)
-    lowest, highest = classes.amin(dim=(1, 3)), classes.amax(dim=(1, 3))
-    pooled = torch.where(lowest == highest, lowest, torch.full_like(lowest, BOUNDARY))
-    return CoverageForest(forest.geometry, grid, mass, pooled, forest.trees, anchors)
 
 
 # --- best responses ------------------------------------------------------------------------------
@@ -394,7 +268,7 @@ class CoverageDeepFP:
         self.params = game.params
         self.mu = game.params.intrinsic_weight if config.intrinsic_weight is None else config.intrinsic_weight
         bins = config.intrinsic_bins
-        self.intrinsic_forest = game.forest if bins is None else coarsen(game.forest, bins)
+        self.intrinsic_forest = game.forest if bins is None else game.forest.coarsened(bins)
         self.generator = torch.Generator().manual_seed(config.seed)
         shapes = game.info.action_shapes
         self.memory = BeliefMemory(config.capacity, shapes)
@@ -481,7 +355,7 @@ class CoverageDeepFP:
         else:
             reward = self._rewards(opponent, own)[..., 1]
         if player is Player.DEFENDER and self.mu:
-            reward = reward + self.mu * surveillance(own, self.intrinsic_forest, self.params)
+            reward = reward + self.mu * surveillance_reward(own, self.intrinsic_forest, self.params)
         return reward
 
     def _draw(self, count: int) -> Tensor:

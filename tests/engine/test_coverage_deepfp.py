@@ -13,32 +13,14 @@ import torch
 
 from engine.coverage.field import CoverageForest, Grid
 from engine.coverage.game import AdversarialCoverageGame
-from engine.coverage.rewards import (
-    ChopValue,
-    CoverageParams,
-    SurveillanceReward,
-    lens_area,
-    surveillance_reward,
-)
+from engine.coverage.rewards import CoverageParams
 from engine.games.base import Player
 from engine.solvers.base import Budget, CanceledError, Solver, run
-from engine.solvers.coverage_deepfp import (
-    CoverageDeepFP,
-    CoverageDeepFPConfig,
-    WindowedSurveillance,
-    coarsen,
-    coverage_deepfp_solver,
-)
-from engine.solvers.coverage_exploitability import (
-    LensArea,
-    WindowedChopValue,
-    attacker_rewards,
-    chop_values,
-    exploitability,
-)
+from engine.solvers.coverage_deepfp import CoverageDeepFP, CoverageDeepFPConfig, coverage_deepfp_solver
+from engine.solvers.coverage_exploitability import exploitability
+from tests.engine.coverage_fixtures import SHAPE, random_drones, two_clusters
 
 PARAMS = CoverageParams()
-SHAPE = shapely.Polygon([(-0.9, -0.8), (0.8, -0.9), (0.9, 0.7), (-0.1, 0.9), (-0.8, 0.4)])
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -48,24 +30,6 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
-
-
-def two_clusters(bins: int, total: float = 20_000.0) -> CoverageForest:
-    """A dense cluster, a second one ~60% as dense, and a thin background, on `bins` × `bins`."""
-    grid = Grid(bins)
-    centres = grid.centres
-    density = (
-        torch.exp(-(centres - torch.tensor([0.35, 0.2])).square().sum(-1) / 0.03)
-        + 0.6 * torch.exp(-(centres - torch.tensor([-0.4, -0.35])).square().sum(-1) / 0.02)
-        + 0.05
-    )
-    return CoverageForest.from_grid(SHAPE, density, total, grid)
-
-
-def random_drones(count: int, m: int, seed: int, low: float = 0.05, high: float = 0.5) -> torch.Tensor:
-    generator = torch.Generator().manual_seed(seed)
-    u = torch.rand(count, m, 3, generator=generator, dtype=torch.float64)
-    return torch.cat([1.6 * u[..., :2] - 0.8, low + (high - low) * u[..., 2:]], dim=-1)
 
 
 # --- an independent reference: numpy, closed forms written out again ------------------------------
@@ -112,82 +76,6 @@ def lattice(count: int) -> np.ndarray:
     ticks = -1 + (np.arange(count) + 0.5) * (2 / count)
     x, y = np.meshgrid(ticks, ticks)
     return np.stack([x.ravel(), y.ravel()], axis=1)
-
-
-# --- the fast kernels equal the framework's ----------------------------------------------------------
-
-
-def test_windowed_chop_values_equal_the_framework_in_value_and_gradient() -> None:
-    forest = two_clusters(200)
-    lumberjacks = torch.rand(6, 3, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 2 - 1
-    lumberjacks[0, 0] = torch.tensor([1.0, -1.0])  # a corner: the window runs off the grid
-    ours, theirs = lumberjacks.clone().requires_grad_(True), lumberjacks.clone().requires_grad_(True)
-    fast, slow = WindowedChopValue.apply(ours, forest, PARAMS), ChopValue.apply(theirs, forest, PARAMS)
-    assert torch.allclose(fast, slow, rtol=1e-12, atol=1e-9)
-    assert float(slow.detach().max()) > 10  # the points do sit in trees
-    (fast.sum()).backward()
-    (slow.sum()).backward()
-    assert ours.grad is not None and theirs.grad is not None
-    assert torch.allclose(ours.grad, theirs.grad)
-
-
-@pytest.mark.parametrize(("m", "high"), [(1, 0.4), (3, 0.4), (3, 1.0)])
-def test_windowed_surveillance_equals_the_framework_in_value_and_gradient(m: int, high: float) -> None:
-    forest = two_clusters(200)
-    drones = random_drones(5, m, seed=m, high=high)
-    ours, theirs = drones.clone().requires_grad_(True), drones.clone().requires_grad_(True)
-    fast = WindowedSurveillance.apply(ours, forest, PARAMS)
-    slow = SurveillanceReward.apply(theirs, forest, PARAMS)
-    assert torch.allclose(fast, slow, rtol=1e-9)
-    fast.sum().backward()
-    slow.sum().backward()
-    assert ours.grad is not None and theirs.grad is not None
-    assert torch.allclose(ours.grad, theirs.grad, rtol=1e-9, atol=1e-6 * float(theirs.grad.abs().max()))
-
-
-def test_the_closed_form_lens_gradient_equals_autograd_through_the_lens_area() -> None:
-    generator = torch.Generator().manual_seed(0)
-    distance = torch.rand(3000, generator=generator, dtype=torch.float64) * 0.8  # apart, partial, nested
-    radius = torch.rand(3000, generator=generator, dtype=torch.float64) * 0.5
-    chop = torch.full_like(distance, 0.1)
-    weights = torch.rand(3000, generator=generator, dtype=torch.float64)
-    ours = [t.clone().requires_grad_(True) for t in (distance, radius, chop)]
-    theirs = [t.clone().requires_grad_(True) for t in (distance, radius, chop)]
-    area = LensArea.apply(*ours)
-    assert torch.equal(area, lens_area(*theirs))
-    (area * weights).sum().backward()
-    (lens_area(*theirs) * weights).sum().backward()
-    for mine, reference in zip(ours, theirs, strict=True):
-        assert mine.grad is not None and reference.grad is not None
-        assert torch.allclose(mine.grad, reference.grad, atol=1e-9)
-    assert float(ours[0].grad.abs().max()) > 0.1  # the partial overlaps do move
-
-
-def test_attacker_rewards_equal_the_game_reward() -> None:
-    game = AdversarialCoverageGame(two_clusters(100), 3, 2)
-    generator = torch.Generator().manual_seed(4)
-    drones = game.sample_actions(Player.DEFENDER, 7, generator)
-    lumberjacks = drones[:, :2, :2] + 0.05 * torch.randn(7, 2, 2, generator=generator, dtype=torch.float64)
-    values = chop_values(lumberjacks, game.forest, game.params)
-    ours = attacker_rewards(drones, lumberjacks, values, game.params)
-    assert torch.allclose(ours, game.reward(drones, lumberjacks)[1], rtol=1e-12, atol=1e-9)
-    # broadcasting: every drone action against every lumberjack action
-    table = attacker_rewards(drones[:, None], lumberjacks[None], values[None], game.params)  # [7, 7]
-    assert torch.allclose(table[2, 5], game.reward(drones[2:3], lumberjacks[5:6])[1][0])
-
-
-def test_the_coarsened_forest_keeps_every_tree_inside_its_bin() -> None:
-    forest = two_clusters(200)
-    coarse = coarsen(forest, 50)
-    assert coarse.grid.bins == 50
-    assert coarse.total == pytest.approx(forest.total)
-    points, _ = coarse.active
-    row, column, inside = coarse.grid.bin_of(points)
-    assert bool(inside.all())
-    assert torch.equal(coarse.mass[row, column] > 0, torch.ones(len(points), dtype=torch.bool))
-    drones = random_drones(50, 2, seed=3, low=0.15, high=0.4)
-    fine, rough = surveillance_reward(drones, forest, PARAMS), surveillance_reward(drones, coarse, PARAMS)
-    assert float(((fine - rough).abs() / fine.clamp(min=1)).mean()) < 0.08
 
 
 # --- exploitability ---------------------------------------------------------------------------------
