@@ -32,6 +32,10 @@ class Settings(BaseSettings):
     """uvicorn processes serving the API in `interplay serve`"""
     worker_concurrency: int = Field(default=2, ge=1)
     """processes per worker (Celery prefork pool)"""
+    worker_torch_threads: int = Field(default=0, ge=0, le=256)
+    """torch threads per worker process; 0: the cores this worker may use divided among its pool's
+    processes (at least 1). More oversubscribes the cores: a forest DLP test took 50 s on one thread
+    and over 300 s on two beside a busy core (BENCHMARKS.md, "Torch threads per worker process")"""
     prediction_timeout_s: float = 30.0
     """POST /v1/predictions waits this long for a predictor before answering 503: above what the
     largest batch allowed (MAX_PAIR_STEPS, 10M agent-pair steps) takes FQA on one core (BENCHMARKS.md)"""

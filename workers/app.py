@@ -13,12 +13,12 @@ import threading
 
 import redis
 from celery import Celery
-from celery.signals import setup_logging, worker_ready, worker_shutdown
+from celery.signals import setup_logging, worker_process_init, worker_ready, worker_shutdown
 
 from core.celery_app import make_celery
 from core.config import get_settings
 from core.logs import configure_logging
-from workers.runtime import WORKER_NAME, get_store
+from workers.runtime import WORKER_NAME, get_store, torch_threads
 
 log = logging.getLogger(__name__)
 HEARTBEAT_INTERVAL_S = 5.0
@@ -36,6 +36,14 @@ def create_celery() -> Celery:
 def _setup_logging(**_: object) -> None:
     settings = get_settings()
     configure_logging("worker", settings.log_format, settings.log_level)
+
+
+@worker_process_init.connect
+def _set_torch_threads(**_: object) -> None:
+    import torch  # the engine has loaded it already; the pool's children inherit the module
+
+    concurrency = int(app.conf.worker_concurrency or 1)
+    torch.set_num_threads(torch_threads(get_settings().worker_torch_threads, concurrency))
 
 
 def _beat(stop: threading.Event) -> None:

@@ -1,4 +1,5 @@
-"""What every task of this worker process shares: its name and its connection to the job store."""
+"""What every task of this worker process shares: its name, its connection to the job store, and its
+share of the cores."""
 
 from __future__ import annotations
 
@@ -24,3 +25,10 @@ def get_store() -> WorkerStore:
         settings.redis_url, socket_timeout=10, socket_connect_timeout=5, health_check_interval=30
     )
     return WorkerStore(client)
+
+
+def torch_threads(setting: int, concurrency: int) -> int:
+    """Threads for each pool process: the setting, or the usable cores shared among the processes."""
+    if setting > 0:
+        return setting
+    return max(1, len(os.sched_getaffinity(0)) // max(1, concurrency))

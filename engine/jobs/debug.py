@@ -6,6 +6,8 @@ import os
 import signal
 import time
 
+import torch
+
 from engine.jobs.context import JobContext, run_with_context
 from engine.solvers.base import Budget
 from schemas.games import CrashInput, DebugOutput, SleepInput
@@ -28,7 +30,12 @@ def sleep(params: SleepInput, context: JobContext) -> DebugOutput:
     """debug.sleep: the shared loop over `steps` sleeps, so cancellation is exercised for real."""
     stepper = SleepStepper(params.seconds / params.steps)
     result = run_with_context(stepper, Budget(max_iterations=params.steps), context, "sleep")
-    return DebugOutput(detail={"slept_s": result.elapsed_s, "steps": result.iterations})
+    detail = {
+        "slept_s": result.elapsed_s,
+        "steps": result.iterations,
+        "torch_threads": torch.get_num_threads(),
+    }
+    return DebugOutput(detail=detail)
 
 
 def crash(_params: CrashInput, _context: JobContext) -> DebugOutput:
