@@ -32,11 +32,11 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.coverage import rewards
+from engine.coverage import kernels
 from engine.coverage.field import CoverageForest, Grid
 from engine.coverage.forests import FOREST_NAMES, coverage_forest, coverage_forest_family
 from engine.coverage.game import SurveillanceGame, clamp_drones, sample_drones
-from engine.coverage.rewards import surveillance_reward
+from engine.coverage.rewards import CoverageParams, surveillance_reward
 from engine.solvers.base import Budget, run
 from engine.solvers.coverage_search import (
     SURVEILLANCE_ALGORITHMS,
@@ -65,7 +65,7 @@ SPEC_BUDGETS = False
 """--spec: SPEC §3's budgets instead of the service's"""
 MODEL_BUDGET: dict[str, int] = {}
 """--model-iterations / --model-samples: the reward models' budget in the Table 7.1 run"""
-game_params = rewards.CoverageParams()
+game_params = CoverageParams()
 
 
 def config_of(algorithm: str, seed: int, table: bool = True) -> SurveillanceConfig:
@@ -217,28 +217,29 @@ def profile(forest: CoverageForest, generator: torch.Generator, batch: int, dron
     points, mass = forest.active
     params = game_params
     with torch.no_grad():
-        miss = rewards._miss_at(u, points, params)
+        miss = kernels._miss_at(u, points, params)
         parts = {
-            "forward: miss factors 1 - P_H·1[q ∈ S_i] (distances)": lambda: rewards._miss_at(
+            "forward: miss factors 1 - P_H·1[q ∈ S_i] (distances)": lambda: kernels._miss_at(
                 u, points, params
             ),
             "forward: product over drones and mass sum": lambda: (1 - miss.prod(dim=1)) @ mass,
-            "backward: exclusive products Π_{j≠i}": lambda: rewards._exclusive_products(miss, dim=1),
-            "backward: whole gradient (theorem)": lambda: rewards._surveillance_gradient(
-                u, points, mass, forest, params
+            "backward: exclusive products Π_{j≠i}": lambda: kernels._exclusive_products(miss, dim=1),
+            "backward: interior term, from the kept miss factors": lambda: kernels._interior_term(
+                u, miss, mass, params
             ),
+            "backward: boundary term on each circle": lambda: kernels._boundary_terms(u, forest, params),
         }
-        print(f"\nm = {drones}, batch {batch}, float64: ms per call")
+        print(f"\nm = {drones}, batch {batch}, float64, the full-forest kernel: ms per call")
         for label, work in parts.items():
             print(f"- {label}: {timed(work, 3) * 1e3:.0f}")
-        # the distance as the reward computes it, and two equivalent forms
+        # the distance per component (as `kernels._miss_at` computes it) against the broadcast form
         centres = u[..., :2]
         px, py = points[:, 0].contiguous(), points[:, 1].contiguous()
         forms = {
-            "(q - p)² summed over a last axis of 2 (as now)": lambda: (
+            "(q - p)² summed over a last axis of 2": lambda: (
                 (points[None, None] - centres[..., None, :]).square().sum(-1)
             ),
-            "(qx - px)² + (qy - py)², per component": lambda: (
+            "(qx - px)² + (qy - py)², per component (as now)": lambda: (
                 (px - centres[..., 0, None]).square() + (py - centres[..., 1, None]).square()
             ),
         }

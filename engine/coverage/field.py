@@ -196,7 +196,7 @@ class CoverageForest:
         built once per forest (forests are immutable) and rebuilt only for a wider window."""
         cached: tuple[int, Tensor, Tensor, Tensor] | None = self.__dict__.get("_padded_maps")
         if cached is None or cached[0] < w:
-            # wide enough for the highest drone's disc (radius tan θ ≤ tan 60°) unless asked for more
+            # at least half the grid, so most windows reuse one padding; wider windows pad again
             pad = max(w, math.ceil(2.0 / self.grid.width) // 2 + 2)
             anchors = self.grid.centres if self.anchors is None else self.anchors  # [B1, B2, 2]
             sides = (pad, pad, pad, pad)

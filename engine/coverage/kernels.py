@@ -64,8 +64,8 @@ def _miss_at(drones: Tensor, points: Tensor, params: CoverageParams) -> Tensor:
     return 1 - sensing_quality(drones[..., 2], params)[..., None] * inside
 
 
-def _boundary_gain(drones: Tensor, forest: CoverageForest, params: CoverageParams) -> tuple[Tensor, Tensor]:
-    """The theorem's boundary term of r_D,1p: (∂r/∂p_i [b, m, 2], ∂r/∂h_i [b, m]) from ∂S_i."""
+def _boundary_gain(drones: Tensor, forest: CoverageForest, params: CoverageParams) -> Tensor:
+    """The theorem's boundary term of r_D,1p: ∂r/∂(x_i, y_i, h_i) from ∂S_i [b, m, 3]."""
     height = drones[..., 2]
     quality = sensing_quality(height, params)  # [b, m]
     radius = height * params.tan_view
@@ -80,7 +80,21 @@ def _boundary_gain(drones: Tensor, forest: CoverageForest, params: CoverageParam
     factors = torch.where(own, torch.ones_like(factors), factors)
     gain = quality[..., None] * factors.prod(-1) * density  # [b, m, L]: (f(u) - f(u\i)) ρ on ∂S_i
     position = (gain[..., None] * normals).sum(-2) * arc[..., None]  # [b, m, 2]
-    return position, gain.sum(-1) * arc * params.tan_view
+    return torch.cat([position, (gain.sum(-1) * arc * params.tan_view)[..., None]], dim=-1)
+
+
+def _boundary_terms(drones: Tensor, forest: CoverageForest, params: CoverageParams) -> Tensor:
+    """`_boundary_gain` for a whole batch [B, m, 3] -> [B, m, 3], in chunks of its [b, m, L, m] factors."""
+    m = drones.shape[1]
+    per_row = m * m * params.boundary_points
+    return torch.cat(
+        [_boundary_gain(drones[part], forest, params) for part in chunks(drones.shape[0], per_row)]
+    )
+
+
+def _with_interior(boundary: Tensor, interior: Tensor) -> Tensor:
+    """The theorem's two terms as one gradient [B, m, 3]: the interior term moves only the height."""
+    return boundary + torch.cat([torch.zeros_like(boundary[..., :2]), interior[..., None]], dim=-1)
 
 
 class SurveillanceReward(torch.autograd.Function):
@@ -90,7 +104,7 @@ class SurveillanceReward(torch.autograd.Function):
     backward: the coverage gradient theorem. Interior: ∂cvg/∂h_i = P_H'(h_i)·Π_{j≠i}(1 - P_j 1_{S_j})
     inside S_i (position has no interior term); boundary: f(u) - f(u\\i) = P_i·Π_{j≠i}(1 - P_j 1_{S_j})
     on ∂S_i, times n for the position and tan θ for the height. The forward's miss factors are kept
-    for it when the batch fits one chunk, and recomputed otherwise.
+    for it when the batch fits one chunk, and recomputed chunk by chunk otherwise.
     """
 
     @staticmethod
@@ -112,80 +126,99 @@ class SurveillanceReward(torch.autograd.Function):
         forest, params = ctx.forest, ctx.params
         points, mass = (t.to(drones.dtype) for t in forest.active)
         if ctx.miss is not None:
-            gradient = _surveillance_gradient(drones, ctx.miss, mass, forest, params)
+            interior = _interior_term(drones, ctx.miss, mass, params)
+            ctx.miss = None
         else:
-            per_row = drones.shape[1] * max(points.shape[0], params.boundary_points)
-            gradient = torch.cat(
+            interior = torch.cat(
                 [
-                    _surveillance_gradient(
-                        drones[part], _miss_at(drones[part], points, params), mass, forest, params
-                    )
-                    for part in chunks(drones.shape[0], per_row)
+                    _interior_term(drones[part], _miss_at(drones[part], points, params), mass, params)
+                    for part in chunks(drones.shape[0], drones.shape[1] * points.shape[0])
                 ]
             )
+        gradient = _with_interior(_boundary_terms(drones, forest, params), interior)
         return gradient * grad_output[:, None, None], None, None
 
 
-def _surveillance_gradient(
-    drones: Tensor, miss: Tensor, mass: Tensor, forest: CoverageForest, params: CoverageParams
-) -> Tensor:
-    """[b, m, 3] and their miss factors [b, m, K] -> ∂r/∂u [b, m, 3] by the theorem."""
-    # interior term (height only): Σ_k w_k 1[q_k ∈ S_i] Π_{j≠i} miss_jk, times P_H'(h_i)
+def _interior_term(drones: Tensor, miss: Tensor, mass: Tensor, params: CoverageParams) -> Tensor:
+    """[b, m, 3] and their miss factors [b, m, K] -> the interior term ∂r/∂h_i [b, m]:
+    P_H'(h_i)·Σ_k w_k 1[q_k ∈ S_i] Π_{j≠i} miss_jk."""
     others = _exclusive_products(miss, dim=1)  # [b, m, K]
     inside = miss < 1  # in S_i with P_i > 0 (P_i = 0 adds nothing either way)
-    interior = ((others * inside) @ mass) * sensing_quality_slope(drones[..., 2], params)  # [b, m]
-    position, height_boundary = _boundary_gain(drones, forest, params)
-    return torch.cat([position, (interior + height_boundary)[..., None]], dim=-1)
+    return ((others * inside) @ mass) * sensing_quality_slope(drones[..., 2], params)
 
 
 def surveillance_window_bins(drones: Tensor, forest: CoverageForest, params: CoverageParams) -> int:
     """P, the bins in each drone's window for this batch (wide enough for its largest disc)."""
-    radius = float(drones[..., 2].detach().max()) * params.tan_view
-    return (2 * forest.window_reach(radius) + 1) ** 2
+    return (2 * forest.window_reach(_largest_radius(drones, params)) + 1) ** 2
 
 
-def _miss_in_windows(drones: Tensor, x: Tensor, y: Tensor, params: CoverageParams) -> tuple[Tensor, Tensor]:
-    """(miss [B, m(i), P, m(j)] = 1 - P_H(h_j)·1[q ∈ S_j] at drone i's window points, inside [same])."""
-    radius = drones[..., 2] * params.tan_view  # [B, m]
-    dx = x[..., None] - drones[:, None, None, :, 0]  # [B, m, P, m]
+def _largest_radius(drones: Tensor, params: CoverageParams) -> float:
+    return float(drones[..., 2].detach().max()) * params.tan_view
+
+
+def _windows(
+    drones: Tensor, forest: CoverageForest, params: CoverageParams, radius: float
+) -> tuple[Tensor, Tensor, Tensor]:
+    """(mass [b, m, P], miss [b, m(i), P, m(j)] = 1 - P_H(h_j)·1[q ∈ S_j], inside [b, m, P, m]) at the
+    bins of drone i's window (every window `radius` wide)."""
+    mass, x, y = (t.flatten(-2).to(drones.dtype) for t in forest.window(drones[..., :2], radius))  # [b, m, P]
+    disc = drones[..., 2] * params.tan_view  # [b, m]
+    dx = x[..., None] - drones[:, None, None, :, 0]  # [b, m, P, m]
     dy = y[..., None] - drones[:, None, None, :, 1]
-    inside = dx * dx + dy * dy <= radius[:, None, None, :].square()
-    quality = sensing_quality(drones[..., 2], params)  # [B, m]
-    return 1 - quality[:, None, None, :] * inside, inside
+    inside = dx * dx + dy * dy <= disc[:, None, None, :].square()
+    quality = sensing_quality(drones[..., 2], params)  # [b, m]
+    return mass, 1 - quality[:, None, None, :] * inside, inside
+
+
+def _windowed_interior(drones: Tensor, mass: Tensor, miss: Tensor, params: CoverageParams) -> Tensor:
+    """The interior term ∂r/∂h_i [b, m] from drone i's window (mass [b, m, P], miss [b, m, P, m])."""
+    own = torch.eye(drones.shape[1], dtype=torch.bool)[None, :, None, :]
+    others = torch.where(own, torch.ones_like(miss), miss).prod(-1)  # [b, m, P]: Π_{j≠i} miss_j
+    covering = (torch.where(own, miss, torch.ones_like(miss)) < 1).any(-1)  # [b, m, P]: in S_i, P_i > 0
+    return (others * covering * mass).sum(-1) * sensing_quality_slope(drones[..., 2], params)
 
 
 class WindowedSurveillance(torch.autograd.Function):
     """`SurveillanceReward` summed over a window of bins around each drone. A bin inside c discs is
     met in c windows, so each meeting counts 1/c; the backward is the same theorem (interior term
-    over the window, boundary term on each circle)."""
+    over the window, boundary term on each circle). Windows are kept for the backward when the
+    batch fits one chunk, and rebuilt chunk by chunk otherwise."""
 
     @staticmethod
     def forward(ctx: Any, drones: Tensor, forest: CoverageForest, params: CoverageParams) -> Tensor:
         ctx.forest, ctx.params = forest, params
         ctx.save_for_backward(drones)
-        radius = float(drones[..., 2].detach().max()) * params.tan_view
-        mass, x, y = (
-            t.flatten(-2).to(drones.dtype) for t in forest.window(drones[..., :2], radius)
-        )  # [B, m, P]
-        miss, inside = _miss_in_windows(drones, x, y, params)  # [B, m, P, m]
-        ctx.windows = (mass, miss) if ctx.needs_input_grad[0] else None
-        own = torch.eye(drones.shape[1], dtype=torch.bool)[None, :, None, :]  # [1, m, 1, m]
-        in_own = (inside & own).any(-1)  # [B, m, P]: q ∈ S_i
-        share = in_own / inside.sum(-1).clamp(min=1)  # [B, m, P]: 1/c for the discs holding q
-        return (share * mass * (1 - miss.prod(-1))).sum((-1, -2))
+        m = drones.shape[1]
+        ctx.radius = radius = _largest_radius(drones, params)
+        ctx.per_row = m * m * (2 * forest.window_reach(radius) + 1) ** 2
+        parts = chunks(drones.shape[0], ctx.per_row)
+        own = torch.eye(m, dtype=torch.bool)[None, :, None, :]  # [1, m, 1, m]
+        rewards = []
+        for part in parts:
+            mass, miss, inside = _windows(drones[part], forest, params, radius)  # [b, m, P(, m)]
+            in_own = (inside & own).any(-1)  # [b, m, P]: q ∈ S_i
+            share = in_own / inside.sum(-1).clamp(min=1).to(
+                drones.dtype
+            )  # [b, m, P]: 1/c for the discs holding q
+            rewards.append((share * mass * (1 - miss.prod(-1))).sum((-1, -2)))
+        ctx.windows = (mass, miss) if ctx.needs_input_grad[0] and len(parts) == 1 else None
+        return torch.cat(rewards)
 
     @staticmethod
     def backward(ctx: Any, grad_output: Tensor) -> tuple[Tensor, None, None]:
         (drones,) = ctx.saved_tensors
         forest, params = ctx.forest, ctx.params
-        mass, miss = ctx.windows  # [B, m, P], [B, m(i), P, m(j)]
-        own = torch.eye(drones.shape[1], dtype=torch.bool)[None, :, None, :]
-        others = torch.where(own, torch.ones_like(miss), miss).prod(-1)  # [B, m, P]: Π_{j≠i} miss_j
-        covering = (torch.where(own, miss, torch.ones_like(miss)) < 1).any(-1)  # [B, m, P]: in S_i, P_i > 0
-        slope = sensing_quality_slope(drones[..., 2], params)
-        interior = (others * covering * mass).sum(-1) * slope  # [B, m]
-        position, height_boundary = _boundary_gain(drones, forest, params)
-        gradient = torch.cat([position, (interior + height_boundary)[..., None]], dim=-1)
+        if ctx.windows is not None:
+            mass, miss = ctx.windows
+            interior = _windowed_interior(drones, mass, miss, params)
+            ctx.windows = None
+        else:
+            parts = []
+            for part in chunks(drones.shape[0], ctx.per_row):
+                mass, miss, _ = _windows(drones[part], forest, params, ctx.radius)
+                parts.append(_windowed_interior(drones[part], mass, miss, params))
+            interior = torch.cat(parts)
+        gradient = _with_interior(_boundary_terms(drones, forest, params), interior)
         return gradient * grad_output[:, None, None], None, None
 
 
@@ -213,11 +246,13 @@ class ChopValue(torch.autograd.Function):
     def backward(ctx: Any, grad_output: Tensor) -> tuple[Tensor, None, None]:
         (lumberjacks,) = ctx.saved_tensors
         forest, params = ctx.forest, ctx.params
-        radii = torch.full(lumberjacks.shape[:-1], params.chop_radius, dtype=lumberjacks.dtype)
-        circle, normals, arc = _circle(lumberjacks, radii, params.boundary_points)  # [B, n, L, 2]
-        density = forest.density_at(circle)  # [B, n, L]
-        gradient = (density[..., None] * normals).sum(-2) * arc[..., None] * params.chop_value  # [B, n, 2]
-        return gradient * grad_output[..., None], None, None
+        gradients = []
+        for part in chunks(lumberjacks.shape[0], 2 * lumberjacks.shape[1] * params.boundary_points):
+            radii = torch.full(lumberjacks[part].shape[:-1], params.chop_radius, dtype=lumberjacks.dtype)
+            circle, normals, arc = _circle(lumberjacks[part], radii, params.boundary_points)  # [b, n, L, 2]
+            density = forest.density_at(circle)  # [b, n, L]
+            gradients.append((density[..., None] * normals).sum(-2) * arc[..., None] * params.chop_value)
+        return torch.cat(gradients) * grad_output[..., None], None, None
 
 
 class WindowedChopValue(ChopValue):
@@ -227,11 +262,16 @@ class WindowedChopValue(ChopValue):
     def forward(ctx: Any, lumberjacks: Tensor, forest: CoverageForest, params: CoverageParams) -> Tensor:
         ctx.forest, ctx.params = forest, params
         ctx.save_for_backward(lumberjacks)
-        mass, x, y = (t.to(lumberjacks.dtype) for t in forest.window(lumberjacks, params.chop_radius))
-        dx = x - lumberjacks[..., 0, None, None]  # [B, n, W, W]
-        dy = y - lumberjacks[..., 1, None, None]
-        inside = dx * dx + dy * dy <= params.chop_radius**2
-        return (mass * inside).sum((-1, -2)) * params.chop_value
+        window = (2 * forest.window_reach(params.chop_radius) + 1) ** 2
+        values = []
+        for part in chunks(lumberjacks.shape[0], lumberjacks.shape[1] * window):
+            chopper = lumberjacks[part]
+            mass, x, y = (t.to(lumberjacks.dtype) for t in forest.window(chopper, params.chop_radius))
+            dx = x - chopper[..., 0, None, None]  # [b, n, W, W]
+            dy = y - chopper[..., 1, None, None]
+            inside = dx * dx + dy * dy <= params.chop_radius**2
+            values.append((mass * inside).sum((-1, -2)) * params.chop_value)
+        return torch.cat(values)
 
 
 # --- lens areas ------------------------------------------------------------------------------------

@@ -21,7 +21,6 @@ from engine.coverage.kernels import (
     SurveillanceReward,
     WindowedChopValue,
     WindowedSurveillance,
-    chunks,
     lens_area,
     surveillance_window_bins,
 )
@@ -56,16 +55,11 @@ def surveillance_reward(drones: Tensor, forest: CoverageForest, params: Coverage
     shape, m = drones.shape[:-2], drones.shape[-2]
     flat = drones.reshape(-1, m, 3)
     if flat.shape[0] == 0:
-        return drones.new_zeros(shape)
-    window = surveillance_window_bins(flat, forest, params)
-    if m * window < forest.active[1].numel():
-        parts = [
-            WindowedSurveillance.apply(flat[part], forest, params)
-            for part in chunks(flat.shape[0], m * m * window)
-        ]
-        values = torch.cat(parts)
-    else:
-        values = SurveillanceReward.apply(flat, forest, params)
+        return drones.sum((-1, -2)) * 0  # still on the graph, so an empty batch can be backpropagated
+    kernel: type[torch.autograd.Function] = SurveillanceReward
+    if m * surveillance_window_bins(flat, forest, params) < forest.active[1].numel():
+        kernel = WindowedSurveillance
+    values: Tensor = kernel.apply(flat, forest, params)
     return values.reshape(shape)
 
 
@@ -73,14 +67,13 @@ def chop_values(lumberjacks: Tensor, forest: CoverageForest, params: CoveragePar
     """V(p) = κ·(trees within R_L of p) for lumberjacks [..., 2] -> [...], differentiable (theorem)."""
     shape = lumberjacks.shape[:-1]
     flat = lumberjacks.reshape(-1, 1, 2)  # [P, 1, 2]
+    if flat.shape[0] == 0:
+        return lumberjacks.sum(-1) * 0
     window = (2 * forest.window_reach(params.chop_radius) + 1) ** 2
+    kernel: type[torch.autograd.Function] = ChopValue
     if window < forest.active[1].numel():
-        parts = [
-            WindowedChopValue.apply(flat[part], forest, params) for part in chunks(flat.shape[0], window)
-        ]
-        values = torch.cat(parts) if parts else flat.new_zeros(0, 1)
-    else:
-        values = ChopValue.apply(flat, forest, params)
+        kernel = WindowedChopValue
+    values: Tensor = kernel.apply(flat, forest, params)
     return values.reshape(shape)
 
 

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from engine.coverage import kernels
+from engine.coverage.field import CoverageForest, Grid
 from engine.coverage.game import AdversarialCoverageGame
 from engine.coverage.kernels import (
     ChopValue,
@@ -25,23 +26,23 @@ from engine.coverage.rewards import (
     surveillance_reward,
 )
 from engine.games.base import Player
-from tests.engine.coverage_fixtures import random_drones, two_clusters
+from tests.engine.coverage_fixtures import SHAPE, random_drones, two_clusters
 
 PARAMS = CoverageParams()
 
 
-def test_windowed_chop_values_equal_the_framework_in_value_and_gradient() -> None:
+def test_windowed_chop_values_equal_the_full_forest_sums() -> None:
+    """Values only: the backward is ChopValue's own (checked against finite differences in
+    test_coverage.py)."""
     forest = two_clusters(200)
     lumberjacks = torch.rand(6, 3, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 2 - 1
     lumberjacks[0, 0] = torch.tensor([1.0, -1.0])  # a corner: the window runs off the grid
-    ours, theirs = lumberjacks.clone().requires_grad_(True), lumberjacks.clone().requires_grad_(True)
-    fast, slow = WindowedChopValue.apply(ours, forest, PARAMS), ChopValue.apply(theirs, forest, PARAMS)
+    fast, slow = (
+        WindowedChopValue.apply(lumberjacks, forest, PARAMS),
+        ChopValue.apply(lumberjacks, forest, PARAMS),
+    )
     assert torch.allclose(fast, slow, rtol=1e-12, atol=1e-9)
-    assert float(slow.detach().max()) > 10  # the points do sit in trees
-    (fast.sum()).backward()
-    (slow.sum()).backward()
-    assert ours.grad is not None and theirs.grad is not None
-    assert torch.allclose(ours.grad, theirs.grad)
+    assert float(slow.max()) > 10  # the points do sit in trees
 
 
 @pytest.mark.parametrize(("m", "high"), [(1, 0.4), (3, 0.4), (3, 1.0)])
@@ -79,7 +80,7 @@ def test_the_closed_form_lens_gradient_equals_autograd_through_the_lens_area() -
 
 def test_attacker_rewards_equal_the_formula_on_the_full_forest_sums() -> None:
     """r_A = Σ_j V_j (2 Π_i (1 - P_C,ij) - 1), with V from the full-forest ChopValue and the lens areas
-    from the autograd formula, against the windowed values and closed-form lens gradient in use."""
+    from the formula, against what the game computes (windowed values, `LensArea`)."""
     game = AdversarialCoverageGame(two_clusters(100), 3, 2)
     generator = torch.Generator().manual_seed(4)
     drones = game.sample_actions(Player.DEFENDER, 7, generator)
@@ -116,16 +117,34 @@ def test_the_coarsened_forest_keeps_every_tree_inside_its_bin() -> None:
     assert float(((fine - rough).abs() / fine.clamp(min=1)).mean()) < 0.08
 
 
+class Calls:
+    """Counts calls of a module function while passing them through."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch, module: object, name: str) -> None:
+        self.count = 0
+        original = getattr(module, name)
+
+        def counted(*args: object, **kwargs: object) -> object:
+            self.count += 1
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(module, name, counted)
+
+
 @pytest.mark.parametrize(("m", "high", "windowed"), [(2, 0.3, True), (8, 0.25, True), (4, 1.0, False)])
 def test_the_reward_takes_the_cheaper_kernel_with_the_full_sums_value_and_gradient(
-    m: int, high: float, windowed: bool
+    m: int, high: float, windowed: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """Low discs on a 200 × 200 forest are summed in windows, high ones over the whole forest."""
     forest = two_clusters(200)
     drones = random_drones(6, m, seed=10 + m, high=high)
-    picked = m * kernels.surveillance_window_bins(drones, forest, PARAMS) < forest.active[1].numel()
-    assert picked == windowed  # low discs on a 200 × 200 forest are windowed, high ones are not
-    ours, theirs = drones.clone().requires_grad_(True), drones.clone().requires_grad_(True)
-    fast, slow = surveillance_reward(ours, forest, PARAMS), SurveillanceReward.apply(theirs, forest, PARAMS)
+    window_calls = Calls(monkeypatch, kernels, "_windows")
+    full_calls = Calls(monkeypatch, kernels, "_miss_at")
+    ours = drones.clone().requires_grad_(True)
+    fast = surveillance_reward(ours, forest, PARAMS)
+    assert (window_calls.count, full_calls.count) == ((1, 0) if windowed else (0, 1))
+    theirs = drones.clone().requires_grad_(True)
+    slow = SurveillanceReward.apply(theirs, forest, PARAMS)
     assert torch.allclose(fast, slow, rtol=1e-9)
     fast.sum().backward()
     slow.sum().backward()
@@ -133,23 +152,37 @@ def test_the_reward_takes_the_cheaper_kernel_with_the_full_sums_value_and_gradie
     assert torch.allclose(ours.grad, theirs.grad, rtol=1e-9, atol=1e-6 * float(theirs.grad.abs().max()))
 
 
-def test_the_kept_miss_factors_give_the_gradient_recomputed_in_chunks(
-    monkeypatch: pytest.MonkeyPatch,
+@pytest.mark.parametrize("kernel", ["full", "windowed"])
+def test_kept_factors_give_the_gradient_recomputed_in_chunks(
+    kernel: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """One chunk: the forward's factors serve the backward (nothing recomputed). Many chunks: none are
+    kept (memory stays one chunk's) and the backward rebuilds them chunk by chunk, to the same gradient."""
     forest = two_clusters(100)
     drones = random_drones(5, 3, seed=7, high=0.6)
+    function = SurveillanceReward if kernel == "full" else WindowedSurveillance
+    builder = "_miss_at" if kernel == "full" else "_windows"
     kept = drones.clone().requires_grad_(True)
-    SurveillanceReward.apply(kept, forest, PARAMS).sum().backward()
-    # a chunk of one row: the forward cannot keep its factors, the backward recomputes them per chunk
-    monkeypatch.setattr(kernels, "CHUNK_ELEMENTS", 1)
+    calls = Calls(monkeypatch, kernels, builder)
+    function.apply(kept, forest, PARAMS).sum().backward()
+    assert calls.count == 1
+    monkeypatch.setattr(kernels, "CHUNK_ELEMENTS", 1)  # one row per chunk
     chunked = drones.clone().requires_grad_(True)
-    SurveillanceReward.apply(chunked, forest, PARAMS).sum().backward()
+    calls = Calls(monkeypatch, kernels, builder)
+    function.apply(chunked, forest, PARAMS).sum().backward()
+    assert calls.count == 2 * len(drones)
     assert kept.grad is not None and chunked.grad is not None
     assert float(kept.grad.abs().max()) > 0
     assert torch.allclose(kept.grad, chunked.grad, rtol=1e-12, atol=1e-12)
 
 
-def test_an_empty_batch_has_empty_rewards() -> None:
-    forest = two_clusters(50)
-    assert surveillance_reward(torch.zeros(0, 3, 3, dtype=torch.float64), forest, PARAMS).shape == (0,)
-    assert chop_values(torch.zeros(0, 2, dtype=torch.float64), forest, PARAMS).shape == (0,)
+def test_an_empty_batch_has_empty_rewards_on_either_kernel() -> None:
+    few_trees = CoverageForest.from_trees(SHAPE, torch.tensor([[0.1, 0.1], [0.2, -0.3]]), Grid(200))
+    for forest in (two_clusters(50), few_trees):  # windowed, and full (2 bins with trees < any window)
+        drones = torch.zeros(0, 3, 3, dtype=torch.float64, requires_grad=True)
+        rewards = surveillance_reward(drones, forest, PARAMS)
+        assert rewards.shape == (0,)
+        rewards.sum().backward()
+        assert chop_values(torch.zeros(0, 2, dtype=torch.float64), forest, PARAMS).shape == (0,)
+    lumberjack = torch.tensor([[0.1, 0.12]], dtype=torch.float64)
+    assert float(chop_values(lumberjack, few_trees, PARAMS)[0]) == pytest.approx(PARAMS.chop_value)
