@@ -52,7 +52,6 @@ def _cmd_predictor(_args: argparse.Namespace) -> int:
 
 
 def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurrency: int) -> None:
-    app.conf.worker_concurrency = concurrency  # read by each pool process to share the cores
     app.worker_main(
         [
             "worker",

@@ -68,8 +68,9 @@ class Stack:
         stop_process(self.api)
         self.api = None
 
-    def start_worker(self) -> subprocess.Popen[bytes]:
-        process = self._spawn(worker_command(self.concurrency), "worker")
+    def start_worker(self, command: list[str] | None = None) -> subprocess.Popen[bytes]:
+        """A worker by `interplay worker` (or by the given command line, e.g. plain `celery`)."""
+        process = self._spawn(command or worker_command(self.concurrency), "worker")
         self.workers.append(process)
         return process
 

@@ -13,7 +13,7 @@ import threading
 
 import redis
 from celery import Celery
-from celery.signals import setup_logging, worker_process_init, worker_ready, worker_shutdown
+from celery.signals import setup_logging, worker_init, worker_process_init, worker_ready, worker_shutdown
 
 from core.celery_app import make_celery
 from core.config import get_settings
@@ -38,12 +38,22 @@ def _setup_logging(**_: object) -> None:
     configure_logging("worker", settings.log_format, settings.log_level)
 
 
+_pool_processes = 1
+"""the pool's size, read from the worker before it forks its pool (the children inherit it)"""
+
+
+@worker_init.connect
+def _remember_pool_size(sender: object = None, **_: object) -> None:
+    global _pool_processes
+    concurrency = getattr(sender, "concurrency", None)  # the WorkController: `-c`, or Celery's default
+    _pool_processes = concurrency if isinstance(concurrency, int) and concurrency > 0 else 1
+
+
 @worker_process_init.connect
 def _set_torch_threads(**_: object) -> None:
     import torch  # the engine has loaded it already; the pool's children inherit the module
 
-    concurrency = int(app.conf.worker_concurrency or 1)
-    torch.set_num_threads(torch_threads(get_settings().worker_torch_threads, concurrency))
+    torch.set_num_threads(torch_threads(get_settings().worker_torch_threads, _pool_processes))
 
 
 def _beat(stop: threading.Event) -> None:

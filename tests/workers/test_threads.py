@@ -4,11 +4,13 @@ the usable cores divided by the pool's processes unless INTERPLAY_WORKER_TORCH_T
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 
 import pytest
 
 from clients import Client
+from core.celery_app import QUEUE
 from tests.stack import Stack
 from workers.runtime import torch_threads
 
@@ -37,3 +39,16 @@ def test_the_setting_overrides_the_share(make_stack: Callable[..., Stack]) -> No
     stack = make_stack({"INTERPLAY_WORKER_TORCH_THREADS": "3"}).start()
     with Client(stack.url, poll_interval=0.05) as client:
         assert threads_in_a_job(client) == 3
+
+
+@pytest.mark.slow
+def test_a_plain_celery_worker_shares_the_cores_too(make_stack: Callable[..., Stack]) -> None:
+    """`celery -A workers.app worker -c 2`, the entry point workers/app.py documents."""
+    stack = make_stack()
+    stack.redis.start()
+    stack.start_api()
+    celery = [sys.executable, "-m", "celery", "-A", "workers.app", "worker", "-c", "2", "-Q", QUEUE]
+    stack.start_worker([*celery, "-n", "plain@%h", "--without-gossip", "--without-mingle"])
+    stack.wait_ready()
+    with Client(stack.url, poll_interval=0.05) as client:
+        assert threads_in_a_job(client) == torch_threads(0, 2)
