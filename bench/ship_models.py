@@ -25,9 +25,14 @@ from schemas.trajectories import TrajectoryTrainInput  # noqa: E402
 
 ETH_UCY_TRAINING = {"min_epochs": 14, "max_epochs": 20, "patience": 5, "epoch_fraction": 0.25}
 """ETH-UCY: stride-1 windows overlap 19 of 20 frames, so a quarter of them per epoch; budgeted epochs"""
+ETH_UCY_SCALE = 3.317921
+"""metres per normalised unit of the eth_ucy dataset (its training split's spread; manifest `scale`)"""
+PEDESTRIAN_LOCALITY = {"frame": "agent", "edge_distance": round(5.0 / ETH_UCY_SCALE, 4)}
+"""each pedestrian in its own frame, and edges only to others within 5 m (issue 14: far-apart agents
+drifted metres under the scene frame; BENCHMARKS.md, "Locality")"""
 
 SHIPPED: dict[str, dict] = {
-    "fqa-eth-ucy": {"dataset": "eth_ucy", "training": ETH_UCY_TRAINING},
+    "fqa-eth-ucy": {"dataset": "eth_ucy", "training": ETH_UCY_TRAINING, "model_options": PEDESTRIAN_LOCALITY},
     **{
         f"fqa-eth-ucy-{fold}": {"dataset": "eth_ucy", "fold": fold, "training": ETH_UCY_TRAINING}
         for fold in ("eth", "hotel", "univ", "zara1", "zara2")

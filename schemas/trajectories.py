@@ -168,6 +168,11 @@ class ModelInfo(BaseModel):
     unit: str = ""
     scale: float = 1.0
     observed_steps: int
+    max_step: float | None = Field(
+        default=None,
+        description="The longest step between consecutive frames in the training data (its units): "
+        "the speed range the model has seen.",
+    )
     parameters: int
     config: dict[str, Any] = Field(default_factory=dict)
     metrics: dict[str, dict[str, float]] = Field(default_factory=dict, description="split -> metric -> value")
@@ -200,6 +205,12 @@ class FQAOptions(StrictInput):
     use_decisions: bool = True
     inert: bool = False
     center: bool = False
+    frame: Literal["scene", "agent"] = Field(
+        default="scene",
+        description="'agent': each agent reads its own position as its displacement since its last "
+        "observed step (where it stands in a wide scene cannot drive its prediction); "
+        "'scene': its position in the scene, as the thesis.",
+    )
 
 
 class VLSTMOptions(StrictInput):
@@ -242,7 +253,8 @@ class TrainingParams(StrictInput):
         default=1.0, gt=0, le=1, description="Random fraction of the training scenes visited per epoch."
     )
     rotate: bool | None = Field(
-        default=None, description="Random rotation augmentation; default: on for centred models."
+        default=None,
+        description="Random rotation augmentation; default: on for centred models and frame 'agent'.",
     )
     max_seconds: float = Field(
         default=3000,

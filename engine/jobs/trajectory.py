@@ -106,7 +106,7 @@ def training_setup(
         patience=training.patience,
         burn_in=training.burn_in,
         epoch_fraction=training.epoch_fraction,
-        rotate=bool(model.config.center) if training.rotate is None else training.rotate,
+        rotate=_frame_free(model) if training.rotate is None else training.rotate,
         seed=params.seed,
     )
     return model, splits, config
@@ -174,6 +174,7 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
         "unit": reference.unit,
         "scale": reference.scale,
         "observed_steps": reference.observed_steps,
+        "max_step": reference.max_step(),
         "parameters": parameter_count(best),
         "config": best.describe()["config"],
         "metrics": {split: value.model_dump(exclude_none=True) for split, value in metrics.items()},
@@ -181,7 +182,12 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
         "train_seconds": trainer.train_seconds,
         "job_id": context.job_id,
     }
-    meta = {"scale": reference.scale, "observed_steps": reference.observed_steps, "unit": reference.unit}
+    meta = {
+        "scale": reference.scale,
+        "observed_steps": reference.observed_steps,
+        "unit": reference.unit,
+        "max_step": reference.max_step(),
+    }
     context.register_model(name, checkpoint_bytes(best, meta), info)
     return TrajectoryTrainOutput(
         model=name,
@@ -221,3 +227,9 @@ def evaluate_trajectory(params: TrajectoryEvaluateInput, context: JobContext) ->
 
 
 HANDLERS = {"trajectory.train": train_trajectory, "trajectory.evaluate": evaluate_trajectory}
+
+
+def _frame_free(model: TrajectoryModel) -> bool:
+    """Whether the model reads no absolute position (centred scenes, or each agent in its own frame),
+    so rotating a scene is a sample of the same data: the default for rotation augmentation."""
+    return bool(getattr(model.config, "center", False) or getattr(model.config, "frame", "scene") == "agent")

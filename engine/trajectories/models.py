@@ -52,6 +52,14 @@ class FQAConfig:
     """True: the inert ablation (Δv = 0, the constant-velocity model)"""
     center: bool = False
     """subtract each scene's mean last observed position first (translation invariance across scenes)"""
+    frame: str = "scene"
+    """what an agent's own position reads as: 'scene', its position in the scene (the thesis; centred
+    with `center`); 'agent', its displacement since its last observed step, so that where an agent
+    stands in a wide scene cannot drive its prediction (edges still read the true p_sr)"""
+
+    def __post_init__(self) -> None:
+        if self.frame not in ("scene", "agent"):
+            raise ValueError(f"frame must be 'scene' or 'agent', got {self.frame!r}")
 
 
 @dataclass
@@ -119,10 +127,10 @@ class TrajectoryModel(nn.Module):
         prepared: Any,
     ) -> tuple[Any, torch.Tensor]:
         """One step for every agent: ([A, 2] position, [A] present, [A, 2] velocity) -> (state, Δv).
-        `prepared` is what `prepare(batch)` computed once for the whole rollout."""
+        `prepared` is what `prepare(batch, teacher_steps)` computed once for the whole rollout."""
         raise NotImplementedError
 
-    def prepare(self, batch: SceneBatch) -> Any:
+    def prepare(self, batch: SceneBatch, teacher_steps: int) -> Any:
         """Per-rollout constants (e.g. rearranged weights), so steps do not recompute them."""
         return None
 
@@ -141,7 +149,7 @@ class TrajectoryModel(nn.Module):
             positions = positions - offset
         agents = batch.agents
         state = self.initial_state(agents, positions)
-        prepared = self.prepare(batch)
+        prepared = self.prepare(batch.with_positions(positions), teacher_steps)
         held = torch.zeros_like(positions[:, 0])  # [A, 2] last position seen (or predicted)
         velocity = torch.zeros_like(held)  # [A, 2]
         previous_present = torch.zeros_like(mask[:, 0])  # [A]
@@ -302,36 +310,46 @@ class FQA(TrajectoryModel):
         prepared: Any,
     ) -> tuple[Any, torch.Tensor]:
         config = self.config
-        hidden_tilde, cell = self.cell(position, state)  # [A, H]
+        own = (
+            position - prepared["anchor"] if "anchor" in prepared else position
+        )  # [A, 2]: what the agent reads
+        hidden_tilde, cell = self.cell(own, state)  # [A, H]
         if not config.interactions:  # NoIntr
             attention = hidden_tilde.new_zeros(batch.agents, config.attention)
         elif batch.slots > 1:
-            attention = self._attention(hidden_tilde, position, present, velocity, batch, prepared)  # [A, 32]
+            attention = self._attention(
+                hidden_tilde, position, own, present, velocity, batch, prepared
+            )  # [A, 32]
         else:  # lone agents: nobody to pool over, so the pooled vector is zero (as with absent senders)
             pooled = hidden_tilde.new_zeros(batch.agents, config.attention)
             attention = self.attend(pooled) * present[:, None].to(hidden_tilde.dtype)
-        hidden = hidden_tilde + self.update(torch.cat([position, hidden_tilde, attention], dim=-1))  # [A, H]
+        hidden = hidden_tilde + self.update(torch.cat([own, hidden_tilde, attention], dim=-1))  # [A, H]
         if config.inert:
             return (hidden, cell), torch.zeros_like(position)
         return (hidden, cell), self.delta_v(hidden)
 
-    def prepare(self, batch: SceneBatch) -> dict[str, torch.Tensor]:
-        """The edge layers rearranged into per-agent and per-pair parts, once per rollout."""
+    def prepare(self, batch: SceneBatch, teacher_steps: int) -> dict[str, torch.Tensor]:
+        """The edge layers rearranged into per-agent and per-pair parts, once per rollout; with
+        `frame='agent'`, each agent's anchor (where it was last observed)."""
         config, size = self.config, self.config.hidden
         no_self = 1 - torch.eye(
             batch.slots, dtype=batch.positions.dtype, device=batch.positions.device
         )  # [n, n]
         prepared = {"no_self": no_self}
+        if config.frame == "agent":
+            prepared["anchor"] = _anchors(batch.positions, batch.mask, teacher_steps)  # [A, 2]
         if config.use_decisions:
             key_query = torch.cat([self.keys.weight, self.queries.weight])  # [2 * 8 * 4, 8 + 4H]
             sender, receiver, unit = _split_edge_weight(key_query, size)
-            prepared["agent_kq"] = torch.cat([sender, receiver]).T  # [2 + H, 2 * 64]: sender | receiver
+            prepared["agent_kq"] = torch.cat([sender, receiver]).T  # [4 + H, 2 * 64]: sender | receiver
             prepared["unit_kq"] = unit.T  # [2 + H, 64]
             prepared["bias_kq"] = torch.cat([self.keys.bias, self.queries.bias])
-            # first response layers on [p_sr, h_s] = W_p p_s + W_h h_s - W_p p_r
+            # first response layers on [p_sr, h_s] = W_p x_s + W_h h_s - W_p x_r, on agent features [x, d, h]
             first = torch.cat([_linear(self.yes, 0).weight, _linear(self.no, 0).weight])  # [2 * width, 2 + H]
-            receiver_part = torch.cat([first[:, :2], torch.zeros_like(first[:, 2:])], dim=1)
-            prepared["agent_response"] = torch.cat([first, receiver_part]).T  # [2 + H, 4 * width]
+            no_own = torch.zeros_like(first[:, :2])
+            sender_part = torch.cat([first[:, :2], no_own, first[:, 2:]], dim=1)  # [2 * width, 4 + H]
+            receiver_part = torch.cat([first[:, :2], no_own, torch.zeros_like(first[:, 2:])], dim=1)
+            prepared["agent_response"] = torch.cat([sender_part, receiver_part]).T  # [4 + H, 4 * width]
             prepared["bias_response"] = torch.cat([_linear(self.yes, 0).bias, _linear(self.no, 0).bias])
         else:
             first_layer = _linear(self.responses, 0)
@@ -345,6 +363,7 @@ class FQA(TrajectoryModel):
         self,
         hidden: torch.Tensor,
         position: torch.Tensor,
+        own: torch.Tensor,
         present: torch.Tensor,
         velocity: torch.Tensor,
         batch: SceneBatch,
@@ -355,14 +374,16 @@ class FQA(TrajectoryModel):
         Shapes: S scenes of n slots; pair tensors are [S, n_sender, n_receiver, ...]. Every fully
         connected layer on the edge features is linear in per-agent terms except for the unit
         vectors, so those terms are computed per agent and broadcast over pairs: the same function
-        as the reference code, without building the [pairs, 136] features.
+        as the reference code, without building the [pairs, 136] features. Each agent's features are
+        [x, d, h]: its position in the scene x (for p_sr), what it reads as its own position d (x, or
+        its displacement with `frame='agent'`) and its hidden state.
         """
         config = self.config
         scenes, slots, size = batch.scenes, batch.slots, config.hidden
-        agent = torch.cat([position, hidden], dim=-1).view(scenes, slots, 2 + size)  # [S, n, 2 + H]
-        difference = agent[:, :, None] - agent[:, None, :]  # [S, n, n, 2 + H]: p_sr, h_sr
+        agent = torch.cat([position, own, hidden], dim=-1).view(scenes, slots, 4 + size)  # [S, n, 4 + H]
+        difference = agent[:, :, None] - agent[:, None, :]  # [S, n, n, 4 + H]: p_sr, d_sr, h_sr
         p_sr = difference[..., :2]
-        units = torch.cat([_unit(p_sr), _unit(difference[..., 2:])], dim=-1)  # [S, n, n, 2 + H]: p̂, ĥ
+        units = torch.cat([_unit(p_sr), _unit(difference[..., 4:])], dim=-1)  # [S, n, n, 2 + H]: p̂, ĥ
         if config.use_decisions:
             detached = agent.detach()  # keys and queries read detached features (reference code)
             sender_kq, receiver_kq = (detached @ prepared["agent_kq"]).chunk(2, dim=-1)  # [S, n, 64] each
@@ -410,14 +431,27 @@ class FQA(TrajectoryModel):
 
 def _split_edge_weight(weight: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A weight on [p_s, p_r, p_sr, p̂_sr, h_s, h_r, h_sr, ĥ_sr] as (sender, receiver, unit) weights on
-    [p, h]: W f_sr = W_s [p_s, h_s] + W_r [p_r, h_r] + W_u [p̂_sr, ĥ_sr]."""
+    agent features [x, d, h]: W f_sr = W_s [x_s, d_s, h_s] + W_r [x_r, d_r, h_r] + W_u [p̂_sr, ĥ_sr],
+    where p_s, p_r read the agents' own positions d and p_sr = x_s - x_r their positions in the scene."""
     w_ps, w_pr, w_psr, w_pu = weight[:, 0:2], weight[:, 2:4], weight[:, 4:6], weight[:, 6:8]
     h0 = 8
     w_hs, w_hr = weight[:, h0 : h0 + size], weight[:, h0 + size : h0 + 2 * size]
     w_hsr, w_hu = weight[:, h0 + 2 * size : h0 + 3 * size], weight[:, h0 + 3 * size :]
-    sender = torch.cat([w_ps + w_psr, w_hs + w_hsr], dim=1)  # [out, 2 + H]
-    receiver = torch.cat([w_pr - w_psr, w_hr - w_hsr], dim=1)  # [out, 2 + H]
+    sender = torch.cat([w_psr, w_ps, w_hs + w_hsr], dim=1)  # [out, 4 + H]
+    receiver = torch.cat([-w_psr, w_pr, w_hr - w_hsr], dim=1)  # [out, 4 + H]
     return sender, receiver, torch.cat([w_pu, w_hu], dim=1)
+
+
+def _anchors(positions: torch.Tensor, mask: torch.Tensor, teacher_steps: int) -> torch.Tensor:
+    """[A, 2] each agent's position at its last observed step before `teacher_steps` (an agent first
+    seen later: where it appears; an agent never seen: 0)."""
+    steps = torch.arange(mask.shape[1], device=mask.device)
+    observed = mask[:, :teacher_steps]
+    last = torch.where(observed, steps[:teacher_steps], -1).amax(dim=1)  # [A]
+    first = torch.where(mask, steps, mask.shape[1] - 1).amin(dim=1)  # [A]
+    index = torch.where(last >= 0, last, first)
+    anchor = positions[torch.arange(positions.shape[0], device=positions.device), index]  # [A, 2]
+    return anchor * mask.any(dim=1, keepdim=True).to(positions.dtype)
 
 
 MODELS: dict[str, tuple[type[TrajectoryModel], type]] = {

@@ -54,6 +54,17 @@ class TrajectoryDataset:
     def __len__(self) -> int:
         return len(self.scenes)
 
+    def max_step(self) -> float:
+        """The longest step any agent takes between consecutive present steps, in the data's units:
+        the physical speed range a model trained on this split has seen."""
+        longest = 0.0
+        for scene in self.scenes:
+            both = scene.mask[:, 1:] & scene.mask[:, :-1]  # [N, T - 1]
+            if both.any():
+                steps = np.linalg.norm(np.diff(scene.positions, axis=1), axis=-1)[both]
+                longest = max(longest, float(steps.max()))
+        return longest * self.scale
+
     def subset(self, indices: list[int] | np.ndarray) -> TrajectoryDataset:
         return TrajectoryDataset(
             self.name,

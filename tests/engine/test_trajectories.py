@@ -61,16 +61,16 @@ def test_fqa_has_the_reference_codes_parameter_count_and_its_variants_match_it()
         build_model("fqa", {"hiden": 3})
 
 
-def naive_attention(model: FQA, hidden, position, present):
-    """The thesis's formulas with the [pairs, 136] edge features built explicitly."""
+def naive_attention(model: FQA, hidden, position, present, own=None):
+    """The thesis's formulas with the [pairs, 136] edge features built explicitly; `own`: what each
+    agent reads as its own position (p_s, p_r), its position in the scene if not given."""
     config = model.config
+    own = position if own is None else own
     n = position.shape[0]
     s, r = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
     s, r = s.reshape(-1), r.reshape(-1)
     p_sr, h_sr = position[s] - position[r], hidden[s] - hidden[r]
-    features = torch.cat(
-        [position[s], position[r], p_sr, _unit(p_sr), hidden[s], hidden[r], h_sr, _unit(h_sr)], -1
-    )
+    features = torch.cat([own[s], own[r], p_sr, _unit(p_sr), hidden[s], hidden[r], h_sr, _unit(h_sr)], -1)
     keys = model.keys(features).view(-1, config.decisions, config.key_dim)
     queries = model.queries(features).view(-1, config.decisions, config.key_dim)
     decisions = torch.sigmoid((keys * queries).sum(-1) + model.decision_bias)
@@ -84,17 +84,20 @@ def naive_attention(model: FQA, hidden, position, present):
     return model.attend(pooled) * present[:, None].float()
 
 
-def test_fqa_attention_equals_the_formulas_built_from_explicit_edge_features():
+@pytest.mark.parametrize("frame", ["scene", "agent"])
+def test_fqa_attention_equals_the_formulas_built_from_explicit_edge_features(frame: str):
     torch.manual_seed(0)
-    model = build_model("fqa")
+    model = build_model("fqa", {"frame": frame})
     agents = 6
     position, hidden = torch.randn(agents, 2), torch.randn(agents, 32)
+    own = position if frame == "scene" else position - torch.randn(agents, 2)  # displacements from anchors
     present = torch.tensor([True, True, False, True, True, True])
     batch = collate([Scene(np.zeros((agents, 3, 2), np.float32), np.ones((agents, 3), bool))])
-    fast = model._attention(hidden, position, present, torch.zeros(agents, 2), batch, model.prepare(batch))
-    assert torch.allclose(fast, naive_attention(model, hidden, position, present), atol=1e-5)
-    sender, receiver, unit = _split_edge_weight(model.keys.weight, 32)
-    assert sender.shape == receiver.shape == unit.shape == (32, 34)
+    zeros = torch.zeros(agents, 2)
+    fast = model._attention(hidden, position, own, present, zeros, batch, model.prepare(batch, 3))
+    assert torch.allclose(fast, naive_attention(model, hidden, position, present, own), atol=1e-5)
+    sender, receiver, _ = _split_edge_weight(model.keys.weight, 32)
+    assert sender.shape == receiver.shape == (32, 36)  # on [x, d, h]
 
 
 def random_scene(generator: np.random.Generator, agents: int, steps: int = 20) -> Scene:
@@ -374,4 +377,26 @@ def test_fine_tuning_starts_from_the_registered_weights_and_never_registers_wors
     with pytest.raises(ValueError, match="is a vlstm model"):
         train_trajectory(
             TrajectoryTrainInput.model_validate({**base, "model": "fqa", "init_model": "start"}), context
+        )
+
+
+def test_in_the_agent_frame_where_an_agent_stands_does_not_matter_and_far_agents_do_not_interact():
+    """Untrained weights: the invariances come from the frame and the radius, not from training."""
+    torch.manual_seed(3)
+    model = build_model("fqa", {"frame": "agent", "edge_distance": 1.5})
+    generator = np.random.default_rng(3)
+    near = random_scene(generator, 4)  # agents within a few units of each other
+    pair = random_scene(generator, 2)
+    lone = Scene(pair.positions[1:], pair.mask[1:])  # present throughout (random_scene's first enters late)
+    far_away = Scene(lone.positions + np.float32(40.0) * lone.mask[..., None], lone.mask)
+    with torch.no_grad():
+        here, there = model(collate([lone]), 8), model(collate([far_away]), 8)
+        assert torch.allclose(there - 40.0, here, atol=1e-4)  # a lone agent moved 40 units: the same walk
+        joined = Scene(
+            np.concatenate([near.positions, far_away.positions]), np.concatenate([near.mask, far_away.mask])
+        )
+        together, apart = model(collate([joined]), 8), model(collate([near]), 8)
+        assert torch.equal(together[: near.agents], apart)  # no edge reaches 40 units
+        assert not torch.allclose(
+            model(collate([near]), 8)[:1], model(collate([Scene(near.positions[:1], near.mask[:1])]), 8)
         )
