@@ -1,12 +1,16 @@
 """Trajectory models × datasets through the `trajectory.train` handler, next to Table 4.1.
 
-Usage: python bench/trajectories.py RUN [RUN ...]   where RUN is `dataset:model[:option=value,...]`,
-e.g. `fqa_ethucy:vlstm`, `charges:fqa:epoch_fraction=0.5`, or `cvm` rows with `dataset:cvm`.
-Training options (`TrainingParams` fields) follow the model; each run prints one Markdown row.
+Usage: python bench/trajectories.py RUN [RUN ...] [--model-options JSON]   where RUN is
+`dataset:model[:option=value,...]`, e.g. `fqa_ethucy:vlstm`, `charges:fqa:epoch_fraction=0.5`, or
+`cvm` rows with `dataset:cvm`. Training options (`TrainingParams` fields) follow the model;
+`--model-options` gives the model's config fields to every trained run as one JSON object (JSON has
+colons, which the RUN syntax splits on), e.g. `--model-options '{"frame": "agent"}'`. Each run prints
+one Markdown row.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -35,10 +39,16 @@ def parse(run: str) -> tuple[str, str, dict]:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", metavar="RUN", help="dataset:model[:option=value,...]")
+    parser.add_argument("--model-options", type=json.loads, default={}, help="model config fields, JSON")
+    args = parser.parse_args()
+    if not isinstance(args.model_options, dict):
+        parser.error("--model-options must be a JSON object")
     torch.set_num_threads(1)
     print("| dataset | model | test RMSE | future RMSE | ADE | FDE | thesis | val RMSE | epochs | train s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for run in sys.argv[1:]:
+    for run in args.runs:
         dataset, model, options = parse(run)
         started = time.perf_counter()
         if model == "cvm":
@@ -47,7 +57,7 @@ def main() -> None:
             )
             metrics, epochs, seconds = out.metrics, 0, 0.0
         else:
-            model_options = options.pop("model_options", {})
+            model_options = {**args.model_options, **options.pop("model_options", {})}
             params = TrajectoryTrainInput.model_validate(
                 {"dataset": dataset, "model": model, "model_options": model_options, "training": options}
             )
@@ -59,7 +69,8 @@ def main() -> None:
             return "-" if value is None else f"{value:.3f}"
 
         print(
-            f"| {dataset} | {model}{' ' + json.dumps(options) if options else ''} "
+            f"| {dataset} | {model}{' ' + json.dumps(options) if options else ''}"
+            f"{' ' + json.dumps(args.model_options) if args.model_options and model != 'cvm' else ''} "
             f"| {show(test.rmse if test else None)} "
             f"| {show(test.rmse_future if test else None)} | {show(test.ade if test else None)} "
             f"| {show(test.fde if test else None)} | {THESIS.get(model, {}).get(dataset, '-')} "

@@ -22,7 +22,7 @@ MAX_PAIR_STEPS = 10_000_000
 MAX_OBSERVED = 200
 MAX_HORIZON = 100
 MODEL_NAME_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,63}$"
-DATASET_NAMES = ("eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions")
+DATASET_NAMES = ("eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions", "trajnet_dev")
 Point = Annotated[tuple[float, float], Strict(False)]
 """[x, y]: a JSON array, also where the model is strict (strict tuples take tuple objects only)"""
 
@@ -230,6 +230,10 @@ class CVMOptions(StrictInput):
 
 MODEL_OPTIONS: dict[str, type[StrictInput]] = {"fqa": FQAOptions, "vlstm": VLSTMOptions, "cvm": CVMOptions}
 DatasetName = Literal["eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions"]
+"""the datasets a model may be trained on"""
+EvaluationDatasetName = Literal[DatasetName, "trajnet_dev"]
+"""and those it may be scored on: trajnet_dev (wide-area Stanford Drone scenes) only stands for
+users' unseen scenes, so it cannot be trained on"""
 FoldName = Literal["eth", "hotel", "univ", "zara1", "zara2"]
 SplitName = Literal["train", "val", "test"]
 
@@ -382,7 +386,10 @@ class TrajectoryEvaluateInput(StrictInput):
     model: str = Field(
         pattern=MODEL_NAME_PATTERN, description="A name from GET /v1/models, or 'cvm' (constant velocity)."
     )
-    dataset: DatasetName = "fqa_ethucy"
+    dataset: EvaluationDatasetName = Field(
+        default="fqa_ethucy",
+        description="'trajnet_dev': ten Stanford Drone campus scenes (metres, 0.4 s steps), test split only.",
+    )
     fold: FoldName | None = None
     splits: list[SplitName] = Field(default_factory=_test_split_only, min_length=1)
     seed: Integer = Field(default=0, ge=0, description="Seed of the synthetic sets (and of custom splits).")

@@ -205,7 +205,7 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
 
 def evaluate_trajectory(params: TrajectoryEvaluateInput, context: JobContext) -> TrajectoryEvaluateOutput:
     """Thesis RMSE, future-only RMSE and ADE/FDE of a model on the named dataset's splits."""
-    model, _meta = _trajectory_model(params.model, context)
+    model, meta = _trajectory_model(params.model, context)
     splits = dataset_splits(
         params.dataset,
         params.fold,
@@ -215,6 +215,10 @@ def evaluate_trajectory(params: TrajectoryEvaluateInput, context: JobContext) ->
     )
     if not splits:
         raise ValueError("ETH-UCY without a fold has no test split; name a fold or ask for train/val")
+    unit = meta.get("unit", "")
+    for dataset in splits.values():
+        if unit and dataset.unit and unit != dataset.unit:
+            raise ValueError(f"{params.model} predicts in {unit}, {params.dataset} is in {dataset.unit}")
     metrics = {}
     for index, (split, dataset) in enumerate(splits.items()):
         if context.should_stop():

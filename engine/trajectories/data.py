@@ -230,7 +230,20 @@ def nba_dataset(
     )
 
 
-DATASETS = ("eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions")
+def _trajnet_dev_dataset(split: str, data_root: Path) -> TrajectoryDataset:
+    """Ten Stanford Drone scenes in TrajNet's conversion (metres, 0.4 s steps), Social-GAN windows:
+    users' wide-area scenes no shipped model trains on. Evaluation only, so a test split only."""
+    if split != "test":
+        raise ValueError("trajnet_dev is for evaluation only: it has a test split and nothing to train on")
+    scenes: list[Scene] = []
+    for path in sorted((data_root / "trajnet_dev").glob("*.txt")):
+        scenes += social_gan_windows(read_rows(path), ETH_UCY_SCALE)
+    return TrajectoryDataset("trajnet_dev", split, scenes, observed_steps=8, scale=ETH_UCY_SCALE, unit="m")
+
+
+DATASETS = ("eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions", "trajnet_dev")
+EVALUATION_ONLY = ("trajnet_dev",)
+"""datasets that stand for users' unseen scenes: never a training set"""
 
 
 def load_dataset(
@@ -246,7 +259,7 @@ def load_dataset(
     ):
         raise ValueError(
             f"dataset {name!r} is not on this worker: no {root / name}; set INTERPLAY_DATA_ROOT to the "
-            "folder holding eth_ucy/, fqa_ethucy/, fqa_ngsim/ and nba_sample/"
+            "folder holding eth_ucy/, fqa_ethucy/, fqa_ngsim/, nba_sample/ and trajnet_dev/"
         )
     if name == "eth_ucy":
         return _cached_eth_ucy(fold, split, root)
@@ -254,6 +267,8 @@ def load_dataset(
         return _cached_fqa(name, split, root)
     if name == "nba":
         return nba_dataset(split, root)
+    if name == "trajnet_dev":
+        return _cached_trajnet_dev(split, root)
     if name in ("charges", "collisions"):
         return synthetic_dataset(name, split, seed=seed)
     raise ValueError(f"unknown dataset {name!r}; one of {list(DATASETS)}")
@@ -262,6 +277,11 @@ def load_dataset(
 @lru_cache(maxsize=16)
 def _cached_eth_ucy(fold: str | None, split: str, root: Path) -> TrajectoryDataset:
     return _eth_ucy_dataset(fold, split, root)
+
+
+@lru_cache(maxsize=2)
+def _cached_trajnet_dev(split: str, root: Path) -> TrajectoryDataset:
+    return _trajnet_dev_dataset(split, root)
 
 
 @lru_cache(maxsize=8)

@@ -18,7 +18,10 @@ import pytest
 import torch
 
 from engine.trajectories.checkpoints import load_checkpoint
+from engine.trajectories.data import DATA_ROOT, load_dataset
+from engine.trajectories.models import build_model
 from engine.trajectories.predict import predict_scenes
+from engine.trajectories.train import evaluate
 
 ROOT = Path(__file__).resolve().parents[2]
 MANIFEST = {entry["name"]: entry for entry in json.loads((ROOT / "models" / "manifest.json").read_text())}
@@ -124,3 +127,22 @@ def test_moving_the_scene_moves_the_predictions(name: str) -> None:
         base, shifted, turned = predict(name, [scene, scene + shift, scene @ rotation.T])
         assert float(np.abs(shifted - (base + shift)).max()) <= 0.01
         assert float(np.linalg.norm(turned - base @ rotation.T, axis=-1).mean()) <= tolerance
+
+
+# --- out of distribution: wide-area campus scenes no model trains on ------------------------------
+
+TRAJNET_DEV = DATA_ROOT / "trajnet_dev"
+needs_trajnet_dev = pytest.mark.skipif(
+    not TRAJNET_DEV.is_dir(), reason=f"{TRAJNET_DEV} is not here (its licence keeps it out of the repository)"
+)
+
+
+@needs_trajnet_dev
+def test_trajnet_dev_windows_as_its_readme_and_constant_velocity_scores_its_numbers() -> None:
+    test = load_dataset("trajnet_dev", "test")
+    assert (len(test), test.agents) == (595, 1711)
+    metrics = evaluate(build_model("cvm"), test)
+    assert metrics["ade"] == pytest.approx(0.764, abs=6e-4)
+    assert metrics["fde"] == pytest.approx(1.567, abs=6e-4)
+    with pytest.raises(ValueError, match="evaluation only"):
+        load_dataset("trajnet_dev", "train")

@@ -231,6 +231,8 @@ def test_train_refuses_a_shipped_name_and_bad_options(client: Client):
         {"dataset": "charges", "model_options": {"hiden": 32}},
         {"dataset": "charges", "name": "cvm"},
         {"dataset": "charges", "training": {"max_seconds": 99_999}},
+        {"dataset": "trajnet_dev"},  # evaluation only: it stands for users' unseen scenes
+        {"dataset": "charges", "model_options": {"frame": "world"}},
     ):
         response = httpx.post(
             f"{client._core.base_url}/v1/jobs", json={"type": "trajectory.train", "input": bad}
