@@ -49,14 +49,19 @@ def test_windowed_chop_values_equal_the_full_forest_sums() -> None:
 def test_windowed_surveillance_equals_the_framework_in_value_and_gradient(m: int, high: float) -> None:
     forest = two_clusters(200)
     drones = random_drones(5, m, seed=m, high=high)
-    ours, theirs = drones.clone().requires_grad_(True), drones.clone().requires_grad_(True)
-    fast = WindowedSurveillance.apply(ours, forest, PARAMS)
+    ours = drones.clone().requires_grad_(True)
+    assert_full_sums(WindowedSurveillance.apply(ours, forest, PARAMS), ours, forest)
+
+
+def assert_full_sums(rewards: torch.Tensor, drones: torch.Tensor, forest: CoverageForest) -> None:
+    """`rewards` of the leaf `drones` equal the full-forest kernel's in value and theorem gradient."""
+    theirs = drones.detach().clone().requires_grad_(True)
     slow = SurveillanceReward.apply(theirs, forest, PARAMS)
-    assert torch.allclose(fast, slow, rtol=1e-9)
-    fast.sum().backward()
+    assert torch.allclose(rewards, slow, rtol=1e-9)
+    rewards.sum().backward()
     slow.sum().backward()
-    assert ours.grad is not None and theirs.grad is not None
-    assert torch.allclose(ours.grad, theirs.grad, rtol=1e-9, atol=1e-6 * float(theirs.grad.abs().max()))
+    assert drones.grad is not None and theirs.grad is not None
+    assert torch.allclose(drones.grad, theirs.grad, rtol=1e-9, atol=1e-6 * float(theirs.grad.abs().max()))
 
 
 def test_the_closed_form_lens_gradient_equals_autograd_through_the_lens_area() -> None:
@@ -143,13 +148,7 @@ def test_the_reward_takes_the_cheaper_kernel_with_the_full_sums_value_and_gradie
     ours = drones.clone().requires_grad_(True)
     fast = surveillance_reward(ours, forest, PARAMS)
     assert (window_calls.count, full_calls.count) == ((1, 0) if windowed else (0, 1))
-    theirs = drones.clone().requires_grad_(True)
-    slow = SurveillanceReward.apply(theirs, forest, PARAMS)
-    assert torch.allclose(fast, slow, rtol=1e-9)
-    fast.sum().backward()
-    slow.sum().backward()
-    assert ours.grad is not None and theirs.grad is not None
-    assert torch.allclose(ours.grad, theirs.grad, rtol=1e-9, atol=1e-6 * float(theirs.grad.abs().max()))
+    assert_full_sums(fast, ours, forest)
 
 
 @pytest.mark.parametrize("kernel", ["full", "windowed"])
