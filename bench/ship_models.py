@@ -21,6 +21,10 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from engine.jobs import NullContext, train_trajectory  # noqa: E402
+from engine.jobs.trajectory import split_metrics  # noqa: E402
+from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint  # noqa: E402
+from engine.trajectories.data import load_dataset  # noqa: E402
+from engine.trajectories.train import evaluate  # noqa: E402
 from schemas.trajectories import TrajectoryTrainInput  # noqa: E402
 
 ETH_UCY_TRAINING = {"min_epochs": 14, "max_epochs": 20, "patience": 5, "epoch_fraction": 0.25}
@@ -56,6 +60,10 @@ FINE_TUNE: dict[str, dict] = {
         },
     },
 }
+SERVED: dict[str, dict] = {"fqa-eth-ucy": {"rotations": 4}}
+"""config changed after training, for serving: trained on randomly rotated scenes, predicted as the
+mean over four quarter turns (frame averaging), which leaves no preferred direction (BENCHMARKS.md,
+"Locality"); validation metrics are rescored with it"""
 DESCRIPTIONS = {
     "fqa-eth-ucy": "FQA on the training splits of all eight ETH-UCY scenes (metres), for general use.",
     "fqa-ngsim": "FQA on the thesis's NGsim split (normalised units × 25.59 = feet).",
@@ -76,16 +84,21 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--fine-tune", action="store_true", help="run the second stage (FINE_TUNE) only")
     parser.add_argument("--out", type=Path, default=ROOT / "models")
+    parser.add_argument("--serve-only", action="store_true", help="apply SERVED to the checkpoints in --out")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     args.out.mkdir(exist_ok=True)
     for name in args.names:
+        if args.serve_only:
+            serve(name, args.out)
+            continue
         recipe = FINE_TUNE[name] if args.fine_tune else SHIPPED[name]
         params = TrajectoryTrainInput.model_validate({"name": name, "model": "fqa", **recipe})
         context = PrintingContext()
         started = time.perf_counter()
         output = train_trajectory(params, context)
         checkpoint, info = context.models[name]
+        info["max_step"] = load_dataset(params.dataset, "train", params.fold).max_step()
         (args.out / f"{name}.pt").write_bytes(checkpoint)
         fold = params.fold
         info["description"] = DESCRIPTIONS.get(
@@ -93,10 +106,9 @@ def main() -> None:
         )
         info["created_at"] = datetime.now(UTC).isoformat()
         info["job_id"] = None
-        manifest_path = args.out / "manifest.json"
-        manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else []
-        manifest = [entry for entry in manifest if entry["name"] != name] + [info]
-        manifest_path.write_text(json.dumps(sorted(manifest, key=lambda e: e["name"]), indent=1) + "\n")
+        write_manifest(args.out, info)
+        if name in SERVED:
+            serve(name, args.out)
         print(
             json.dumps(
                 {
@@ -109,6 +121,29 @@ def main() -> None:
             ),
             flush=True,
         )
+
+
+def write_manifest(out: Path, info: dict) -> None:
+    manifest_path = out / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else []
+    manifest = [entry for entry in manifest if entry["name"] != info["name"]] + [info]
+    manifest_path.write_text(json.dumps(sorted(manifest, key=lambda e: e["name"]), indent=1) + "\n")
+
+
+def serve(name: str, out: Path) -> None:
+    """Apply `SERVED[name]` to the trained checkpoint, rescore its splits, and rewrite both files."""
+    model, meta = load_checkpoint(out / f"{name}.pt")
+    for field, value in SERVED[name].items():
+        setattr(model.config, field, value)
+    info = next(entry for entry in json.loads((out / "manifest.json").read_text()) if entry["name"] == name)
+    for split in info["metrics"]:
+        dataset = load_dataset(info["dataset"], split, info["fold"])
+        scored = split_metrics(evaluate(model, dataset), dataset)
+        info["metrics"][split] = scored.model_dump(exclude_none=True)
+    info["config"] = model.describe()["config"]
+    (out / f"{name}.pt").write_bytes(checkpoint_bytes(model, meta))
+    write_manifest(out, info)
+    print(json.dumps({"name": name, "served": SERVED[name], "metrics": info["metrics"]}), flush=True)
 
 
 if __name__ == "__main__":

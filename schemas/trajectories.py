@@ -211,6 +211,13 @@ class FQAOptions(StrictInput):
         "observed step (where it stands in a wide scene cannot drive its prediction); "
         "'scene': its position in the scene, as the thesis.",
     )
+    rotations: Integer = Field(
+        default=1,
+        ge=1,
+        le=12,
+        description="Predict as the mean over this many rotations of the scene, each turned back "
+        "(frame averaging): no preferred direction; that many rollouts per prediction.",
+    )
 
 
 class VLSTMOptions(StrictInput):

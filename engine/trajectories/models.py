@@ -23,6 +23,8 @@ from torch import nn
 
 from engine.trajectories.batch import SceneBatch
 
+MAX_ROTATIONS = 12
+
 
 @dataclass
 class FQAConfig:
@@ -57,9 +59,17 @@ class FQAConfig:
     with `center`); 'agent', its displacement since its last observed step, so that where an agent
     stands in a wide scene cannot drive its prediction (edges still read the true p_sr)"""
 
+    rotations: int = 1
+    """predict as the mean over this many rotations of the scene about its centre, each prediction
+    rotated back (frame averaging, Puny et al., ICLR 2022): exactly equivariant to those rotations,
+    so a model trained on randomly rotated scenes keeps no preferred direction (a standing agent stays
+    put). Each rotation is one more rollout"""
+
     def __post_init__(self) -> None:
         if self.frame not in ("scene", "agent"):
             raise ValueError(f"frame must be 'scene' or 'agent', got {self.frame!r}")
+        if not 1 <= self.rotations <= MAX_ROTATIONS:
+            raise ValueError(f"rotations must be in [1, {MAX_ROTATIONS}]")
 
 
 @dataclass
@@ -138,8 +148,33 @@ class TrajectoryModel(nn.Module):
         """Next-step predictions [A, total_steps, 2]: row t predicts the position at step t + 1.
 
         Steps before `teacher_steps` read the ground truth in `batch`; later ones read the model's
-        own predictions, with each agent's mask held at step `teacher_steps - 1`.
+        own predictions, with each agent's mask held at step `teacher_steps - 1`. With
+        `config.rotations` = K > 1, the mean of the rollouts of the scene turned by 2πk/K about its
+        centre, each turned back.
         """
+        turns = int(getattr(self.config, "rotations", 1))
+        if turns == 1:
+            return self._rollout(batch, teacher_steps, total_steps)
+        centre = self._scene_offset(batch, teacher_steps)  # [A, 1, 2]
+        present = batch.mask[..., None].to(batch.positions.dtype)  # [A, W, 1]: absent steps stay zero
+        angles = torch.arange(turns, dtype=batch.positions.dtype) * (2 * torch.pi / turns)
+        cos, sin = torch.cos(angles), torch.sin(angles)
+        rotations = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)  # [K, 2, 2]
+        turned = ((batch.positions - centre)[None] @ rotations.mT[:, None] + centre) * present  # [K, A, W, 2]
+        # the K turned copies as K × S scenes of one rollout: edges stay within each copy
+        copies = SceneBatch(
+            turned.flatten(0, 1),
+            batch.mask.repeat(turns, 1),
+            batch.scenes * turns,
+            batch.slots,
+            batch.counts * turns,
+        )
+        predicted = self._rollout(copies, teacher_steps, total_steps).unflatten(
+            0, (turns, -1)
+        )  # [K, A, T, 2]
+        return (((predicted - centre) @ rotations[:, None]) + centre).mean(0)
+
+    def _rollout(self, batch: SceneBatch, teacher_steps: int, total_steps: int | None) -> torch.Tensor:
         positions, mask = batch.positions, batch.mask  # [A, W, 2], [A, W]
         total = batch.steps - 1 if total_steps is None else total_steps
         if not 1 <= teacher_steps <= batch.steps:

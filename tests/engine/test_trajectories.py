@@ -400,3 +400,20 @@ def test_in_the_agent_frame_where_an_agent_stands_does_not_matter_and_far_agents
         assert not torch.allclose(
             model(collate([near]), 8)[:1], model(collate([Scene(near.positions[:1], near.mask[:1])]), 8)
         )
+
+
+def test_four_rotations_make_any_weights_equivariant_to_quarter_turns_and_a_standing_agent_stand():
+    torch.manual_seed(4)
+    model = build_model("fqa", {"frame": "agent", "rotations": 4, "center": True})
+    scene = random_scene(np.random.default_rng(4), 5)
+    quarter = np.array([[0.0, -1.0], [1.0, 0.0]], dtype=np.float32)  # 90° counter-clockwise
+    turned = Scene((scene.positions @ quarter.T) * scene.mask[..., None], scene.mask)
+    standing = Scene(np.full((1, 20, 2), 3.0, np.float32), np.ones((1, 20), bool))
+    with torch.no_grad():
+        base, rotated = model(collate([scene]), 8), model(collate([turned]), 8)
+        counted = counted_steps(collate([scene]), 8)
+        assert torch.allclose(rotated[counted], (base @ torch.from_numpy(quarter).T)[counted], atol=1e-4)
+        assert torch.allclose(model(collate([standing]), 8), torch.full((1, 19, 2), 3.0), atol=1e-5)
+        single = build_model("fqa", {"frame": "agent", "center": True})
+        single.load_state_dict(model.state_dict())
+        assert not torch.allclose(single(collate([standing]), 8), torch.full((1, 19, 2), 3.0), atol=1e-3)

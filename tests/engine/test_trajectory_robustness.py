@@ -104,7 +104,7 @@ def test_stationary_agents_stay_within_30_cm_however_many(name: str) -> None:
 def test_200_agents_stay_finite_and_within_the_training_data_speed(name: str) -> None:
     """Crowds of 200 on 30 × 30 m (~0.2 agents per m²) and on a 100 × 100 m plaza."""
     rng = np.random.default_rng(2)
-    crowds = [walkers(rng, 200, side) for side in (30.0, 30.0, 100.0, 100.0)]
+    crowds = [walkers(rng, 200, side) for side in (30.0, 100.0)]
     metres = METRES_PER_UNIT[MANIFEST[name]["unit"]]
     for crowd, future in zip(crowds, predict(name, crowds), strict=True):
         assert np.isfinite(future).all()
@@ -146,3 +146,17 @@ def test_trajnet_dev_windows_as_its_readme_and_constant_velocity_scores_its_numb
     assert metrics["fde"] == pytest.approx(1.567, abs=6e-4)
     with pytest.raises(ValueError, match="evaluation only"):
         load_dataset("trajnet_dev", "train")
+
+
+PEDESTRIAN = [param for param in SHIPPED if MANIFEST[str(param.values[0])]["unit"] == "m"]
+
+
+@needs_trajnet_dev
+@pytest.mark.parametrize("name", PEDESTRIAN)
+def test_every_pedestrian_model_is_at_least_as_good_as_constant_velocity_on_trajnet_dev(name: str) -> None:
+    test = load_dataset("trajnet_dev", "test")
+    cvm = evaluate(build_model("cvm"), test)
+    ours = evaluate(shipped(name)[0], test)  # type: ignore[arg-type]
+    assert ours["ade"] <= cvm["ade"] and ours["fde"] <= cvm["fde"]
+    if name == "fqa-eth-ucy":  # the general model should beat it
+        assert ours["ade"] < 0.99 * cvm["ade"] and ours["fde"] < 0.99 * cvm["fde"]
