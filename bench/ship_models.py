@@ -98,7 +98,6 @@ def main() -> None:
         started = time.perf_counter()
         output = train_trajectory(params, context)
         checkpoint, info = context.models[name]
-        info["max_step"] = load_dataset(params.dataset, "train", params.fold).max_step()
         (args.out / f"{name}.pt").write_bytes(checkpoint)
         fold = params.fold
         info["description"] = DESCRIPTIONS.get(

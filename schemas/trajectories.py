@@ -404,6 +404,14 @@ class TrajectoryEvaluateInput(StrictInput):
         default=None, ge=20, le=20_000, description="As in trajectory.train."
     )
 
+    @model_validator(mode="after")
+    def _consistent(self) -> TrajectoryEvaluateInput:
+        if self.fold is not None and self.dataset != "eth_ucy":
+            raise ValueError("'fold' applies to dataset 'eth_ucy' only")
+        if self.dataset == "trajnet_dev" and self.splits != ["test"]:
+            raise ValueError("trajnet_dev is for evaluation only: its one split is 'test'")
+        return self
+
 
 class TrajectoryEvaluateOutput(BaseModel):
     model_config = ConfigDict(protected_namespaces=())

@@ -33,6 +33,7 @@ from core.logs import configure_logging
 from engine.trajectories.checkpoints import load_checkpoint
 from engine.trajectories.models import TrajectoryModel, build_model
 from engine.trajectories.predict import predict_scenes
+from schemas.trajectories import MAX_PAIR_STEPS
 
 log = logging.getLogger(__name__)
 HEARTBEAT_INTERVAL_S = 2.0
@@ -92,6 +93,15 @@ def answer(cache: ModelCache, request: dict[str, Any], seconds_left: float) -> d
         )
         for scene in request["scenes"]
     ]  # each [N, S, 2]
+    turns = int(getattr(model.config, "rotations", 1))
+    pair_steps = turns * sum(len(scene) ** 2 * (scene.shape[1] + int(request["horizon"])) for scene in scenes)
+    if pair_steps > MAX_PAIR_STEPS:  # the API's cap is for one rollout; this model does `turns` of them
+        return {
+            "status": 413,
+            "code": "too_large",
+            "detail": f"{request['model']} averages {turns} rotations, so this request is {pair_steps:,} "
+            f"agent-pair steps against the limit of {MAX_PAIR_STEPS:,}: send fewer or smaller scenes",
+        }
     try:
         predicted = predict_scenes(
             model, meta, scenes, int(request["horizon"]), deadline=time.monotonic() + seconds_left

@@ -144,6 +144,11 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
     """Fit a trajectory model (SPEC §4 training), register its best validation checkpoint."""
     start = _trajectory_model(params.init_model, context)[0] if params.init_model is not None else None
     model, splits, config = training_setup(params, start)
+    # a model served as the mean of K rotations trains on one rollout (rotation augmentation does
+    # that job) and gets its K back for the final scores and the registered checkpoint
+    served_turns = int(getattr(model.config, "rotations", 1))
+    if served_turns > 1:
+        model.config.rotations = 1
     context.log(
         f"training {params.model} on {params.dataset}: {len(splits['train'])} train, "
         f"{len(splits['val'])} validation scenes"
@@ -159,13 +164,16 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
     )
     result = run_with_context(trainer, Budget(max_iterations=config.max_epochs), context, "epoch")
     best = trainer.best_model()
-    metrics = {
-        "val": split_metrics(trainer.best_metrics or evaluate_predictions(best, splits["val"]), splits["val"])
-    }
+    best_metrics: dict[str, float] | None = trainer.best_metrics
+    if served_turns > 1:
+        best.config.rotations = served_turns
+        best_metrics = None  # rescored as served
+    metrics = {"val": split_metrics(best_metrics or evaluate_predictions(best, splits["val"]), splits["val"])}
     if "test" in splits and len(splits["test"]):
         metrics["test"] = split_metrics(evaluate_predictions(best, splits["test"]), splits["test"])
     name = params.name or f"{params.model}-{params.dataset.replace('_', '-')}-{context.job_id[:8]}"
     reference = splits["train"]
+    max_step = reference.max_step()
     info = {
         "name": name,
         "kind": best.kind,
@@ -174,7 +182,7 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
         "unit": reference.unit,
         "scale": reference.scale,
         "observed_steps": reference.observed_steps,
-        "max_step": reference.max_step(),
+        "max_step": max_step,
         "parameters": parameter_count(best),
         "config": best.describe()["config"],
         "metrics": {split: value.model_dump(exclude_none=True) for split, value in metrics.items()},
@@ -186,7 +194,7 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
         "scale": reference.scale,
         "observed_steps": reference.observed_steps,
         "unit": reference.unit,
-        "max_step": reference.max_step(),
+        "max_step": max_step,
     }
     context.register_model(name, checkpoint_bytes(best, meta), info)
     return TrajectoryTrainOutput(
@@ -215,10 +223,11 @@ def evaluate_trajectory(params: TrajectoryEvaluateInput, context: JobContext) ->
     )
     if not splits:
         raise ValueError("ETH-UCY without a fold has no test split; name a fold or ask for train/val")
-    unit = meta.get("unit", "")
-    for dataset in splits.values():
+    unit, scale = meta.get("unit", ""), float(meta.get("scale", 1.0))
+    for split, dataset in splits.items():
         if unit and dataset.unit and unit != dataset.unit:
             raise ValueError(f"{params.model} predicts in {unit}, {params.dataset} is in {dataset.unit}")
+        splits[split] = dataset.rescaled(scale)  # the normalisation the model was trained with
     metrics = {}
     for index, (split, dataset) in enumerate(splits.items()):
         if context.should_stop():

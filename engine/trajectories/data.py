@@ -242,8 +242,6 @@ def _trajnet_dev_dataset(split: str, data_root: Path) -> TrajectoryDataset:
 
 
 DATASETS = ("eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions", "trajnet_dev")
-EVALUATION_ONLY = ("trajnet_dev",)
-"""datasets that stand for users' unseen scenes: never a training set"""
 
 
 def load_dataset(

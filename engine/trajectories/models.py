@@ -56,14 +56,15 @@ class FQAConfig:
     """subtract each scene's mean last observed position first (translation invariance across scenes)"""
     frame: str = "scene"
     """what an agent's own position reads as: 'scene', its position in the scene (the thesis; centred
-    with `center`); 'agent', its displacement since its last observed step, so that where an agent
-    stands in a wide scene cannot drive its prediction (edges still read the true p_sr)"""
+    with `center`); 'agent', its displacement from where it was last observed (0 before it is first
+    seen), so that where an agent stands in a wide scene cannot drive its prediction (edges still
+    read the true p_sr)"""
 
     rotations: int = 1
     """predict as the mean over this many rotations of the scene about its centre, each prediction
-    rotated back (frame averaging, Puny et al., ICLR 2022): exactly equivariant to those rotations,
-    so a model trained on randomly rotated scenes keeps no preferred direction (a standing agent stays
-    put). Each rotation is one more rollout"""
+    rotated back (frame averaging, Puny et al., ICLR 2022): equivariant to those rotations for a model
+    that reads no absolute position (agent frame, or centred), so a model trained on randomly rotated
+    scenes keeps no preferred direction (a standing agent stays put). K rollouts' work, run as one"""
 
     def __post_init__(self) -> None:
         if self.frame not in ("scene", "agent"):
@@ -144,6 +145,10 @@ class TrajectoryModel(nn.Module):
         """Per-rollout constants (e.g. rearranged weights), so steps do not recompute them."""
         return None
 
+    def initial_held(self, positions: torch.Tensor, prepared: Any) -> torch.Tensor:
+        """[A, 2] the position an agent reads before it is first seen (then its last one is held)."""
+        return torch.zeros_like(positions[:, 0])
+
     def forward(self, batch: SceneBatch, teacher_steps: int, total_steps: int | None = None) -> torch.Tensor:
         """Next-step predictions [A, total_steps, 2]: row t predicts the position at step t + 1.
 
@@ -157,7 +162,9 @@ class TrajectoryModel(nn.Module):
             return self._rollout(batch, teacher_steps, total_steps)
         centre = self._scene_offset(batch, teacher_steps)  # [A, 1, 2]
         present = batch.mask[..., None].to(batch.positions.dtype)  # [A, W, 1]: absent steps stay zero
-        angles = torch.arange(turns, dtype=batch.positions.dtype) * (2 * torch.pi / turns)
+        angles = torch.arange(turns, dtype=batch.positions.dtype, device=batch.positions.device) * (
+            2 * torch.pi / turns
+        )
         cos, sin = torch.cos(angles), torch.sin(angles)
         rotations = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)  # [K, 2, 2]
         turned = ((batch.positions - centre)[None] @ rotations.mT[:, None] + centre) * present  # [K, A, W, 2]
@@ -185,7 +192,7 @@ class TrajectoryModel(nn.Module):
         agents = batch.agents
         state = self.initial_state(agents, positions)
         prepared = self.prepare(batch.with_positions(positions), teacher_steps)
-        held = torch.zeros_like(positions[:, 0])  # [A, 2] last position seen (or predicted)
+        held = self.initial_held(positions, prepared)  # [A, 2] last position seen (or predicted)
         velocity = torch.zeros_like(held)  # [A, 2]
         previous_present = torch.zeros_like(mask[:, 0])  # [A]
         held_mask = mask[:, teacher_steps - 1]
@@ -363,6 +370,10 @@ class FQA(TrajectoryModel):
             return (hidden, cell), torch.zeros_like(position)
         return (hidden, cell), self.delta_v(hidden)
 
+    def initial_held(self, positions: torch.Tensor, prepared: Any) -> torch.Tensor:
+        # in its own frame an agent not yet seen reads 0 (its anchor), not the scene's origin
+        return prepared["anchor"] if "anchor" in prepared else super().initial_held(positions, prepared)
+
     def prepare(self, batch: SceneBatch, teacher_steps: int) -> dict[str, torch.Tensor]:
         """The edge layers rearranged into per-agent and per-pair parts, once per rollout; with
         `frame='agent'`, each agent's anchor (where it was last observed)."""
@@ -389,7 +400,7 @@ class FQA(TrajectoryModel):
         else:
             first_layer = _linear(self.responses, 0)
             sender, receiver, unit = _split_edge_weight(first_layer.weight, size)
-            prepared["agent_response"] = torch.cat([sender, receiver]).T  # [2 + H, 2 * width]
+            prepared["agent_response"] = torch.cat([sender, receiver]).T  # [4 + H, 2 * width]
             prepared["unit_response"] = unit.T
             prepared["bias_response"] = first_layer.bias
         return prepared
@@ -478,15 +489,18 @@ def _split_edge_weight(weight: torch.Tensor, size: int) -> tuple[torch.Tensor, t
 
 
 def _anchors(positions: torch.Tensor, mask: torch.Tensor, teacher_steps: int) -> torch.Tensor:
-    """[A, 2] each agent's position at its last observed step before `teacher_steps` (an agent first
-    seen later: where it appears; an agent never seen: 0)."""
+    """[A, 2] each agent's position at its last observed step before `teacher_steps` (0 for an agent
+    not observed by then: it is absent from every predicted step).
+
+    The last observed position, not the first: the predicted steps read displacements that stay
+    small, which scored better on unseen wide scenes (BENCHMARKS.md, "Locality"). The observed steps
+    before it read a later (observed) position, so the thesis RMSE over all steps is optimistic for
+    this frame; ADE/FDE, over the predicted steps only, are not affected."""
     steps = torch.arange(mask.shape[1], device=mask.device)
     observed = mask[:, :teacher_steps]
     last = torch.where(observed, steps[:teacher_steps], -1).amax(dim=1)  # [A]
-    first = torch.where(mask, steps, mask.shape[1] - 1).amin(dim=1)  # [A]
-    index = torch.where(last >= 0, last, first)
-    anchor = positions[torch.arange(positions.shape[0], device=positions.device), index]  # [A, 2]
-    return anchor * mask.any(dim=1, keepdim=True).to(positions.dtype)
+    anchor = positions[torch.arange(positions.shape[0], device=positions.device), last.clamp(min=0)]
+    return anchor * (last >= 0)[:, None].to(positions.dtype)
 
 
 MODELS: dict[str, tuple[type[TrajectoryModel], type]] = {

@@ -37,6 +37,8 @@ def predict_scenes(
     if horizon < 1:
         raise ValueError("horizon must be at least 1")
     scale = float(meta.get("scale", 1.0))
+    # a model that averages K rotations rolls out K copies of each chunk: keep a chunk's pairs in budget
+    pair_budget = max(1, pair_budget // int(getattr(model.config, "rotations", 1)))
     groups: dict[int, list[int]] = defaultdict(list)
     for index, scene in enumerate(scenes):
         groups[scene.shape[1]].append(index)

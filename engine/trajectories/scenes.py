@@ -54,6 +54,14 @@ class TrajectoryDataset:
     def __len__(self) -> int:
         return len(self.scenes)
 
+    def rescaled(self, scale: float) -> TrajectoryDataset:
+        """The same scenes in model units of `scale` data units each (what another model expects)."""
+        if scale == self.scale:
+            return self
+        factor = np.float32(self.scale / scale)
+        scenes = [Scene(scene.positions * factor, scene.mask, scene.agent_ids) for scene in self.scenes]
+        return TrajectoryDataset(self.name, self.split, scenes, self.observed_steps, scale, self.unit)
+
     def max_step(self) -> float:
         """The longest step any agent takes between consecutive present steps, in the data's units:
         the physical speed range a model trained on this split has seen."""

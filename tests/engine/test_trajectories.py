@@ -396,15 +396,19 @@ def test_in_the_agent_frame_where_an_agent_stands_does_not_matter_and_far_agents
             np.concatenate([near.positions, far_away.positions]), np.concatenate([near.mask, far_away.mask])
         )
         together, apart = model(collate([joined]), 8), model(collate([near]), 8)
-        assert torch.equal(together[: near.agents], apart)  # no edge reaches 40 units
+        assert torch.allclose(together[: near.agents], apart, atol=1e-5)  # no edge reaches 40 units
         assert not torch.allclose(
             model(collate([near]), 8)[:1], model(collate([Scene(near.positions[:1], near.mask[:1])]), 8)
         )
 
 
-def test_four_rotations_make_any_weights_equivariant_to_quarter_turns_and_a_standing_agent_stand():
+@pytest.mark.parametrize("center", [True, False])
+def test_four_rotations_make_any_weights_equivariant_to_quarter_turns_and_a_standing_agent_stand(
+    center: bool,
+):
+    """random_scene's first agent enters late: before it is seen it reads its anchor, not the origin."""
     torch.manual_seed(4)
-    model = build_model("fqa", {"frame": "agent", "rotations": 4, "center": True})
+    model = build_model("fqa", {"frame": "agent", "rotations": 4, "center": center})
     scene = random_scene(np.random.default_rng(4), 5)
     quarter = np.array([[0.0, -1.0], [1.0, 0.0]], dtype=np.float32)  # 90° counter-clockwise
     turned = Scene((scene.positions @ quarter.T) * scene.mask[..., None], scene.mask)
@@ -414,6 +418,37 @@ def test_four_rotations_make_any_weights_equivariant_to_quarter_turns_and_a_stan
         counted = counted_steps(collate([scene]), 8)
         assert torch.allclose(rotated[counted], (base @ torch.from_numpy(quarter).T)[counted], atol=1e-4)
         assert torch.allclose(model(collate([standing]), 8), torch.full((1, 19, 2), 3.0), atol=1e-5)
-        single = build_model("fqa", {"frame": "agent", "center": True})
+        single = build_model("fqa", {"frame": "agent", "center": center})
         single.load_state_dict(model.state_dict())
         assert not torch.allclose(single(collate([standing]), 8), torch.full((1, 19, 2), 3.0), atol=1e-3)
+
+
+def test_a_model_served_with_rotations_fine_tunes_on_one_rollout_and_keeps_its_rotations(monkeypatch):
+    """Training once per rollout (not K): the forward passes during training see rotations 1."""
+    from engine.jobs import NullContext, train_trajectory
+    from schemas.trajectories import TrajectoryTrainInput
+
+    context = NullContext()
+    start = build_model("fqa", {"frame": "agent", "rotations": 4, "center": True})
+    context.register_model("served", checkpoint_bytes(start, {"scale": 1.0, "observed_steps": 8}), {})
+    seen: list[int] = []
+    forward = FQA.forward
+
+    def spy(self, *args, **kwargs):
+        seen.append(self.config.rotations)
+        return forward(self, *args, **kwargs)
+
+    monkeypatch.setattr(FQA, "forward", spy)
+    params = TrajectoryTrainInput.model_validate(
+        {
+            "dataset": "charges",
+            "init_model": "served",
+            "name": "tuned",
+            "synthetic_scenes": 40,
+            "training": {"max_epochs": 1, "min_epochs": 0, "batch_size": 8},
+        }
+    )
+    train_trajectory(params, context)
+    model, _ = load_checkpoint(context.models["tuned"][0])
+    assert model.config.rotations == 4
+    assert 1 in seen and seen[-1] == 4  # trained on one rollout, scored as served

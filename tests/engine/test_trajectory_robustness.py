@@ -37,7 +37,10 @@ SHIPPED = [
     pytest.param(
         name,
         marks=pytest.mark.xfail(
-            in_scene_frame(name), reason="scene frame: not yet re-shipped (issue 14)", strict=True
+            in_scene_frame(name),
+            reason="scene frame: not yet re-shipped (issue 14)",
+            raises=AssertionError,  # a model that fails otherwise (an error, not a wrong number) still fails
+            strict=True,
         ),
     )
     for name in sorted(MANIFEST)
@@ -88,6 +91,10 @@ def test_an_agent_50_m_away_or_more_changes_no_other_prediction_by_over_1_cm(nam
         far = walkers(rng, 1, 0.0) + np.array([np.cos(angle), np.sin(angle)]) * rng.uniform(65, 200)
         alone, joined = predict(name, [scene, np.concatenate([scene, far])])
         assert float(np.abs(joined[:-1] - alone).max()) <= 0.01
+        late = scene.copy()
+        late[0, :4] = np.nan  # an agent that walks in halfway through the observed steps
+        alone, joined = predict(name, [late, np.concatenate([late, far])])
+        assert float(np.abs(joined[:-1] - alone).max()) <= 0.01
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -116,9 +123,10 @@ def test_200_agents_stay_finite_and_within_the_training_data_speed(name: str) ->
 @pytest.mark.parametrize("name", SHIPPED)
 def test_moving_the_scene_moves_the_predictions(name: str) -> None:
     """Translation (up to 100 m) exactly, rotation within the model's learned tolerance: 10% of its
-    validation ADE (it is trained on randomly rotated scenes, not rotation-equivariant by design)."""
+    validation ADE (or future RMSE where it has no ADE)."""
     rng = np.random.default_rng(3)
-    tolerance = 0.1 * MANIFEST[name]["metrics"]["val"]["ade"] * METRES_PER_UNIT[MANIFEST[name]["unit"]]
+    val = MANIFEST[name]["metrics"]["val"]  # the thesis-protocol models have no ADE: their future RMSE
+    tolerance = 0.1 * val.get("ade", val["rmse_future"]) * METRES_PER_UNIT[MANIFEST[name]["unit"]]
     for _ in range(5):
         scene = walkers(rng, int(rng.integers(2, 9)), 15.0)
         shift = rng.uniform(-100, 100, 2)

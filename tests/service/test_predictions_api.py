@@ -238,6 +238,14 @@ def test_train_refuses_a_shipped_name_and_bad_options(client: Client):
             f"{client._core.base_url}/v1/jobs", json={"type": "trajectory.train", "input": bad}
         )
         assert_problem(response, 422)
+    for bad in (
+        {"model": "cvm", "dataset": "trajnet_dev", "splits": ["val"]},  # a test split only
+        {"model": "cvm", "dataset": "charges", "fold": "eth"},
+    ):
+        response = httpx.post(
+            f"{client._core.base_url}/v1/jobs", json={"type": "trajectory.evaluate", "input": bad}
+        )
+        assert_problem(response, 422)
 
 
 def test_predictions_answer_503_without_a_predictor(make_stack):
