@@ -385,10 +385,25 @@ class TrajectoryTrainOutput(BaseModel):
     history: list[dict[str, float]] = Field(description="Per-epoch losses and validation RMSE.")
 
 
+def _evaluation_rules(schema: dict[str, Any]) -> None:
+    """What TrajectoryEvaluateInput._consistent checks, for the document: 'fold' only with 'eth_ucy',
+    and trajnet_dev's one split, 'test'."""
+    schema["allOf"] = [
+        {
+            "if": {"required": ["fold"], "properties": {"fold": {"type": "string"}}},
+            "then": {"required": ["dataset"], "properties": {"dataset": {"const": "eth_ucy"}}},
+        },
+        {
+            "if": {"required": ["dataset"], "properties": {"dataset": {"const": "trajnet_dev"}}},
+            "then": {"properties": {"splits": {"items": {"const": "test"}}}},
+        },
+    ]
+
+
 class TrajectoryEvaluateInput(StrictInput):
     """`trajectory.evaluate`: score a registered model (or 'cvm') on dataset splits."""
 
-    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+    model_config = ConfigDict(extra="forbid", protected_namespaces=(), json_schema_extra=_evaluation_rules)
 
     model: str = Field(
         pattern=MODEL_NAME_PATTERN, description="A name from GET /v1/models, or 'cvm' (constant velocity)."
@@ -408,7 +423,7 @@ class TrajectoryEvaluateInput(StrictInput):
     def _consistent(self) -> TrajectoryEvaluateInput:
         if self.fold is not None and self.dataset != "eth_ucy":
             raise ValueError("'fold' applies to dataset 'eth_ucy' only")
-        if self.dataset == "trajnet_dev" and self.splits != ["test"]:
+        if self.dataset == "trajnet_dev" and any(split != "test" for split in self.splits):
             raise ValueError("trajnet_dev is for evaluation only: its one split is 'test'")
         return self
 
