@@ -191,6 +191,10 @@ class CoverageForest:
         """w: the rows and columns either side of a point's bin that `window` takes for `radius`."""
         return math.floor(radius / self.grid.width) + 1
 
+    def window_bins(self, radius: float) -> int:
+        """W², the bins of one `window` for `radius`."""
+        return (2 * self.window_reach(radius) + 1) ** 2
+
     def _padded(self, w: int) -> tuple[int, Tensor, Tensor, Tensor]:
         """(pad, mass, anchor x, anchor y), the maps padded by at least `w` empty bins per side,
         built once per forest (forests are immutable) and rebuilt only for a wider window."""

@@ -149,7 +149,7 @@ def _interior_term(drones: Tensor, miss: Tensor, mass: Tensor, params: CoverageP
 
 def surveillance_window_bins(drones: Tensor, forest: CoverageForest, params: CoverageParams) -> int:
     """P, the bins in each drone's window for this batch (wide enough for its largest disc)."""
-    return (2 * forest.window_reach(_largest_radius(drones, params)) + 1) ** 2
+    return forest.window_bins(_largest_radius(drones, params))
 
 
 def _largest_radius(drones: Tensor, params: CoverageParams) -> float:
@@ -190,7 +190,7 @@ class WindowedSurveillance(torch.autograd.Function):
         ctx.save_for_backward(drones)
         m = drones.shape[1]
         ctx.radius = radius = _largest_radius(drones, params)
-        ctx.per_row = m * m * (2 * forest.window_reach(radius) + 1) ** 2
+        ctx.per_row = m * m * forest.window_bins(radius)
         parts = chunks(drones.shape[0], ctx.per_row)
         own = torch.eye(m, dtype=torch.bool)[None, :, None, :]  # [1, m, 1, m]
         rewards = []
@@ -262,7 +262,7 @@ class WindowedChopValue(ChopValue):
     def forward(ctx: Any, lumberjacks: Tensor, forest: CoverageForest, params: CoverageParams) -> Tensor:
         ctx.forest, ctx.params = forest, params
         ctx.save_for_backward(lumberjacks)
-        window = (2 * forest.window_reach(params.chop_radius) + 1) ** 2
+        window = forest.window_bins(params.chop_radius)
         values = []
         for part in chunks(lumberjacks.shape[0], lumberjacks.shape[1] * window):
             chopper = lumberjacks[part]

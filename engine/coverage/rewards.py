@@ -69,7 +69,7 @@ def chop_values(lumberjacks: Tensor, forest: CoverageForest, params: CoveragePar
     flat = lumberjacks.reshape(-1, 1, 2)  # [P, 1, 2]
     if flat.shape[0] == 0:
         return lumberjacks.sum(-1) * 0
-    window = (2 * forest.window_reach(params.chop_radius) + 1) ** 2
+    window = forest.window_bins(params.chop_radius)
     kernel: type[torch.autograd.Function] = ChopValue
     if window < forest.active[1].numel():
         kernel = WindowedChopValue
