@@ -1,16 +1,22 @@
 """Train the shipped trajectory models through the `trajectory.train` handler and write `models/`.
 
-Usage: python bench/ship_models.py NAME [NAME ...] [--threads N]
+Usage: python bench/ship_models.py NAME [NAME ...] [--threads N] [--out DIR] [--seed S]
+       [--training JSON] [--model-options JSON] [--trajnet]
+       python bench/ship_models.py NAME [NAME ...] --adopt DIR
 
-Each name is one of `SHIPPED` below; the checkpoint goes to `models/<name>.pt` and its metadata into
-`models/manifest.json` (merged with the entries already there). Timings and test metrics print as
-the models finish, for BENCHMARKS.md.
+Each name is one of `SHIPPED` below; the checkpoint goes to `<out>/<name>.pt` (default `models/`)
+and its metadata into `<out>/manifest.json` (merged with the entries already there). Timings and
+metrics print as the models finish, for BENCHMARKS.md. `--training` / `--model-options` override
+fields of the recipe (to try one into a scratch `--out`), `--trajnet` also scores the result on the
+evaluation-only trajnet_dev scenes, and `--adopt DIR` copies finished models from such a scratch
+directory into `--out` (so a tried recipe need not be trained twice).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from datetime import UTC, datetime
@@ -24,11 +30,13 @@ from engine.jobs import NullContext, train_trajectory  # noqa: E402
 from engine.jobs.trajectory import split_metrics  # noqa: E402
 from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint  # noqa: E402
 from engine.trajectories.data import load_dataset  # noqa: E402
+from engine.trajectories.device import resolve_device, use_device  # noqa: E402
 from engine.trajectories.train import evaluate  # noqa: E402
 from schemas.trajectories import TrajectoryTrainInput  # noqa: E402
 
 ETH_UCY_TRAINING = {"min_epochs": 14, "max_epochs": 20, "patience": 5, "epoch_fraction": 0.25}
 """ETH-UCY: stride-1 windows overlap 19 of 20 frames, so a quarter of them per epoch; budgeted epochs"""
+FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
 ETH_UCY_SCALE = 3.317921
 """metres per normalised unit of the eth_ucy dataset (its training split's spread; manifest `scale`)"""
 PEDESTRIAN_LOCALITY = {"frame": "agent", "edge_distance": round(5.0 / ETH_UCY_SCALE, 4)}
@@ -39,7 +47,7 @@ SHIPPED: dict[str, dict] = {
     "fqa-eth-ucy": {"dataset": "eth_ucy", "training": ETH_UCY_TRAINING, "model_options": PEDESTRIAN_LOCALITY},
     **{
         f"fqa-eth-ucy-{fold}": {"dataset": "eth_ucy", "fold": fold, "training": ETH_UCY_TRAINING}
-        for fold in ("eth", "hotel", "univ", "zara1", "zara2")
+        for fold in FOLDS
     },
     # seeds 0–4 trained with SPEC's recipe; seed 1 had the best validation RMSE (BENCHMARKS.md)
     "fqa-ngsim": {"dataset": "fqa_ngsim", "seed": 1},
@@ -60,7 +68,9 @@ FINE_TUNE: dict[str, dict] = {
         },
     },
 }
-SERVED: dict[str, dict] = {"fqa-eth-ucy": {"rotations": 4}}
+SERVED: dict[str, dict] = {
+    name: {"rotations": 4} for name in ("fqa-eth-ucy", *(f"fqa-eth-ucy-{f}" for f in FOLDS))
+}
 """config changed after training, for serving: trained on randomly rotated scenes, predicted as the
 mean over four quarter turns (frame averaging), which leaves no preferred direction (BENCHMARKS.md,
 "Locality"); validation metrics are rescored with it"""
@@ -85,14 +95,28 @@ def main() -> None:
     parser.add_argument("--fine-tune", action="store_true", help="run the second stage (FINE_TUNE) only")
     parser.add_argument("--out", type=Path, default=ROOT / "models")
     parser.add_argument("--serve-only", action="store_true", help="apply SERVED to the checkpoints in --out")
+    parser.add_argument("--seed", type=int, help="override the recipe's seed")
+    parser.add_argument("--training", type=json.loads, default={}, help="training fields to override, JSON")
+    parser.add_argument("--model-options", type=json.loads, default={}, help="model fields to override, JSON")
+    parser.add_argument("--trajnet", action="store_true", help="score the result on trajnet_dev too")
+    parser.add_argument("--adopt", type=Path, help="copy these names' finished models from this directory")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    use_device(resolve_device(os.environ.get("INTERPLAY_TORCH_DEVICE", "auto")))  # as a worker would
     args.out.mkdir(exist_ok=True)
     for name in args.names:
         if args.serve_only:
             serve(name, args.out)
             continue
-        recipe = FINE_TUNE[name] if args.fine_tune else SHIPPED[name]
+        if args.adopt is not None:
+            adopt(name, args.adopt, args.out)
+            continue
+        recipe = dict(FINE_TUNE[name] if args.fine_tune else SHIPPED[name])
+        recipe["training"] = {**recipe.get("training", {}), **args.training}
+        if args.model_options:
+            recipe["model_options"] = {**recipe.get("model_options", {}), **args.model_options}
+        if args.seed is not None:
+            recipe["seed"] = args.seed
         params = TrajectoryTrainInput.model_validate({"name": name, "model": "fqa", **recipe})
         context = PrintingContext()
         started = time.perf_counter()
@@ -108,18 +132,30 @@ def main() -> None:
         write_manifest(args.out, info)
         if name in SERVED:
             serve(name, args.out)
-        print(
-            json.dumps(
-                {
-                    "name": name,
-                    "wall_s": round(time.perf_counter() - started),
-                    "epochs": output.epochs,
-                    "best_epoch": output.best_epoch,
-                    "metrics": {k: v.model_dump(exclude_none=True) for k, v in output.metrics.items()},
-                }
-            ),
-            flush=True,
-        )
+        result = {
+            "name": name,
+            "seed": params.seed,
+            "training": args.training,
+            "model_options": args.model_options,
+            "wall_s": round(time.perf_counter() - started),
+            "epochs": output.epochs,
+            "best_epoch": output.best_epoch,
+            "metrics": {k: v.model_dump(exclude_none=True) for k, v in output.metrics.items()},
+        }
+        if args.trajnet:
+            model, _ = load_checkpoint(args.out / f"{name}.pt")
+            dataset = load_dataset("trajnet_dev", "test", None)
+            scored = evaluate(model, dataset.rescaled(info["scale"]))
+            result["trajnet_dev"] = {"ade": round(scored["ade"], 4), "fde": round(scored["fde"], 4)}
+        print(json.dumps(result), flush=True)
+
+
+def adopt(name: str, source: Path, out: Path) -> None:
+    """Copy `name`'s checkpoint and manifest entry from a scratch `source` directory into `out`."""
+    entry = next(e for e in json.loads((source / "manifest.json").read_text()) if e["name"] == name)
+    (out / f"{name}.pt").write_bytes((source / f"{name}.pt").read_bytes())
+    write_manifest(out, entry)
+    print(json.dumps({"name": name, "adopted_from": str(source), "metrics": entry["metrics"]}), flush=True)
 
 
 def write_manifest(out: Path, info: dict) -> None:

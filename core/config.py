@@ -36,6 +36,10 @@ class Settings(BaseSettings):
     """torch threads per worker process; 0: the cores this worker may use divided among its pool's
     processes (at least 1). More oversubscribes the cores: a forest DLP test took 50 s on one thread
     and over 300 s on two beside a busy core (BENCHMARKS.md, "Torch threads per worker process")"""
+    torch_device: str = "auto"
+    """where trajectory training and the predictor run their models: 'auto' (CUDA where torch sees
+    a GPU, else the CPU), 'cpu', 'cuda' or 'cuda:N'; an explicit CUDA device that is not there stops
+    the worker at start (engine/trajectories/device.py)"""
     prediction_timeout_s: float = 30.0
     """POST /v1/predictions waits this long for a predictor before answering 503: above what the
     largest batch allowed (MAX_PAIR_STEPS, 10M agent-pair steps) takes FQA on one core (BENCHMARKS.md)"""

@@ -218,6 +218,11 @@ class FQAOptions(StrictInput):
         description="Predict as the mean over this many rotations of the scene, each turned back "
         "(frame averaging): no preferred direction; that many rollouts per prediction.",
     )
+    zero_init: bool = Field(
+        default=False,
+        description="Start the Δv head at zero: the untrained model is constant velocity, and "
+        "training learns the residual over it.",
+    )
 
 
 class VLSTMOptions(StrictInput):
@@ -245,6 +250,9 @@ FoldName = Literal["eth", "hotel", "univ", "zara1", "zara2"]
 SplitName = Literal["train", "val", "test"]
 
 
+SpeedFactor = Annotated[float, Field(gt=0, le=10)]
+
+
 def _test_split_only() -> list[SplitName]:
     return ["test"]
 
@@ -267,6 +275,30 @@ class TrainingParams(StrictInput):
         default=None,
         description="Random rotation augmentation; default: on for centred models and frame 'agent'.",
     )
+    flip: bool = Field(default=False, description="Mirror half of the training scenes (augmentation).")
+    speed_scale: tuple[SpeedFactor, SpeedFactor] | None = Field(
+        default=None,
+        description="Scale each training scene's coordinates (its speeds and distances) by a factor "
+        "drawn uniformly from [low, high] (augmentation).",
+    )
+    loss_steps: Literal["all", "future"] = Field(
+        default="all",
+        description="'all': every next-step prediction is in the loss (SPEC); 'future': only the "
+        "predicted steps after the observed ones (what ADE/FDE score), and the best epoch is "
+        "chosen on them.",
+    )
+    loss: Literal["mse", "displacement"] = Field(
+        default="mse",
+        description="'mse': masked squared error (SPEC); 'displacement': mean Euclidean error (what "
+        "ADE averages), with the best epoch chosen on validation ADE.",
+    )
+
+    @model_validator(mode="after")
+    def _ordered_range(self) -> TrainingParams:
+        if self.speed_scale is not None and self.speed_scale[0] > self.speed_scale[1]:
+            raise ValueError("speed_scale must be [low, high] with low <= high")
+        return self
+
     max_seconds: float = Field(
         default=3000,
         gt=0,

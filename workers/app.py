@@ -29,6 +29,11 @@ def create_celery() -> Celery:
     settings = get_settings()
     if not settings.redis_url:
         raise RuntimeError("INTERPLAY_REDIS_URL is not set: point workers at the job store's Redis")
+    # here, not in a signal handler (Celery logs and swallows their errors): an unknown device or a
+    # missing GPU stops the worker before its pool forks (`check_device` leaves CUDA uninitialised)
+    from engine.trajectories.device import check_device
+
+    check_device(settings.torch_device)
     return make_celery(settings, settings.redis_url, include=TASK_MODULES)
 
 
@@ -54,6 +59,16 @@ def _set_torch_threads(**_: object) -> None:
     import torch  # the engine has loaded it already; the pool's children inherit the module
 
     torch.set_num_threads(torch_threads(get_settings().worker_torch_threads, _pool_processes))
+
+
+@worker_process_init.connect
+def _set_torch_device(**_: object) -> None:
+    # in each pool child: 'auto' initialises CUDA, which a forked child could not use had the parent done it
+    from engine.trajectories.device import resolve_device, use_device
+
+    device = resolve_device(get_settings().torch_device)
+    use_device(device)
+    log.info("trajectory training on %s", device)
 
 
 def _beat(stop: threading.Event) -> None:

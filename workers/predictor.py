@@ -19,6 +19,7 @@ import socket
 import threading
 import time
 import uuid
+from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
@@ -31,6 +32,7 @@ from core.config import get_settings
 from core.gcpause import gc_paused
 from core.logs import configure_logging
 from engine.trajectories.checkpoints import load_checkpoint
+from engine.trajectories.device import resolve_device
 from engine.trajectories.models import TrajectoryModel, build_model
 from engine.trajectories.predict import predict_scenes
 from schemas.trajectories import MAX_PAIR_STEPS
@@ -43,17 +45,18 @@ POP_TIMEOUT_S = 1
 class ModelCache:
     """Models by name: the built-in `cvm` and the shipped files, loaded once at start (they cannot
     change while the process runs); trained ones from Redis, reloaded when their registry record
-    changes (a retrained model of the same name)."""
+    changes (a retrained model of the same name). Every model is moved to `device` as it loads."""
 
-    def __init__(self, client: redis.Redis) -> None:
+    def __init__(self, client: redis.Redis, device: torch.device | None = None) -> None:
         self.redis = client
+        self.device = device or torch.device("cpu")
         self.fixed: dict[str, tuple[TrajectoryModel, dict[str, Any]]] = {
             "cvm": (build_model("cvm"), {"scale": 1.0, "unit": ""})
         }
         for name in modelstore.shipped_models():  # now, so the first request is not slow
             path = modelstore.shipped_checkpoint(name)
             assert path is not None
-            self.fixed[name] = load_checkpoint(path)
+            self.fixed[name] = self._load(path)
         self.trained: dict[str, tuple[bytes, TrajectoryModel, dict[str, Any]]] = {}
 
     def get(self, name: str) -> tuple[TrajectoryModel, dict[str, Any]]:
@@ -68,9 +71,13 @@ class ModelCache:
         checkpoint = cast(bytes | None, self.redis.get(modelstore.checkpoint_key(name)))
         if checkpoint is None:
             raise KeyError(name)
-        model, meta = load_checkpoint(checkpoint)
+        model, meta = self._load(checkpoint)
         self.trained[name] = (record, model, meta)
         return model, meta
+
+    def _load(self, checkpoint: bytes | Path) -> tuple[TrajectoryModel, dict[str, Any]]:
+        model, meta = load_checkpoint(checkpoint)  # on the CPU, wherever it was trained
+        return model.to(self.device), meta
 
 
 def answer(cache: ModelCache, request: dict[str, Any], seconds_left: float) -> dict[str, Any]:
@@ -219,6 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     if not settings.redis_url:
         raise SystemExit("INTERPLAY_REDIS_URL is not set: point the predictor at the job store's Redis")
     torch.set_num_threads(1)  # small models, latency-bound: threads only add synchronisation
+    try:
+        device = resolve_device(settings.torch_device)
+    except (ValueError, RuntimeError) as error:
+        raise SystemExit(str(error)) from error
     client = redis.Redis.from_url(settings.redis_url, socket_timeout=10, socket_connect_timeout=5)
     name = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     stop = threading.Event()
@@ -228,8 +239,8 @@ def main(argv: list[str] | None = None) -> int:
     beat.start()
     if args.parent:
         threading.Thread(target=watch_parent, args=(args.parent, stop), name="parent", daemon=True).start()
-    cache = ModelCache(client)
-    log.info("predictor ready", extra={"predictor": name})
+    cache = ModelCache(client, device)
+    log.info("predictor ready", extra={"predictor": name, "device": str(device)})
     try:
         serve(client, stop, cache)
     finally:

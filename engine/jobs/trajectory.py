@@ -19,6 +19,7 @@ from engine.trajectories.data import (
     rows_dataset,
     split_indices,
 )
+from engine.trajectories.device import current_device
 from engine.trajectories.models import TrajectoryModel, build_model
 from engine.trajectories.train import TrainConfig, Trainer
 from engine.trajectories.train import evaluate as evaluate_predictions
@@ -107,6 +108,10 @@ def training_setup(
         burn_in=training.burn_in,
         epoch_fraction=training.epoch_fraction,
         rotate=_frame_free(model) if training.rotate is None else training.rotate,
+        flip=training.flip,
+        speed_scale=training.speed_scale,
+        loss_steps=training.loss_steps,
+        loss=training.loss,
         seed=params.seed,
     )
     return model, splits, config
@@ -131,13 +136,15 @@ def parameter_count(model: TrajectoryModel) -> int:
 
 
 def _trajectory_model(name: str, context: JobContext) -> tuple[TrajectoryModel, dict[str, Any]]:
-    """A registered model (trained or shipped) by name; 'cvm' is the parameter-free baseline."""
+    """A registered model (trained or shipped) by name, on this process's device; 'cvm' is the
+    parameter-free baseline."""
     if name == "cvm":
         return build_model("cvm"), {"scale": 1.0}
     checkpoint = context.model_checkpoint(name)
     if checkpoint is None:
         raise ValueError(f"unknown model {name!r}; GET /v1/models lists them")
-    return load_checkpoint(checkpoint)
+    model, meta = load_checkpoint(checkpoint)
+    return model.to(current_device()), meta
 
 
 def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> TrajectoryTrainOutput:
@@ -161,6 +168,7 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
         should_stop=context.should_stop,
         max_seconds=params.training.max_seconds,
         score_initial=params.init_model is not None,
+        device=current_device(),
     )
     result = run_with_context(trainer, Budget(max_iterations=config.max_epochs), context, "epoch")
     best = trainer.best_model()

@@ -48,6 +48,14 @@ class SceneBatch:
     def with_positions(self, positions: torch.Tensor) -> SceneBatch:
         return SceneBatch(positions, self.mask, self.scenes, self.slots, self.counts)
 
+    def to(self, device: torch.device) -> SceneBatch:
+        """The batch on `device` (itself when it is there already)."""
+        if self.positions.device == device:
+            return self
+        return SceneBatch(
+            self.positions.to(device), self.mask.to(device), self.scenes, self.slots, self.counts
+        )
+
 
 def collate(scenes: Sequence[Scene]) -> SceneBatch:
     """Scenes of one window length -> one batch padded to the largest agent count."""

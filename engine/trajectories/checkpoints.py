@@ -1,5 +1,6 @@
 """Checkpoints that carry their config: `{"kind", "config", "state_dict", "meta"}`, loaded with
-`weights_only=True` (plain containers and tensors only, nothing pickled that could run code)."""
+`weights_only=True` (plain containers and tensors only, nothing pickled that could run code).
+Weights are written and loaded as CPU tensors, so a checkpoint trained on a GPU loads anywhere."""
 
 from __future__ import annotations
 
@@ -17,7 +18,10 @@ FORMAT_VERSION = 1
 def checkpoint_bytes(model: TrajectoryModel, meta: dict[str, Any]) -> bytes:
     """Serialise `model` (kind, config, weights) with JSON-like `meta` (units, scale, metrics...)."""
     buffer = io.BytesIO()
-    payload = {**model.describe(), "state_dict": model.state_dict(), "meta": meta, "format": FORMAT_VERSION}
+    weights = model.state_dict()
+    for key in weights:  # in the fresh dict state_dict() returns, which keeps the modules' _metadata
+        weights[key] = weights[key].cpu()
+    payload = {**model.describe(), "state_dict": weights, "meta": meta, "format": FORMAT_VERSION}
     torch.save(payload, buffer)
     return buffer.getvalue()
 

@@ -69,8 +69,24 @@ class ErrorSums:
         }
 
 
-def masked_mse(batch: SceneBatch, predicted: torch.Tensor, teacher_steps: int) -> torch.Tensor:
-    """The training loss: mean squared coordinate error over counted steps (model units)."""
+def masked_mse(
+    batch: SceneBatch, predicted: torch.Tensor, teacher_steps: int, first_row: int = 0
+) -> torch.Tensor:
+    """The training loss: mean squared coordinate error over counted steps (model units), from
+    prediction row `first_row` on."""
     counted = counted_steps(batch, teacher_steps)  # [A, W-1]
+    counted[:, :first_row] = False
     squared = ((predicted - batch.positions[:, 1:]) ** 2).sum(-1)  # [A, W-1]
     return squared[counted].sum() / counted.sum().clamp_min(1) / 2
+
+
+def masked_displacement(
+    batch: SceneBatch, predicted: torch.Tensor, teacher_steps: int, first_row: int = 0
+) -> torch.Tensor:
+    """Mean Euclidean error over counted steps from row `first_row` on (model units): the loss
+    whose minimiser is what ADE scores (the MSE's is pulled towards the rare large errors)."""
+    counted = counted_steps(batch, teacher_steps)  # [A, W-1]
+    counted[:, :first_row] = False
+    squared = ((predicted - batch.positions[:, 1:]) ** 2).sum(-1)  # [A, W-1]
+    # the epsilon keeps the gradient finite at a perfect prediction
+    return (squared[counted] + 1e-12).sqrt().sum() / counted.sum().clamp_min(1)

@@ -65,6 +65,9 @@ class FQAConfig:
     rotated back (frame averaging, Puny et al., ICLR 2022): equivariant to those rotations for a model
     that reads no absolute position (agent frame, or centred), so a model trained on randomly rotated
     scenes keeps no preferred direction (a standing agent stays put). K rollouts' work, run as one"""
+    zero_init: bool = False
+    """start the Δv head's last layer at zero, so an untrained model is the constant-velocity model
+    and training learns the residual over it"""
 
     def __post_init__(self) -> None:
         if self.frame not in ("scene", "agent"):
@@ -337,6 +340,9 @@ class FQA(TrajectoryModel):
         self.attend = _mlp([config.attention, config.attention], final_relu=True)
         self.update = _mlp([2 + hidden + config.attention, 48, hidden])
         self.delta_v = _mlp([hidden, 16, 2])
+        if config.zero_init:
+            nn.init.zeros_(_linear(self.delta_v, 2).weight)
+            nn.init.zeros_(_linear(self.delta_v, 2).bias)
 
     def initial_state(self, agents: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         zeros = like.new_zeros(agents, self.config.hidden)

@@ -1,7 +1,8 @@
 """Inference: observed scenes (metres, NaN where an agent is absent) -> future positions.
 
 Scenes with the same number of observed steps share one batch whatever their agent counts (agents
-are concatenated, edges stay within scenes), and everything runs under `torch.inference_mode()`.
+are concatenated, edges stay within scenes), and everything runs under `torch.inference_mode()`,
+on the model's device (batches go there, predictions come back as numpy on the CPU).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch
 
 from engine.trajectories.batch import chunk_indices, collate
 from engine.trajectories.data import Scene
+from engine.trajectories.device import model_device
 from engine.trajectories.models import TrajectoryModel
 
 
@@ -36,6 +38,9 @@ def predict_scenes(
     """
     if horizon < 1:
         raise ValueError("horizon must be at least 1")
+    # the caller places the model: moved under inference_mode, its parameters would become inference
+    # tensors, which autograd refuses if the model is trained afterwards
+    device = model_device(model)
     scale = float(meta.get("scale", 1.0))
     # a model that averages K rotations rolls out K copies of each chunk: keep a chunk's pairs in budget
     pair_budget = max(1, pair_budget // int(getattr(model.config, "rotations", 1)))
@@ -52,11 +57,11 @@ def predict_scenes(
         for chunk in chunk_indices([scene.agents for scene in prepared], pair_budget):
             if deadline is not None and time.monotonic() > deadline:
                 raise TimeoutError("the prediction ran past its deadline")
-            batch = collate([prepared[i] for i in chunk])
+            batch = collate([prepared[i] for i in chunk]).to(device)
             predicted = model(
                 batch, teacher_steps=observed, total_steps=observed - 1 + horizon
             )  # [S*n, ., 2]
-            future = (predicted[:, observed - 1 :].double() * scale).numpy()  # [S * n, H, 2]
+            future = (predicted[:, observed - 1 :].cpu().double() * scale).numpy()  # [S * n, H, 2]
             future = future.reshape(len(chunk), batch.slots, horizon, 2)
             for row, local in enumerate(chunk):
                 results[members[local]] = future[row, : prepared[local].agents]

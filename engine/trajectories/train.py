@@ -19,7 +19,8 @@ import torch
 from engine.solvers.base import CanceledError
 from engine.trajectories.batch import SceneBatch, chunks, training_batches
 from engine.trajectories.data import TrajectoryDataset
-from engine.trajectories.metrics import ErrorSums, counted_steps, masked_mse
+from engine.trajectories.device import model_device
+from engine.trajectories.metrics import ErrorSums, counted_steps, masked_displacement, masked_mse
 from engine.trajectories.models import TrajectoryModel
 
 
@@ -46,16 +47,50 @@ class TrainConfig:
     make a full pass redundant; < 1 buys more epochs per CPU-minute)"""
     rotate: bool = False
     """augment each training batch by a random rotation per scene (for translation-centred models)"""
+    flip: bool = False
+    """augment by mirroring half of the scenes (y -> -y, before any rotation: a random reflection)"""
+    speed_scale: tuple[float, float] | None = None
+    """augment by scaling each scene's coordinates (so its speeds and distances) by a factor drawn
+    uniformly from this range"""
+    loss_steps: str = "all"
+    """'all': every next-step prediction counts (SPEC §4); 'future': only the predictions of the
+    steps after T_obs, which ADE/FDE score, and validation selects the best epoch on them too"""
+    loss: str = "mse"
+    """'mse': the masked squared error (SPEC §4); 'displacement': the mean Euclidean error, the
+    quantity ADE averages, and validation selects the best epoch on ADE"""
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        if self.loss_steps not in ("all", "future"):
+            raise ValueError(f"loss_steps must be 'all' or 'future', got {self.loss_steps!r}")
+        if self.loss not in ("mse", "displacement"):
+            raise ValueError(f"loss must be 'mse' or 'displacement', got {self.loss!r}")
+        if self.speed_scale is not None and not 0 < self.speed_scale[0] <= self.speed_scale[1]:
+            raise ValueError(f"speed_scale must be a range 0 < low <= high, got {self.speed_scale}")
 
-def rotated(batch: SceneBatch, generator: torch.Generator) -> SceneBatch:
-    """The batch with each scene rotated by its own uniform angle (absent steps stay zero)."""
-    angles = torch.rand(batch.scenes, generator=generator) * 2 * math.pi  # [S]
-    index = batch.scene_index
-    cos, sin = torch.cos(angles)[index][:, None], torch.sin(angles)[index][:, None]  # [A, 1]
-    x, y = batch.positions[..., 0], batch.positions[..., 1]  # [A, W]
-    return batch.with_positions(torch.stack((cos * x - sin * y, sin * x + cos * y), dim=-1))
+
+def augmented(
+    batch: SceneBatch,
+    generator: torch.Generator,
+    rotate: bool = True,
+    flip: bool = False,
+    speed_scale: tuple[float, float] | None = None,
+) -> SceneBatch:
+    """The batch with each scene mirrored (half of them, with `flip`), rotated by its own uniform
+    angle and scaled by its own factor, about the origin (absent steps stay zero). The draws are
+    on the CPU generator (the same numbers on every device), the matrices then go to the batch's."""
+    scenes = batch.scenes
+    angles = torch.rand(scenes, generator=generator) * 2 * math.pi if rotate else torch.zeros(scenes)  # [S]
+    cos, sin = torch.cos(angles), torch.sin(angles)
+    matrices = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)  # [S, 2, 2]
+    if flip:
+        mirror = torch.where(torch.rand(scenes, generator=generator) < 0.5, -1.0, 1.0)  # [S]
+        matrices = matrices * torch.stack([torch.ones(scenes), mirror], -1)[:, None, :]  # scales column y
+    if speed_scale is not None:
+        low, high = speed_scale
+        matrices = matrices * (low + (high - low) * torch.rand(scenes, generator=generator))[:, None, None]
+    per_agent = matrices.to(batch.positions)[batch.scene_index]  # [A, 2, 2]: its dtype and device
+    return batch.with_positions(batch.positions @ per_agent.mT)  # [A, W, 2]
 
 
 @torch.inference_mode()
@@ -65,19 +100,27 @@ def evaluate(
     pair_budget: int = 16_384,
     teacher_steps: int | None = None,
 ) -> dict[str, float]:
-    """Thesis RMSE (all steps, future only), ADE/FDE and the validation MSE of `model` on `dataset`."""
+    """Thesis RMSE (all steps, future only), ADE/FDE and the validation MSE of `model` on `dataset`,
+    on the model's device."""
     model.eval()
+    device = model_device(model)
     teacher = teacher_steps or dataset.observed_steps
     sums = ErrorSums()
     for batch in chunks(dataset.scenes, pair_budget):
+        batch = batch.to(device)
         sums.add(batch, model(batch, teacher), teacher, dataset.scale)
     metrics = sums.result()
     # the training loss's units: mean squared coordinate error in model units
-    return {**metrics, "mse": metrics["rmse"] ** 2 / dataset.scale**2 / 2}
+    return {
+        **metrics,
+        "mse": metrics["rmse"] ** 2 / dataset.scale**2 / 2,
+        "mse_future": metrics["rmse_future"] ** 2 / dataset.scale**2 / 2,
+    }
 
 
 class Trainer:
-    """Adam on the masked next-step MSE, burn-in schedule, step decay, early stopping on validation."""
+    """Adam on the masked next-step MSE (or displacement), burn-in schedule, step decay, early stopping on
+    validation."""
 
     def __init__(
         self,
@@ -88,12 +131,15 @@ class Trainer:
         should_stop: Callable[[], bool] | None = None,
         max_seconds: float | None = None,
         score_initial: bool = False,
+        device: torch.device | None = None,
     ) -> None:
         """`max_seconds` is checked every batch (an epoch cut short keeps the best state so far);
-        `score_initial` makes the starting weights the first 'best' (fine-tuning never gets worse)."""
+        `score_initial` makes the starting weights the first 'best' (fine-tuning never gets worse);
+        `device`: where to train (the model is moved there; default: where it is)."""
         if not len(train_set) or not len(val_set):
             raise ValueError("training needs at least one training and one validation scene")
-        self.model = model
+        self.device = device or model_device(model)
+        self.model = model.to(self.device)  # before the optimizer, which holds the parameters
         self.train_set, self.val_set = train_set, val_set
         self.config = config = config or TrainConfig()
         self.should_stop = should_stop
@@ -103,7 +149,7 @@ class Trainer:
         parameters = list(model.parameters())
         self.optimizer = torch.optim.Adam(parameters, lr=config.learning_rate) if parameters else None
         self.epoch = 0
-        self.best_val_mse = math.inf
+        self.best_score = math.inf
         self.best_metrics: dict[str, float] = {}
         self.best_epoch = 0
         self.best_state = copy.deepcopy(model.state_dict())
@@ -112,9 +158,26 @@ class Trainer:
         self.max_seconds = max_seconds
         self.out_of_time = False
         self.started = time.monotonic()
+        self.selected_on = (
+            "ade"
+            if config.loss == "displacement"
+            else "mse_future"
+            if config.loss_steps == "future"
+            else "mse"
+        )
+        """the validation metric that picks the best epoch: the loss's own (ADE, or the MSE on the
+        loss's steps)"""
+        self.first_loss_row = train_set.observed_steps - 1 if config.loss_steps == "future" else 0
+        """predictions before this row are left out of the loss (row t predicts step t + 1)"""
         if score_initial:
             self.best_metrics = evaluate(model, val_set)
-            self.best_val_mse = self.best_metrics["mse"]
+            self.best_score = self.score(self.best_metrics)
+
+    def score(self, validation: dict[str, float]) -> float:
+        """The validation number the best epoch minimises (the MSE where a split has no agent
+        present throughout, so no ADE)."""
+        value = validation[self.selected_on]
+        return validation["mse"] if math.isnan(value) else value
 
     @property
     def burn_in_epochs(self) -> int:
@@ -161,8 +224,8 @@ class Trainer:
         self.train_seconds += time.perf_counter() - started
         self.epoch += 1
         validation = evaluate(self.model, self.val_set)
-        if validation["mse"] < self.best_val_mse:
-            self.best_val_mse = validation["mse"]
+        if self.score(validation) < self.best_score:
+            self.best_score = self.score(validation)
             self.best_epoch = self.epoch
             self.best_state = copy.deepcopy(self.model.state_dict())
             self.best_metrics = validation
@@ -182,9 +245,15 @@ class Trainer:
     def _optimizer_step(self, parts: list[SceneBatch], teacher: int) -> float:
         """One step on a batch given as chunks: each chunk's loss weighted by its share of the counted
         steps, so the accumulated gradient equals the whole batch's."""
-        if self.config.rotate:
-            parts = [rotated(part, self.torch_generator) for part in parts]
-        counts = [int(counted_steps(part, teacher).sum()) for part in parts]
+        config = self.config
+        parts = [part.to(self.device) for part in parts]
+        if config.rotate or config.flip or config.speed_scale is not None:
+            parts = [
+                augmented(part, self.torch_generator, config.rotate, config.flip, config.speed_scale)
+                for part in parts
+            ]
+        first = self.first_loss_row
+        counts = [int(counted_steps(part, teacher)[:, first:].sum()) for part in parts]
         total = max(sum(counts), 1)
         assert self.optimizer is not None  # step() trains only models with parameters
         self.optimizer.zero_grad(set_to_none=True)
@@ -192,7 +261,8 @@ class Trainer:
         for part, count in zip(parts, counts, strict=True):
             if count == 0:
                 continue
-            loss = masked_mse(part, self.model(part, teacher), teacher) * (count / total)
+            loss_of = masked_displacement if config.loss == "displacement" else masked_mse
+            loss = loss_of(part, self.model(part, teacher), teacher, first) * (count / total)
             if loss.requires_grad:  # the inert ablation has parameters but nothing that reaches the loss
                 loss.backward()
             batch_loss += float(loss.detach())

@@ -12,10 +12,10 @@ import torch
 from engine.trajectories.batch import chunks, collate
 from engine.trajectories.checkpoints import FORMAT_VERSION, checkpoint_bytes, load_checkpoint
 from engine.trajectories.data import Scene, TrajectoryDataset, load_dataset, parse_rows, rows_dataset
-from engine.trajectories.metrics import counted_steps
+from engine.trajectories.metrics import counted_steps, masked_mse
 from engine.trajectories.models import FQA, _split_edge_weight, _unit, build_model
 from engine.trajectories.predict import predict_scenes
-from engine.trajectories.train import TrainConfig, Trainer, evaluate
+from engine.trajectories.train import TrainConfig, Trainer, augmented, evaluate
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "trajectories"
 
@@ -218,7 +218,7 @@ def test_training_lowers_the_validation_error_and_burn_in_shortens_teacher_forci
         teacher.append(trainer.teacher_steps())
         trainer.step()
     assert teacher == [24, 23, 22, 21]
-    first, best = trainer.history[0]["val_mse"], trainer.best_val_mse
+    first, best = trainer.history[0]["val_mse"], trainer.best_score
     assert best < first
     assert evaluate(trainer.best_model(), val)["mse"] == pytest.approx(best, rel=1e-4)
 
@@ -452,3 +452,64 @@ def test_a_model_served_with_rotations_fine_tunes_on_one_rollout_and_keeps_its_r
     model, _ = load_checkpoint(context.models["tuned"][0])
     assert model.config.rotations == 4
     assert 1 in seen and seen[-1] == 4  # trained on one rollout, scored as served
+
+
+def test_zero_initialised_fqa_is_constant_velocity_until_it_trains():
+    torch.manual_seed(5)
+    scenes = [random_scene(np.random.default_rng(5), 6), random_scene(np.random.default_rng(6), 3)]
+    batch = collate(scenes)
+    counted = counted_steps(batch, 8)  # before an agent is seen, no model's output counts
+    model = build_model("fqa", {"frame": "agent", "edge_distance": 1.5, "zero_init": True})
+    cvm = build_model("cvm")(batch, 8)[counted]
+    with torch.no_grad():
+        assert torch.allclose(model(batch, 8)[counted], cvm, atol=1e-6)
+        assert not torch.allclose(build_model("fqa", {"frame": "agent"})(batch, 8)[counted], cvm, atol=1e-3)
+    train = TrajectoryDataset("x", "train", [random_scene(np.random.default_rng(s), 4) for s in range(16)], 8)
+    trainer = Trainer(model, train, train, TrainConfig(max_epochs=1, min_epochs=0, batch_size=4))
+    trainer.step()
+    with torch.no_grad():  # the zeroed layer gets a gradient: it leaves CVM
+        assert not torch.allclose(model(batch, 8)[counted], cvm, atol=1e-6)
+
+
+def test_the_future_loss_ignores_the_observed_steps_and_selects_on_them():
+    scene = random_scene(np.random.default_rng(7), 3)
+    batch = collate([scene])
+    truth = batch.positions[:, 1:].clone()  # [A, 19, 2]: a perfect prediction of every step
+    wrong_early = truth.clone()
+    wrong_early[:, :7] += 1.0  # rows 0..6 predict observed steps 1..7
+    assert float(masked_mse(batch, wrong_early, 8, first_row=7)) == 0.0
+    assert float(masked_mse(batch, wrong_early, 8)) > 0.1
+    wrong_late = truth.clone()
+    wrong_late[:, 7] += 1.0  # row 7 predicts step 8, the first future one
+    # 3 agents × 2 coordinates off by 1 at one of their 12 future rows: (6 / 2) / 36
+    assert float(masked_mse(batch, wrong_late, 8, first_row=7)) == pytest.approx(1 / 12)
+    train = TrajectoryDataset("x", "train", [random_scene(np.random.default_rng(s), 4) for s in range(8)], 8)
+    trainer = Trainer(build_model("cvm"), train, train, TrainConfig(loss_steps="future"))
+    assert (trainer.selected_on, trainer.first_loss_row) == ("mse_future", 7)
+    with pytest.raises(ValueError, match="loss_steps"):
+        TrainConfig(loss_steps="observed")
+
+
+def test_augmentation_mirrors_half_the_scenes_scales_within_range_and_keeps_absent_steps_zero():
+    scenes = [random_scene(np.random.default_rng(s), 4) for s in range(64)]
+    batch = collate(scenes)
+    generator = torch.Generator().manual_seed(0)
+    out = augmented(batch, generator, rotate=True, flip=True, speed_scale=(0.5, 2.0))
+    assert torch.all(out.positions[~batch.mask] == 0)
+    # per scene: the map is s·R·F, so distances scale by s and the signed area of a triangle by ±s²
+    before, after = batch.positions.view(64, 4, 20, 2), out.positions.view(64, 4, 20, 2)
+
+    def area(points: torch.Tensor) -> torch.Tensor:  # [S, 3, 2] -> [S]
+        u, v = points[:, 1] - points[:, 0], points[:, 2] - points[:, 0]
+        return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+
+    step = 10  # every agent is present there
+    ratio = (after[:, 1, step] - after[:, 2, step]).norm(dim=-1) / (
+        before[:, 1, step] - before[:, 2, step]
+    ).norm(dim=-1)
+    assert ratio.min() >= 0.5 - 1e-5 and ratio.max() <= 2.0 + 1e-5 and ratio.std() > 0.2
+    signs = area(after[:, 1:4, step]) / area(before[:, 1:4, step]) / ratio**2
+    assert torch.allclose(signs.abs(), torch.ones(64), atol=1e-3)
+    assert 16 <= int((signs < 0).sum()) <= 48  # about half mirrored
+    plain = augmented(batch, torch.Generator().manual_seed(0), rotate=False)
+    assert torch.equal(plain.positions, batch.positions)

@@ -233,6 +233,9 @@ def test_train_refuses_a_shipped_name_and_bad_options(client: Client):
         {"dataset": "charges", "training": {"max_seconds": 99_999}},
         {"dataset": "trajnet_dev"},  # evaluation only: it stands for users' unseen scenes
         {"dataset": "charges", "model_options": {"frame": "world"}},
+        {"dataset": "charges", "training": {"speed_scale": [1.2, 0.8]}},  # low > high
+        {"dataset": "charges", "training": {"speed_scale": [0, 2]}},
+        {"dataset": "charges", "training": {"loss_steps": "observed"}},
     ):
         response = httpx.post(
             f"{client._core.base_url}/v1/jobs", json={"type": "trajectory.train", "input": bad}
