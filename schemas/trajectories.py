@@ -49,9 +49,11 @@ class Scene(BaseModel):
 
     agents: list[SceneAgent] = Field(min_length=1, max_length=MAX_AGENTS)
 
-    def problems(self, pointer: str) -> list[tuple[str, str]]:
+    def problems(self, pointer: str, finite: bool = False) -> list[tuple[str, str]]:
         """(JSON pointer, message) for everything a model cannot take: ragged steps, non-finite
-        values, agents seen fewer than twice, duplicate ids."""
+        values, agents seen fewer than twice, duplicate ids. `finite`: the caller has checked in bulk
+        that every observed value is finite (the API, on the array it sends the predictor), so they
+        are not scanned one by one here (that scan was most of this check's time)."""
         found: list[tuple[str, str]] = []
         lengths = {len(agent.positions) for agent in self.agents}
         if len(lengths) > 1:
@@ -62,17 +64,27 @@ class Scene(BaseModel):
                 )
             )
         seen_ids: set[str] = set()
-        for index, agent in enumerate(self.agents):
-            where = f"{pointer}/agents/{index}"
+        for index, agent in enumerate(self.agents):  # pointers are written only for a problem
             if agent.id in seen_ids:
-                found.append((f"{where}/id", f"duplicate agent id {agent.id!r}"))
+                found.append((f"{pointer}/agents/{index}/id", f"duplicate agent id {agent.id!r}"))
             seen_ids.add(agent.id)
-            observed = [point for point in agent.positions if point is not None]
-            if any(not (math.isfinite(x) and math.isfinite(y)) for x, y in observed):
-                found.append((f"{where}/positions", "positions must be finite numbers (use null for unseen)"))
-            elif len(observed) < 2:
-                found.append((f"{where}/positions", "an agent needs at least 2 observed positions"))
+            positions = agent.positions
+            if not (finite or _all_finite(positions)):
+                found.append(
+                    (
+                        f"{pointer}/agents/{index}/positions",
+                        "positions must be finite numbers (use null for unseen)",
+                    )
+                )
+            elif len(positions) - positions.count(None) < 2:
+                found.append(
+                    (f"{pointer}/agents/{index}/positions", "an agent needs at least 2 observed positions")
+                )
         return found
+
+
+def _all_finite(positions: list[Point | None]) -> bool:
+    return all(math.isfinite(x) and math.isfinite(y) for x, y in (p for p in positions if p is not None))
 
 
 class PredictionRequest(BaseModel):
@@ -108,11 +120,14 @@ class PredictionRequest(BaseModel):
     def all_scenes(self) -> list[Scene]:
         return [self.scene] if self.scene is not None else list(self.scenes or [])
 
-    def problems(self) -> list[tuple[str, str]]:
+    def problems(self, finite: bool = False) -> list[tuple[str, str]]:
+        """Every scene's problems (`Scene.problems`, `finite` as there), then the request's size limits."""
         if self.scene is not None:
-            found = self.scene.problems("/scene")
+            found = self.scene.problems("/scene", finite)
         else:
-            found = [p for i, scene in enumerate(self.scenes or []) for p in scene.problems(f"/scenes/{i}")]
+            found = [
+                p for i, scene in enumerate(self.scenes or []) for p in scene.problems(f"/scenes/{i}", finite)
+            ]
         positions = sum(len(a.agents) * len(a.agents[0].positions) for a in self.all_scenes())
         pair_steps = sum(
             len(a.agents) ** 2 * (len(a.agents[0].positions) + self.horizon) for a in self.all_scenes()

@@ -23,11 +23,10 @@ from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
-import orjson
 import redis
 import torch
 
-from core import modelstore
+from core import modelstore, predictwire
 from core.config import get_settings
 from core.gcpause import gc_paused
 from core.logs import configure_logging
@@ -80,26 +79,31 @@ class ModelCache:
         return model.to(self.device), meta
 
 
-def answer(cache: ModelCache, request: dict[str, Any], seconds_left: float) -> dict[str, Any]:
-    """A request (already validated by the API) -> the reply: predictions or a problem."""
+def answer(
+    cache: ModelCache, request: dict[str, Any], values: np.ndarray, seconds_left: float
+) -> tuple[dict[str, Any], np.ndarray | None]:
+    """A request (already validated by the API) and its positions (flat, `core.predictwire`) -> the
+    reply's header and the predictions, [Σ agents, horizon, 2] in the request's order; or a problem
+    (a header alone)."""
+    if request.get("wire") != predictwire.VERSION:  # an API of another release: say so, do not guess
+        return {
+            "status": 503,
+            "code": "predictor_version",
+            "detail": f"this predictor reads wire version {predictwire.VERSION}, the API sent "
+            f"{request.get('wire')}: run the API and the workers of one release",
+        }, None
     try:
         model, meta = cache.get(request["model"])
     except KeyError:
-        return {"status": 422, "code": "unknown_model", "detail": f"unknown model {request['model']!r}"}
+        return {"status": 422, "code": "unknown_model", "detail": f"unknown model {request['model']!r}"}, None
     except redis.RedisError as error:
         return {
             "status": 503,
             "code": "store_unavailable",
             "detail": f"the model registry is unreachable: {error}",
-        }
+        }, None
     started = time.perf_counter()
-    scenes = [
-        np.asarray(
-            [[(np.nan, np.nan) if point is None else point for point in agent] for agent in scene],
-            dtype=np.float64,
-        )
-        for scene in request["scenes"]
-    ]  # each [N, S, 2]
+    scenes = predictwire.split_scenes(values, request["shapes"])  # each [N, S, 2], NaN where unseen
     turns = int(getattr(model.config, "rotations", 1))
     pair_steps = turns * sum(len(scene) ** 2 * (scene.shape[1] + int(request["horizon"])) for scene in scenes)
     if pair_steps > MAX_PAIR_STEPS:  # the API's cap is for one rollout; this model does `turns` of them
@@ -108,7 +112,7 @@ def answer(cache: ModelCache, request: dict[str, Any], seconds_left: float) -> d
             "code": "too_large",
             "detail": f"{request['model']} averages {turns} rotations, so this request is {pair_steps:,} "
             f"agent-pair steps against the limit of {MAX_PAIR_STEPS:,}: send fewer or smaller scenes",
-        }
+        }, None
     try:
         predicted = predict_scenes(
             model, meta, scenes, int(request["horizon"]), deadline=time.monotonic() + seconds_left
@@ -118,22 +122,26 @@ def answer(cache: ModelCache, request: dict[str, Any], seconds_left: float) -> d
             "status": 503,
             "code": "prediction_timeout",
             "detail": "the prediction ran past the API's wait",
-        }
+        }, None
     except MemoryError:
         return {
             "status": 413,
             "code": "too_large",
             "detail": "the scenes do not fit in memory: send fewer agents",
-        }
-    if not all(np.isfinite(result).all() for result in predicted):
-        return {"status": 422, "code": "non_finite_output", "detail": "the model's prediction overflowed"}
-    return {
+        }, None
+    futures = np.concatenate(predicted)
+    if not np.isfinite(futures).all():
+        return {
+            "status": 422,
+            "code": "non_finite_output",
+            "detail": "the model's prediction overflowed",
+        }, None
+    header = {
         "status": 200,
         "unit": meta.get("unit", ""),
         "elapsed_ms": (time.perf_counter() - started) * 1000,
-        # arrays, not lists: orjson writes them ~10× faster than json.dumps writes the nested lists
-        "scenes": [np.ascontiguousarray(np.round(result, 6)) for result in predicted],
     }
+    return header, np.round(futures, 6)
 
 
 def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None:
@@ -148,8 +156,9 @@ def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None
             continue
         if item is None:
             continue
-        # a big batch is ~1M acyclic lists: the collector's passes over them made a 1000-window CVM
-        # request 252 ms instead of 93 ms (measured), so it is paused while one request is handled
+        # paused while one request is handled: when requests came as JSON lists (~1M acyclic objects
+        # a big batch) its passes made a 1000-window CVM request 252 ms instead of 93 ms; as float64
+        # bytes (core.predictwire) it is 34 ms either way, and the pause still costs nothing
         with gc_paused():
             handle(client, cache, item[1])
 
@@ -157,9 +166,9 @@ def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None
 def handle(client: redis.Redis, cache: ModelCache, message: bytes) -> None:
     """Answer one queued request on its reply list."""
     try:
-        request = orjson.loads(message)
+        request, values = predictwire.decode(message)
         key = modelstore.reply_key(request["id"])
-    except (orjson.JSONDecodeError, KeyError, TypeError) as error:  # not from our API: drop it, stay up
+    except (ValueError, KeyError, TypeError) as error:  # not from our API: drop it, stay up
         log.warning("dropped an unreadable prediction request: %s", error)
         return
     try:
@@ -169,16 +178,18 @@ def handle(client: redis.Redis, cache: ModelCache, message: bytes) -> None:
         seconds_left = float(request.get("timeout_s", 10.0))
     if seconds_left <= 0:
         return  # the API gave up on it already
+    predicted: np.ndarray | None
     try:
-        reply = answer(cache, request, seconds_left)
+        reply, predicted = answer(cache, request, values, seconds_left)
     except Exception as error:  # a bad model must not take the predictor down
         log.exception("prediction failed")
         reply = {"status": 500, "code": "prediction_failed", "detail": f"{type(error).__name__}: {error}"}
+        predicted = None
     try:
-        payload = orjson.dumps(reply, option=orjson.OPT_SERIALIZE_NUMPY)
-    except TypeError as error:  # e.g. a model answering an unusual dtype: a problem, not a dead predictor
+        payload = predictwire.encode(reply, predicted)
+    except (TypeError, ValueError) as error:  # e.g. a model answering an unusual dtype: a problem
         log.exception("could not serialise a prediction")
-        payload = orjson.dumps(
+        payload = predictwire.encode(
             {"status": 500, "code": "prediction_failed", "detail": f"unserialisable: {error}"}
         )
     try:

@@ -48,12 +48,21 @@ def predict_scenes(
     for index, scene in enumerate(scenes):
         groups[scene.shape[1]].append(index)
     results: list[np.ndarray] = [np.empty(0)] * len(scenes)
+    departed: list[int] = []  # scenes with an agent unseen at the last observed step
     for observed, members in groups.items():
-        prepared = []
-        for index in members:
-            positions = np.asarray(scenes[index], dtype=np.float64)  # [N, S, 2]
-            mask = np.asarray(~np.isnan(positions).any(axis=-1))  # [N, S]
-            prepared.append(Scene((np.nan_to_num(positions) / scale).astype(np.float32), mask))
+        # the group's scenes stacked, so each numpy pass runs once per group, not once per scene
+        # (per-scene calls were half of a 1000-scene CVM request's model time)
+        stacked = np.concatenate([np.asarray(scenes[index], dtype=np.float64) for index in members])
+        mask = ~np.isnan(stacked).any(axis=-1)  # [Σ N, S]
+        normalised = (np.nan_to_num(stacked) / scale).astype(np.float32)
+        sizes = [len(scenes[index]) for index in members]
+        ends = np.cumsum(sizes).tolist()
+        prepared = [
+            Scene(normalised[end - size : end], mask[end - size : end])
+            for size, end in zip(sizes, ends, strict=True)
+        ]
+        gone = np.repeat(np.arange(len(members)), sizes)[~mask[:, -1]]  # the scene of each such agent
+        departed.extend(members[local] for local in np.unique(gone).tolist())
         for chunk in chunk_indices([scene.agents for scene in prepared], pair_budget):
             if deadline is not None and time.monotonic() > deadline:
                 raise TimeoutError("the prediction ran past its deadline")
@@ -65,8 +74,8 @@ def predict_scenes(
             future = future.reshape(len(chunk), batch.slots, horizon, 2)
             for row, local in enumerate(chunk):
                 results[members[local]] = future[row, : prepared[local].agents]
-    for scene, result in zip(scenes, results, strict=True):
-        _extrapolate_departed(np.asarray(scene, dtype=np.float64), result)
+    for index in departed:
+        _extrapolate_departed(np.asarray(scenes[index], dtype=np.float64), results[index])
     return results
 
 

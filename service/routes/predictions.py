@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import uuid
-from typing import Annotated, cast
+from itertools import chain
+from typing import Annotated, Any, cast
 
-import orjson
+import numpy as np
 import redis.asyncio as aioredis
 from fastapi import APIRouter, Query, Request, Response
 
-from core import modelstore
+from core import modelstore, predictwire
 from core.gcpause import gc_paused
 from schemas.problems import FieldError
 from schemas.trajectories import PredictionRequest, PredictionResponse
@@ -48,7 +49,8 @@ async def predict(
     """Each agent's next `horizon` positions from a scene's observed positions (or many scenes at once)."""
     fastjson.freeze_validated(request)  # a big batch: ~1M acyclic objects the collector would walk
     with gc_paused():
-        problems = body.problems()
+        positions, finite = _positions(body)
+        problems = body.problems(finite=finite)
     if problems:
         errors = [FieldError(pointer=pointer, message=message) for pointer, message in problems]
         summary = "; ".join(f"{e.pointer}: {e.message}" for e in errors[:5])
@@ -60,58 +62,95 @@ async def predict(
             code="unknown_model",
             errors=[FieldError(pointer="/model", message="not a registered model name")],
         )
-    raw = await _ask_predictor(prediction_redis, body, settings.prediction_timeout_s)
+    raw = await _ask_predictor(prediction_redis, body, positions, settings.prediction_timeout_s)
     with gc_paused():
-        reply = orjson.loads(raw)
+        reply, values = predictwire.decode(raw)
         if reply["status"] != 200:
             raise ProblemError(reply["status"], reply["detail"], code=reply.get("code"))
+        agents = sum(len(scene.agents) for scene in body.all_scenes())
+        predicted = values.reshape(agents, body.horizon, 2)
         if plot:
-            return _plot(body, reply)
-        # Plain lists straight to JSON: building pydantic objects for every point of a 1000-scene
-        # batch and re-validating them as the response model cost more than the model (measured).
-        return Response(fastjson.dumps(_content(body, reply)), media_type="application/json")
+            return _plot(body, predicted)
+        # Plain dicts with numpy rows straight to JSON: building pydantic objects for every point of a
+        # 1000-scene batch and re-validating them as the response model cost more than the model.
+        content = _content(body, reply, predicted)
+        return Response(
+            fastjson.dumps(content),
+            media_type="application/json",
+            background=fastjson.free_after_sending(request, body, content),
+        )
 
 
-def _predicted(body: PredictionRequest, reply: dict) -> list[list[dict]]:
-    """Per scene, each agent's id with its predicted rows."""
+UNSEEN = (np.nan, np.nan)
+
+
+def _positions(body: PredictionRequest) -> tuple[np.ndarray, bool]:
+    """Every agent's observed positions, scene after scene, as one float64 array [points, 2] (NaN
+    where null), as the predictor takes them; and whether every observed value is finite, so that
+    `problems()` need not scan them in Python again. One `np.fromiter` over all points: ~2.5x faster
+    than `np.array` of the nested lists (measured)."""
+    # [x, y] points, or None where unseen (which np.fromiter refuses)
+    paths: list[list[Any]] = [agent.positions for scene in body.all_scenes() for agent in scene.agents]
+    points = sum(len(path) for path in paths)
+    unseen = np.zeros(points, dtype=bool)
+    try:  # no nulls, the common case: not even looked for (that scan alone was ~4 ms a batch)
+        values = np.fromiter(chain.from_iterable(chain.from_iterable(paths)), np.float64, 2 * points)
+    except TypeError:  # a null: mark and fill those agents' unseen steps
+        start = 0
+        for index, path in enumerate(paths):
+            if None in path:
+                unseen[start + np.flatnonzero([point is None for point in path])] = True
+                paths[index] = [UNSEEN if point is None else point for point in path]
+            start += len(path)
+        values = np.fromiter(chain.from_iterable(chain.from_iterable(paths)), np.float64, 2 * points)
+    positions = values.reshape(points, 2)
+    return positions, bool(np.isfinite(positions[~unseen]).all())
+
+
+def _predicted(body: PredictionRequest, predicted: np.ndarray) -> list[list[dict]]:
+    """Per scene, each agent's id with its predicted rows (a view of `predicted`, [Σ agents, H, 2])."""
+    rows = iter(list(predicted))  # the views made in one C loop
     return [
-        [{"id": agent.id, "predicted": rows} for agent, rows in zip(scene.agents, result, strict=True)]
-        for scene, result in zip(body.all_scenes(), reply["scenes"], strict=True)
+        [{"id": agent.id, "predicted": next(rows)} for agent in scene.agents] for scene in body.all_scenes()
     ]
 
 
-def _content(body: PredictionRequest, reply: dict) -> dict:
-    predicted = _predicted(body, reply)
+def _content(body: PredictionRequest, reply: dict, predicted: np.ndarray) -> dict:
+    scenes = _predicted(body, predicted)
     single = body.scene is not None
     return {
         "model": body.model,
         "horizon": body.horizon,
-        "agents": predicted[0] if single else None,
-        "scenes": None if single else [{"agents": agents} for agents in predicted],
+        "agents": scenes[0] if single else None,
+        "scenes": None if single else [{"agents": agents} for agents in scenes],
         "unit": reply.get("unit", ""),
         "elapsed_ms": reply["elapsed_ms"],
     }
 
 
-def _plot(body: PredictionRequest, reply: dict) -> Response:
+def _plot(body: PredictionRequest, predicted: np.ndarray) -> Response:
     from forests.render import render_trajectories
 
     first = body.all_scenes()[0]
     observed = [agent.positions for agent in first.agents]
-    futures = [agent["predicted"] for agent in _predicted(body, reply)[0]]
-    png = render_trajectories(observed, futures, title=f"{body.model}, {body.horizon} steps")
+    png = render_trajectories(
+        observed, predicted[: len(first.agents)].tolist(), title=f"{body.model}, {body.horizon} steps"
+    )
     return Response(png, media_type="image/png")
 
 
-async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeout_s: float) -> bytes:
-    """Push the request for any predictor and wait for its answer (JSON) on a private reply list."""
+async def _ask_predictor(
+    client: aioredis.Redis, body: PredictionRequest, positions: np.ndarray, timeout_s: float
+) -> bytes:
+    """Push the request for any predictor and wait for its answer on a private reply list (both
+    `core.predictwire` messages: the positions and the predictions travel as float64 bytes)."""
     request_id = uuid.uuid4().hex
     request = {
         "id": request_id,
         "model": body.model,
         "horizon": body.horizon,
         "timeout_s": timeout_s,
-        "scenes": [[agent.positions for agent in scene.agents] for scene in body.all_scenes()],
+        "shapes": [[len(scene.agents), len(scene.agents[0].positions)] for scene in body.all_scenes()],
     }
     try:
         seconds, microseconds = await client.time()  # the shared clock (machines' clocks may differ)
@@ -125,7 +164,7 @@ async def _ask_predictor(client: aioredis.Redis, body: PredictionRequest, timeou
                 code="no_predictors",
                 headers={"Retry-After": "5"},
             )
-        await client.rpush(modelstore.PREDICT_QUEUE, orjson.dumps(request))
+        await client.rpush(modelstore.PREDICT_QUEUE, predictwire.encode(request, positions))
         item = cast(
             "tuple[bytes, bytes] | None",
             await client.blpop([modelstore.reply_key(request_id)], timeout=timeout_s),

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from clients import Client
+from schemas.trajectories import PredictionRequest
+from service.routes.predictions import _positions
 from tests.service.test_bad_input import assert_problem
 from tests.stack import Stack
 
@@ -175,6 +177,30 @@ def test_bad_scenes_get_problems_that_point_at_the_fault(
     problem = assert_problem(predict(stack, body), status)
     if pointer is not None:
         assert pointer in [error["pointer"] for error in problem.get("errors", [])], problem
+
+
+def test_the_bulk_finiteness_check_finds_the_problems_a_full_scan_does():
+    """The API builds the predictor's positions array first and tells `problems()` whether every
+    observed value is finite, so that it skips its Python scan: the problems must be the same."""
+    generator = np.random.default_rng(0)
+
+    def value() -> float:  # now and then NaN or ±inf (as the stdlib parses NaN / Infinity literals)
+        return float(generator.choice([np.nan, np.inf, -np.inf])) if generator.random() < 0.03 else 1.5
+
+    for _ in range(300):
+        scenes = []
+        for _ in range(generator.integers(1, 4)):
+            steps = int(generator.integers(1, 5))
+            agents = []
+            for _ in range(generator.integers(1, 4)):
+                length = steps if generator.random() > 0.1 else int(generator.integers(1, 6))  # ragged
+                positions = [None if generator.random() < 0.2 else [value(), value()] for _ in range(length)]
+                agents.append({"id": str(generator.integers(0, 4)), "positions": positions})
+            scenes.append({"agents": agents})
+        request = PredictionRequest.model_validate({"model": "cvm", "scenes": scenes})
+        positions, finite = _positions(request)
+        assert positions.shape == (sum(len(a["positions"]) for s in scenes for a in s["agents"]), 2)
+        assert request.problems(finite=finite) == request.problems()
 
 
 def test_nan_positions_are_refused(stack: Stack):
