@@ -43,10 +43,32 @@ PEDESTRIAN_LOCALITY = {"frame": "agent", "edge_distance": round(5.0 / ETH_UCY_SC
 """each pedestrian in its own frame, and edges only to others within 5 m (issue 14: far-apart agents
 drifted metres under the scene frame; BENCHMARKS.md, "Locality")"""
 
+FOLD_TRAINING = {
+    **ETH_UCY_TRAINING,
+    "loss": "displacement",
+    "loss_steps": "future",
+    "burn_in": False,
+    "flip": True,
+    "speed_scale": [0.8, 1.25],
+}
+"""the fold models' recipe (issue 14's fold line; every attempt in BENCHMARKS.md, "ETH-UCY folds"):
+the mean Euclidean error of the predicted steps only (what ADE scores), the best epoch on validation
+ADE, random mirror images and speeds on top of the rotations"""
+FOLD_OPTIONS = {**PEDESTRIAN_LOCALITY, "zero_init": True}
+"""and training starts at constant velocity: the Δv head at zero"""
+FOLD_SEEDS = {"eth": 0, "hotel": 2, "univ": 2, "zara1": 0, "zara2": 0}
+"""the seed of each fold with the best validation ADE of seeds 0, 1, 2 (BENCHMARKS.md)"""
+
 SHIPPED: dict[str, dict] = {
     "fqa-eth-ucy": {"dataset": "eth_ucy", "training": ETH_UCY_TRAINING, "model_options": PEDESTRIAN_LOCALITY},
     **{
-        f"fqa-eth-ucy-{fold}": {"dataset": "eth_ucy", "fold": fold, "training": ETH_UCY_TRAINING}
+        f"fqa-eth-ucy-{fold}": {
+            "dataset": "eth_ucy",
+            "fold": fold,
+            "seed": FOLD_SEEDS[fold],
+            "training": FOLD_TRAINING,
+            "model_options": FOLD_OPTIONS,
+        }
         for fold in FOLDS
     },
     # seeds 0–4 trained with SPEC's recipe; seed 1 had the best validation RMSE (BENCHMARKS.md)
