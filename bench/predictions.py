@@ -5,8 +5,10 @@ Starts a real stack (embedded Valkey, the API, one worker with its predictor), t
   keep-alive connection: median and p90 of `--repeats` calls, and the model's own share;
 - predicts `--scenes` scenes (20 agents, or `--real` ETH-UCY test windows) one request each, then all
   in one `scenes` request,
-  and prints the per-scene ratio.
-Usage: python bench/predictions.py [--model fqa-eth-ucy] [--repeats 200] [--scenes 1000]
+  and prints the per-scene ratio (the batched call: the median of `--batch-repeats`);
+- for a learned model, its pair-step compute bound measured in isolation (the model's forward on
+  dense 32-agent scenes in this process, one thread, no I/O) beside what the batched call achieved.
+Usage: python bench/predictions.py [--model fqa-eth-ucy] [--repeats 200] [--scenes 1000] [--real]
 """
 
 from __future__ import annotations
@@ -52,12 +54,70 @@ def real_scenes(count: int, generator: np.random.Generator) -> list[dict]:
     ]
 
 
+STEPS = 8 - 1 + 12
+"""rollout steps of a prediction: 8 observed, horizon 12"""
+
+
+def pair_steps(model_name: str, agent_counts: list[int]) -> int:
+    """Agent-pair steps a request of scenes with these agent counts costs the model (each of its
+    rotations is a rollout)."""
+    return rotations(model_name) * sum(count**2 for count in agent_counts) * STEPS
+
+
+def rotations(model_name: str) -> int:
+    from engine.trajectories.checkpoints import load_checkpoint
+
+    model, _ = load_checkpoint(ROOT / "models" / f"{model_name}.pt")
+    return int(getattr(model.config, "rotations", 1))
+
+
+def pair_step_bound(model_name: str, repeats: int = 5) -> tuple[float, int]:
+    """(seconds per agent-pair step, agents per scene) of the model's own forward in isolation, at
+    its fastest over scene sizes: dense scenes (every agent within a few metres, so every edge is
+    live) in chunks of the predictor's pair budget, one thread, no I/O, best of `repeats`."""
+    import torch
+
+    from engine.trajectories.batch import PAIR_BUDGET, collate
+    from engine.trajectories.checkpoints import load_checkpoint
+    from engine.trajectories.data import Scene
+
+    torch.set_num_threads(1)
+    model, meta = load_checkpoint(ROOT / "models" / f"{model_name}.pt")
+    model.eval()
+    generator = np.random.default_rng(1)
+    window, scale = 8 + 12, float(meta.get("scale", 1.0))
+    results = []
+    for agents in (8, 16, 32):
+        per_chunk = max(1, PAIR_BUDGET // rotations(model_name) // agents**2)  # as predict_scenes chunks
+        batch = collate(
+            [
+                Scene(
+                    np.asarray(
+                        [a["positions"] for a in scene(generator, agents, window)["agents"]], np.float32
+                    )
+                    / scale,
+                    np.ones((agents, window), bool),
+                )
+                for _ in range(per_chunk)
+            ]
+        )
+        best = float("inf")
+        with torch.inference_mode():
+            for _ in range(repeats):
+                started = time.perf_counter()
+                model(batch, teacher_steps=8, total_steps=STEPS)
+                best = min(best, time.perf_counter() - started)
+        results.append((best / pair_steps(model_name, [agents] * per_chunk), agents))
+    return min(results)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="fqa-eth-ucy")
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--scenes", type=int, default=1000)
     parser.add_argument("--real", action="store_true", help="batch real ETH-UCY test windows (2–50+ agents)")
+    parser.add_argument("--batch-repeats", type=int, default=3, help="batched calls (their median)")
     parser.add_argument(
         "--stdlib-json", action="store_true", help="encode bodies with json.dumps (httpx's json=) instead"
     )
@@ -100,16 +160,30 @@ def main() -> None:
             for item in scenes:
                 assert post(http, {"model": args.model, "scene": item}).status_code == 200
             one_by_one = time.perf_counter() - started
-            started = time.perf_counter()
-            response = post(http, {"model": args.model, "scenes": scenes})
-            batched = time.perf_counter() - started
-            assert response.status_code == 200, response.text
+            times = []
+            for _ in range(args.batch_repeats):  # the first big call of fresh processes is the slowest
+                started = time.perf_counter()
+                response = post(http, {"model": args.model, "scenes": scenes})
+                times.append(time.perf_counter() - started)
+                assert response.status_code == 200, response.text
+            batched = statistics.median(times)
             print(
                 f"## {args.scenes} {'ETH-UCY test windows' if args.real else '20-agent scenes'}: "
                 f"one by one {one_by_one * 1000 / args.scenes:.2f} ms/scene, "
-                f"batched {batched * 1000 / args.scenes:.3f} ms/scene ({one_by_one / batched:.1f}× faster; "
+                f"batched {batched * 1000 / args.scenes:.3f} ms/scene, median of {len(times)} "
+                f"({', '.join(f'{t * 1000:.0f}' for t in times)} ms) ({one_by_one / batched:.1f}× faster; "
                 f"model alone {response.json()['elapsed_ms']:.0f} ms)"
             )
+            if args.model != "cvm":
+                counts = [len(item["agents"]) for item in scenes]
+                achieved = batched / pair_steps(args.model, counts)
+                bound, agents = pair_step_bound(args.model)
+                print(
+                    f"## pair steps: {pair_steps(args.model, counts):,} in the batch; bound in isolation "
+                    f"{bound * 1e9:.0f} ns per pair step ({agents}-agent scenes), the batched call "
+                    f"{achieved * 1e9:.0f} ns "
+                    f"({achieved / bound:.2f}× the bound)"
+                )
     finally:
         stack.stop()
 
