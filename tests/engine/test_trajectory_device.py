@@ -12,11 +12,12 @@ import torch
 
 from engine.trajectories.batch import collate
 from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint
-from engine.trajectories.data import Scene, TrajectoryDataset
+from engine.trajectories.data import TrajectoryDataset
 from engine.trajectories.device import check_device, resolve_device
 from engine.trajectories.models import TrajectoryModel, build_model
 from engine.trajectories.predict import predict_scenes
 from engine.trajectories.train import TrainConfig, Trainer
+from tests.engine.test_trajectories import random_scene
 
 CPU = torch.device("cpu")
 AUGMENTED = TrainConfig(
@@ -25,21 +26,11 @@ AUGMENTED = TrainConfig(
 """every augmentation on, so its CPU draws meet the batch's device"""
 
 
-def moving_scene(generator: np.random.Generator, agents: int, steps: int = 20) -> Scene:
-    start = generator.normal(size=(agents, 1, 2))
-    velocity = generator.normal(scale=0.05, size=(agents, 1, 2))
-    positions = (start + velocity * np.arange(steps)[None, :, None]).astype(np.float32)
-    mask = np.ones((agents, steps), bool)
-    mask[0, :3] = False  # the first agent enters late
-    positions[~mask] = 0
-    return Scene(positions, mask)
-
-
 def observed_scenes() -> list[np.ndarray]:
     """Three scenes in metres, 8 observed steps, one agent entering late (NaN before)."""
     scenes = []
     for seed, agents in ((1, 4), (2, 1), (3, 6)):
-        scene = moving_scene(np.random.default_rng(seed), agents)
+        scene = random_scene(np.random.default_rng(seed), agents)
         observed = scene.positions[:, :8].astype(np.float64) * 3.0
         observed[~scene.mask[:, :8]] = np.nan
         scenes.append(observed)
@@ -54,7 +45,7 @@ def fqa() -> TrajectoryModel:
 
 
 def datasets() -> tuple[TrajectoryDataset, TrajectoryDataset]:
-    scenes = [moving_scene(np.random.default_rng(seed), 2 + seed % 4) for seed in range(12)]
+    scenes = [random_scene(np.random.default_rng(seed), 2 + seed % 4) for seed in range(12)]
     return TrajectoryDataset("x", "train", scenes[:8], 8), TrajectoryDataset("x", "val", scenes[8:], 8)
 
 
@@ -91,7 +82,7 @@ def test_predictions_on_an_explicit_cpu_device_are_the_plain_paths():
     )
     for before, after in zip(plain, placed, strict=True):
         assert after.dtype == np.float64 and np.array_equal(before, after)
-    batch = collate([moving_scene(np.random.default_rng(0), 3)])
+    batch = collate([random_scene(np.random.default_rng(0), 3)])
     assert batch.to(CPU) is batch
 
 
