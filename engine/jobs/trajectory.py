@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch
 
 from engine.jobs.context import JobCanceledError, JobContext, run_with_context
 from engine.solvers.base import Budget
@@ -95,7 +96,10 @@ def training_setup(
         options = dict(params.model_options)
         if params.dataset == "eth_ucy":  # scenes of different places: only relative positions carry over
             options.setdefault("center", True)
-        model = build_model(params.model, options)
+        # the initial weights from `seed` alone, not from whatever the worker process drew before
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(params.seed)
+            model = build_model(params.model, options)
     training = params.training
     config = TrainConfig(
         learning_rate=training.learning_rate,

@@ -513,3 +513,21 @@ def test_augmentation_mirrors_half_the_scenes_scales_within_range_and_keeps_abse
     assert 16 <= int((signs < 0).sum()) <= 48  # about half mirrored
     plain = augmented(batch, torch.Generator().manual_seed(0), rotate=False)
     assert torch.equal(plain.positions, batch.positions)
+
+
+def test_a_training_seed_fixes_the_initial_weights_whatever_the_process_drew_before():
+    from engine.jobs.trajectory import training_setup
+    from schemas.trajectories import TrajectoryTrainInput
+
+    def initial(seed: int) -> list[torch.Tensor]:
+        params = TrajectoryTrainInput.model_validate(
+            {"dataset": "charges", "model": "fqa", "seed": seed, "synthetic_scenes": 20}
+        )
+        model, _, _ = training_setup(params)
+        return [p.detach().clone() for p in model.parameters()]
+
+    first = initial(3)
+    torch.rand(1000)  # another job's draws in the same worker process
+    again, other = initial(3), initial(4)
+    assert all(torch.equal(a, b) for a, b in zip(first, again, strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(first, other, strict=True))
