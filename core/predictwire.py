@@ -17,8 +17,10 @@ import numpy as np
 import orjson
 
 VERSION = 2
-"""in every header (`wire`): a predictor refuses requests of another version with a problem the API
-can read (version 1 was JSON lists; its predictors drop these messages as unreadable)"""
+"""in every header (`wire`): a predictor refuses requests of another version from 2 on with a problem
+the API can read. Version 1 (JSON lists, before the header) cannot be told apart: its predictors
+drop these messages as unreadable and this predictor drops its, so a mixed deployment answers 503
+prediction_timeout after the API's wait. Upgrade the API and the workers together."""
 SEPARATOR = b"\n"
 """ends the header: orjson never writes a raw newline (newlines in strings are escaped)"""
 

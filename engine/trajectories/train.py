@@ -2,7 +2,8 @@
 
 `Trainer` has the solver shape (`step()` -> metrics, `done`), so a training job runs in the same
 loop as every solver and gets progress, cancellation and a wall-clock budget from it. It keeps the
-best state on validation MSE (never on test) and stops early after `patience` epochs without one.
+best state on validation (never on test: the MSE, or the loss's own measure, `Trainer.selected_on`)
+and stops early after `patience` epochs without a better one.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class TrainConfig:
     """never stop early before this many epochs"""
     max_epochs: int = 100
     patience: int = 10
-    """stop after this many epochs without a better validation MSE"""
+    """stop after this many epochs without a better validation score (`Trainer.score`)"""
     burn_in: bool = True
     """epoch e feeds ground truth for max(T_obs, T - e) steps, then the model's own predictions"""
     epoch_fraction: float = 1.0
@@ -174,10 +175,14 @@ class Trainer:
             self.best_score = self.score(self.best_metrics)
 
     def score(self, validation: dict[str, float]) -> float:
-        """The validation number the best epoch minimises (the MSE where a split has no agent
-        present throughout, so no ADE)."""
-        value = validation[self.selected_on]
-        return validation["mse"] if math.isnan(value) else value
+        """The validation number the best epoch minimises: `selected_on`; where a split has no agent
+        present throughout (so no ADE), the MSE on the loss's steps; inf for a NaN (a diverged
+        model, or fine-tuning weights that predict NaN, must not block every later epoch)."""
+        fallback = "mse_future" if self.config.loss_steps == "future" else "mse"
+        for key in (self.selected_on, fallback):
+            if not math.isnan(validation[key]):
+                return validation[key]
+        return math.inf
 
     @property
     def burn_in_epochs(self) -> int:

@@ -486,6 +486,16 @@ def test_the_future_loss_ignores_the_observed_steps_and_selects_on_them():
     train = TrajectoryDataset("x", "train", [random_scene(np.random.default_rng(s), 4) for s in range(8)], 8)
     trainer = Trainer(build_model("cvm"), train, train, TrainConfig(loss_steps="future"))
     assert (trainer.selected_on, trainer.first_loss_row) == ("mse_future", 7)
+    nan = float("nan")
+    displacement = Trainer(
+        build_model("cvm"), train, train, TrainConfig(loss_steps="future", loss="displacement")
+    )
+    assert displacement.selected_on == "ade"
+    assert displacement.score({"ade": 0.3, "mse_future": 0.2, "mse": 0.1}) == 0.3
+    assert (
+        displacement.score({"ade": nan, "mse_future": 0.2, "mse": 0.1}) == 0.2
+    )  # no agent present throughout
+    assert displacement.score({"ade": nan, "mse_future": nan, "mse": nan}) == float("inf")
     with pytest.raises(ValueError, match="loss_steps"):
         TrainConfig(loss_steps="observed")
 
