@@ -58,21 +58,15 @@ STEPS = 8 - 1 + 12
 """rollout steps of a prediction: 8 observed, horizon 12"""
 
 
-def pair_steps(model_name: str, agent_counts: list[int]) -> int:
+def pair_steps(turns: int, agent_counts: list[int]) -> int:
     """Agent-pair steps a request of scenes with these agent counts costs the model (each of its
     rotations is a rollout)."""
-    return rotations(model_name) * sum(count**2 for count in agent_counts) * STEPS
+    return turns * sum(count**2 for count in agent_counts) * STEPS
 
 
-def rotations(model_name: str) -> int:
-    from engine.trajectories.checkpoints import load_checkpoint
-
-    model, _ = load_checkpoint(ROOT / "models" / f"{model_name}.pt")
-    return int(getattr(model.config, "rotations", 1))
-
-
-def pair_step_bound(model_name: str, repeats: int = 5) -> tuple[float, int]:
-    """(seconds per agent-pair step, agents per scene) of the model's own forward in isolation, at
+def pair_step_bound(model_name: str, repeats: int = 5) -> tuple[float, int, int]:
+    """(seconds per agent-pair step, agents per scene, the model's rotations) of the model's own
+    forward in isolation, at
     its fastest over scene sizes: dense scenes (every agent within a few metres, so every edge is
     live) in chunks of the predictor's pair budget, one thread, no I/O, best of `repeats`."""
     import torch
@@ -84,11 +78,12 @@ def pair_step_bound(model_name: str, repeats: int = 5) -> tuple[float, int]:
     torch.set_num_threads(1)
     model, meta = load_checkpoint(ROOT / "models" / f"{model_name}.pt")
     model.eval()
+    turns = int(getattr(model.config, "rotations", 1))
     generator = np.random.default_rng(1)
     window, scale = 8 + 12, float(meta.get("scale", 1.0))
     results = []
     for agents in (8, 16, 32):
-        per_chunk = max(1, PAIR_BUDGET // rotations(model_name) // agents**2)  # as predict_scenes chunks
+        per_chunk = max(1, PAIR_BUDGET // turns // agents**2)  # as predict_scenes chunks
         batch = collate(
             [
                 Scene(
@@ -107,8 +102,9 @@ def pair_step_bound(model_name: str, repeats: int = 5) -> tuple[float, int]:
                 started = time.perf_counter()
                 model(batch, teacher_steps=8, total_steps=STEPS)
                 best = min(best, time.perf_counter() - started)
-        results.append((best / pair_steps(model_name, [agents] * per_chunk), agents))
-    return min(results)
+        results.append((best / pair_steps(turns, [agents] * per_chunk), agents))
+    seconds, agents = min(results)
+    return seconds, agents, turns
 
 
 def main() -> None:
@@ -176,10 +172,10 @@ def main() -> None:
             )
             if args.model != "cvm":
                 counts = [len(item["agents"]) for item in scenes]
-                achieved = batched / pair_steps(args.model, counts)
-                bound, agents = pair_step_bound(args.model)
+                bound, agents, turns = pair_step_bound(args.model)
+                achieved = batched / pair_steps(turns, counts)
                 print(
-                    f"## pair steps: {pair_steps(args.model, counts):,} in the batch; bound in isolation "
+                    f"## pair steps: {pair_steps(turns, counts):,} in the batch; bound in isolation "
                     f"{bound * 1e9:.0f} ns per pair step ({agents}-agent scenes), the batched call "
                     f"{achieved * 1e9:.0f} ns "
                     f"({achieved / bound:.2f}× the bound)"

@@ -307,19 +307,18 @@ class TrainingParams(StrictInput):
         description="'mse': masked squared error (SPEC); 'displacement': mean Euclidean error (what "
         "ADE averages), with the best epoch chosen on validation ADE.",
     )
-
-    @model_validator(mode="after")
-    def _ordered_range(self) -> TrainingParams:
-        if self.speed_scale is not None and self.speed_scale[0] > self.speed_scale[1]:
-            raise ValueError("speed_scale must be [low, high] with low <= high")
-        return self
-
     max_seconds: float = Field(
         default=3000,
         gt=0,
         le=3300,
         description="Wall-clock budget (checked every batch; the job's limit is 3500 s).",
     )
+
+    @model_validator(mode="after")
+    def _ordered_range(self) -> TrainingParams:
+        if self.speed_scale is not None and self.speed_scale[0] > self.speed_scale[1]:
+            raise ValueError("speed_scale must be [low, high] with low <= high")
+        return self
 
 
 class TrajectoryData(StrictInput):
