@@ -220,10 +220,12 @@ class FQAOptions(StrictInput):
     use_decisions: bool = True
     inert: bool = False
     center: bool = False
-    frame: Literal["scene", "agent"] = Field(
+    frame: Literal["scene", "agent", "heading"] = Field(
         default="scene",
         description="'agent': each agent reads its own position as its displacement since its last "
         "observed step (where it stands in a wide scene cannot drive its prediction); "
+        "'heading': the same, turned so that the agent's heading over the observed steps is the x "
+        "axis (equivariant to any rotation of the scene, keeping a forward direction); "
         "'scene': its position in the scene, as the thesis.",
     )
     rotations: Integer = Field(

@@ -257,4 +257,4 @@ HANDLERS = {"trajectory.train": train_trajectory, "trajectory.evaluate": evaluat
 def _frame_free(model: TrajectoryModel) -> bool:
     """Whether the model reads no absolute position (centred scenes, or each agent in its own frame),
     so rotating a scene is a sample of the same data: the default for rotation augmentation."""
-    return bool(getattr(model.config, "center", False) or getattr(model.config, "frame", "scene") == "agent")
+    return bool(getattr(model.config, "center", False) or getattr(model.config, "frame", "scene") != "scene")

@@ -24,6 +24,7 @@ from torch import nn
 from engine.trajectories.batch import SceneBatch
 
 MAX_ROTATIONS = 12
+FRAMES = ("scene", "agent", "heading")
 
 
 @dataclass
@@ -58,7 +59,11 @@ class FQAConfig:
     """what an agent's own position reads as: 'scene', its position in the scene (the thesis; centred
     with `center`); 'agent', its displacement from where it was last observed (0 before it is first
     seen), so that where an agent stands in a wide scene cannot drive its prediction (edges still
-    read the true p_sr)"""
+    read the true p_sr); 'heading', the agent frame turned so that each agent's heading (its
+    displacement over the observed steps) is the x axis, and every vector it reads (its own
+    displacement, p_sr, p̂_sr) and its Δv expressed in that frame: equivariant to any rotation of the
+    scene by construction while keeping a forward direction (a road's, a walker's), which averaging
+    rotations would wash out"""
 
     rotations: int = 1
     """predict as the mean over this many rotations of the scene about its centre, each prediction
@@ -70,8 +75,8 @@ class FQAConfig:
     and training learns the residual over it"""
 
     def __post_init__(self) -> None:
-        if self.frame not in ("scene", "agent"):
-            raise ValueError(f"frame must be 'scene' or 'agent', got {self.frame!r}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if not 1 <= self.rotations <= MAX_ROTATIONS:
             raise ValueError(f"rotations must be in [1, {MAX_ROTATIONS}]")
 
@@ -361,6 +366,9 @@ class FQA(TrajectoryModel):
         own = (
             position - prepared["anchor"] if "anchor" in prepared else position
         )  # [A, 2]: what the agent reads
+        heading = prepared.get("heading")  # [A, 2]: (cos, sin) of each agent's frame, or None
+        if heading is not None:
+            own = _to_local(own, heading)
         hidden_tilde, cell = self.cell(own, state)  # [A, H]
         if not config.interactions:  # NoIntr
             attention = hidden_tilde.new_zeros(batch.agents, config.attention)
@@ -374,7 +382,8 @@ class FQA(TrajectoryModel):
         hidden = hidden_tilde + self.update(torch.cat([own, hidden_tilde, attention], dim=-1))  # [A, H]
         if config.inert:
             return (hidden, cell), torch.zeros_like(position)
-        return (hidden, cell), self.delta_v(hidden)
+        delta_v = self.delta_v(hidden)  # [A, 2], in the agent's frame with `frame='heading'`
+        return (hidden, cell), delta_v if heading is None else _to_world(delta_v, heading)
 
     def initial_held(self, positions: torch.Tensor, prepared: Any) -> torch.Tensor:
         # in its own frame an agent not yet seen reads 0 (its anchor), not the scene's origin
@@ -382,19 +391,24 @@ class FQA(TrajectoryModel):
 
     def prepare(self, batch: SceneBatch, teacher_steps: int) -> dict[str, torch.Tensor]:
         """The edge layers rearranged into per-agent and per-pair parts, once per rollout; with
-        `frame='agent'`, each agent's anchor (where it was last observed)."""
+        `frame='agent'` or 'heading', each agent's anchor (where it was last observed), and with
+        'heading' its heading."""
         config, size = self.config, self.config.hidden
         no_self = 1 - torch.eye(
             batch.slots, dtype=batch.positions.dtype, device=batch.positions.device
         )  # [n, n]
         prepared = {"no_self": no_self}
-        if config.frame == "agent":
+        heading = config.frame == "heading"
+        if config.frame in ("agent", "heading"):
             prepared["anchor"] = _anchors(batch.positions, batch.mask, teacher_steps)  # [A, 2]
+        if config.frame == "heading":
+            prepared["heading"] = _headings(batch.positions, batch.mask, teacher_steps)  # [A, 2]
         if config.use_decisions:
             key_query = torch.cat([self.keys.weight, self.queries.weight])  # [2 * 8 * 4, 8 + 4H]
             sender, receiver, unit = _split_edge_weight(key_query, size)
             prepared["agent_kq"] = torch.cat([sender, receiver]).T  # [4 + H, 2 * 64]: sender | receiver
-            prepared["unit_kq"] = unit.T  # [2 + H, 64]
+            # 'heading': p_sr is read in the receiver's frame, a per-pair input beside the unit vectors
+            prepared["pair_kq"] = (torch.cat([sender[:, :2], unit], dim=1) if heading else unit).T
             prepared["bias_kq"] = torch.cat([self.keys.bias, self.queries.bias])
             # first response layers on [p_sr, h_s] = W_p x_s + W_h h_s - W_p x_r, on agent features [x, d, h]
             first = torch.cat([_linear(self.yes, 0).weight, _linear(self.no, 0).weight])  # [2 * width, 2 + H]
@@ -403,11 +417,13 @@ class FQA(TrajectoryModel):
             receiver_part = torch.cat([first[:, :2], no_own, torch.zeros_like(first[:, 2:])], dim=1)
             prepared["agent_response"] = torch.cat([sender_part, receiver_part]).T  # [4 + H, 4 * width]
             prepared["bias_response"] = torch.cat([_linear(self.yes, 0).bias, _linear(self.no, 0).bias])
+            if heading:
+                prepared["pair_response"] = first[:, :2].T  # [2, 2 * width] on p_sr in the receiver's frame
         else:
             first_layer = _linear(self.responses, 0)
             sender, receiver, unit = _split_edge_weight(first_layer.weight, size)
             prepared["agent_response"] = torch.cat([sender, receiver]).T  # [4 + H, 2 * width]
-            prepared["unit_response"] = unit.T
+            prepared["pair_response"] = (torch.cat([sender[:, :2], unit], dim=1) if heading else unit).T
             prepared["bias_response"] = first_layer.bias
         return prepared
 
@@ -428,32 +444,43 @@ class FQA(TrajectoryModel):
         vectors, so those terms are computed per agent and broadcast over pairs: the same function
         as the reference code, without building the [pairs, 136] features. Each agent's features are
         [x, d, h]: its position in the scene x (for p_sr), what it reads as its own position d (x, or
-        its displacement with `frame='agent'`) and its hidden state.
+        its displacement with `frame='agent'`) and its hidden state. With `frame='heading'`, p_sr is
+        turned into the receiver's frame, so its terms are per pair (x reads 0).
         """
         config = self.config
         scenes, slots, size = batch.scenes, batch.slots, config.hidden
+        heading = prepared.get("heading")
+        in_scene = position.view(scenes, slots, 2)
+        p_sr = in_scene[:, :, None] - in_scene[:, None, :]  # [S, n, n, 2]: sender minus receiver
+        if heading is not None:  # in the receiver's frame, so no longer a difference of agent terms
+            p_sr = _to_local(p_sr, heading.view(scenes, 1, slots, 2))
+            position = torch.zeros_like(position)
         agent = torch.cat([position, own, hidden], dim=-1).view(scenes, slots, 4 + size)  # [S, n, 4 + H]
-        difference = agent[:, :, None] - agent[:, None, :]  # [S, n, n, 4 + H]: p_sr, d_sr, h_sr
-        p_sr = difference[..., :2]
-        units = torch.cat([_unit(p_sr), _unit(difference[..., 4:])], dim=-1)  # [S, n, n, 2 + H]: p̂, ĥ
+        in_hidden = hidden.view(scenes, slots, size)
+        h_sr = in_hidden[:, :, None] - in_hidden[:, None, :]  # [S, n, n, H]
+        units = torch.cat([_unit(p_sr), _unit(h_sr)], dim=-1)  # [S, n, n, 2 + H]: p̂, ĥ
+        pair = units if heading is None else torch.cat([p_sr, units], dim=-1)  # [S, n, n, 2 + H (+ 2)]
         if config.use_decisions:
             detached = agent.detach()  # keys and queries read detached features (reference code)
             sender_kq, receiver_kq = (detached @ prepared["agent_kq"]).chunk(2, dim=-1)  # [S, n, 64] each
-            pair_kq = torch.addmm(
-                prepared["bias_kq"], units.detach().flatten(0, 2), prepared["unit_kq"]
-            ).view(scenes, slots, slots, -1)  # [S, n, n, 64]
+            pair_kq = torch.addmm(prepared["bias_kq"], pair.detach().flatten(0, 2), prepared["pair_kq"]).view(
+                scenes, slots, slots, -1
+            )  # [S, n, n, 64]
             pair_kq = pair_kq + sender_kq[:, :, None] + receiver_kq[:, None, :]
             keys, queries = pair_kq.unflatten(-1, (2, config.decisions, config.key_dim)).unbind(-3)
             decisions = torch.sigmoid((keys * queries).sum(-1) + self.decision_bias)  # [S, n, n, 8]
             if config.human_knowledge:
                 v = velocity.view(scenes, slots, 2)
                 v_sr = v[:, :, None] - v[:, None, :]  # [S, n, n, 2]
+                if heading is not None:
+                    v_sr = _to_local(v_sr, heading.view(scenes, 1, slots, 2))
                 known = torch.sigmoid(3 * (_unit(v_sr) * units[..., :2]).sum(-1, keepdim=True)).detach()
                 decisions = torch.cat([decisions, known], dim=-1)  # [S, n, n, 9]
             sender_part, receiver_part = (agent @ prepared["agent_response"]).chunk(2, dim=-1)  # [S, n, 2w]
-            inner = torch.relu(
-                (sender_part + prepared["bias_response"])[:, :, None] - receiver_part[:, None, :]
-            )  # [S, n, n, 2 * width]
+            inner = (sender_part + prepared["bias_response"])[:, :, None] - receiver_part[:, None, :]
+            if heading is not None:
+                inner = inner + p_sr @ prepared["pair_response"]
+            inner = torch.relu(inner)  # [S, n, n, 2 * width]
             inner_yes, inner_no = inner.chunk(2, dim=-1)
             shape = (*inner.shape[:-1], self.total_decisions, config.response_dim)
             yes = torch.relu(self.yes[2](inner_yes)).view(shape)  # [S, n, n, K, R]
@@ -463,7 +490,7 @@ class FQA(TrajectoryModel):
             # NoDec: the responses straight from the full edge features
             sender_part, receiver_part = (agent @ prepared["agent_response"]).chunk(2, dim=-1)
             inner = torch.relu(
-                torch.addmm(prepared["bias_response"], units.flatten(0, 2), prepared["unit_response"]).view(
+                torch.addmm(prepared["bias_response"], pair.flatten(0, 2), prepared["pair_response"]).view(
                     scenes, slots, slots, -1
                 )
                 + sender_part[:, :, None]
@@ -507,6 +534,36 @@ def _anchors(positions: torch.Tensor, mask: torch.Tensor, teacher_steps: int) ->
     last = torch.where(observed, steps[:teacher_steps], -1).amax(dim=1)  # [A]
     anchor = positions[torch.arange(positions.shape[0], device=positions.device), last.clamp(min=0)]
     return anchor * (last >= 0)[:, None].to(positions.dtype)
+
+
+def _headings(positions: torch.Tensor, mask: torch.Tensor, teacher_steps: int) -> torch.Tensor:
+    """[A, 2] (cos, sin) of each agent's heading: the direction of its displacement from its first to
+    its last observed step before `teacher_steps`; (1, 0), the scene's own axes, for an agent that has
+    not moved (or is not observed)."""
+    steps = torch.arange(mask.shape[1], device=mask.device)
+    observed = mask[:, :teacher_steps]
+    first = torch.where(observed, steps[:teacher_steps], teacher_steps).amin(dim=1)
+    first = first.clamp(max=teacher_steps - 1)  # [A]
+    rows = torch.arange(positions.shape[0], device=positions.device)
+    moved = (_anchors(positions, mask, teacher_steps) - positions[rows, first]).detach()  # [A, 2]
+    length = moved.norm(dim=-1, keepdim=True)
+    still = length <= 1e-6  # also catches an agent never observed (its anchor reads 0)
+    east = torch.tensor([1.0, 0.0], dtype=positions.dtype, device=positions.device).expand_as(moved)
+    return torch.where(still, east, moved / length.clamp_min(1e-6))
+
+
+def _to_local(vectors: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+    """Vectors [..., 2] in the scene's axes -> in the frame whose x axis is `heading` (cos, sin)."""
+    cos, sin = heading[..., 0], heading[..., 1]
+    x, y = vectors[..., 0], vectors[..., 1]
+    return torch.stack([cos * x + sin * y, cos * y - sin * x], dim=-1)
+
+
+def _to_world(vectors: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+    """The inverse of `_to_local`."""
+    cos, sin = heading[..., 0], heading[..., 1]
+    x, y = vectors[..., 0], vectors[..., 1]
+    return torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
 
 
 MODELS: dict[str, tuple[type[TrajectoryModel], type]] = {

@@ -61,15 +61,19 @@ def test_fqa_has_the_reference_codes_parameter_count_and_its_variants_match_it()
         build_model("fqa", {"hiden": 3})
 
 
-def naive_attention(model: FQA, hidden, position, present, own=None):
+def naive_attention(model: FQA, hidden, position, present, own=None, heading=None):
     """The thesis's formulas with the [pairs, 136] edge features built explicitly; `own`: what each
-    agent reads as its own position (p_s, p_r), its position in the scene if not given."""
+    agent reads as its own position (p_s, p_r), its position in the scene if not given; `heading`
+    [n, 2] (cos, sin): p_sr read in the receiver's frame."""
     config = model.config
     own = position if own is None else own
     n = position.shape[0]
     s, r = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
     s, r = s.reshape(-1), r.reshape(-1)
     p_sr, h_sr = position[s] - position[r], hidden[s] - hidden[r]
+    if heading is not None:  # rotate by minus the receiver's angle
+        cos, sin = heading[r, 0:1], heading[r, 1:2]
+        p_sr = torch.cat([cos * p_sr[:, :1] + sin * p_sr[:, 1:], cos * p_sr[:, 1:] - sin * p_sr[:, :1]], -1)
     features = torch.cat([own[s], own[r], p_sr, _unit(p_sr), hidden[s], hidden[r], h_sr, _unit(h_sr)], -1)
     keys = model.keys(features).view(-1, config.decisions, config.key_dim)
     queries = model.queries(features).view(-1, config.decisions, config.key_dim)
@@ -84,7 +88,7 @@ def naive_attention(model: FQA, hidden, position, present, own=None):
     return model.attend(pooled) * present[:, None].float()
 
 
-@pytest.mark.parametrize("frame", ["scene", "agent"])
+@pytest.mark.parametrize("frame", ["scene", "agent", "heading"])
 def test_fqa_attention_equals_the_formulas_built_from_explicit_edge_features(frame: str):
     torch.manual_seed(0)
     model = build_model("fqa", {"frame": frame})
@@ -92,10 +96,16 @@ def test_fqa_attention_equals_the_formulas_built_from_explicit_edge_features(fra
     position, hidden = torch.randn(agents, 2), torch.randn(agents, 32)
     own = position if frame == "scene" else position - torch.randn(agents, 2)  # displacements from anchors
     present = torch.tensor([True, True, False, True, True, True])
-    batch = collate([Scene(np.zeros((agents, 3, 2), np.float32), np.ones((agents, 3), bool))])
+    walks = np.cumsum(np.random.default_rng(0).normal(size=(agents, 3, 2)), axis=1).astype(np.float32)
+    batch = collate([Scene(walks, np.ones((agents, 3), bool))])
     zeros = torch.zeros(agents, 2)
-    fast = model._attention(hidden, position, own, present, zeros, batch, model.prepare(batch, 3))
-    assert torch.allclose(fast, naive_attention(model, hidden, position, present, own), atol=1e-5)
+    prepared = model.prepare(batch, 3)
+    heading = prepared.get("heading")
+    if frame == "heading":  # each agent's heading: its walk's first-to-last direction
+        moved = torch.from_numpy(walks[:, -1] - walks[:, 0])
+        assert torch.allclose(heading, moved / moved.norm(dim=-1, keepdim=True), atol=1e-6)
+    fast = model._attention(hidden, position, own, present, zeros, batch, prepared)
+    assert torch.allclose(fast, naive_attention(model, hidden, position, present, own, heading), atol=1e-5)
     sender, receiver, _ = _split_edge_weight(model.keys.weight, 32)
     assert sender.shape == receiver.shape == (32, 36)  # on [x, d, h]
 
@@ -400,6 +410,32 @@ def test_in_the_agent_frame_where_an_agent_stands_does_not_matter_and_far_agents
         assert not torch.allclose(
             model(collate([near]), 8)[:1], model(collate([Scene(near.positions[:1], near.mask[:1])]), 8)
         )
+
+
+def test_the_heading_frame_makes_any_weights_equivariant_to_any_rotation_and_keeps_locality():
+    """Untrained weights, one rollout: every agent reads the scene turned to its own heading."""
+    torch.manual_seed(5)
+    model = build_model("fqa", {"frame": "heading", "edge_distance": 1.5})
+    generator = np.random.default_rng(5)
+    scene = random_scene(generator, 5)
+    angle = 2.2  # radians: not a quarter turn
+    turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]], np.float32)
+    shift = np.float32([30.0, -7.0])
+    moved = Scene((scene.positions @ turn.T + shift) * scene.mask[..., None], scene.mask)
+    far = Scene(random_scene(generator, 2).positions[1:] + np.float32(60.0), np.ones((1, 20), bool))
+    joined = Scene(np.concatenate([scene.positions, far.positions]), np.concatenate([scene.mask, far.mask]))
+    with torch.no_grad():
+        base, turned = model(collate([scene]), 8), model(collate([moved]), 8)
+        counted = counted_steps(collate([scene]), 8)
+        expected = base @ torch.from_numpy(turn).T + torch.from_numpy(shift)
+        assert torch.allclose(turned[counted], expected[counted], atol=1e-4)
+        assert torch.allclose(model(collate([joined]), 8)[: scene.agents][counted], base[counted], atol=1e-5)
+        # the same weights in the unturned agent frame are not equivariant: the frame does the work
+        agent = build_model("fqa", {"frame": "agent", "edge_distance": 1.5})
+        agent.load_state_dict(model.state_dict())
+        base, turned = agent(collate([scene]), 8), agent(collate([moved]), 8)
+        expected = base @ torch.from_numpy(turn).T + torch.from_numpy(shift)
+        assert not torch.allclose(turned[counted], expected[counted], atol=1e-3)
 
 
 @pytest.mark.parametrize("center", [True, False])
