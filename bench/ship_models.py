@@ -3,6 +3,7 @@
 Usage: python bench/ship_models.py NAME [NAME ...] [--threads N] [--out DIR] [--seed S]
        [--training JSON] [--model-options JSON] [--trajnet]
        python bench/ship_models.py NAME [NAME ...] --adopt DIR
+       python bench/ship_models.py NAME [NAME ...] --serve-only [--served JSON] [--out DIR]
 
 Each name is one of `SHIPPED` below; the checkpoint goes to `<out>/<name>.pt` (default `models/`)
 and its metadata into `<out>/manifest.json` (merged with the entries already there). Timings and
@@ -31,7 +32,7 @@ from engine.jobs.trajectory import split_metrics  # noqa: E402
 from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint  # noqa: E402
 from engine.trajectories.data import load_dataset  # noqa: E402
 from engine.trajectories.device import resolve_device, use_device  # noqa: E402
-from engine.trajectories.train import evaluate  # noqa: E402
+from engine.trajectories.train import causal_rmse, evaluate  # noqa: E402
 from schemas.trajectories import TrajectoryTrainInput  # noqa: E402
 
 ETH_UCY_TRAINING = {"min_epochs": 14, "max_epochs": 20, "patience": 5, "epoch_fraction": 0.25}
@@ -42,6 +43,11 @@ ETH_UCY_SCALE = 3.317921
 PEDESTRIAN_LOCALITY = {"frame": "agent", "edge_distance": round(5.0 / ETH_UCY_SCALE, 4)}
 """each pedestrian in its own frame, and edges only to others within 5 m (issue 14: far-apart agents
 drifted metres under the scene frame; BENCHMARKS.md, "Locality")"""
+
+VEHICLE_LOCALITY = {"frame": "heading", "edge_distance": 3.845}
+"""each vehicle in its frame turned to its heading (the road's direction stays a prior, unlike under
+rotation averaging), edges only to others within 30 m (3.845 units × 25.59 ft; BENCHMARKS.md, "The
+thesis models")"""
 
 FOLD_TRAINING = {
     **ETH_UCY_TRAINING,
@@ -54,8 +60,9 @@ FOLD_TRAINING = {
 """the fold models' recipe (issue 14's fold line; every attempt in BENCHMARKS.md, "ETH-UCY folds"):
 the mean Euclidean error of the predicted steps only (what ADE scores), the best epoch on validation
 ADE, random mirror images and speeds on top of the rotations"""
-FOLD_OPTIONS = {**PEDESTRIAN_LOCALITY, "zero_init": True}
-"""and training starts at constant velocity: the Δv head at zero"""
+FOLD_OPTIONS = {**PEDESTRIAN_LOCALITY, "frame": "heading", "zero_init": True}
+"""each pedestrian's frame turned to its heading (equivariant to any rotation in one rollout), and
+training starts at constant velocity: the Δv head at zero"""
 FOLD_SEEDS = {"eth": 0, "hotel": 2, "univ": 2, "zara1": 0, "zara2": 0}
 """the seed of each fold with the best validation ADE of seeds 0, 1, 2 (BENCHMARKS.md)"""
 
@@ -71,9 +78,14 @@ SHIPPED: dict[str, dict] = {
         }
         for fold in FOLDS
     },
-    # seeds 0–4 trained with SPEC's recipe; seed 1 had the best validation RMSE (BENCHMARKS.md)
-    "fqa-ngsim": {"dataset": "fqa_ngsim", "seed": 1},
-    "fqa-fqa-ethucy": {"dataset": "fqa_ethucy", "training": {"epoch_fraction": 0.5, "max_seconds": 3300}},
+    # seeds 0–4 trained with SPEC's recipe in the scene frame; seed 1 had the best validation RMSE
+    # (BENCHMARKS.md); the thesis's recipe, in the heading frame with local edges
+    "fqa-ngsim": {"dataset": "fqa_ngsim", "seed": 1, "model_options": VEHICLE_LOCALITY},
+    "fqa-fqa-ethucy": {
+        "dataset": "fqa_ethucy",
+        "training": {"epoch_fraction": 0.5, "max_seconds": 3300},
+        "model_options": {**PEDESTRIAN_LOCALITY, "frame": "heading"},
+    },
 }
 FINE_TUNE: dict[str, dict] = {
     # a second stage from the first stage's weights: it stopped at 50 epochs still improving slowly
@@ -90,12 +102,10 @@ FINE_TUNE: dict[str, dict] = {
         },
     },
 }
-SERVED: dict[str, dict] = {
-    name: {"rotations": 4} for name in ("fqa-eth-ucy", *(f"fqa-eth-ucy-{f}" for f in FOLDS))
-}
+SERVED: dict[str, dict] = {"fqa-eth-ucy": {"rotations": 4}}
 """config changed after training, for serving: trained on randomly rotated scenes, predicted as the
 mean over four quarter turns (frame averaging), which leaves no preferred direction (BENCHMARKS.md,
-"Locality"); validation metrics are rescored with it"""
+"Locality"); validation metrics are rescored with it. Models in the heading frame need none."""
 DESCRIPTIONS = {
     "fqa-eth-ucy": "FQA on the training splits of all eight ETH-UCY scenes (metres), for general use.",
     "fqa-ngsim": "FQA on the thesis's NGsim split (normalised units × 25.59 = feet).",
@@ -117,6 +127,7 @@ def main() -> None:
     parser.add_argument("--fine-tune", action="store_true", help="run the second stage (FINE_TUNE) only")
     parser.add_argument("--out", type=Path, default=ROOT / "models")
     parser.add_argument("--serve-only", action="store_true", help="apply SERVED to the checkpoints in --out")
+    parser.add_argument("--served", type=json.loads, help="with --serve-only: these config fields, JSON")
     parser.add_argument("--seed", type=int, help="override the recipe's seed")
     parser.add_argument("--training", type=json.loads, default={}, help="training fields to override, JSON")
     parser.add_argument("--model-options", type=json.loads, default={}, help="model fields to override, JSON")
@@ -128,7 +139,7 @@ def main() -> None:
     args.out.mkdir(exist_ok=True)
     for name in args.names:
         if args.serve_only:
-            serve(name, args.out)
+            serve(name, args.out, SERVED[name] if args.served is None else args.served)
             continue
         if args.adopt is not None:
             adopt(name, args.adopt, args.out)
@@ -153,7 +164,7 @@ def main() -> None:
         info["job_id"] = None
         write_manifest(args.out, info)
         if name in SERVED:
-            serve(name, args.out)
+            serve(name, args.out, SERVED[name])
         result = {
             "name": name,
             "seed": params.seed,
@@ -164,8 +175,11 @@ def main() -> None:
             "best_epoch": output.best_epoch,
             "metrics": {k: v.model_dump(exclude_none=True) for k, v in output.metrics.items()},
         }
+        model, _ = load_checkpoint(args.out / f"{name}.pt")
+        if "test" in output.metrics:  # comparable across frames (the thesis RMSE is not)
+            test = load_dataset(params.dataset, "test", fold)
+            result["test_causal_rmse"] = round(causal_rmse(model, test), 4)
         if args.trajnet:
-            model, _ = load_checkpoint(args.out / f"{name}.pt")
             dataset = load_dataset("trajnet_dev", "test", None)
             scored = evaluate(model, dataset.rescaled(info["scale"]))
             result["trajnet_dev"] = {"ade": round(scored["ade"], 4), "fde": round(scored["fde"], 4)}
@@ -187,10 +201,10 @@ def write_manifest(out: Path, info: dict) -> None:
     manifest_path.write_text(json.dumps(sorted(manifest, key=lambda e: e["name"]), indent=1) + "\n")
 
 
-def serve(name: str, out: Path) -> None:
-    """Apply `SERVED[name]` to the trained checkpoint, rescore its splits, and rewrite both files."""
+def serve(name: str, out: Path, changes: dict) -> None:
+    """Apply config `changes` to the trained checkpoint, rescore its splits, and rewrite both files."""
     model, meta = load_checkpoint(out / f"{name}.pt")
-    for field, value in SERVED[name].items():
+    for field, value in changes.items():
         setattr(model.config, field, value)
     info = next(entry for entry in json.loads((out / "manifest.json").read_text()) if entry["name"] == name)
     for split in info["metrics"]:
@@ -200,7 +214,7 @@ def serve(name: str, out: Path) -> None:
     info["config"] = model.describe()["config"]
     (out / f"{name}.pt").write_bytes(checkpoint_bytes(model, meta))
     write_manifest(out, info)
-    print(json.dumps({"name": name, "served": SERVED[name], "metrics": info["metrics"]}), flush=True)
+    print(json.dumps({"name": name, "served": changes, "metrics": info["metrics"]}), flush=True)
 
 
 if __name__ == "__main__":

@@ -119,6 +119,28 @@ def evaluate(
     }
 
 
+@torch.inference_mode()
+def causal_rmse(model: TrajectoryModel, dataset: TrajectoryDataset, pair_budget: int = 16_384) -> float:
+    """The thesis RMSE (all steps) with each observed step's one-step prediction made as if the
+    observation ended there: from the steps up to it only.
+
+    `evaluate`'s RMSE feeds the whole observed window first, which is causal for the scene frame but
+    not for models that read the last observed step before predicting (the agent and heading frames'
+    anchor and heading, a centred scene's mean): their observed-step predictions see where the agent
+    will be. This one compares every frame fairly; the future steps are the same rollout as there."""
+    model.eval()
+    device = model_device(model)
+    teacher = dataset.observed_steps
+    sums = ErrorSums()
+    for batch in chunks(dataset.scenes, pair_budget):
+        batch = batch.to(device)
+        predicted = model(batch, teacher)  # [A, W-1, 2]
+        for row in range(teacher - 1):  # row t predicts the observed step t + 1 from steps 0..t
+            predicted[:, row] = model(batch, row + 1, total_steps=row + 1)[:, row]
+        sums.add(batch, predicted, teacher, dataset.scale)
+    return sums.result()["rmse"]
+
+
 class Trainer:
     """Adam on the masked next-step MSE (or displacement), burn-in schedule, step decay, early stopping on
     validation."""

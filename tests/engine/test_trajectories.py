@@ -15,7 +15,7 @@ from engine.trajectories.data import Scene, TrajectoryDataset, load_dataset, par
 from engine.trajectories.metrics import counted_steps, masked_mse
 from engine.trajectories.models import FQA, _split_edge_weight, _unit, build_model
 from engine.trajectories.predict import predict_scenes
-from engine.trajectories.train import TrainConfig, Trainer, augmented, evaluate
+from engine.trajectories.train import TrainConfig, Trainer, augmented, causal_rmse, evaluate
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "trajectories"
 
@@ -231,6 +231,17 @@ def test_training_lowers_the_validation_error_and_burn_in_shortens_teacher_forci
     first, best = trainer.history[0]["val_mse"], trainer.best_score
     assert best < first
     assert evaluate(trainer.best_model(), val)["mse"] == pytest.approx(best, rel=1e-4)
+
+
+def test_the_causal_rmse_is_the_thesis_rmse_for_the_scene_frame_and_not_for_the_agent_frames():
+    """Only frames that read the last observed step (anchor, heading, a centred mean) differ."""
+    generator = np.random.default_rng(6)
+    dataset = TrajectoryDataset("x", "test", [random_scene(generator, count) for count in (1, 3, 4)], 8)
+    for options, same in (({}, True), ({"center": True}, False), ({"frame": "heading"}, False)):
+        torch.manual_seed(6)
+        model = build_model("fqa", options)
+        thesis, causal = evaluate(model, dataset)["rmse"], causal_rmse(model, dataset)
+        assert (causal == thesis) is same, (options, causal, thesis)  # the same rollout: bit for bit
 
 
 def stopping_trainer(**config) -> Trainer:
