@@ -102,10 +102,15 @@ FINE_TUNE: dict[str, dict] = {
         },
     },
 }
-SERVED: dict[str, dict] = {"fqa-eth-ucy": {"rotations": 4}}
-"""config changed after training, for serving: trained on randomly rotated scenes, predicted as the
-mean over four quarter turns (frame averaging), which leaves no preferred direction (BENCHMARKS.md,
-"Locality"); validation metrics are rescored with it. Models in the heading frame need none."""
+SERVED: dict[str, dict] = {
+    "fqa-eth-ucy": {"rotations": 4},
+    "fqa-ngsim": {"still_distance": round(0.1 / 0.3048 / 25.59353587067071, 5)},
+}
+"""config changed after training, for serving, and the splits rescored with it. `fqa-eth-ucy`:
+trained on randomly rotated scenes, predicted as the mean over four quarter turns (frame
+averaging), which leaves no preferred direction (BENCHMARKS.md, "Locality"); the heading frame
+needs none. `fqa-ngsim`: a vehicle that moved under 0.1 m in the observed steps has no heading, so
+its Δv is zero (0.1 m: the best validation RMSE of 0.1 / 0.25 / 0.5 / 1 / 2 m; BENCHMARKS.md)."""
 DESCRIPTIONS = {
     "fqa-eth-ucy": "FQA on the training splits of all eight ETH-UCY scenes (metres), for general use.",
     "fqa-ngsim": "FQA on the thesis's NGsim split (normalised units × 25.59 = feet).",

@@ -240,6 +240,13 @@ class FQAOptions(StrictInput):
         description="Start the Δv head at zero: the untrained model is constant velocity, and "
         "training learns the residual over it.",
     )
+    still_distance: float | None = Field(
+        default=None,
+        gt=0,
+        description="An agent that moved less than this over the observed steps (model units, as "
+        "edge_distance: the data divided by the dataset's scale) has no heading: its learned Δv is "
+        "zero, so a standing agent stays put.",
+    )
 
 
 class VLSTMOptions(StrictInput):

@@ -73,6 +73,10 @@ class FQAConfig:
     zero_init: bool = False
     """start the Δv head's last layer at zero, so an untrained model is the constant-velocity model
     and training learns the residual over it"""
+    still_distance: float | None = None
+    """an agent that moved less than this (model units) from its first to its last observed step has
+    no heading to act along: its Δv is zero, so it keeps its (near-zero) constant velocity instead of
+    setting off in an arbitrary direction (a standing car or walker stays put)"""
 
     def __post_init__(self) -> None:
         if self.frame not in FRAMES:
@@ -383,7 +387,11 @@ class FQA(TrajectoryModel):
         if config.inert:
             return (hidden, cell), torch.zeros_like(position)
         delta_v = self.delta_v(hidden)  # [A, 2], in the agent's frame with `frame='heading'`
-        return (hidden, cell), delta_v if heading is None else _to_world(delta_v, heading)
+        if heading is not None:
+            delta_v = _to_world(delta_v, heading)
+        if "moving" in prepared:
+            delta_v = delta_v * prepared["moving"]
+        return (hidden, cell), delta_v
 
     def initial_held(self, positions: torch.Tensor, prepared: Any) -> torch.Tensor:
         # in its own frame an agent not yet seen reads 0 (its anchor), not the scene's origin
@@ -403,6 +411,9 @@ class FQA(TrajectoryModel):
             prepared["anchor"] = _anchors(batch.positions, batch.mask, teacher_steps)  # [A, 2]
         if config.frame == "heading":
             prepared["heading"] = _headings(batch.positions, batch.mask, teacher_steps)  # [A, 2]
+        if config.still_distance is not None:
+            moved = _observed_displacement(batch.positions, batch.mask, teacher_steps).norm(dim=-1)  # [A]
+            prepared["moving"] = (moved >= config.still_distance).to(batch.positions.dtype)[:, None]
         if config.use_decisions:
             key_query = torch.cat([self.keys.weight, self.queries.weight])  # [2 * 8 * 4, 8 + 4H]
             sender, receiver, unit = _split_edge_weight(key_query, size)
@@ -540,16 +551,23 @@ def _headings(positions: torch.Tensor, mask: torch.Tensor, teacher_steps: int) -
     """[A, 2] (cos, sin) of each agent's heading: the direction of its displacement from its first to
     its last observed step before `teacher_steps`; (1, 0), the scene's own axes, for an agent that has
     not moved (or is not observed)."""
+    moved = _observed_displacement(positions, mask, teacher_steps)  # [A, 2]
+    length = moved.norm(dim=-1, keepdim=True)
+    still = length <= 1e-6  # also catches an agent never observed (its anchor reads 0)
+    east = torch.tensor([1.0, 0.0], dtype=positions.dtype, device=positions.device).expand_as(moved)
+    return torch.where(still, east, moved / length.clamp_min(1e-6))
+
+
+def _observed_displacement(positions: torch.Tensor, mask: torch.Tensor, teacher_steps: int) -> torch.Tensor:
+    """[A, 2] each agent's displacement from its first to its last observed step before
+    `teacher_steps` (0 for an agent not observed by then), detached: a property of the data."""
     steps = torch.arange(mask.shape[1], device=mask.device)
     observed = mask[:, :teacher_steps]
     first = torch.where(observed, steps[:teacher_steps], teacher_steps).amin(dim=1)
     first = first.clamp(max=teacher_steps - 1)  # [A]
     rows = torch.arange(positions.shape[0], device=positions.device)
-    moved = (_anchors(positions, mask, teacher_steps) - positions[rows, first]).detach()  # [A, 2]
-    length = moved.norm(dim=-1, keepdim=True)
-    still = length <= 1e-6  # also catches an agent never observed (its anchor reads 0)
-    east = torch.tensor([1.0, 0.0], dtype=positions.dtype, device=positions.device).expand_as(moved)
-    return torch.where(still, east, moved / length.clamp_min(1e-6))
+    moved = _anchors(positions, mask, teacher_steps) - positions[rows, first] * observed.any(1)[:, None]
+    return moved.detach()
 
 
 def _to_local(vectors: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:

@@ -449,6 +449,32 @@ def test_the_heading_frame_makes_any_weights_equivariant_to_any_rotation_and_kee
         assert not torch.allclose(turned[counted], expected[counted], atol=1e-3)
 
 
+def test_agents_that_moved_less_than_still_distance_keep_still_and_the_others_are_untouched():
+    torch.manual_seed(7)
+    model = build_model("fqa", {"frame": "heading", "still_distance": 0.1})
+    free = build_model("fqa", {"frame": "heading"})
+    free.load_state_dict(model.state_dict())
+    scene = random_scene(np.random.default_rng(7), 4)
+    positions, mask = scene.positions.copy(), scene.mask.copy()
+    positions[1] = [2.0, -1.0]  # standing
+    positions[2, :8] = positions[2, 7] + np.linspace(-0.09, 0, 8)[:, None]  # crept 0.09 × √2 = 0.127
+    mask[3, :7] = False  # first seen at the last observed step: no heading yet
+    positions[~mask] = 0
+    batch = collate([Scene(positions, mask)])
+    with torch.no_grad():
+        gated, ungated = model(batch, 8), free(batch, 8)
+    assert torch.allclose(gated[1, 7:], torch.tensor([2.0, -1.0]).expand(12, 2), atol=1e-6)
+    assert torch.allclose(gated[3, 7:], torch.from_numpy(positions[3, 7]).expand(12, 2), atol=1e-6)
+    assert not torch.allclose(gated[1, 7:], ungated[1, 7:], atol=1e-3)  # untrained Δv would move it
+    steps = torch.arange(1, 13, dtype=torch.float32)[:, None]
+    creeping = torch.from_numpy(positions[2, 7]) + steps * torch.full((2,), 0.09 / 7)  # its constant velocity
+    assert not torch.allclose(gated[2, 7:], creeping, atol=1e-3)  # past the threshold: its Δv acts
+    walking = random_scene(np.random.default_rng(8), 4)  # everyone moved > 0.1: the option is a no-op
+    walking = Scene(walking.positions * np.float32(10.0), walking.mask)
+    with torch.no_grad():
+        assert torch.equal(model(collate([walking]), 8), free(collate([walking]), 8))
+
+
 @pytest.mark.parametrize("center", [True, False])
 def test_four_rotations_make_any_weights_equivariant_to_quarter_turns_and_a_standing_agent_stand(
     center: bool,
