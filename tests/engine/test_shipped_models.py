@@ -13,7 +13,7 @@ import pytest
 from engine.trajectories.checkpoints import load_checkpoint
 from engine.trajectories.data import load_dataset
 from engine.trajectories.models import build_model
-from engine.trajectories.train import evaluate
+from engine.trajectories.train import causal_rmse, evaluate
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURES = ROOT / "tests" / "fixtures" / "trajectories"
@@ -36,7 +36,9 @@ def test_the_shipped_thesis_models_reach_table_4_1_on_the_test_split(
 ):
     fqa, inertia, recorded = shipped_test_metrics(name, dataset)
     assert fqa["rmse"] == pytest.approx(recorded["rmse"], rel=1e-4)
-    assert fqa["rmse"] <= thesis_fqa
+    # causal: the agent and heading frames' all-steps RMSE sees the last observed step early
+    model, _ = load_checkpoint(ROOT / "models" / f"{name}.pt")
+    assert causal_rmse(model, load_dataset(dataset, "test", data_root=FIXTURES)) <= thesis_fqa
     assert inertia["rmse"] == pytest.approx(thesis_inertia, abs=0.012)  # Table 4.2's inert row
     assert fqa["rmse"] < 0.95 * inertia["rmse"]
 
