@@ -102,15 +102,20 @@ FINE_TUNE: dict[str, dict] = {
         },
     },
 }
+STILL_PEDESTRIAN = {"rotations": 1, "still_distance": round(0.1 / ETH_UCY_SCALE, 5)}
 SERVED: dict[str, dict] = {
     "fqa-eth-ucy": {"rotations": 4},
     "fqa-ngsim": {"still_distance": round(0.1 / 0.3048 / 25.59353587067071, 5)},
+    "fqa-fqa-ethucy": STILL_PEDESTRIAN,
+    **{f"fqa-eth-ucy-{fold}": STILL_PEDESTRIAN for fold in FOLDS},
 }
 """config changed after training, for serving, and the splits rescored with it. `fqa-eth-ucy`:
 trained on randomly rotated scenes, predicted as the mean over four quarter turns (frame
 averaging), which leaves no preferred direction (BENCHMARKS.md, "Locality"); the heading frame
-needs none. `fqa-ngsim`: a vehicle that moved under 0.1 m in the observed steps has no heading, so
-its Δv is zero (0.1 m: the best validation RMSE of 0.1 / 0.25 / 0.5 / 1 / 2 m; BENCHMARKS.md)."""
+needs none (one rollout). In the heading frame, an agent that moved under 0.1 m in the observed
+steps has no heading, so its Δv is zero (`still_distance`; for NGsim 0.1 m had the best validation
+RMSE of 0.1 / 0.25 / 0.5 / 1 / 2 m, and it lowered the validation ADE of the zara1 and hotel folds;
+BENCHMARKS.md, "The heading frame")."""
 DESCRIPTIONS = {
     "fqa-eth-ucy": "FQA on the training splits of all eight ETH-UCY scenes (metres), for general use.",
     "fqa-ngsim": "FQA on the thesis's NGsim split (normalised units × 25.59 = feet).",
