@@ -40,41 +40,50 @@ ETH_UCY_TRAINING = {"min_epochs": 14, "max_epochs": 20, "patience": 5, "epoch_fr
 FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
 ETH_UCY_SCALE = 3.317921
 """metres per normalised unit of the eth_ucy dataset (its training split's spread; manifest `scale`)"""
-PEDESTRIAN_LOCALITY = {"frame": "agent", "edge_distance": round(5.0 / ETH_UCY_SCALE, 4)}
-"""each pedestrian in its own frame, and edges only to others within 5 m (issue 14: far-apart agents
-drifted metres under the scene frame; BENCHMARKS.md, "Locality")"""
+PEDESTRIAN_LOCALITY = {"frame": "heading", "edge_distance": round(5.0 / ETH_UCY_SCALE, 4)}
+"""each pedestrian in its own frame turned to its heading (equivariant to any rotation in one
+rollout), and edges only to others within 5 m (issue 14: far-apart agents drifted metres under the
+scene frame; BENCHMARKS.md, "Locality" and "The heading frame")"""
 
 VEHICLE_LOCALITY = {"frame": "heading", "edge_distance": 3.845}
 """each vehicle in its frame turned to its heading (the road's direction stays a prior, unlike under
 rotation averaging), edges only to others within 30 m (3.845 units × 25.59 ft; BENCHMARKS.md, "The
-thesis models")"""
+heading frame")"""
 
-FOLD_TRAINING = {
+PEDESTRIAN_TRAINING = {
     **ETH_UCY_TRAINING,
+    "min_epochs": 20,
+    "max_epochs": 40,
+    "patience": 8,
     "loss": "displacement",
     "loss_steps": "future",
     "burn_in": False,
     "flip": True,
     "speed_scale": [0.8, 1.25],
 }
-"""the fold models' recipe (issue 14's fold line; every attempt in BENCHMARKS.md, "ETH-UCY folds"):
-the mean Euclidean error of the predicted steps only (what ADE scores), the best epoch on validation
-ADE, random mirror images and speeds on top of the rotations"""
-FOLD_OPTIONS = {**PEDESTRIAN_LOCALITY, "frame": "heading", "zero_init": True}
-"""each pedestrian's frame turned to its heading (equivariant to any rotation in one rollout), and
-training starts at constant velocity: the Δv head at zero"""
+"""the ETH-UCY models' recipe (issue 14's fold line; every attempt in BENCHMARKS.md, "ETH-UCY folds"
+and "The heading frame"): the mean Euclidean error of the predicted steps only (what ADE scores),
+the best epoch on validation ADE, random mirror images and speeds; 20–40 epochs (in the heading
+frame the best epoch was the last of 20)"""
+PEDESTRIAN_OPTIONS = {**PEDESTRIAN_LOCALITY, "zero_init": True}
+"""and training starts at constant velocity: the Δv head at zero"""
 FOLD_SEEDS = {"eth": 0, "hotel": 2, "univ": 2, "zara1": 0, "zara2": 0}
-"""the seed of each fold with the best validation ADE of seeds 0, 1, 2 (BENCHMARKS.md)"""
+"""the seed of each fold with the best validation ADE of seeds 0, 1, 2 in the agent frame
+(BENCHMARKS.md, "ETH-UCY folds"), kept for the heading frame"""
 
 SHIPPED: dict[str, dict] = {
-    "fqa-eth-ucy": {"dataset": "eth_ucy", "training": ETH_UCY_TRAINING, "model_options": PEDESTRIAN_LOCALITY},
+    "fqa-eth-ucy": {
+        "dataset": "eth_ucy",
+        "training": PEDESTRIAN_TRAINING,
+        "model_options": PEDESTRIAN_OPTIONS,
+    },
     **{
         f"fqa-eth-ucy-{fold}": {
             "dataset": "eth_ucy",
             "fold": fold,
             "seed": FOLD_SEEDS[fold],
-            "training": FOLD_TRAINING,
-            "model_options": FOLD_OPTIONS,
+            "training": PEDESTRIAN_TRAINING,
+            "model_options": PEDESTRIAN_OPTIONS,
         }
         for fold in FOLDS
     },
@@ -84,7 +93,7 @@ SHIPPED: dict[str, dict] = {
     "fqa-fqa-ethucy": {
         "dataset": "fqa_ethucy",
         "training": {"epoch_fraction": 0.5, "max_seconds": 3300},
-        "model_options": {**PEDESTRIAN_LOCALITY, "frame": "heading"},
+        "model_options": PEDESTRIAN_LOCALITY,
     },
 }
 FINE_TUNE: dict[str, dict] = {
@@ -104,18 +113,16 @@ FINE_TUNE: dict[str, dict] = {
 }
 STILL_PEDESTRIAN = {"rotations": 1, "still_distance": round(0.1 / ETH_UCY_SCALE, 5)}
 SERVED: dict[str, dict] = {
-    "fqa-eth-ucy": {"rotations": 4},
     "fqa-ngsim": {"still_distance": round(0.1 / 0.3048 / 25.59353587067071, 5)},
     "fqa-fqa-ethucy": STILL_PEDESTRIAN,
+    "fqa-eth-ucy": STILL_PEDESTRIAN,
     **{f"fqa-eth-ucy-{fold}": STILL_PEDESTRIAN for fold in FOLDS},
 }
-"""config changed after training, for serving, and the splits rescored with it. `fqa-eth-ucy`:
-trained on randomly rotated scenes, predicted as the mean over four quarter turns (frame
-averaging), which leaves no preferred direction (BENCHMARKS.md, "Locality"); the heading frame
-needs none (one rollout). In the heading frame, an agent that moved under 0.1 m in the observed
-steps has no heading, so its Δv is zero (`still_distance`; for NGsim 0.1 m had the best validation
-RMSE of 0.1 / 0.25 / 0.5 / 1 / 2 m, and it lowered the validation ADE of the zara1 and hotel folds;
-BENCHMARKS.md, "The heading frame")."""
+"""config changed after training, for serving, and the splits rescored with it: an agent that moved
+under 0.1 m in the observed steps has no heading, so its Δv is zero (`still_distance`; for NGsim
+0.1 m had the best validation RMSE of 0.1 / 0.25 / 0.5 / 1 / 2 m, and it lowered the validation ADE
+of every fold; BENCHMARKS.md, "The heading frame"). One rollout: the heading frame needs no
+rotation averaging (`rotations: 4` served the agent frame's models, BENCHMARKS.md, "Locality")."""
 DESCRIPTIONS = {
     "fqa-eth-ucy": "FQA on the training splits of all eight ETH-UCY scenes (metres), for general use.",
     "fqa-ngsim": "FQA on the thesis's NGsim split (normalised units × 25.59 = feet).",

@@ -2,9 +2,8 @@
 crowd of stationary agents, a 200-agent crowd, and equivariance to moving the whole scene.
 
 Scenes are metres (converted to each model's units): walkers at 0.8–1.6 m/s, 0.4 s steps, 8 observed
-steps, 12 predicted. Models still in the scene frame (where an agent stands in the scene is an input)
-fail these by metres; they are marked `xfail(strict=True)` until re-shipped in the agent frame, so
-the mark must go when they pass.
+steps, 12 predicted. A model in the thesis's scene frame (where an agent stands in the scene is an
+input) fails these by metres; every shipped model reads each agent in its own frame (BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -29,22 +28,7 @@ METRES_PER_UNIT = {"m": 1.0, "ft": 0.3048}
 HORIZON = 12
 
 
-def in_scene_frame(name: str) -> bool:
-    return MANIFEST[name]["config"].get("frame", "scene") == "scene"
-
-
-SHIPPED = [
-    pytest.param(
-        name,
-        marks=pytest.mark.xfail(
-            in_scene_frame(name),
-            reason="scene frame: not yet re-shipped (issue 14)",
-            raises=AssertionError,  # a model that fails otherwise (an error, not a wrong number) still fails
-            strict=True,
-        ),
-    )
-    for name in sorted(MANIFEST)
-]
+SHIPPED = sorted(MANIFEST)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -156,7 +140,7 @@ def test_trajnet_dev_windows_as_its_readme_and_constant_velocity_scores_its_numb
         load_dataset("trajnet_dev", "train")
 
 
-PEDESTRIAN = [param for param in SHIPPED if MANIFEST[str(param.values[0])]["unit"] == "m"]
+PEDESTRIAN = [name for name in SHIPPED if MANIFEST[name]["unit"] == "m"]
 
 
 @needs_trajnet_dev
