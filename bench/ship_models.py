@@ -181,8 +181,11 @@ def main() -> None:
         info["created_at"] = datetime.now(UTC).isoformat()
         info["job_id"] = None
         write_manifest(args.out, info)
-        if name in SERVED:
+        metrics = {k: v.model_dump(exclude_none=True) for k, v in output.metrics.items()}
+        if name in SERVED:  # rescored as served, like the causal RMSE and trajnet_dev below
             serve(name, args.out, SERVED[name])
+            served = json.loads((args.out / "manifest.json").read_text())
+            metrics = next(entry for entry in served if entry["name"] == name)["metrics"]
         result = {
             "name": name,
             "seed": params.seed,
@@ -191,7 +194,7 @@ def main() -> None:
             "wall_s": round(time.perf_counter() - started),
             "epochs": output.epochs,
             "best_epoch": output.best_epoch,
-            "metrics": {k: v.model_dump(exclude_none=True) for k, v in output.metrics.items()},
+            "metrics": metrics,
         }
         model, _ = load_checkpoint(args.out / f"{name}.pt")
         if "test" in output.metrics:  # comparable across frames (the thesis RMSE is not)

@@ -63,7 +63,8 @@ class FQAConfig:
     displacement over the observed steps) is the x axis, and every vector it reads (its own
     displacement, p_sr, p̂_sr) and its Δv expressed in that frame: equivariant to any rotation of the
     scene by construction while keeping a forward direction (a road's, a walker's), which averaging
-    rotations would wash out"""
+    rotations would wash out. An agent with no heading (it has not moved, or was seen once) reads
+    the scene's axes, so it, and through its messages its neighbours, are not equivariant"""
 
     rotations: int = 1
     """predict as the mean over this many rotations of the scene about its centre, each prediction
@@ -83,6 +84,8 @@ class FQAConfig:
             raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if not 1 <= self.rotations <= MAX_ROTATIONS:
             raise ValueError(f"rotations must be in [1, {MAX_ROTATIONS}]")
+        if self.still_distance is not None and not self.still_distance > 0:
+            raise ValueError("still_distance must be positive")
 
 
 @dataclass

@@ -31,7 +31,7 @@ def shipped_test_metrics(name: str, dataset: str, fold: str | None = None) -> tu
     ("name", "dataset", "thesis_fqa", "thesis_best_baseline", "thesis_inertia"),
     [("fqa-fqa-ethucy", "fqa_ethucy", 0.540, 0.575, 0.576), ("fqa-ngsim", "fqa_ngsim", 5.071, 5.582, 6.159)],
 )
-def test_the_shipped_thesis_models_reach_table_4_1_on_the_test_split(
+def test_the_shipped_thesis_models_come_within_2_5_percent_of_table_4_1_and_beat_its_baselines(
     name: str, dataset: str, thesis_fqa: float, thesis_best_baseline: float, thesis_inertia: float
 ):
     """Table 4.1's FQA within 2.5%, and better than its best baseline (GAT on ETH-UCY, GSAGE on

@@ -473,6 +473,8 @@ def test_agents_that_moved_less_than_still_distance_keep_still_and_the_others_ar
     walking = Scene(walking.positions * np.float32(10.0), walking.mask)
     with torch.no_grad():
         assert torch.equal(model(collate([walking]), 8), free(collate([walking]), 8))
+    with pytest.raises(ValueError, match="still_distance"):
+        build_model("fqa", {"still_distance": 0.0})
 
 
 @pytest.mark.parametrize("center", [True, False])
