@@ -412,11 +412,13 @@ class FQA(TrajectoryModel):
         heading = config.frame == "heading"
         if config.frame in ("agent", "heading"):
             prepared["anchor"] = _anchors(batch.positions, batch.mask, teacher_steps)  # [A, 2]
-        if config.frame == "heading":
-            prepared["heading"] = _headings(batch.positions, batch.mask, teacher_steps)  # [A, 2]
-        if config.still_distance is not None:
-            moved = _observed_displacement(batch.positions, batch.mask, teacher_steps).norm(dim=-1)  # [A]
-            prepared["moving"] = (moved >= config.still_distance).to(batch.positions.dtype)[:, None]
+        if heading or config.still_distance is not None:
+            moved = _observed_displacement(batch.positions, batch.mask, teacher_steps)  # [A, 2]
+            if heading:
+                prepared["heading"] = _headings(moved)  # [A, 2]
+            if config.still_distance is not None:
+                still = moved.norm(dim=-1, keepdim=True) < config.still_distance
+                prepared["moving"] = (~still).to(batch.positions.dtype)  # [A, 1]
         if config.use_decisions:
             key_query = torch.cat([self.keys.weight, self.queries.weight])  # [2 * 8 * 4, 8 + 4H]
             sender, receiver, unit = _split_edge_weight(key_query, size)
@@ -550,14 +552,12 @@ def _anchors(positions: torch.Tensor, mask: torch.Tensor, teacher_steps: int) ->
     return anchor * (last >= 0)[:, None].to(positions.dtype)
 
 
-def _headings(positions: torch.Tensor, mask: torch.Tensor, teacher_steps: int) -> torch.Tensor:
-    """[A, 2] (cos, sin) of each agent's heading: the direction of its displacement from its first to
-    its last observed step before `teacher_steps`; (1, 0), the scene's own axes, for an agent that has
-    not moved (or is not observed)."""
-    moved = _observed_displacement(positions, mask, teacher_steps)  # [A, 2]
+def _headings(moved: torch.Tensor) -> torch.Tensor:
+    """[A, 2] (cos, sin) of each agent's heading, the direction of its observed displacement `moved`
+    [A, 2]; (1, 0), the scene's own axes, for an agent that has not moved (or is not observed)."""
     length = moved.norm(dim=-1, keepdim=True)
-    still = length <= 1e-6  # also catches an agent never observed (its anchor reads 0)
-    east = torch.tensor([1.0, 0.0], dtype=positions.dtype, device=positions.device).expand_as(moved)
+    still = length <= 1e-6  # also catches an agent never observed (its displacement reads 0)
+    east = torch.tensor([1.0, 0.0], dtype=moved.dtype, device=moved.device).expand_as(moved)
     return torch.where(still, east, moved / length.clamp_min(1e-6))
 
 
@@ -581,10 +581,8 @@ def _to_local(vectors: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
 
 
 def _to_world(vectors: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
-    """The inverse of `_to_local`."""
-    cos, sin = heading[..., 0], heading[..., 1]
-    x, y = vectors[..., 0], vectors[..., 1]
-    return torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
+    """The inverse of `_to_local`: into the frame of the opposite angle."""
+    return _to_local(vectors, heading * heading.new_tensor([1.0, -1.0]))
 
 
 MODELS: dict[str, tuple[type[TrajectoryModel], type]] = {
