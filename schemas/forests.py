@@ -14,6 +14,7 @@ MAX_TREES = 100_000
 MAX_RESOURCES = 64
 MAX_DEEPFP_RESOURCES = 16
 MAX_SAMPLES = 100_000
+MAX_DOUBLE_ORACLE_ITERATIONS = 10_000
 MAX_EVALUATED_POSITIONS = 200_000
 """samples × resources a strategy to evaluate may hold (the exact search costs ~36k stops × this)"""
 PRESET_NAMES = ("F1", "F2", "F3", "F4", "F5")
@@ -193,9 +194,35 @@ class DeepFPParams(StrictInput):
     )
 
 
+class DoubleOracleParams(StrictInput):
+    """The double oracle's settings for `forest.solve` (m = 1): it stops at the first of the three."""
+
+    tolerance: FiniteFloat = Field(
+        default=0.01,
+        gt=0,
+        le=1,
+        description="Stop once the certified duality gap ε_D + ε_A is at most this fraction of |value|.",
+    )
+    max_iterations: Integer = Field(
+        default=1000, ge=1, le=MAX_DOUBLE_ORACLE_ITERATIONS, description="Restricted games solved at most."
+    )
+    max_seconds: FiniteFloat = Field(
+        default=60.0,
+        gt=0,
+        le=600,
+        description="Wall-clock budget; a solve stopped by it returns its best certified strategies so far.",
+    )
+    responses: Integer = Field(
+        default=4,
+        ge=1,
+        le=16,
+        description="Distinct best-response peaks per side tried each iteration (those that improve join).",
+    )
+
+
 class ForestSolveInput(StrictInput):
     model_config = ConfigDict(
-        # _dlp_is_single_resource, for the document (deepfp is the default).
+        # _resources_per_algorithm, for the document (deepfp is the default).
         json_schema_extra={
             "allOf": [
                 when(
@@ -208,29 +235,37 @@ class ForestSolveInput(StrictInput):
                             "lumberjacks": {"maximum": MAX_DEEPFP_RESOURCES},
                         }
                     },
-                )
+                ),
+                when("algorithm", "double_oracle", {"properties": {"guards": {"const": 1}}}),
             ]
         }
     )
 
-    algorithm: Literal["deepfp", "dlp"] = Field(
+    algorithm: Literal["deepfp", "dlp", "double_oracle"] = Field(
         default="deepfp",
         description="'deepfp': Deep Fictitious Play with the best-response oracle (any m, n <= 16); "
-        "'dlp': the discretised LP baseline (m = n = 1 only).",
+        "'dlp': the discretised LP baseline (m = n = 1 only); 'double_oracle': exact best responses "
+        "grown into a restricted LP until the certified duality gap is small (m = 1, n <= 16).",
     )
     forest: ForestId
     guards: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
     lumberjacks: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
     params: ForestParams = Field(default_factory=ForestParams)
     deepfp: DeepFPParams = Field(default_factory=DeepFPParams, description="DeepFP's settings.")
+    double_oracle: DoubleOracleParams = Field(
+        default_factory=DoubleOracleParams, description="The double oracle's settings."
+    )
 
     @field_validator("guards", "lumberjacks")
     @classmethod
-    def _dlp_is_single_resource(cls, count: int, info: ValidationInfo) -> int:
-        if info.data.get("algorithm") == "dlp" and count != 1:
+    def _resources_per_algorithm(cls, count: int, info: ValidationInfo) -> int:
+        algorithm = info.data.get("algorithm")
+        if algorithm == "dlp" and count != 1:
             raise ValueError("dlp accepts only guards = lumberjacks = 1")
-        if info.data.get("algorithm") == "deepfp" and count > MAX_DEEPFP_RESOURCES:
-            raise ValueError(f"deepfp accepts 1 to {MAX_DEEPFP_RESOURCES} guards and lumberjacks")
+        if algorithm == "double_oracle" and info.field_name == "guards" and count != 1:
+            raise ValueError("double_oracle accepts only guards = 1 (its exact defender best response)")
+        if algorithm in ("deepfp", "double_oracle") and count > MAX_DEEPFP_RESOURCES:
+            raise ValueError(f"{algorithm} accepts 1 to {MAX_DEEPFP_RESOURCES} guards and lumberjacks")
         return count
 
 
@@ -242,7 +277,22 @@ class ForestEvaluateInput(StrictInput):
         default="exact",
         description="exact: grid + refinement (separability); evolutionary: the thesis's search.",
     )
+    attacker: PolarStrategy | None = Field(
+        default=None,
+        description="The attacker's strategy, n lumberjacks per sample: adds ε_A, the duality gap and "
+        "the value's bounds (certified for one guard; the greedy oracle's estimate for more).",
+    )
     params: ForestParams = Field(default_factory=ForestParams)
+
+    @field_validator("attacker")
+    @classmethod
+    def _attacker_has_n_lumberjacks(
+        cls, attacker: PolarStrategy | None, info: ValidationInfo
+    ) -> PolarStrategy | None:
+        lumberjacks = info.data.get("lumberjacks")
+        if attacker is not None and lumberjacks is not None and len(attacker.samples[0]) != lumberjacks:
+            raise ValueError(f"each attacker sample needs lumberjacks = {lumberjacks} stops")
+        return attacker
 
 
 class StrategyOut(BaseModel):
@@ -254,6 +304,15 @@ class StrategyOut(BaseModel):
     )
 
 
+class MixSupport(BaseModel):
+    guards: list[list[float]] = Field(description="Guard positions [rho, phi] with positive probability.")
+    guard_probabilities: list[float]
+    stops: list[list[float]] = Field(description="Lumberjack stops [rho, phi] with positive probability.")
+    stop_probabilities: list[float]
+    duality_gap: float = Field(description="The certified ε_D + ε_A of these exact mixes (n lumberjacks).")
+    value_bounds: list[float] = Field(description="[lower, upper] on the game's value from these mixes.")
+
+
 class ForestSolveOutput(BaseModel):
     algorithm: str
     guards: int
@@ -263,7 +322,28 @@ class ForestSolveOutput(BaseModel):
     exploitability: float = Field(description="ε_D: the attacker's best-response reward (exact evaluator).")
     best_response: list[list[float]] = Field(description="The attacker's best response: n × [rho, phi].")
     value: float = Field(description="E[r_D] under the returned mixed strategies (from their samples).")
-    duality_gap: float | None = None
+    attacker_exploitability: float | None = Field(
+        default=None,
+        description="ε_A: the defender's best-response reward against the returned attacker samples "
+        "(m = 1: the exact search over guard positions; m > 1: the greedy oracle's, a lower bound).",
+    )
+    duality_gap: float | None = Field(
+        default=None,
+        description="ε_D + ε_A of the returned samples (>= 0): how far the pair is from an equilibrium.",
+    )
+    gap_certified: bool | None = Field(
+        default=None,
+        description="Whether ε_A is an exact best response (m = 1), so the gap and `value_bounds` are a "
+        "certificate; for m > 1 the greedy oracle's ε_A can fall short and the gap is not one.",
+    )
+    value_bounds: list[float] | None = Field(
+        default=None,
+        description="m = 1: [-ε_D, ε_A], bounds on the game's value (the defender's) from the two best "
+        "responses.",
+    )
+    defender_best_response: list[list[float]] | None = Field(
+        default=None, description="The defender's best response found for ε_A: m × [rho, phi]."
+    )
     lp_value: float | None = None
     bin_probabilities: list[list[float]] | None = Field(
         default=None, description="DLP: the defender's probability per [angular bin][radial bin]."
@@ -282,6 +362,12 @@ class ForestSolveOutput(BaseModel):
     timings: dict[str, float] = Field(
         default_factory=dict, description="DeepFP: seconds per part (oracle, networks, evaluation, ...)."
     )
+    iterations: int | None = Field(default=None, description="double_oracle: restricted games solved.")
+    support: MixSupport | None = Field(
+        default=None,
+        description="double_oracle: the exact mixes the samples round, per lumberjack (every lumberjack "
+        "draws from the attacker's), and their own certified gap.",
+    )
 
 
 class ForestEvaluateOutput(BaseModel):
@@ -290,4 +376,12 @@ class ForestEvaluateOutput(BaseModel):
     per_lumberjack: float
     method: str
     evolutionary_exploitability: float | None = None
+    value: float | None = Field(default=None, description="With an attacker: E[r_D] under both strategies.")
+    attacker_exploitability: float | None = Field(
+        default=None, description="With an attacker: ε_A (see forest.solve's output)."
+    )
+    duality_gap: float | None = Field(default=None, description="With an attacker: ε_D + ε_A.")
+    gap_certified: bool | None = None
+    value_bounds: list[float] | None = None
+    defender_best_response: list[list[float]] | None = None
     wall_time_s: float

@@ -89,11 +89,13 @@ class Client:
         algorithm: str = "deepfp",
         timeout: float | None = None,
         deepfp: dict[str, Any] | None = None,
+        double_oracle: dict[str, Any] | None = None,
         **params: Any,
     ) -> ForestSolution:
         """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...;
-        `deepfp`: DeepFP's settings such as {"games": 40000, "max_seconds": 240})."""
-        request = solve_input(forest, guards, lumberjacks, algorithm, deepfp, params)
+        `deepfp`: DeepFP's settings such as {"games": 40000, "max_seconds": 240};
+        `double_oracle`: the double oracle's, such as {"tolerance": 0.01, "max_seconds": 60})."""
+        request = solve_input(forest, guards, lumberjacks, algorithm, deepfp, params, double_oracle)
         job = self.jobs.create("forest.solve", request)
         finished = self.jobs.wait(job.id, timeout=timeout)
         solution = ForestSolution.model_validate({**(finished.output or {}), "job_id": job.id})

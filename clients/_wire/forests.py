@@ -41,6 +41,7 @@ def solve_input(
     algorithm: str,
     deepfp: dict[str, Any] | None,
     params: dict[str, Any],
+    double_oracle: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """A `forest.solve` job's input; `forest` an id or the uploaded forest itself."""
     request: dict[str, Any] = {
@@ -52,4 +53,6 @@ def solve_input(
     }
     if deepfp is not None:
         request["deepfp"] = deepfp
+    if double_oracle is not None:
+        request["double_oracle"] = double_oracle
     return request

@@ -15,7 +15,10 @@ the change of the count over 0.005 of motion; `Forest.chop_mass_exact` is the ex
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,6 +90,13 @@ class Forest:
     def total(self) -> float:
         return float(self.weights.sum())
 
+    def fingerprint(self) -> str:
+        """A digest of the trees and their weights: equal forests, equal fingerprints."""
+        digest = hashlib.blake2b(digest_size=16)
+        for part in (self.points, self.weights):
+            digest.update(part.to(torch.float64).contiguous().numpy().tobytes())
+        return digest.hexdigest()
+
     def chop_mass_exact(self, stops: Tensor, radius: float, max_pairs: int = 5_000_000) -> Tensor:
         """[Q, 2] cartesian -> [Q] tree mass within `radius` of each stop (KD-tree, exact).
 
@@ -114,6 +124,12 @@ class Forest:
         return torch.from_numpy(mass)
 
 
+CHOP_CACHE_ENTRIES = 16
+"""chop fields kept per process: 1.3 MB each at the default size"""
+_chop_cache: OrderedDict[tuple[str, float, int], ChopField] = OrderedDict()
+_chop_cache_lock = threading.Lock()
+
+
 class ChopField:
     """Tree mass within `radius`, exact on a (size × size) node grid over [-1, 1]², bilinear between."""
 
@@ -123,6 +139,28 @@ class ChopField:
         y, x = torch.meshgrid(axis, axis, indexing="ij")
         nodes = torch.stack((x.reshape(-1), y.reshape(-1)), dim=-1)  # [size², 2]
         self.table = forest.chop_mass_exact(nodes, radius).reshape(size, size)  # [y, x] float64
+
+    @classmethod
+    def cached(cls, forest: Forest, radius: float, size: int = 401) -> ChopField:
+        """The field of `forest`, built once per process (LRU of `CHOP_CACHE_ENTRIES`).
+
+        Forests are immutable, and building a field costs 0.3–1 s, which every forest job paid and
+        which a solver that evaluates many times pays once. The key is the forest's content, so a
+        changed forest can never read a stale field; fields are shared, so nothing may write them.
+        """
+        key = (forest.fingerprint(), float(radius), int(size))
+        with _chop_cache_lock:
+            field = _chop_cache.get(key)
+            if field is not None:
+                _chop_cache.move_to_end(key)
+                return field
+        field = cls(forest, radius, size)  # outside the lock: two builders of one key waste, not block
+        with _chop_cache_lock:
+            _chop_cache[key] = field
+            _chop_cache.move_to_end(key)
+            while len(_chop_cache) > CHOP_CACHE_ENTRIES:
+                _chop_cache.popitem(last=False)
+        return field
 
     def __call__(self, stops: Tensor) -> Tensor:
         """[..., 2] cartesian -> [...] bilinear chop mass."""
@@ -160,7 +198,7 @@ class ForestGame:
         self.forest = forest
         self.guards, self.lumberjacks = guards, lumberjacks
         self.guard_radius, self.chop_radius, self.ambush_penalty = guard_radius, chop_radius, ambush_penalty
-        self.chop = ChopField(forest, chop_radius, field_size)
+        self.chop = ChopField.cached(forest, chop_radius, field_size)
         self.info = GameInfo(
             name="forest", zero_sum=True, differentiable=False, action_shapes=((guards, 2), (lumberjacks, 2))
         )

@@ -1,7 +1,9 @@
-"""`forest.solve` (DLP, DeepFP) and `forest.evaluate`: the forest security game (SPEC §2).
+"""`forest.solve` (DLP, DeepFP, the double oracle) and `forest.evaluate`: the forest security game
+(SPEC §2).
 
 Every solver answers the same output (`forest_output`): samples of both sides, the exact
-attacker best response and ε_D, the value and `strategy.png`, plus fields of its own.
+attacker best response and ε_D, the defender's best response and ε_A with the duality gap (a
+certificate for one guard), the value and `strategy.png`, plus fields of its own.
 """
 
 from __future__ import annotations
@@ -20,12 +22,14 @@ from engine.solvers.base import Budget
 from engine.solvers.deepfp import DeepFPConfig
 from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.forest_deepfp import forest_deepfp_solver
+from engine.solvers.forest_double_oracle import DoubleOracleConfig, ForestDoubleOracle
 from engine.solvers.forest_exploitability import (
     ForestBestResponse,
     defender_best_response,
     evolutionary_exploitability,
 )
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
+from engine.solvers.forest_oracle import greedy_defender_response
 from forests.records import ForestData
 from forests.render import render_curves, render_forest
 from schemas.forests import (
@@ -34,8 +38,15 @@ from schemas.forests import (
     ForestParams,
     ForestSolveInput,
     ForestSolveOutput,
+    MixSupport,
     StrategyOut,
 )
+
+DOUBLE_ORACLE_SAMPLES = 5000
+"""at least this many samples of a double oracle's mixes: their supports run to hundreds of points,
+which 1000 samples round badly (F1: a gap of 1.3% of |value| at 1000, 0.14% at 2000)"""
+MAX_OUTPUT_POSITIONS = 200_000
+"""samples × resources of one side in an output, as an input strategy may hold"""
 
 
 def forest_from_data(data: ForestData) -> Forest:
@@ -100,8 +111,6 @@ def solve_forest_dlp(params: ForestSolveInput, context: JobContext) -> ForestSol
     defender, attacker = defender_mix.samples, attacker_mix.samples  # [S, 1, 2] each
     context.progress(0.7, "evaluating: exact best responses of both sides", {"lp_value": solver.value})
     attacker_response = forest_exploitability(game, defender, should_stop=context.should_stop)
-    # ε_A's search plays every guard candidate against each attacker sample: 2000 of them are plenty
-    defender_response = defender_best_response(game, attacker[:: max(1, attacker.shape[0] // 2000)])
     value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
     assert solver.defender_mix is not None
     bins = solver.defender_mix.reshape(solver.config.angular_bins, solver.config.radial_bins)
@@ -109,21 +118,46 @@ def solve_forest_dlp(params: ForestSolveInput, context: JobContext) -> ForestSol
         params,
         context,
         data,
+        game,
         defender,
         attacker,
         attacker_response,
         value,
         started,
-        duality_gap=attacker_response.total + defender_response.total,
         lp_value=solver.value,
         bin_probabilities=bins.tolist(),
     )
+
+
+def duality(
+    game: ForestGame,
+    attacker: torch.Tensor,
+    epsilon_defender: float,
+    context: JobContext,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """ε_A against attacker samples [S, n, 2], the gap ε_D + ε_A and, for one guard, the value's
+    bounds: the output fields every forest answer shares."""
+    if game.guards == 1:
+        response = defender_best_response(game, attacker, should_stop=context.should_stop)
+        guards, epsilon_attacker, certified = response.action, response.total, True
+    else:
+        positions, epsilon_attacker = greedy_defender_response(game, attacker, seed=seed)
+        guards, certified = positions.tolist(), False
+    return {
+        "attacker_exploitability": epsilon_attacker,
+        "duality_gap": epsilon_defender + epsilon_attacker,
+        "gap_certified": certified,
+        "value_bounds": [-epsilon_defender, epsilon_attacker] if certified else None,
+        "defender_best_response": [list(position) for position in guards],
+    }
 
 
 def forest_output(
     params: ForestSolveInput,
     context: JobContext,
     data: ForestData,
+    game: ForestGame,
     defender: torch.Tensor,
     attacker: torch.Tensor,
     response: ForestBestResponse,
@@ -131,10 +165,13 @@ def forest_output(
     started: float,
     **algorithm_fields: Any,
 ) -> ForestSolveOutput:
-    """What every forest solver answers (samples, ε_D, best response, value) and `strategy.png`,
-    plus its own fields."""
+    """What every forest solver answers (samples, both best responses and the gap, value) and
+    `strategy.png`, plus its own fields."""
+    context.progress(0.95, "evaluating: the defender's best response to the attacker samples (ε_A)", {})
+    gap = duality(game, attacker, response.total, context, seed=params.params.seed)
     context.save_artifact("strategy.png", _picture(data, defender, attacker, response.point), "image/png")
     return ForestSolveOutput(
+        **gap,
         algorithm=params.algorithm,
         guards=params.guards,
         lumberjacks=params.lumberjacks,
@@ -144,7 +181,7 @@ def forest_output(
         best_response=[list(stop) for stop in response.action],
         value=value,
         wall_time_s=time.monotonic() - started,
-        params=params.params.model_dump(),
+        params={**params.params.model_dump(), "samples": defender.shape[0]},
         **algorithm_fields,
     )
 
@@ -167,7 +204,17 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
     )
     chosen = exact or evolutionary
     assert chosen is not None
-    context.save_artifact("strategy.png", _picture(data, samples, None, chosen.point), "image/png")
+    attacker = None if params.attacker is None else torch.tensor(params.attacker.polar(), dtype=torch.float64)
+    gap: dict[str, Any] = {}
+    if attacker is not None:
+        context.progress(0.6, f"evaluating {attacker.shape[0]} attacker samples: ε_A and the duality gap", {})
+        gap = duality(game, attacker, chosen.total, context, seed=params.params.seed)
+        # the evolutionary search's ε_D is a lower bound too: only the exact one certifies
+        gap["gap_certified"] = gap["gap_certified"] and exact is not None
+        if not gap["gap_certified"]:
+            gap["value_bounds"] = None
+        gap["value"] = expected_rewards(game, MixedStrategy(samples), MixedStrategy(attacker))[0]
+    context.save_artifact("strategy.png", _picture(data, samples, attacker, chosen.point), "image/png")
     return ForestEvaluateOutput(
         exploitability=chosen.total,
         best_response=[list(chosen.point)] * params.lumberjacks,
@@ -175,6 +222,7 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
         method=params.method,
         evolutionary_exploitability=evolutionary.total if evolutionary is not None else None,
         wall_time_s=time.monotonic() - started,
+        **gap,
     )
 
 
@@ -230,6 +278,7 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
         params,
         context,
         data,
+        game,
         defender,
         attacker,
         response,
@@ -240,6 +289,74 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
         game_model_error=solver.model_error if math.isfinite(solver.model_error) else None,
         convergence=convergence,
         timings=solver.timings.as_dict(),
+    )
+
+
+def solve_forest_double_oracle(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    """The double oracle (m = 1): restricted LPs grown by exact best responses until the certified
+    gap is within the tolerance, then the exact evaluator on samples of its mixes."""
+    started = time.monotonic()
+    data = context.forest(params.forest)
+    game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
+    settings = params.double_oracle
+    samples = max(params.params.samples, DOUBLE_ORACLE_SAMPLES)
+    samples = min(samples, max(params.params.samples, MAX_OUTPUT_POSITIONS // params.lumberjacks))
+    solver = ForestDoubleOracle(
+        game,
+        DoubleOracleConfig(tolerance=settings.tolerance, samples=samples, responses=settings.responses),
+        should_stop=context.should_stop,
+    )
+    budget = Budget(max_iterations=settings.max_iterations, max_seconds=settings.max_seconds)
+    result = run_with_context(solver, budget, context, "double_oracle", report=scaled(context.progress, 0.85))
+    context.progress(0.85, f"evaluating: the exact best responses to {samples} samples of each mix", {})
+    defender_mix, attacker_mix = solver.strategy()
+    defender, attacker = defender_mix.samples, attacker_mix.samples  # [S, 1, 2], [S, n, 2]
+    response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    value = expected_rewards(game, defender_mix, attacker_mix)[0]
+    (guards, guard_probabilities), (stops, stop_probabilities) = solver.mixes()
+    support = MixSupport(
+        guards=guards.tolist(),
+        guard_probabilities=guard_probabilities.tolist(),
+        stops=stops.tolist(),
+        stop_probabilities=stop_probabilities.tolist(),
+        duality_gap=solver.gap,
+        value_bounds=[game.lumberjacks * solver.lower, game.lumberjacks * solver.upper],
+    )
+    context.save_artifact("convergence.png", _gap_picture(result.curve), "image/png")
+    return forest_output(
+        params,
+        context,
+        data,
+        game,
+        defender,
+        attacker,
+        response,
+        value,
+        started,
+        iterations=result.iterations,
+        stop_reason=result.stop_reason,
+        convergence=result.curve,
+        support=support,
+    )
+
+
+def _gap_picture(curve: list[dict[str, float]]) -> bytes:
+    return render_curves(
+        [
+            (
+                "duality gap ε_D + ε_A: certified (fine searches), else screening",
+                [(p["iteration"], p.get("duality_gap", p["screening_gap"])) for p in curve],
+            ),
+            (
+                "the value's lower bound -ε_D",
+                [(p["iteration"], p["value_lower"]) for p in curve if "value_lower" in p],
+            ),
+            (
+                "the value's upper bound ε_A",
+                [(p["iteration"], p["value_upper"]) for p in curve if "value_upper" in p],
+            ),
+        ],
+        x_label="iterations",
     )
 
 
@@ -271,6 +388,7 @@ def _convergence_picture(convergence: list[dict[str, float]]) -> bytes:
 FOREST_SOLVERS: dict[str, Callable[[ForestSolveInput, JobContext], ForestSolveOutput]] = {
     "dlp": solve_forest_dlp,
     "deepfp": solve_forest_deepfp,
+    "double_oracle": solve_forest_double_oracle,
 }
 """forest.solve's algorithms by name (`ForestSolveInput.algorithm`)"""
 

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from engine.games.forest import TWO_PI, ForestGame, path_distance_sq, polar_to_cartesian
+from engine.solvers.forest_capture import axes_close, capture_sets
 from engine.solvers.forest_exploitability import polar_grid
 
 
@@ -46,7 +47,6 @@ class ForestDefenderOracle:
         self.game, self.batch, self.rounds, self.max_sets = game, batch, rounds, max_sets
         self.segments = segments
         """quarter-circle segments of the polygons: inscribed, so a polygon point is truly within R_g"""
-        self._disk = shapely.Point(0.0, 0.0).buffer(1.0, quad_segs=16)
 
     def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
         """opponent_actions [N, n, 2] polar -> guards [m, 2] polar."""
@@ -55,13 +55,7 @@ class ForestDefenderOracle:
 
     def capture_sets(self, stops: np.ndarray) -> np.ndarray:
         """[L, 2] polar stops -> [L] shapely polygons: guard positions that ambush each lumberjack."""
-        rho, phi = stops[:, 0], stops[:, 1]
-        path = np.stack(
-            (np.stack((rho * np.cos(phi), rho * np.sin(phi)), -1), np.stack((np.cos(phi), np.sin(phi)), -1)),
-            axis=1,
-        )  # [L, 2 endpoints, 2]
-        capsules = shapely.buffer(shapely.linestrings(path), self.game.guard_radius, quad_segs=self.segments)
-        return shapely.intersection(capsules, self._disk)  # guards stand inside the forest
+        return capture_sets(stops, self.game.guard_radius, self.segments)
 
     def allocate(self, stops: Tensor) -> Tensor:
         """[L, 2] polar lumberjack stops -> [m, 2] polar guard positions."""
@@ -76,7 +70,7 @@ class ForestDefenderOracle:
         weights = (game.chop(torch.from_numpy(cartesian)).numpy() + game.ambush_penalty) * multiplicity  # [L]
         base = self.capture_sets(stops_np)
         polygons, members = [base], [np.eye(count, dtype=bool)]  # members[k]: [S_k, L] lumberjacks per set
-        adjacent = self._axes_close(cartesian, stops_np[:, 1])  # [L, L]
+        adjacent = axes_close(stops_np, game.guard_radius)  # [L, L]
         frontier_polys, frontier_members = base, members[0]
         frontier_last = np.arange(count)  # the highest lumberjack index in each frontier set
         for _ in range(self.rounds):
@@ -105,13 +99,6 @@ class ForestDefenderOracle:
             members.append(new_members)
             frontier_polys, frontier_members, frontier_last = merged, new_members, lumberjack
         return self._greedy(np.concatenate(polygons), np.concatenate(members), weights, stops_np)
-
-    def _axes_close(self, cartesian: np.ndarray, phi: np.ndarray) -> np.ndarray:
-        """[L, L]: the two radial paths pass within 2 R_g (else their capture sets cannot meet)."""
-        ends = np.stack((np.cos(phi), np.sin(phi)), -1)
-        lines = shapely.linestrings(np.stack((cartesian, ends), axis=1))
-        distance = shapely.distance(lines[:, None], lines[None, :])  # [L, L]
-        return distance <= 2 * self.game.guard_radius + 1e-9
 
     def _greedy(
         self, polygons: np.ndarray, members: np.ndarray, weights: np.ndarray, stops: np.ndarray
@@ -188,3 +175,23 @@ class ForestAttackerOracle:
                 self.observe(guards, 1.0)
         best = self.stops[int(self.values().argmax())]
         return best.expand(self.game.lumberjacks, 2).clone()
+
+
+def greedy_defender_response(
+    game: ForestGame, attacker: Tensor, seed: int = 0, batches: tuple[int, ...] = (3, 3, 3, 10, 10, 30)
+) -> tuple[Tensor, float]:
+    """A good m-guard answer to attacker samples [S, n, 2] -> (guards [m, 2], E[r_D] against all S).
+
+    No exact defender best response is known for m > 1, so this is Algorithm 3 on several draws of
+    `batches` attacker samples each, every candidate scored against every sample: the best is a
+    lower bound on ε_A (a gap from it understates the true gap, so it is no certificate).
+    """
+    generator = torch.Generator().manual_seed(seed)
+    best_guards, best_value = None, -float("inf")
+    for batch in batches:
+        guards = ForestDefenderOracle(game, batch=min(batch, attacker.shape[0])).respond(attacker, generator)
+        value = float(game.reward(guards.unsqueeze(0).expand(attacker.shape[0], -1, -1), attacker)[0].mean())
+        if value > best_value:
+            best_guards, best_value = guards, value
+    assert best_guards is not None
+    return best_guards, best_value

@@ -73,3 +73,64 @@ class MatrixLPSolver:
             self.game.mixed(torch.from_numpy(row), Player.DEFENDER),
             self.game.mixed(torch.from_numpy(column), Player.ATTACKER),
         )
+
+
+class GrowingZeroSumLP:
+    """`solve_zero_sum`'s LP for a game that only grows (a double oracle's restricted game): rows
+    and columns are added in place, and each solve restarts HiGHS' dual simplex from the last
+    basis instead of from scratch. New columns are constraints the old optimum may violate (dual
+    simplex repairs them), new rows are variables at zero (the old basis stays feasible).
+
+    Variables: v (free), then x_1 … x_rows >= 0; constraints: Σx = 1, then x·A_j - v >= 0 per column.
+    """
+
+    def __init__(self) -> None:
+        import highspy
+
+        self._highs = highspy.Highs()
+        self._highs.setOptionValue("output_flag", False)
+        self._highs.setOptionValue("solver", "simplex")
+        self._highs.addVar(-highspy.kHighsInf, highspy.kHighsInf)
+        self._highs.changeColCost(0, -1.0)  # minimise -v
+        self._highs.addRow(1.0, 1.0, 0, np.zeros(0, dtype=np.int32), np.zeros(0))  # Σx = 1
+        self._inf = highspy.kHighsInf
+        self._ok = highspy.HighsModelStatus.kOptimal
+        self.rows = 0
+        self.columns = 0
+
+    def add_rows(self, payoffs: np.ndarray) -> None:
+        """New row actions with their payoffs [a, columns] against every existing column."""
+        payoffs = np.asarray(payoffs, dtype=np.float64)
+        if payoffs.ndim != 2 or payoffs.shape[1] != self.columns:
+            raise ValueError(f"new rows need one payoff per column ({self.columns})")
+        for row in payoffs:
+            indices = np.arange(self.columns + 1, dtype=np.int32)  # constraint 0 is Σx = 1
+            self._highs.addCol(0.0, 0.0, self._inf, indices.size, indices, np.concatenate(([1.0], row)))
+            self.rows += 1
+
+    def add_columns(self, payoffs: np.ndarray) -> None:
+        """New column actions with their payoffs [rows, b] against every existing row."""
+        payoffs = np.asarray(payoffs, dtype=np.float64)
+        if payoffs.ndim != 2 or payoffs.shape[0] != self.rows:
+            raise ValueError(f"new columns need one payoff per row ({self.rows})")
+        for column in payoffs.T:
+            indices = np.arange(self.rows + 1, dtype=np.int32)  # variable 0 is v
+            self._highs.addRow(0.0, self._inf, indices.size, indices, np.concatenate(([-1.0], column)))
+            self.columns += 1
+
+    def solve(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(row strategy [rows], column strategy [columns], value), as `solve_zero_sum` answers."""
+        self._highs.run()
+        if self._highs.getModelStatus() != self._ok:
+            raise RuntimeError(
+                f"the LP solver failed: {self._highs.modelStatusToString(self._highs.getModelStatus())}"
+            )
+        solution = self._highs.getSolution()
+        values = np.asarray(solution.col_value)
+        row_strategy = np.clip(values[1:], 0.0, None)
+        column_strategy = np.abs(np.asarray(solution.row_dual)[1:])  # x·A_j - v >= 0: duals of one sign
+        return (
+            row_strategy / row_strategy.sum(),
+            column_strategy / column_strategy.sum(),
+            float(values[0]) + 0.0,
+        )

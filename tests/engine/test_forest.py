@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from engine.games import forest as forest_module
 from engine.games.base import Game, Player
 from engine.games.forest import Forest, ForestGame
-from engine.games.forest_presets import PRESETS, preset_density, preset_forest
+from engine.games.forest_presets import GENERATED, PRESETS, generated_forest, preset_density, preset_forest
+from forests.generated import generated_density, named_density
 
 THREE_TREES = Forest.from_trees([[0.3, 0.0], [0.32, 0.0], [0.5, 0.0]])
 
@@ -172,3 +174,32 @@ def test_chop_counts_are_chunked_without_changing_them() -> None:
     torch.testing.assert_close(forest.chop_mass_exact(stops, 0.1, max_pairs=10_000), whole)
     expected = brute_force_mass(forest.points.numpy(), forest.weights.numpy(), stops.numpy(), 0.1)
     np.testing.assert_allclose(whole.numpy(), expected, rtol=1e-9)
+
+
+def test_chop_fields_are_built_once_per_forest_and_radius() -> None:
+    forest = Forest.from_trees([[0.1, 0.2], [-0.4, 0.3]])
+    first = ForestGame(forest)
+    again = ForestGame(Forest.from_trees([[0.1, 0.2], [-0.4, 0.3]]))  # equal content, another object
+    assert again.chop is first.chop
+    assert ForestGame(forest, chop_radius=0.05).chop is not first.chop
+    moved = ForestGame(Forest.from_trees([[0.1, 0.2], [-0.4, 0.31]]))
+    assert moved.chop is not first.chop  # content, not identity, is the key: no stale field
+    assert float(moved.chop(torch.tensor([[-0.4, 0.31]], dtype=torch.float64))) == pytest.approx(1.0)
+    for radius in np.linspace(0.011, 0.2, forest_module.CHOP_CACHE_ENTRIES + 4):  # the cache stays bounded
+        ForestGame(forest, chop_radius=float(radius))
+    assert len(forest_module._chop_cache) <= forest_module.CHOP_CACHE_ENTRIES
+
+
+@pytest.mark.parametrize("name", list(GENERATED))
+def test_generated_forests_are_fixed_and_unlike_each_other(name: str) -> None:
+    density = named_density(name)
+    assert np.array_equal(density, named_density(name))  # a name always means one forest
+    assert density.shape == (200, 200) and density.min() >= 0
+    forest = generated_forest(name)
+    assert forest.total == pytest.approx(10_000)
+    kind, seed = GENERATED[name]
+    other = generated_density(kind, seed + 100)
+    assert not np.allclose(density, other)
+    # every kind concentrates its trees: the densest tenth of the disc holds most of them
+    weights = np.sort(forest.weights.numpy())[::-1]
+    assert weights[: len(weights) // 10].sum() > 0.5 * weights.sum()

@@ -110,6 +110,16 @@ def test_forest_jobs_check_their_inputs(stack: Stack, client: Client) -> None:
     assert_problem(post({"forest": forest.id, "guards": 65}), 422, "/input/guards")
     assert_problem(post({"forest": forest.id, "algorithm": "dlp", "guards": 2}), 422, "/input/guards")
     assert_problem(post({"forest": forest.id, "guards": 17}), 422, "/input/guards")  # deepfp: m <= 16
+    assert_problem(
+        post({"forest": forest.id, "algorithm": "double_oracle", "guards": 2}), 422, "/input/guards"
+    )
+    double_oracle = {"forest": forest.id, "algorithm": "double_oracle", "lumberjacks": 17}
+    assert_problem(post(double_oracle), 422, "/input/lumberjacks")
+    assert_problem(
+        post({"forest": forest.id, "double_oracle": {"max_seconds": 601}}),
+        422,
+        "/input/double_oracle/max_seconds",
+    )
     assert_problem(post({"forest": forest.id, "deepfp": {"games": 5}}), 422, "/input/deepfp/games")
     assert_problem(
         post({"forest": forest.id, "deepfp": {"reward_model": "exact"}}), 422, "/input/deepfp/reward_model"
@@ -127,7 +137,13 @@ def test_solve_a_forest_with_dlp_and_evaluate_its_strategy(client: Client, tmp_p
     assert len(solution.defender.samples) == 1000 and solution.defender.coordinates == "polar"
     assert solution.lp_value is not None
     assert -solution.lp_value - 0.5 <= solution.exploitability <= 1.25 * -solution.lp_value
-    assert solution.duality_gap >= 0
+    # one guard: the gap is certified, and brackets the value
+    assert solution.gap_certified and solution.duality_gap >= 0
+    assert solution.duality_gap == pytest.approx(solution.exploitability + solution.attacker_exploitability)
+    assert solution.value_bounds == pytest.approx(
+        [-solution.exploitability, solution.attacker_exploitability]
+    )
+    assert solution.value_bounds[0] <= solution.lp_value + 2.0  # DLP's bins average within a bin
     assert np.asarray(solution.bin_probabilities).shape == (72, 20)
     assert np.asarray(solution.defender.density[0]).sum() == pytest.approx(1.0)
     plot = solution.save_plot(tmp_path / "strategy.png")
@@ -138,6 +154,41 @@ def test_solve_a_forest_with_dlp_and_evaluate_its_strategy(client: Client, tmp_p
         timeout=120,
     )
     assert scored["exploitability"] == pytest.approx(solution.exploitability, rel=1e-6)
+
+
+def test_the_double_oracle_certifies_its_answer_on_clustered_f5(client: Client, tmp_path: Path) -> None:
+    forest = client.forests.upload(preset="F5")
+    solution = client.solve_forest(forest, algorithm="double_oracle", lumberjacks=2, timeout=240)
+    assert solution.algorithm == "double_oracle" and solution.stop_reason == "converged"
+    assert solution.gap_certified and 0 <= solution.duality_gap <= 0.01 * abs(solution.value)
+    lower, upper = solution.value_bounds
+    assert lower == pytest.approx(-solution.exploitability) and upper == solution.attacker_exploitability
+    assert lower <= solution.value <= upper
+    # the exact mixes the samples round, and their own certificate
+    support = solution.support
+    assert sum(support.guard_probabilities) == pytest.approx(1.0)
+    assert sum(support.stop_probabilities) == pytest.approx(1.0)
+    assert 0 <= support.duality_gap <= 0.01 * abs(solution.value)
+    assert np.asarray(solution.attacker.samples).shape == (5000, 2, 2)  # at least 5000 samples of a mix
+    reported = [e.data for e in client.jobs.events(solution.job_id) if e.type == "progress"]
+    assert any("screening_gap" in data for data in reported)
+    picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
+    assert picture.size[0] == 640
+    # the evaluator, given both sides, reproduces the certificate
+    scored = client.solve(
+        "forest.evaluate",
+        {
+            "forest": forest.id,
+            "lumberjacks": 2,
+            "defender": {"samples": solution.defender.samples},
+            "attacker": {"samples": solution.attacker.samples},
+        },
+        timeout=120,
+    )
+    assert scored["exploitability"] == pytest.approx(solution.exploitability, rel=1e-6)
+    assert scored["attacker_exploitability"] == pytest.approx(solution.attacker_exploitability, rel=1e-6)
+    assert scored["duality_gap"] == pytest.approx(solution.duality_gap, abs=1e-6)
+    assert scored["gap_certified"] and scored["value"] == pytest.approx(solution.value, rel=1e-6)
 
 
 def test_evaluate_rejects_malformed_samples(client: Client) -> None:
