@@ -82,6 +82,10 @@ def main() -> None:
                 "stop_reason": output.stop_reason,
                 "wall_s": round(time.monotonic() - started, 1),
             }
+            if algorithm == "deepfp":
+                row["curve"] = [
+                    [int(point["games"]), round(point["exploitability"], 2)] for point in output.convergence
+                ]
             if output.support is not None:
                 row["mix_gap"] = round(output.support.duality_gap, 3)
                 row["support"] = [len(output.support.guards), len(output.support.stops)]

@@ -67,10 +67,10 @@ the best epoch on validation ADE, random mirror images and speeds; 20–40 epoch
 frame the best epoch was the last of 20)"""
 PEDESTRIAN_OPTIONS = {**PEDESTRIAN_LOCALITY, "zero_init": True}
 """and training starts at constant velocity: the Δv head at zero"""
-FOLD_SEEDS = {"eth": 1, "hotel": 2, "univ": 2, "zara1": 0, "zara2": 0}
+FOLD_SEEDS = {"eth": 1, "hotel": 2, "univ": 2, "zara1": 3, "zara2": 3}
 """the seed of each fold with the best validation ADE: of seeds 0, 1, 2 in the agent frame
-(BENCHMARKS.md, "ETH-UCY folds"); in the heading frame that seed, and for eth also seed 1, which
-validation preferred (BENCHMARKS.md, "The heading frame")"""
+(BENCHMARKS.md, "ETH-UCY folds"); in the heading frame of that seed, seed 3 and (eth, zara1,
+zara2) seed 1 (BENCHMARKS.md, "The heading frame")"""
 
 SHIPPED: dict[str, dict] = {
     "fqa-eth-ucy": {

@@ -23,6 +23,7 @@ strategies returned are the ones that attain them.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +35,8 @@ from engine.games.forest import ForestGame, path_distance_sq, polar_to_cartesian
 from engine.solvers.forest_exploitability import (
     StopCheck,
     guard_values,
-    meeting_maximum,
+    meeting_maxima,
+    merged,
     separated_maxima,
     stop_values,
 )
@@ -49,6 +51,8 @@ class DoubleOracleConfig:
     """... or at most this (a forest with no trees has value 0)"""
     samples: int = 1000
     """samples of each side's mix in `strategy()`"""
+    average: int = 8
+    """certify the average of this many last restricted equilibria too, not only the last"""
     responses: int = 4
     """distinct best-response peaks per side tried each iteration (those that improve join)"""
     radial: int = 101
@@ -117,7 +121,8 @@ class ForestDoubleOracle:
         """the best certified bounds on the one-lumberjack value so far"""
         self._defender: tuple[Tensor, np.ndarray] | None = None  # the (points, mix) attaining `lower`
         self._attacker: tuple[Tensor, np.ndarray] | None = None  # the (points, mix) attaining `upper`
-        self._latest: tuple[Tensor, np.ndarray, Tensor, np.ndarray] | None = None  # the last LP's mixes
+        self._recent: deque[tuple[Tensor, np.ndarray, Tensor, np.ndarray]] = deque(maxlen=self.config.average)
+        """the last LPs' mixes (supports only), newest last"""
         self.best_stop: tuple[float, float] = first[0][0]
         """the attacker's best response to the defender mix that attains `lower`"""
         self.iterations = 0
@@ -145,8 +150,10 @@ class ForestDoubleOracle:
             self.game.guard_radius / 2,
             *self._grid(fine),
         )
-        meeting = meeting_maximum(self.game, stops.unsqueeze(1), weights, self.should_stop)
-        return sorted([*maxima, meeting], key=lambda item: -item[1])
+        meeting = meeting_maxima(
+            self.game, stops.unsqueeze(1), self.config.responses, weights, self.should_stop
+        )
+        return sorted([*maxima, *meeting], key=lambda item: -item[1])
 
     @property
     def gap(self) -> float:
@@ -171,13 +178,56 @@ class ForestDoubleOracle:
         return self._within_tolerance(self.gap)
 
     def certify(self) -> tuple[Maxima, Maxima]:
-        """The fine searches against the last LP's mixes: they tighten the certified bounds when
-        they can. -> (stop maxima, guard maxima)."""
-        if self._latest is None:
+        """The fine searches against the last LP's mixes, and against the average of the last
+        `average` LPs' mixes: they tighten the certified bounds when they can. -> (stop maxima,
+        guard maxima) against the last mixes.
+
+        The restricted game's optimal mixes are many; the LP returns a vertex, which can leave
+        holes between its points that a stop outside the restricted set exploits (F2: the
+        defender's bound lagged the value by 1.4% while the attacker's was tight). The average of
+        successive vertices fills them."""
+        if not self._recent:
             raise RuntimeError("call step() first")
-        guards, guard_mix, stops, stop_mix = self._latest
+        guards, guard_mix, stops, stop_mix = self._recent[-1]
         stop_maxima = self._stop_maxima(guards, guard_mix, fine=True)
         guard_maxima = self._guard_maxima(stops, stop_mix, fine=True)
+        self._bound(guards, guard_mix, stop_maxima, stops, stop_mix, guard_maxima)
+        if len(self._recent) > 1:
+            count = len(self._recent)
+            guards, guard_weights = merged(
+                torch.cat([entry[0] for entry in self._recent]).unsqueeze(1),
+                torch.from_numpy(np.concatenate([entry[1] for entry in self._recent]) / count),
+            )
+            stops, stop_weights = merged(
+                torch.cat([entry[2] for entry in self._recent]).unsqueeze(1),
+                torch.from_numpy(np.concatenate([entry[3] for entry in self._recent]) / count),
+            )
+            guards, guard_mix, stops, stop_mix = (
+                guards[:, 0],
+                guard_weights.numpy(),
+                stops[:, 0],
+                stop_weights.numpy(),
+            )
+            self._bound(
+                guards,
+                guard_mix,
+                self._stop_maxima(guards, guard_mix, fine=True),
+                stops,
+                stop_mix,
+                self._guard_maxima(stops, stop_mix, fine=True),
+            )
+        return stop_maxima, guard_maxima
+
+    def _bound(
+        self,
+        guards: Tensor,
+        guard_mix: np.ndarray,
+        stop_maxima: Maxima,
+        stops: Tensor,
+        stop_mix: np.ndarray,
+        guard_maxima: Maxima,
+    ) -> None:
+        """Keep each mix whose fine best response certifies a tighter bound than the best so far."""
         if -stop_maxima[0][1] > self.lower:
             self.lower = -stop_maxima[0][1]
             self._defender = (guards, guard_mix)
@@ -185,14 +235,13 @@ class ForestDoubleOracle:
         if guard_maxima[0][1] < self.upper:
             self.upper = guard_maxima[0][1]
             self._attacker = (stops, stop_mix)
-        return stop_maxima, guard_maxima
 
     def step(self) -> dict[str, float]:
         defender_mix, attacker_mix, self.restricted_value = self.lp.solve()
         # the searches play only the supports: a few dozen of the hundreds of positions held
         guards, guard_mix = _support(self.guards, defender_mix)
         stops, stop_mix = _support(self.stops, attacker_mix)
-        self._latest = (guards, guard_mix, stops, stop_mix)
+        self._recent.append((guards, guard_mix, stops, stop_mix))
         stop_maxima = self._stop_maxima(guards, guard_mix, fine=False)
         guard_maxima = self._guard_maxima(stops, stop_mix, fine=False)
         self.screening_gap = stop_maxima[0][1] + guard_maxima[0][1]

@@ -169,7 +169,7 @@ def test_the_double_oracle_certifies_its_answer_on_clustered_f5(client: Client, 
     assert sum(support.guard_probabilities) == pytest.approx(1.0)
     assert sum(support.stop_probabilities) == pytest.approx(1.0)
     assert 0 <= support.duality_gap <= 0.01 * abs(solution.value)
-    assert np.asarray(solution.attacker.samples).shape == (5000, 2, 2)  # at least 5000 samples of a mix
+    assert np.asarray(solution.attacker.samples).shape == (20_000, 2, 2)  # at least 20,000 samples of a mix
     reported = [e.data for e in client.jobs.events(solution.job_id) if e.type == "progress"]
     assert any("screening_gap" in data for data in reported)
     picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
