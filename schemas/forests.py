@@ -309,7 +309,7 @@ class MixSupport(BaseModel):
     guard_probabilities: list[float]
     stops: list[list[float]] = Field(description="Lumberjack stops [rho, phi] with positive probability.")
     stop_probabilities: list[float]
-    duality_gap: float = Field(description="The certified ε_D + ε_A of these exact mixes (n lumberjacks).")
+    duality_gap: float = Field(description="The certified ε_D + ε_A of these mixes (n lumberjacks).")
     value_bounds: list[float] = Field(description="[lower, upper] on the game's value from these mixes.")
 
 
@@ -365,8 +365,8 @@ class ForestSolveOutput(BaseModel):
     iterations: int | None = Field(default=None, description="double_oracle: restricted games solved.")
     support: MixSupport | None = Field(
         default=None,
-        description="double_oracle: the exact mixes the samples round, per lumberjack (every lumberjack "
-        "draws from the attacker's), and their own certified gap.",
+        description="double_oracle: the certified mixes as points with probabilities (the samples "
+        "repeat them), per lumberjack (every lumberjack draws from the attacker's), and their gap.",
     )
 
 

@@ -44,11 +44,9 @@ from schemas.forests import (
 
 DOUBLE_ORACLE_SAMPLES = 20_000
 """at least this many samples of a double oracle's mixes: their supports run to hundreds of points,
-which few samples round badly (F1: a gap of 1.3% of |value| at 1000, 0.14% at 2000; G3 at 5000:
-1.5% against the mix's 0.7%). The samples repeat the support's points, which the evaluator merges."""
-DOUBLE_ORACLE_MARGIN = 0.8
-"""the mixes are certified to this fraction of the tolerance: rounding them to samples (what the
-answer's gap is measured on) takes some of the rest (G4: 0.9% for the mixes, 1.18% for samples)"""
+and what it certifies is the mixes rounded to the samples, which coarse rounding makes worse (F1's
+282-point mix lost 1.7% of ε_D at 20,000 before rounding was certified too). The samples repeat
+points, which the evaluator merges."""
 MAX_OUTPUT_POSITIONS = 200_000
 """samples × resources of one side in an output, as an input strategy may hold"""
 
@@ -307,9 +305,7 @@ def solve_forest_double_oracle(params: ForestSolveInput, context: JobContext) ->
     samples = min(samples, max(params.params.samples, MAX_OUTPUT_POSITIONS // params.lumberjacks))
     solver = ForestDoubleOracle(
         game,
-        DoubleOracleConfig(
-            tolerance=DOUBLE_ORACLE_MARGIN * settings.tolerance, samples=samples, responses=settings.responses
-        ),
+        DoubleOracleConfig(tolerance=settings.tolerance, samples=samples, responses=settings.responses),
         should_stop=context.should_stop,
     )
     budget = Budget(max_iterations=settings.max_iterations, max_seconds=settings.max_seconds)

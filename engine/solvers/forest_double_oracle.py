@@ -77,14 +77,20 @@ def one_lumberjack_payoffs(game: ForestGame, guards: Tensor, stops: Tensor) -> T
     return torch.where(game.ambushes(distance_sq), game.ambush_penalty, -chop)
 
 
-def mix_samples(points: Tensor, probabilities: np.ndarray, count: int) -> Tensor:
-    """`count` samples [count, 2] of a mix over points [K, 2] whose frequencies match the
-    probabilities to 1/count (largest remainders): the samples *are* the mix, without the noise of
-    drawing them at random, so the samples' exploitability is the mix's up to that rounding."""
+def rounded_counts(probabilities: np.ndarray, count: int) -> np.ndarray:
+    """Integer counts summing to `count` within 1 of probabilities·count (largest remainders)."""
     scaled = probabilities / probabilities.sum() * count
     copies = np.floor(scaled).astype(int)
     short = count - int(copies.sum())
     copies[np.argsort(-(scaled - copies), kind="stable")[:short]] += 1
+    return copies
+
+
+def mix_samples(points: Tensor, probabilities: np.ndarray, count: int) -> Tensor:
+    """`count` samples [count, 2] of a mix over points [K, 2] whose frequencies match the
+    probabilities to 1/count (`rounded_counts`): the samples *are* the mix so rounded, without
+    the noise of drawing them at random."""
+    copies = rounded_counts(probabilities, count)
     return points[torch.from_numpy(np.repeat(np.arange(points.shape[0]), copies))]
 
 
@@ -188,7 +194,7 @@ class ForestDoubleOracle:
         successive vertices fills them."""
         if not self._recent:
             raise RuntimeError("call step() first")
-        guards, guard_mix, stops, stop_mix = self._recent[-1]
+        guards, guard_mix, stops, stop_mix = self._rounded(*self._recent[-1])
         stop_maxima = self._stop_maxima(guards, guard_mix, fine=True)
         guard_maxima = self._guard_maxima(stops, stop_mix, fine=True)
         self._bound(guards, guard_mix, stop_maxima, stops, stop_mix, guard_maxima)
@@ -202,11 +208,8 @@ class ForestDoubleOracle:
                 torch.cat([entry[2] for entry in self._recent]).unsqueeze(1),
                 torch.from_numpy(np.concatenate([entry[3] for entry in self._recent]) / count),
             )
-            guards, guard_mix, stops, stop_mix = (
-                guards[:, 0],
-                guard_weights.numpy(),
-                stops[:, 0],
-                stop_weights.numpy(),
+            guards, guard_mix, stops, stop_mix = self._rounded(
+                guards[:, 0], guard_weights.numpy(), stops[:, 0], stop_weights.numpy()
             )
             self._bound(
                 guards,
@@ -218,6 +221,21 @@ class ForestDoubleOracle:
             )
         return stop_maxima, guard_maxima
 
+    def _rounded(
+        self, guards: Tensor, guard_mix: np.ndarray, stops: Tensor, stop_mix: np.ndarray
+    ) -> tuple[Tensor, np.ndarray, Tensor, np.ndarray]:
+        """Both mixes rounded to `config.samples` samples, points of no sample dropped. Rounding
+        282 F1 guard positions to 20,000 samples moved ε_D by 1.7%: certify the rounded mixes."""
+        guard_counts = rounded_counts(guard_mix, self.config.samples)
+        stop_counts = rounded_counts(stop_mix, self.config.samples)
+        keep_guards, keep_stops = guard_counts > 0, stop_counts > 0
+        return (
+            guards[torch.from_numpy(keep_guards)],
+            guard_counts[keep_guards] / self.config.samples,
+            stops[torch.from_numpy(keep_stops)],
+            stop_counts[keep_stops] / self.config.samples,
+        )
+
     def _bound(
         self,
         guards: Tensor,
@@ -227,7 +245,8 @@ class ForestDoubleOracle:
         stop_mix: np.ndarray,
         guard_maxima: Maxima,
     ) -> None:
-        """Keep each mix whose fine best response certifies a tighter bound than the best so far."""
+        """Keep each mix whose fine best response certifies a tighter bound than the best so far
+        (the mixes as rounded to `config.samples` samples: what is certified is what is served)."""
         if -stop_maxima[0][1] > self.lower:
             self.lower = -stop_maxima[0][1]
             self._defender = (guards, guard_mix)

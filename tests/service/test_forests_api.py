@@ -261,6 +261,10 @@ def test_solve_a_forest_with_deepfp_reports_progress_and_plots(client: Client, t
     assert solution.exploitability == pytest.approx(solution.convergence[-1]["exploitability"])
     assert solution.value == pytest.approx(solution.convergence[-1]["reward_defender"])
     assert solution.timings["oracle"] > 0 and solution.timings["evaluation"] > 0
+    # two guards: ε_A comes from the greedy oracle, so the gap is an estimate, not a certificate
+    assert solution.gap_certified is False and solution.value_bounds is None
+    assert solution.duality_gap == pytest.approx(solution.exploitability + solution.attacker_exploitability)
+    assert np.asarray(solution.defender_best_response).shape == (2, 2)
     reported = [e.data for e in client.jobs.events(solution.job_id) if e.type == "progress"]
     assert any("exploitability" in data for data in reported)
     picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
