@@ -35,9 +35,12 @@ class Inexpressible(NamedTuple):  # not a dataclass: schemathesis loads this fil
 
 
 def _cartesian(body: Any) -> bool:
-    return (
-        isinstance(body, dict)
-        and (body.get("input") or {}).get("defender", {}).get("coordinates") == "cartesian"
+    if not isinstance(body, dict):
+        return False
+    given = body.get("input") or {}
+    return any(
+        isinstance(given.get(side), dict) and given[side].get("coordinates") == "cartesian"
+        for side in ("defender", "attacker")
     )
 
 
@@ -92,7 +95,7 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "validation_error",
-            "/input/defender/samples",
+            r"/input/(defender|attacker)/samples",
             r"but sample 0 has|samples × resources",
             "every sample holds as many resources as the first, and samples × resources <= 200,000: "
             "JSON Schema cannot compare lengths or multiply them",
@@ -100,10 +103,18 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "validation_error",
-            "/input/defender/coordinates",
+            r"/input/(defender|attacker)/coordinates",
             r"outside \[0, 1\]",
             "a cartesian position must lie in the unit disk (x² + y² <= 1): not linear in x and y",
             _cartesian,
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/attacker",
+            "each attacker sample needs lumberjacks",
+            "forest.evaluate's attacker samples hold `lumberjacks` stops each: JSON Schema cannot compare "
+            "an array's length with another field's value",
         ),
         Inexpressible(
             422,
