@@ -129,9 +129,6 @@ class ForestDoubleOracle:
         self._attacker: tuple[Tensor, np.ndarray] | None = None  # the (points, mix) attaining `upper`
         self._recent: deque[tuple[Tensor, np.ndarray, Tensor, np.ndarray]] = deque(maxlen=self.config.average)
         """the last LPs' mixes (supports only), newest last"""
-        self.best_stop: tuple[float, float] = first[0][0]
-        """the attacker's best response to the defender mix that attains `lower`"""
-        self.iterations = 0
 
     def _grid(self, fine: bool) -> tuple[int, int]:
         config = self.config
@@ -194,10 +191,7 @@ class ForestDoubleOracle:
         successive vertices fills them."""
         if not self._recent:
             raise RuntimeError("call step() first")
-        guards, guard_mix, stops, stop_mix = self._rounded(*self._recent[-1])
-        stop_maxima = self._stop_maxima(guards, guard_mix, fine=True)
-        guard_maxima = self._guard_maxima(stops, stop_mix, fine=True)
-        self._bound(guards, guard_mix, stop_maxima, stops, stop_mix, guard_maxima)
+        latest = self._certified(*self._recent[-1])
         if len(self._recent) > 1:
             count = len(self._recent)
             guards, guard_weights = merged(
@@ -208,17 +202,24 @@ class ForestDoubleOracle:
                 torch.cat([entry[2] for entry in self._recent]).unsqueeze(1),
                 torch.from_numpy(np.concatenate([entry[3] for entry in self._recent]) / count),
             )
-            guards, guard_mix, stops, stop_mix = self._rounded(
-                guards[:, 0], guard_weights.numpy(), stops[:, 0], stop_weights.numpy()
-            )
-            self._bound(
-                guards,
-                guard_mix,
-                self._stop_maxima(guards, guard_mix, fine=True),
-                stops,
-                stop_mix,
-                self._guard_maxima(stops, stop_mix, fine=True),
-            )
+            self._certified(guards[:, 0], guard_weights.numpy(), stops[:, 0], stop_weights.numpy())
+        return latest
+
+    def _certified(
+        self, guards: Tensor, guard_mix: np.ndarray, stops: Tensor, stop_mix: np.ndarray
+    ) -> tuple[Maxima, Maxima]:
+        """Round both mixes to the samples, run the fine searches against them, and keep each
+        whose best response certifies a tighter bound than the best so far (what is certified is
+        what is served). -> (stop maxima, guard maxima)."""
+        guards, guard_mix, stops, stop_mix = self._rounded(guards, guard_mix, stops, stop_mix)
+        stop_maxima = self._stop_maxima(guards, guard_mix, fine=True)
+        guard_maxima = self._guard_maxima(stops, stop_mix, fine=True)
+        if -stop_maxima[0][1] > self.lower:
+            self.lower = -stop_maxima[0][1]
+            self._defender = (guards, guard_mix)
+        if guard_maxima[0][1] < self.upper:
+            self.upper = guard_maxima[0][1]
+            self._attacker = (stops, stop_mix)
         return stop_maxima, guard_maxima
 
     def _rounded(
@@ -236,25 +237,6 @@ class ForestDoubleOracle:
             stop_counts[keep_stops] / self.config.samples,
         )
 
-    def _bound(
-        self,
-        guards: Tensor,
-        guard_mix: np.ndarray,
-        stop_maxima: Maxima,
-        stops: Tensor,
-        stop_mix: np.ndarray,
-        guard_maxima: Maxima,
-    ) -> None:
-        """Keep each mix whose fine best response certifies a tighter bound than the best so far
-        (the mixes as rounded to `config.samples` samples: what is certified is what is served)."""
-        if -stop_maxima[0][1] > self.lower:
-            self.lower = -stop_maxima[0][1]
-            self._defender = (guards, guard_mix)
-            self.best_stop = stop_maxima[0][0]
-        if guard_maxima[0][1] < self.upper:
-            self.upper = guard_maxima[0][1]
-            self._attacker = (stops, stop_mix)
-
     def step(self) -> dict[str, float]:
         defender_mix, attacker_mix, self.restricted_value = self.lp.solve()
         # the searches play only the supports: a few dozen of the hundreds of positions held
@@ -266,7 +248,6 @@ class ForestDoubleOracle:
         self.screening_gap = stop_maxima[0][1] + guard_maxima[0][1]
         if self._within_tolerance(self.game.lumberjacks * self.screening_gap):
             stop_maxima, guard_maxima = self.certify()
-        self.iterations += 1
         if not self.done:
             # every peak that beats the restricted value joins: fewer iterations than one per side
             margin = 1e-9 * max(1.0, abs(self.restricted_value))
