@@ -165,12 +165,20 @@ class DeepFPParams(StrictInput):
     oracle_batch: Integer = Field(
         default=3, ge=1, le=32, description="m_D: attacker actions per oracle call."
     )
-    exact_fraction: FiniteFloat = Field(
-        default=0.25,
+    exact_fraction: FiniteFloat | None = Field(
+        default=None,
         ge=0,
         le=1,
         description="Probability that each lumberjack plays the exact best response to the defender's "
-        "belief instead of the attacker network's (0: the thesis's DeepFP, which can miss whole regions).",
+        "belief instead of the attacker network's. Default: 1 for one guard with the exact guard oracle "
+        "(fictitious play with exact best responses on both sides; the network is not trained), else "
+        "0.25. 0: the thesis's DeepFP, which can miss whole regions.",
+    )
+    guard_oracle: Literal["exact", "sampled"] = Field(
+        default="exact",
+        description="The defender's best response. 'exact': for one guard, the best position against the "
+        "attacker's whole belief on a 101×360 grid; 'sampled': Algorithm 3 on oracle_batch attacker "
+        "actions (the thesis's, and always used for several guards).",
     )
     reward_model: Literal["surrogate", "learned"] = Field(
         default="surrogate",

@@ -22,17 +22,19 @@ from engine.solvers.base import Budget
 from engine.solvers.deepfp import DeepFPConfig
 from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.forest_deepfp import forest_deepfp_solver
-from engine.solvers.forest_double_oracle import DoubleOracleConfig, ForestDoubleOracle
+from engine.solvers.forest_double_oracle import DoubleOracleConfig, ForestDoubleOracle, mix_samples
 from engine.solvers.forest_exploitability import (
     ForestBestResponse,
     defender_best_response,
     evolutionary_exploitability,
+    merged,
 )
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.forest_oracle import greedy_defender_response
 from forests.records import ForestData
 from forests.render import render_curves, render_forest
 from schemas.forests import (
+    DeepFPParams,
     ForestEvaluateInput,
     ForestEvaluateOutput,
     ForestParams,
@@ -228,6 +230,14 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
     )
 
 
+def deepfp_exact_fraction(settings: DeepFPParams, guards: int) -> float:
+    """The attacker's `exact_fraction`: as asked, else 1 where the defender's oracle is exact too
+    (one guard, the guard tally), else 0.25, the best of the sweeps with Algorithm 3 (BENCHMARKS)."""
+    if settings.exact_fraction is not None:
+        return settings.exact_fraction
+    return 1.0 if guards == 1 and settings.guard_oracle == "exact" else 0.25
+
+
 def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
     """DeepFP (Algorithm 2 with the oracle of Algorithm 3), then the exact evaluator on its beliefs."""
     started = time.monotonic()
@@ -237,7 +247,7 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
     config = DeepFPConfig(
         max_games=settings.games,
         memory_fraction=settings.memory_fraction,
-        exact_fraction=settings.exact_fraction,
+        exact_fraction=deepfp_exact_fraction(settings, params.guards),
         reward_model=settings.reward_model,
         model_pretrain_steps=settings.model_pretrain_steps,
         seed=params.params.seed,
@@ -249,6 +259,7 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
         evaluate_every=settings.evaluate_every,
         eval_samples=settings.evaluation_samples,
         should_stop=context.should_stop,
+        exact_guard=settings.guard_oracle == "exact",
     )
     budget = Budget(max_iterations=settings.games, max_seconds=settings.max_seconds)
     result = run_with_context(solver, budget, context, "deepfp", report=scaled(context.progress, 0.9))
@@ -363,12 +374,15 @@ def _gap_picture(curve: list[dict[str, float]]) -> bytes:
 
 
 def _belief_samples(belief: MixedStrategy, count: int) -> torch.Tensor:
-    """Exactly `count` samples of an empirical belief: evenly thinned, or each game repeated in turn
-    when fewer games were played (a solve stopped early by its clock): the same distribution."""
+    """Exactly `count` samples of an empirical belief. Fictitious play with exact oracles repeats a
+    few hundred actions: then the samples are the distinct actions in counts rounded from their
+    frequencies (`mix_samples`), which even thinning of a cycling play would misweight (so also
+    when fewer games were played than `count`). Otherwise evenly thinned."""
     played = belief.samples.shape[0]
-    if played >= count:
-        return belief.thinned(count).samples
-    return belief.samples[torch.arange(count) % played]
+    distinct, probability = merged(belief.samples, torch.full((played,), 1.0 / played, dtype=torch.float64))
+    if distinct.shape[0] <= count:
+        return mix_samples(distinct, probability.numpy(), count)
+    return belief.thinned(count).samples
 
 
 def _convergence_picture(convergence: list[dict[str, float]]) -> bytes:

@@ -14,7 +14,8 @@ in the networks' actions, as in the simple games of §6.3.1.
 Beyond the thesis, a network player can be assisted by an exact best-response oracle
 (`exact_oracles`, `exact_fraction`): each resource (row) of its action comes from the oracle with
 probability `exact_fraction`, because a gradient best response can sit in one basin for good
-(docs/forest.md says where that happened and what it cost).
+(docs/forest.md says where that happened and what it cost). At `exact_fraction` 1 the network is
+neither asked nor trained: that is fictitious play with the oracle's best responses.
 """
 
 from __future__ import annotations
@@ -255,12 +256,13 @@ class DeepFPSolver:
         self.timings.play += time.perf_counter() - played
         self._observe(actions, evicted)  # timed as oracle work
         trained = time.perf_counter()
-        if self.model is not None:
+        if self.model is not None and not all(self._oracle_only(player) for player in self.networks):
             self._train_model()
         model_done = time.perf_counter()
         self.timings.game_model += model_done - trained
         for player in self.networks:
-            self._train_best_response(player)
+            if not self._oracle_only(player):
+                self._train_best_response(player)
         self.timings.br_networks += time.perf_counter() - model_done
         metrics = {"games": float(self.games)}
         if self.model is not None:
@@ -281,9 +283,14 @@ class DeepFPSolver:
                 action = self.oracles[player].respond(opponent, self.generator).float()
             self.timings.oracle += time.perf_counter() - started
             return action
+        oracle = self.exact_oracles.get(player)
+        if oracle is not None and self.config.exact_fraction == 1 and self.memory.size > 0:
+            started = time.perf_counter()  # every row would be the oracle's: the network is not asked
+            action = oracle.respond(self.memory.belief(player.opponent), self.generator).float()
+            self.timings.oracle += time.perf_counter() - started
+            return action
         with torch.no_grad():
             action = self.networks[player].sample(1, self.generator)[0]  # [*S_p]
-        oracle = self.exact_oracles.get(player)
         if oracle is None or self.config.exact_fraction == 0 or self.memory.size == 0:
             return action
         rows = action.shape[0] if action.dim() else 1  # a scalar action is one row
@@ -295,6 +302,10 @@ class DeepFPSolver:
             action = torch.where(mask, exact, action)
             self.timings.oracle += time.perf_counter() - started
         return action
+
+    def _oracle_only(self, player: Player) -> bool:
+        """Whether `player`'s network never plays (exact_fraction 1), so training it is wasted."""
+        return player in self.exact_oracles and self.config.exact_fraction == 1
 
     def _observe(self, actions: list[Tensor], evicted: tuple[Tensor, Tensor] | None) -> None:
         """Tell the oracles that keep belief statistics what the memory gained and lost."""

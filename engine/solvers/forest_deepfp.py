@@ -4,20 +4,28 @@ The attacker's network is assisted by the exact best response (`ForestAttackerOr
 `config.exact_fraction` > 0 each lumberjack goes to the exact best stop against the defender's
 whole belief with that probability (see `deepfp`'s docstring for why).
 
+For one guard, the defender can answer the attacker's whole belief exactly on a grid
+(`exact_guard`, `ForestGuardTally`) instead of Algorithm 3's few sampled actions. With
+`exact_fraction` 1 on the attacker's side too, this is fictitious play with exact best responses on
+both sides, and the network is not trained (docs/forest.md: why that is the service's default).
+
 The evaluator that progress reports use is the exact one of `forest_exploitability`, run on the
-defender's belief (thinned to `eval_samples` for speed), plus E[r_A] under both beliefs.
+defender's belief (its distinct actions with their frequencies, or thinned to `eval_samples` when a
+network made every action distinct), plus E[r_A] under both beliefs.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
+import torch
+
 from engine.games.base import MixedStrategy, Player, expected_rewards
 from engine.games.forest import ForestGame
 from engine.solvers.deepfp import DeepFPConfig, DeepFPSolver, Evaluator
 from engine.solvers.deepfp_nets import PolarCodec, default_reward_scale
-from engine.solvers.forest_exploitability import exploitability
-from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle
+from engine.solvers.forest_exploitability import exploitability, merged
+from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
 
 
 def forest_evaluator(
@@ -26,8 +34,12 @@ def forest_evaluator(
     should_stop: Callable[[], bool] | None = None,
 ) -> Evaluator:
     def evaluate(defender: MixedStrategy, attacker: MixedStrategy) -> dict[str, float]:
-        guards = defender.thinned(eval_samples).samples  # [S, m, 2]
-        response = exploitability(game, guards, should_stop=should_stop)
+        played = defender.samples.shape[0]
+        guards, frequency = merged(defender.samples, torch.full((played,), 1.0 / played, dtype=torch.float64))
+        weights: torch.Tensor | None = frequency
+        if guards.shape[0] > eval_samples:  # Algorithm 3's placements are nearly all distinct: thin them
+            guards, weights = defender.thinned(eval_samples).samples, None  # [S, m, 2]
+        response = exploitability(game, guards, should_stop=should_stop, weights=weights)
         r_defender, r_attacker = expected_rewards(game, defender, attacker, max_samples=300)
         return {
             "exploitability": response.total,
@@ -46,14 +58,22 @@ def forest_deepfp_solver(
     evaluate_every: int = 0,
     eval_samples: int = 2000,
     should_stop: Callable[[], bool] | None = None,
+    exact_guard: bool = False,
 ) -> DeepFPSolver:
-    """DeepFP on `game` with the thesis's split: BR network for the attacker, Algorithm 3 for the defender."""
+    """DeepFP on `game` with the thesis's split: BR network for the attacker, Algorithm 3 for the defender.
+
+    `exact_guard` (m = 1 only): the defender answers the attacker's whole belief exactly on a grid
+    (`ForestGuardTally`) instead of `oracle_batch` sampled actions."""
     config = config or DeepFPConfig()
     if config.reward_scale == 1.0:
         peak = float(game.chop.table.max()) + game.ambush_penalty
         config.reward_scale = default_reward_scale(game.lumberjacks * peak)
     codecs = (PolarCodec(game.guards), PolarCodec(game.lumberjacks))
-    oracle = ForestDefenderOracle(game, batch=oracle_batch, rounds=oracle_rounds)
+    oracle: ForestDefenderOracle | ForestGuardTally = (
+        ForestGuardTally(game)
+        if game.guards == 1 and exact_guard
+        else ForestDefenderOracle(game, batch=oracle_batch, rounds=oracle_rounds)
+    )
     return DeepFPSolver(
         game,
         codecs,

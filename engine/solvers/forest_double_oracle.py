@@ -87,7 +87,7 @@ def rounded_counts(probabilities: np.ndarray, count: int) -> np.ndarray:
 
 
 def mix_samples(points: Tensor, probabilities: np.ndarray, count: int) -> Tensor:
-    """`count` samples [count, 2] of a mix over points [K, 2] whose frequencies match the
+    """`count` samples [count, ...] of a mix over points [K, ...] whose frequencies match the
     probabilities to 1/count (`rounded_counts`): the samples *are* the mix so rounded, without
     the noise of drawing them at random."""
     copies = rounded_counts(probabilities, count)

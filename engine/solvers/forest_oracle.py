@@ -131,11 +131,14 @@ class ForestAttackerOracle:
     stop p maximising chop(p)·(1 - P_catch(p)) - r_pen·P_catch(p). The oracle holds, for each stop
     of a fixed polar grid, how many stored guard placements catch it; `observe` adds or removes
     one placement ([m, 2], O(grid · m)), so a response is an argmax over the grid, exact against
-    every stored game rather than a sample. The grid's stop is returned for all n lumberjacks
-    (the final evaluator refines around its best cells; here the grid's resolution is enough).
+    every stored game rather than a sample. The grid's stop is returned for all n lumberjacks.
+
+    The grid is twice as fine as the evaluator's, whose search refines its best cells: on the
+    evaluator's grid, fictitious play left the defender's mix with gaps between grid stops, which
+    the evaluator found, and ε_D stalled 3–5% above the equilibrium (F3, G3; BENCHMARKS).
     """
 
-    def __init__(self, game: ForestGame, radial: int = 101, angular: int = 360) -> None:
+    def __init__(self, game: ForestGame, radial: int = 201, angular: int = 720) -> None:
         self.game = game
         self.stops = polar_grid(radial, angular)  # [C, 2]
         self._rho = self.stops[:, 0]
@@ -195,3 +198,57 @@ def greedy_defender_response(
             best_guards, best_value = guards, value
     assert best_guards is not None
     return best_guards, best_value
+
+
+CATCH_MARGIN_SQ = 1e-6
+"""squared-distance margin of `ForestGuardTally`'s catches, far above float32 rounding (~1e-8)"""
+
+
+class ForestGuardTally:
+    """One guard's exact best response to the attacker's whole belief, on a fixed polar grid.
+
+    The defender-side twin of `ForestAttackerOracle`: for each guard position of the grid the tally
+    holds Σ over stored attacker actions of Σ_j caught(g, stop_j)·(chop_j + r_pen), the swing a lone
+    guard there makes (`forest_exploitability.guard_values`); `observe` adds or removes one attacker
+    action ([n, 2], O(grid · n)), so a response is an argmax over the grid against every stored game.
+    Algorithm 3 answers m_D sampled actions instead, and the average of such answers is not a best
+    response to the average: on clustered forests it leaves fictitious play short of the equilibrium.
+    Only for m = 1: for several guards the swings of a placement do not add up over positions.
+    """
+
+    def __init__(self, game: ForestGame, radial: int = 101, angular: int = 360) -> None:
+        if game.guards != 1:
+            raise ValueError("the guard tally answers for one guard")
+        self.game = game
+        self.positions = polar_grid(radial, angular)  # [G, 2]
+        self._xy = polar_to_cartesian(self.positions).to(torch.float64)  # [G, 2]
+        self._swing = torch.zeros(self.positions.shape[0], dtype=torch.float64)  # [G]
+        self._weight = 0.0
+
+    def observe(self, u_attacker: Tensor, weight: float) -> None:
+        """Add (weight 1) or remove (weight -1) one stored attacker action [n, 2] from the tally."""
+        stops = u_attacker.to(torch.float64)  # [n, 2]
+        chop = self.game.chop(polar_to_cartesian(stops))  # [n]
+        distance_sq = path_distance_sq(
+            self._xy[:, 0, None],
+            self._xy[:, 1, None],
+            stops[:, 0],
+            torch.cos(stops[:, 1]),
+            torch.sin(stops[:, 1]),
+        )  # [G, n]
+        # grid guards and grid stops often lie exactly R_g apart, and the played action is stored in
+        # float32: count a catch only with a margin, so the guard chosen also catches in the game
+        caught = self.game.ambushes(distance_sq + CATCH_MARGIN_SQ).to(torch.float64)  # [G, n]
+        self._swing += weight * (caught @ (chop + self.game.ambush_penalty))
+        self._weight += weight
+
+    def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
+        """-> [1, 2] polar: the grid position of largest swing against `opponent_actions` [N, n, 2].
+
+        As for `ForestAttackerOracle`, a belief of another size than the tally's rebuilds it."""
+        if self._weight != opponent_actions.shape[0]:
+            self._swing.zero_()
+            self._weight = 0.0
+            for action in opponent_actions:
+                self.observe(action, 1.0)
+        return self.positions[int(self._swing.argmax())].unsqueeze(0).clone()

@@ -10,16 +10,19 @@ import torch
 from engine.games.base import Player
 from engine.games.continuous import ConcaveConvexGame, CournotGame
 from engine.games.forest import TWO_PI, Forest, ForestGame, path_distance_sq
-from engine.games.forest_presets import preset_forest
+from engine.games.forest_presets import generated_forest, preset_forest
 from engine.jobs import continuous_deepfp_solver
+from engine.jobs.forest import deepfp_exact_fraction
 from engine.solvers.base import Budget, run
 from engine.solvers.deepfp import BeliefMemory, DeepFPConfig, DeepFPSolver, ExactOracle
 from engine.solvers.deepfp_nets import ScalarCodec
 from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_deepfp import forest_deepfp_solver
-from engine.solvers.forest_exploitability import exploitability, stop_values
-from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle
+from engine.solvers.forest_double_oracle import DoubleOracleConfig, ForestDoubleOracle
+from engine.solvers.forest_exploitability import exploitability, guard_values, merged, polar_grid, stop_values
+from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
+from schemas.forests import DeepFPParams
 
 
 def solve(game, best_responses: tuple[str, str], games: int, seed: int = 0) -> tuple[float, float]:
@@ -194,6 +197,75 @@ def test_the_attacker_oracle_tallies_the_belief_exactly() -> None:
     assert torch.allclose(fresh.values(), stop_values(game, other, fresh.stops), atol=1e-9)
 
 
+def test_the_guard_tally_answers_the_whole_belief_exactly() -> None:
+    game = ForestGame(preset_forest("F3"), guards=1, lumberjacks=2)
+    generator = torch.Generator().manual_seed(0)
+    attacker = game.sample_actions(Player.ATTACKER, 50, generator)  # [50, 2, 2]
+    tally = ForestGuardTally(game, radial=21, angular=72)
+    for action in attacker:
+        tally.observe(action, 1.0)
+    passing = game.sample_actions(Player.ATTACKER, 5, generator)
+    for sign in (1.0, -1.0):  # stored, then dropped from the memory
+        for action in passing:
+            tally.observe(action, sign)
+    response = tally.respond(attacker, generator)  # [1, 2]
+    values = guard_values(game, attacker, tally.positions)  # [G] the exact evaluator on the same grid
+    assert response.shape == (1, 2)
+    assert float(guard_values(game, attacker, response)[0]) == pytest.approx(float(values.max()), abs=1e-9)
+    # the same in the game's own reward, one game per stored action
+    r_defender = game.reward(response.unsqueeze(0).expand(50, -1, -1), attacker)[0]
+    assert float(r_defender.mean()) == pytest.approx(float(values.max()), abs=1e-9)
+    fresh = ForestGuardTally(game, radial=21, angular=72)  # standalone: tallies the given belief
+    assert torch.equal(fresh.respond(attacker, generator), response)
+    with pytest.raises(ValueError, match="one guard"):
+        ForestGuardTally(ForestGame(preset_forest("F3"), guards=2))
+
+
+def test_the_guard_tally_picks_a_guard_that_catches_once_stored_in_float32() -> None:
+    # Grid stops and grid guards are often exactly R_g apart; DeepFP stores actions in float32, so
+    # a guard on the capture set's edge could lose the catch it was chosen for (seen on F5: fictitious
+    # play then froze on 11 guard positions, ε_D 369.9 against the equilibrium's 248)
+    game = ForestGame(preset_forest("F5"))
+    stops = polar_grid(101, 360)
+    generator = torch.Generator().manual_seed(1)
+    picks = stops[torch.randint(stops.shape[0], (40,), generator=generator)].float().double()  # [40, 2]
+    for stop in picks:
+        belief = stop.view(1, 1, 2)
+        guard = ForestGuardTally(game).respond(belief, generator).float().double()  # as stored and played
+        assert float(game.reward(guard.unsqueeze(0), belief)[0][0]) == game.ambush_penalty  # caught
+
+
+@pytest.mark.timeout(900)  # ~40 s of games; more on a loaded machine
+def test_exact_fictitious_play_beats_the_thesis_deepfp_on_a_clustered_forest() -> None:
+    """G3 (five clusters), m = n = 1, 3000 games: the thesis's DeepFP (the attacker's network,
+    Algorithm 3 on 3 sampled actions) stalls far from the equilibrium; the service's default (exact
+    best responses on both sides, `exact_fraction` 1 and the guard tally) comes within 10% of the
+    certified optimum, which a double oracle brackets."""
+    game = ForestGame(generated_forest("G3"))
+    certified = ForestDoubleOracle(game, DoubleOracleConfig(tolerance=0.02))
+    assert run(certified, Budget(max_iterations=500, max_seconds=120)).stop_reason == "converged"
+    best_possible, at_most = -certified.upper, -certified.lower  # bounds on the optimal ε_D (n = 1)
+    epsilons = {}
+    for exact in (False, True):
+        config = DeepFPConfig(max_games=3000, reward_model="surrogate", exact_fraction=float(exact))
+        solver = forest_deepfp_solver(game, config, exact_guard=exact)
+        run(solver, Budget(max_iterations=3000))
+        belief = solver.strategy()[0].samples
+        guards, weights = merged(belief, torch.full((3000,), 1 / 3000, dtype=torch.float64))
+        epsilons[exact] = exploitability(game, guards, weights=weights).total
+        assert epsilons[exact] >= best_possible - 1e-6  # no strategy beats the equilibrium
+    assert epsilons[True] <= 1.10 * at_most
+    assert epsilons[False] > 1.15 * epsilons[True]
+    assert not solver.optimizers[Player.ATTACKER].state  # the network never played, so it never trained
+
+
+def test_the_service_plays_exact_responses_only_where_both_sides_have_them() -> None:
+    assert deepfp_exact_fraction(DeepFPParams(), guards=1) == 1.0  # the guard tally and the stop tally
+    assert deepfp_exact_fraction(DeepFPParams(), guards=2) == 0.25  # Algorithm 3: the sweeps' best mix
+    assert deepfp_exact_fraction(DeepFPParams(guard_oracle="sampled"), guards=1) == 0.25
+    assert deepfp_exact_fraction(DeepFPParams(exact_fraction=0.0), guards=1) == 0.0  # as asked
+
+
 def test_deepfp_keeps_the_exact_oracle_in_step_with_a_bounded_memory() -> None:
     game = ForestGame(preset_forest("F1"), guards=2, lumberjacks=2)
     config = DeepFPConfig(max_games=400, memory_fraction=0.25, reward_model="surrogate", exact_fraction=0.5)
@@ -205,8 +277,8 @@ def test_deepfp_keeps_the_exact_oracle_in_step_with_a_bounded_memory() -> None:
     assert torch.allclose(oracle.values(), stop_values(game, belief, oracle.stops), atol=1e-9)
     # about half of the lumberjacks went to a grid stop (the oracle's), the rest where the network sent them
     stops = solver.memory.actions[1].double().reshape(-1, 2)  # [200, 2]
-    on_grid = ((stops[:, 0] * 100 - (stops[:, 0] * 100).round()).abs() < 1e-3) & (
-        (stops[:, 1] / (TWO_PI / 360) - (stops[:, 1] / (TWO_PI / 360)).round()).abs() < 1e-3
+    on_grid = ((stops[:, 0] * 200 - (stops[:, 0] * 200).round()).abs() < 1e-3) & (
+        (stops[:, 1] / (TWO_PI / 720) - (stops[:, 1] / (TWO_PI / 720)).round()).abs() < 1e-3
     )
     assert 0.35 < float(on_grid.double().mean()) < 0.65
 
