@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import pytest
 import torch
@@ -23,6 +24,8 @@ from engine.solvers.forest_double_oracle import DoubleOracleConfig, ForestDouble
 from engine.solvers.forest_exploitability import exploitability, guard_values, merged, polar_grid, stop_values
 from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
 from schemas.forests import DeepFPParams
+
+TallyOracle = TypeVar("TallyOracle", ForestAttackerOracle, ForestGuardTally)
 
 
 def solve(game, best_responses: tuple[str, str], games: int, seed: int = 0) -> tuple[float, float]:
@@ -174,17 +177,26 @@ def test_deepfp_with_the_learned_game_model_trains_it() -> None:
     assert solver.model_error < float(rewards.var()) * 3  # learned something of the reward's spread
 
 
+def observed(
+    oracle: TallyOracle, belief: torch.Tensor, game: ForestGame, generator: torch.Generator
+) -> TallyOracle:
+    """`oracle` after the memory's churn: `belief` [N, k, 2] stored, then 5 other random actions of
+    the same player stored and dropped again, so the tally must end where `belief` alone puts it."""
+    for action in belief:
+        oracle.observe(action, 1.0)
+    player = Player.DEFENDER if isinstance(oracle, ForestAttackerOracle) else Player.ATTACKER
+    passing = game.sample_actions(player, 5, generator)
+    for sign in (1.0, -1.0):
+        for action in passing:
+            oracle.observe(action, sign)
+    return oracle
+
+
 def test_the_attacker_oracle_tallies_the_belief_exactly() -> None:
     game = ForestGame(preset_forest("F3"), guards=2, lumberjacks=3)
     generator = torch.Generator().manual_seed(0)
     guards = game.sample_actions(Player.DEFENDER, 50, generator)  # [50, 2, 2]
-    oracle = ForestAttackerOracle(game, radial=21, angular=72)
-    for placement in guards:
-        oracle.observe(placement, 1.0)
-    passing = game.sample_actions(Player.DEFENDER, 5, generator)
-    for sign in (1.0, -1.0):  # stored, then dropped from the memory
-        for placement in passing:
-            oracle.observe(placement, sign)
+    oracle = observed(ForestAttackerOracle(game, radial=21, angular=72), guards, game, generator)
     expected = stop_values(game, guards, oracle.stops)  # [C] the exact evaluator on the same grid
     assert torch.allclose(oracle.values(), expected, atol=1e-9)
     response = oracle.respond(guards, generator)
@@ -201,13 +213,7 @@ def test_the_guard_tally_answers_the_whole_belief_exactly() -> None:
     game = ForestGame(preset_forest("F3"), guards=1, lumberjacks=2)
     generator = torch.Generator().manual_seed(0)
     attacker = game.sample_actions(Player.ATTACKER, 50, generator)  # [50, 2, 2]
-    tally = ForestGuardTally(game, radial=21, angular=72)
-    for action in attacker:
-        tally.observe(action, 1.0)
-    passing = game.sample_actions(Player.ATTACKER, 5, generator)
-    for sign in (1.0, -1.0):  # stored, then dropped from the memory
-        for action in passing:
-            tally.observe(action, sign)
+    tally = observed(ForestGuardTally(game, radial=21, angular=72), attacker, game, generator)
     response = tally.respond(attacker, generator)  # [1, 2]
     values = guard_values(game, attacker, tally.positions)  # [G] the exact evaluator on the same grid
     assert response.shape == (1, 2)
