@@ -27,7 +27,7 @@ from engine.solvers.forest_exploitability import (
     ForestBestResponse,
     defender_best_response,
     evolutionary_exploitability,
-    merged,
+    frequencies,
 )
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.forest_oracle import greedy_defender_response
@@ -378,8 +378,7 @@ def _belief_samples(belief: MixedStrategy, count: int) -> torch.Tensor:
     few hundred actions: then the samples are the distinct actions in counts rounded from their
     frequencies (`mix_samples`), which even thinning of a cycling play would misweight (so also
     when fewer games were played than `count`). Otherwise evenly thinned."""
-    played = belief.samples.shape[0]
-    distinct, probability = merged(belief.samples, torch.full((played,), 1.0 / played, dtype=torch.float64))
+    distinct, probability = frequencies(belief.samples)
     if distinct.shape[0] <= count:
         return mix_samples(distinct, probability.numpy(), count)
     return belief.thinned(count).samples

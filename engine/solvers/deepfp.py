@@ -284,7 +284,7 @@ class DeepFPSolver:
             self.timings.oracle += time.perf_counter() - started
             return action
         oracle = self.exact_oracles.get(player)
-        if oracle is not None and self.config.exact_fraction == 1 and self.memory.size > 0:
+        if oracle is not None and self._oracle_only(player) and self.memory.size > 0:
             started = time.perf_counter()  # every row would be the oracle's: the network is not asked
             action = oracle.respond(self.memory.belief(player.opponent), self.generator).float()
             self.timings.oracle += time.perf_counter() - started

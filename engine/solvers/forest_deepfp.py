@@ -18,13 +18,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import torch
+from torch import Tensor
 
 from engine.games.base import MixedStrategy, Player, expected_rewards
 from engine.games.forest import ForestGame
 from engine.solvers.deepfp import DeepFPConfig, DeepFPSolver, Evaluator
 from engine.solvers.deepfp_nets import PolarCodec, default_reward_scale
-from engine.solvers.forest_exploitability import exploitability, merged
+from engine.solvers.forest_exploitability import exploitability, frequencies
 from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
 
 
@@ -34,9 +34,8 @@ def forest_evaluator(
     should_stop: Callable[[], bool] | None = None,
 ) -> Evaluator:
     def evaluate(defender: MixedStrategy, attacker: MixedStrategy) -> dict[str, float]:
-        played = defender.samples.shape[0]
-        guards, frequency = merged(defender.samples, torch.full((played,), 1.0 / played, dtype=torch.float64))
-        weights: torch.Tensor | None = frequency
+        guards, frequency = frequencies(defender.samples)
+        weights: Tensor | None = frequency
         if guards.shape[0] > eval_samples:  # Algorithm 3's placements are nearly all distinct: thin them
             guards, weights = defender.thinned(eval_samples).samples, None  # [S, m, 2]
         response = exploitability(game, guards, should_stop=should_stop, weights=weights)

@@ -21,7 +21,13 @@ from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_deepfp import forest_deepfp_solver
 from engine.solvers.forest_double_oracle import DoubleOracleConfig, ForestDoubleOracle
-from engine.solvers.forest_exploitability import exploitability, guard_values, merged, polar_grid, stop_values
+from engine.solvers.forest_exploitability import (
+    exploitability,
+    frequencies,
+    guard_values,
+    polar_grid,
+    stop_values,
+)
 from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
 from schemas.forests import DeepFPParams
 
@@ -256,8 +262,7 @@ def test_exact_fictitious_play_beats_the_thesis_deepfp_on_a_clustered_forest() -
         config = DeepFPConfig(max_games=3000, reward_model="surrogate", exact_fraction=float(exact))
         solver = forest_deepfp_solver(game, config, exact_guard=exact)
         run(solver, Budget(max_iterations=3000))
-        belief = solver.strategy()[0].samples
-        guards, weights = merged(belief, torch.full((3000,), 1 / 3000, dtype=torch.float64))
+        guards, weights = frequencies(solver.strategy()[0].samples)
         epsilons[exact] = exploitability(game, guards, weights=weights).total
         assert epsilons[exact] >= best_possible - 1e-6  # no strategy beats the equilibrium
     assert epsilons[True] <= 1.10 * at_most
