@@ -94,6 +94,9 @@ def mix_samples(points: Tensor, probabilities: np.ndarray, count: int) -> Tensor
     return points[torch.from_numpy(np.repeat(np.arange(points.shape[0]), copies))]
 
 
+FINE_PEAKS = 8
+"""separate peaks refined by the certifying searches: the evaluator's `refine_top`"""
+
 Maxima = list[tuple[tuple[float, float], float]]
 """best-response peaks, best first: ((ρ, φ), value)"""
 
@@ -134,12 +137,17 @@ class ForestDoubleOracle:
         config = self.config
         return (config.radial, config.angular) if fine else (config.screen_radial, config.screen_angular)
 
+    def _peaks(self, fine: bool) -> int:
+        """Peaks per search: the certifying ones refine as many as the evaluator does, so a narrow
+        escape it would find is not missed by the certificate."""
+        return max(self.config.responses, FINE_PEAKS) if fine else self.config.responses
+
     def _stop_maxima(self, guards: Tensor, mix: np.ndarray, fine: bool) -> Maxima:
         """The attacker's best stops against guards [G, 2] mixed by `mix` [G]: per-lumberjack score."""
         weights = torch.from_numpy(mix)
         return separated_maxima(
             lambda points: stop_values(self.game, guards.unsqueeze(1), points, self.should_stop, weights),
-            self.config.responses,
+            self._peaks(fine),
             self.game.guard_radius / 2,
             *self._grid(fine),
         )
@@ -149,7 +157,7 @@ class ForestDoubleOracle:
         weights = torch.from_numpy(mix)
         maxima = separated_maxima(
             lambda points: guard_values(self.game, stops.unsqueeze(1), points, weights, self.should_stop),
-            self.config.responses,
+            self._peaks(fine),
             self.game.guard_radius / 2,
             *self._grid(fine),
         )
