@@ -83,6 +83,8 @@ def main() -> None:
                 "wall_s": round(time.monotonic() - started, 1),
             }
             if algorithm == "deepfp":
+                belief = output.belief_exploitability
+                row["eps_d_belief"] = None if belief is None else round(belief, 3)  # before reweighting
                 row["curve"] = [
                     [int(point["games"]), round(point["exploitability"], 2)] for point in output.convergence
                 ]

@@ -170,15 +170,16 @@ class DeepFPParams(StrictInput):
         ge=0,
         le=1,
         description="Probability that each lumberjack plays the exact best response to the defender's "
-        "belief instead of the attacker network's. Default: 1 for one guard with the exact guard oracle "
-        "(fictitious play with exact best responses on both sides; the network is not trained), else "
-        "0.25. 0: the thesis's DeepFP, which can miss whole regions.",
+        "belief instead of the attacker network's. Default: 1 with the exact guard oracle (fictitious "
+        "play with best responses to the whole belief on both sides; the network is not trained), 0.25 "
+        "with the sampled one. 0: the thesis's DeepFP, which can miss whole regions.",
     )
     guard_oracle: Literal["exact", "sampled"] = Field(
         default="exact",
-        description="The defender's best response. 'exact': for one guard, the best position against the "
-        "attacker's whole belief on a 101×360 grid; 'sampled': Algorithm 3 on oracle_batch attacker "
-        "actions (the thesis's, and always used for several guards).",
+        description="The defender's best response. 'exact': against the attacker's whole belief on a "
+        "101×360 grid of positions, exact for one guard; for several guards greedy (each guard where it "
+        "catches the most the others leave, then moved in turn while any gains), since no exact "
+        "response is known. 'sampled': Algorithm 3 on oracle_batch attacker actions (the thesis's).",
     )
     reward_model: Literal["surrogate", "learned"] = Field(
         default="surrogate",
@@ -199,6 +200,14 @@ class DeepFPParams(StrictInput):
     )
     evaluation_samples: Integer = Field(
         default=2000, ge=100, le=20_000, description="Belief samples used by the progress estimates."
+    )
+    reweight_seconds: FiniteFloat = Field(
+        default=30.0,
+        ge=0,
+        le=300,
+        description="After play, seconds to choose the belief's weights again: the least exploitable mix "
+        "over the placements played (an LP grown by the attacker's exact best responses), kept only "
+        "if its ε_D is lower than the plain average's. 0: return the belief as played.",
     )
 
 
@@ -359,6 +368,11 @@ class ForestSolveOutput(BaseModel):
     wall_time_s: float
     params: dict[str, Any]
     games: int | None = Field(default=None, description="DeepFP: games played.")
+    belief_exploitability: float | None = Field(
+        default=None,
+        description="DeepFP: ε_D of the defender's belief as played (its plain average), before "
+        "reweighting; `exploitability` is the answer's, never higher.",
+    )
     stop_reason: str | None = Field(default=None, description="DeepFP: 'iterations' or 'time'.")
     game_model_error: float | None = Field(
         default=None, description="DeepFP 'learned': the game model's recent mean squared error per reward."

@@ -31,6 +31,7 @@ from engine.solvers.forest_exploitability import (
 )
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.forest_oracle import greedy_defender_response
+from engine.solvers.forest_reweight import least_exploitable_mix
 from forests.records import ForestData
 from forests.render import render_curves, render_forest
 from schemas.forests import (
@@ -230,12 +231,12 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
     )
 
 
-def deepfp_exact_fraction(settings: DeepFPParams, guards: int) -> float:
-    """The attacker's `exact_fraction`: as asked, else 1 where the defender's oracle is exact too
-    (one guard, the guard tally), else 0.25, the best of the sweeps with Algorithm 3 (BENCHMARKS)."""
+def deepfp_exact_fraction(settings: DeepFPParams) -> float:
+    """The attacker's `exact_fraction`: as asked, else 1 where the defender answers the whole belief
+    too (the guard tally), else 0.25, the best of the sweeps with Algorithm 3 (BENCHMARKS)."""
     if settings.exact_fraction is not None:
         return settings.exact_fraction
-    return 1.0 if guards == 1 and settings.guard_oracle == "exact" else 0.25
+    return 1.0 if settings.guard_oracle == "exact" else 0.25
 
 
 def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
@@ -247,7 +248,7 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
     config = DeepFPConfig(
         max_games=settings.games,
         memory_fraction=settings.memory_fraction,
-        exact_fraction=deepfp_exact_fraction(settings, params.guards),
+        exact_fraction=deepfp_exact_fraction(settings),
         reward_model=settings.reward_model,
         model_pretrain_steps=settings.model_pretrain_steps,
         seed=params.params.seed,
@@ -269,6 +270,23 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
     defender_belief, attacker_belief = solver.strategy()
     defender = _belief_samples(defender_belief, params.params.samples)  # [S, m, 2]
     attacker = _belief_samples(attacker_belief, params.params.samples)  # [S, n, 2]
+    belief_epsilon, reweighting_s = None, 0.0
+    if settings.reweight_seconds > 0:
+        context.progress(0.9, "reweighting the belief: the least exploitable mix over its placements", {})
+        reweighting_started = time.perf_counter()
+        placements, frequency = frequencies(defender)
+        mix = least_exploitable_mix(
+            game,
+            placements,
+            frequency,
+            torch.unique(attacker.reshape(-1, 2).double(), dim=0),  # [L, 2] the stops the attacker played
+            settings.reweight_seconds,
+            should_stop=context.should_stop,
+        )
+        if mix.exploitability < mix.average_exploitability:
+            defender = mix_samples(mix.placements, mix.probabilities.numpy(), params.params.samples)
+        belief_epsilon = mix.average_exploitability
+        reweighting_s = time.perf_counter() - reweighting_started
     evaluation_started = time.perf_counter()
     response = forest_exploitability(game, defender, should_stop=context.should_stop)
     value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
@@ -298,10 +316,11 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
         value,
         started,
         games=solver.games,
+        belief_exploitability=belief_epsilon,
         stop_reason=result.stop_reason,
         game_model_error=solver.model_error if math.isfinite(solver.model_error) else None,
         convergence=convergence,
-        timings=solver.timings.as_dict(),
+        timings={**solver.timings.as_dict(), "reweighting": reweighting_s},
     )
 
 

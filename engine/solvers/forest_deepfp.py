@@ -4,10 +4,11 @@ The attacker's network is assisted by the exact best response (`ForestAttackerOr
 `config.exact_fraction` > 0 each lumberjack goes to the exact best stop against the defender's
 whole belief with that probability (see `deepfp`'s docstring for why).
 
-For one guard, the defender can answer the attacker's whole belief exactly on a grid
-(`exact_guard`, `ForestGuardTally`) instead of Algorithm 3's few sampled actions. With
-`exact_fraction` 1 on the attacker's side too, this is fictitious play with exact best responses on
-both sides, and the network is not trained (docs/forest.md: why that is the service's default).
+The defender can answer the attacker's whole belief on a grid (`exact_guard`, `ForestGuardTally`:
+exact for one guard, greedy for several) instead of Algorithm 3's few sampled actions. With
+`exact_fraction` 1 on the attacker's side too, this is fictitious play with best responses to the
+whole belief on both sides, and the network is not trained (docs/forest.md: why that is the
+service's default).
 
 The evaluator that progress reports use is the exact one of `forest_exploitability`, run on the
 defender's belief (its distinct actions with their frequencies, or thinned to `eval_samples` when a
@@ -61,8 +62,8 @@ def forest_deepfp_solver(
 ) -> DeepFPSolver:
     """DeepFP on `game` with the thesis's split: BR network for the attacker, Algorithm 3 for the defender.
 
-    `exact_guard` (m = 1 only): the defender answers the attacker's whole belief exactly on a grid
-    (`ForestGuardTally`) instead of `oracle_batch` sampled actions."""
+    `exact_guard`: the defender answers the attacker's whole belief on a grid (`ForestGuardTally`,
+    exact for one guard, greedy for several) instead of `oracle_batch` sampled actions."""
     config = config or DeepFPConfig()
     if config.reward_scale == 1.0:
         peak = float(game.chop.table.max()) + game.ambush_penalty
@@ -70,7 +71,7 @@ def forest_deepfp_solver(
     codecs = (PolarCodec(game.guards), PolarCodec(game.lumberjacks))
     oracle: ForestDefenderOracle | ForestGuardTally = (
         ForestGuardTally(game)
-        if game.guards == 1 and exact_guard
+        if exact_guard
         else ForestDefenderOracle(game, batch=oracle_batch, rounds=oracle_rounds)
     )
     return DeepFPSolver(

@@ -185,14 +185,18 @@ def greedy_defender_response(
 ) -> tuple[Tensor, float]:
     """A good m-guard answer to attacker samples [S, n, 2] -> (guards [m, 2], E[r_D] against all S).
 
-    No exact defender best response is known for m > 1, so this is Algorithm 3 on several draws of
-    `batches` attacker samples each, every candidate scored against every sample: the best is a
-    lower bound on ε_A (a gap from it understates the true gap, so it is no certificate).
+    No exact defender best response is known for m > 1, so this is the guard tally's greedy answer to
+    all the samples and Algorithm 3 on several draws of `batches` samples each, every candidate
+    scored against every sample: the best is a lower bound on ε_A (a gap from it understates the
+    true gap, so it is no certificate).
     """
     generator = torch.Generator().manual_seed(seed)
-    best_guards, best_value = None, -float("inf")
+    candidates = [ForestGuardTally(game).respond(attacker, generator)]
     for batch in batches:
-        guards = ForestDefenderOracle(game, batch=min(batch, attacker.shape[0])).respond(attacker, generator)
+        oracle = ForestDefenderOracle(game, batch=min(batch, attacker.shape[0]))
+        candidates.append(oracle.respond(attacker, generator))
+    best_guards, best_value = None, -float("inf")
+    for guards in candidates:
         value = float(game.reward(guards.unsqueeze(0).expand(attacker.shape[0], -1, -1), attacker)[0].mean())
         if value > best_value:
             best_guards, best_value = guards, value
@@ -205,50 +209,145 @@ CATCH_MARGIN_SQ = 1e-6
 
 
 class ForestGuardTally:
-    """One guard's exact best response to the attacker's whole belief, on a fixed polar grid.
+    """The defender's best response to the attacker's whole belief, on a fixed polar grid of positions.
 
     The defender-side twin of `ForestAttackerOracle`: for each guard position of the grid the tally
     holds Σ over stored attacker actions of Σ_j caught(g, stop_j)·(chop_j + r_pen), the swing a lone
     guard there makes (`forest_exploitability.guard_values`); `observe` adds or removes one attacker
-    action ([n, 2], O(grid · n)), so a response is an argmax over the grid against every stored game.
+    action ([n, 2], O(grid · n)), so one guard's response is an argmax over the grid against every
+    stored game: exact on the grid for m = 1.
     Algorithm 3 answers m_D sampled actions instead, and the average of such answers is not a best
     response to the average: on clustered forests it leaves fictitious play short of the equilibrium.
-    Only for m = 1: for several guards the swings of a placement do not add up over positions.
+
+    For m > 1 the swings of a placement do not add up over positions (two guards may catch the same
+    lumberjack), and no exact response is known, so guards go greedily against the same whole belief
+    (max coverage): each to the position of largest swing over the stops the guards before it left
+    uncaught, then each in turn moves to its best position given the others until none moves. The
+    tally then also keeps the belief's distinct lumberjack stops and their weights; a guard's
+    catches are subtracted from the swing as columns of the coverage matrix, computed only for the
+    stops it catches. The greedy placement covers at least 1 − 1/e of the best one's swing.
     """
 
-    def __init__(self, game: ForestGame, radial: int = 101, angular: int = 360) -> None:
-        if game.guards != 1:
-            raise ValueError("the guard tally answers for one guard")
-        self.game = game
+    def __init__(self, game: ForestGame, radial: int = 101, angular: int = 360, sweeps: int = 3) -> None:
+        self.game, self.sweeps = game, sweeps
         self.positions = polar_grid(radial, angular)  # [G, 2]
         self._xy = polar_to_cartesian(self.positions).to(torch.float64)  # [G, 2]
         self._swing = torch.zeros(self.positions.shape[0], dtype=torch.float64)  # [G]
         self._weight = 0.0
+        # m > 1 only: the belief's distinct stops (polar), each one's summed weight count·(chop + r_pen)
+        self._stop_index: dict[tuple[float, float], int] = {}
+        self._stops = torch.zeros(0, 2, dtype=torch.float64)  # [L, 2]
+        self._stop_weight = torch.zeros(0, dtype=torch.float64)  # [L]
+        self._covering_cache: dict[tuple[float, float], Tensor] = {}
 
-    def observe(self, u_attacker: Tensor, weight: float) -> None:
-        """Add (weight 1) or remove (weight -1) one stored attacker action [n, 2] from the tally."""
-        stops = u_attacker.to(torch.float64)  # [n, 2]
-        chop = self.game.chop(polar_to_cartesian(stops))  # [n]
+    def _coverage(self, stops: Tensor) -> Tensor:
+        """[L, 2] polar stops -> [G, L] whether a guard at each grid position catches each."""
         distance_sq = path_distance_sq(
             self._xy[:, 0, None],
             self._xy[:, 1, None],
             stops[:, 0],
             torch.cos(stops[:, 1]),
             torch.sin(stops[:, 1]),
-        )  # [G, n]
+        )  # [G, L]
         # grid guards and grid stops often lie exactly R_g apart, and the played action is stored in
         # float32: count a catch only with a margin, so the guard chosen also catches in the game
-        caught = self.game.ambushes(distance_sq + CATCH_MARGIN_SQ).to(torch.float64)  # [G, n]
-        self._swing += weight * (caught @ (chop + self.game.ambush_penalty))
+        return self.game.ambushes(distance_sq + CATCH_MARGIN_SQ)
+
+    def _catches(self, position: int, stops: Tensor) -> Tensor:
+        """[L] whether the guard at grid `position` catches each of `stops` [L, 2], by `_coverage`'s rule."""
+        x, y = self._xy[position]
+        distance_sq = path_distance_sq(x, y, stops[:, 0], torch.cos(stops[:, 1]), torch.sin(stops[:, 1]))
+        return self.game.ambushes(distance_sq + CATCH_MARGIN_SQ)
+
+    def observe(self, u_attacker: Tensor, weight: float) -> None:
+        """Add (weight 1) or remove (weight -1) one stored attacker action [n, 2] from the tally."""
+        stops = u_attacker.to(torch.float64)  # [n, 2]
+        worth = self.game.chop(polar_to_cartesian(stops)) + self.game.ambush_penalty  # [n]
+        self._swing += weight * (self._coverage(stops).to(torch.float64) @ worth)
         self._weight += weight
+        if self.game.guards > 1:
+            self._store(stops, weight * worth)
+
+    def _store(self, stops: Tensor, worth: Tensor) -> None:
+        """Add `worth` [n] to the summed weights of `stops` [n, 2], new stops appended."""
+        fresh: dict[tuple[float, float], float] = {}  # new stops, an action's copies of one summed
+        for stop, value in zip(stops.tolist(), worth.tolist(), strict=True):
+            key = (stop[0], stop[1])
+            index = self._stop_index.get(key)
+            if index is None:
+                fresh[key] = fresh.get(key, 0.0) + value
+            else:
+                self._stop_weight[index] += value
+        if fresh:
+            for key in fresh:
+                self._stop_index[key] = len(self._stop_index)
+            self._stops = torch.cat((self._stops, torch.tensor(list(fresh), dtype=torch.float64)))
+            self._stop_weight = torch.cat(
+                (self._stop_weight, torch.tensor(list(fresh.values()), dtype=torch.float64))
+            )
+        if len(self._stop_index) > 1024 and bool((self._stop_weight <= 1e-9).float().mean() > 0.5):
+            self._compact()
+
+    def _compact(self) -> None:
+        """Drop the stops that the memory no longer holds (a bounded memory evicts games)."""
+        alive = self._stop_weight > 1e-9
+        self._stops, self._stop_weight = self._stops[alive], self._stop_weight[alive]
+        self._stop_index = {(stop[0], stop[1]): i for i, stop in enumerate(self._stops.tolist())}
 
     def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
-        """-> [1, 2] polar: the grid position of largest swing against `opponent_actions` [N, n, 2].
+        """-> [m, 2] polar guard positions against `opponent_actions` [N, n, 2].
 
         As for `ForestAttackerOracle`, a belief of another size than the tally's rebuilds it."""
         if self._weight != opponent_actions.shape[0]:
             self._swing.zero_()
             self._weight = 0.0
+            self._stop_index.clear()
+            self._stops, self._stop_weight = self._stops[:0], self._stop_weight[:0]
             for action in opponent_actions:
                 self.observe(action, 1.0)
-        return self.positions[int(self._swing.argmax())].unsqueeze(0).clone()
+        if self.game.guards == 1:
+            return self.positions[int(self._swing.argmax())].unsqueeze(0).clone()
+        alive = self._stop_weight > 1e-9
+        stops, worth = self._stops[alive], self._stop_weight[alive]  # [L, 2], [L]
+        catches: list[Tensor] = []  # per guard: [L] the stops it catches
+        placed: list[int] = []
+        for _ in range(self.game.guards):
+            position = int(self._residual(stops, worth, catches).argmax())
+            placed.append(position)
+            catches.append(self._catches(position, stops))
+        for _ in range(self.sweeps):  # each guard in turn to its best position given the others
+            moved = False
+            for guard in range(len(placed)):
+                others = catches[:guard] + catches[guard + 1 :]
+                residual = self._residual(stops, worth, others)  # [G]
+                best = int(residual.argmax())
+                if residual[best] > residual[placed[guard]] + 1e-9:
+                    placed[guard], catches[guard], moved = best, self._catches(best, stops), True
+            if not moved:
+                break
+        return self.positions[placed].clone()
+
+    def _residual(self, stops: Tensor, worth: Tensor, catches: list[Tensor]) -> Tensor:
+        """[G] each position's swing over the stops that none of `catches` ([L] each) already catches."""
+        if not catches:
+            return self._swing
+        caught = torch.stack(catches).any(0).nonzero().squeeze(1)  # [K] indices into stops
+        if caught.numel() == 0:
+            return self._swing
+        covering = [self._covering(stops[index]) for index in caught.tolist()]
+        sizes = torch.tensor([positions.numel() for positions in covering])
+        residual = self._swing.clone()
+        residual.index_add_(0, torch.cat(covering), -worth[caught].repeat_interleave(sizes))
+        return residual
+
+    def _covering(self, stop: Tensor) -> Tensor:
+        """The grid positions that catch `stop` [2], cached per stop: a capsule covers a few percent of
+        the grid, so subtracting a caught stop costs that, not a pass over the whole grid."""
+        key = (float(stop[0]), float(stop[1]))
+        positions = self._covering_cache.get(key)
+        if positions is None:
+            if len(self._covering_cache) >= 20_000:  # bounded: a network's play makes every stop new
+                self._covering_cache.clear()
+            positions = self._coverage(stop.unsqueeze(0))[:, 0].nonzero().squeeze(1)
+            self._covering_cache[key] = positions
+        return positions

@@ -10,7 +10,7 @@ import torch
 
 from engine.games.base import Player
 from engine.games.continuous import ConcaveConvexGame, CournotGame
-from engine.games.forest import TWO_PI, Forest, ForestGame, path_distance_sq
+from engine.games.forest import TWO_PI, Forest, ForestGame, path_distance_sq, polar_to_cartesian
 from engine.games.forest_presets import generated_forest, preset_forest
 from engine.jobs import continuous_deepfp_solver
 from engine.jobs.forest import deepfp_exact_fraction
@@ -29,6 +29,8 @@ from engine.solvers.forest_exploitability import (
     stop_values,
 )
 from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
+from engine.solvers.forest_reweight import least_exploitable_mix
+from engine.solvers.lp import solve_zero_sum
 from schemas.forests import DeepFPParams
 
 TallyOracle = TypeVar("TallyOracle", ForestAttackerOracle, ForestGuardTally)
@@ -229,8 +231,51 @@ def test_the_guard_tally_answers_the_whole_belief_exactly() -> None:
     assert float(r_defender.mean()) == pytest.approx(float(values.max()), abs=1e-9)
     fresh = ForestGuardTally(game, radial=21, angular=72)  # standalone: tallies the given belief
     assert torch.equal(fresh.respond(attacker, generator), response)
-    with pytest.raises(ValueError, match="one guard"):
-        ForestGuardTally(ForestGame(preset_forest("F3"), guards=2))
+
+
+def best_pair_value(game: ForestGame, attacker: torch.Tensor, positions: torch.Tensor) -> float:
+    """E[r_D] of the best two-guard placement on `positions` against `attacker` [N, n, 2], by brute
+    force over every pair (an independent reference for the greedy tally)."""
+    stops = attacker.reshape(-1, 2).double()  # [L, 2]
+    worth = game.chop(polar_to_cartesian(stops)) + game.ambush_penalty  # [L]
+    xy = polar_to_cartesian(positions)  # [G, 2]
+    distance_sq = path_distance_sq(
+        xy[:, 0, None], xy[:, 1, None], stops[:, 0], torch.cos(stops[:, 1]), torch.sin(stops[:, 1])
+    )  # [G, L]
+    covers = game.ambushes(distance_sq).double()  # [G, L]
+    single = covers @ worth  # [G]
+    both = (covers * worth) @ covers.T  # [G, G] weight caught by both guards of a pair
+    swing = float((single[:, None] + single[None, :] - both).max())  # the best pair's catches
+    uncaught = -float(game.chop(polar_to_cartesian(stops)).sum())  # E[r_D] with no guard, times N
+    return (uncaught + swing) / attacker.shape[0]
+
+
+def test_the_guard_tally_places_several_guards_near_the_best_pair() -> None:
+    """m = 2: no exact response is known, but on a small grid the best pair can be brute-forced; the
+    greedy tally (with its local moves) must come within 2% of its swing on random beliefs, and its
+    own bookkeeping must agree with the game's reward for the placement it returns."""
+    game = ForestGame(preset_forest("F3"), guards=2, lumberjacks=2)
+    generator = torch.Generator().manual_seed(3)
+    for _ in range(3):
+        attacker = game.sample_actions(Player.ATTACKER, 40, generator)  # [40, 2, 2]
+        tally = observed(ForestGuardTally(game, radial=21, angular=72), attacker, game, generator)
+        guards = tally.respond(attacker, generator)  # [2, 2]
+        assert guards.shape == (2, 2)
+        r_defender = float(game.reward(guards.unsqueeze(0).expand(40, -1, -1), attacker)[0].mean())
+        best = best_pair_value(game, attacker, tally.positions)
+        assert r_defender <= best + 1e-9
+        no_guard = float(-game.chop(polar_to_cartesian(attacker.double())).sum(-1).mean())
+        assert r_defender - no_guard >= 0.98 * (best - no_guard)
+        fresh = ForestGuardTally(game, radial=21, angular=72)  # standalone, no churn: the same answer
+        assert torch.equal(fresh.respond(attacker, generator), guards)
+
+
+def test_the_guard_tally_splits_guards_between_far_apart_groups() -> None:
+    # three lumberjacks on one ray, two on the opposite one: the pair guards both rays, not one twice
+    game = ForestGame(uniform_game(guards=2).forest, guards=2, lumberjacks=5)
+    action = torch.tensor([[0.5, 0.0]] * 3 + [[0.5, math.pi]] * 2, dtype=torch.float64)  # [5, 2]
+    guards = ForestGuardTally(game).respond(action.unsqueeze(0), torch.Generator())
+    assert caught(game, guards, action).all()
 
 
 def test_the_guard_tally_picks_a_guard_that_catches_once_stored_in_float32() -> None:
@@ -270,11 +315,10 @@ def test_exact_fictitious_play_beats_the_thesis_deepfp_on_a_clustered_forest() -
     assert not solver.optimizers[Player.ATTACKER].state  # the network never played, so it never trained
 
 
-def test_the_service_plays_exact_responses_only_where_both_sides_have_them() -> None:
-    assert deepfp_exact_fraction(DeepFPParams(), guards=1) == 1.0  # the guard tally and the stop tally
-    assert deepfp_exact_fraction(DeepFPParams(), guards=2) == 0.25  # Algorithm 3: the sweeps' best mix
-    assert deepfp_exact_fraction(DeepFPParams(guard_oracle="sampled"), guards=1) == 0.25
-    assert deepfp_exact_fraction(DeepFPParams(exact_fraction=0.0), guards=1) == 0.0  # as asked
+def test_the_attacker_plays_exact_responses_unless_the_defender_samples() -> None:
+    assert deepfp_exact_fraction(DeepFPParams()) == 1.0  # the guard tally and the stop tally
+    assert deepfp_exact_fraction(DeepFPParams(guard_oracle="sampled")) == 0.25  # Algorithm 3's best mix
+    assert deepfp_exact_fraction(DeepFPParams(exact_fraction=0.0)) == 0.0  # as asked
 
 
 def test_deepfp_keeps_the_exact_oracle_in_step_with_a_bounded_memory() -> None:
@@ -327,3 +371,35 @@ def test_exact_responses_mix_into_a_scalar_action_game() -> None:
     assert float(defender.mean()) == pytest.approx(1 / 3, abs=0.05)
     assert float(attacker.mean()) == pytest.approx(5 / 6, abs=0.05)
     assert solver.timings.oracle > 0
+
+
+@pytest.mark.parametrize("guards", [1, 2])
+def test_reweighting_finds_the_least_exploitable_mix_over_the_support(guards: int) -> None:
+    """The placements of a short fictitious play, weighted badly (uniformly): the reweighted mix must
+    reach the optimum over that support, which an LP over every stop of a fine grid brackets
+    independently (payoffs from the game's own reward): no mix on the support does better than that
+    LP's value, and the LP's own mix is no better than the reweighted one by the evaluator's search."""
+    game = ForestGame(preset_forest("F3"), guards=guards, lumberjacks=2)
+    games = 300 * guards**2  # 1200 for two guards: after 300, F3's centre was still uncovered by all
+    solver = forest_deepfp_solver(game, DeepFPConfig(max_games=games, exact_fraction=1.0), exact_guard=True)
+    run(solver, Budget(max_iterations=games))
+    placements, _ = frequencies(solver.strategy()[0].samples.double())  # [P, m, 2]
+    count = placements.shape[0]
+    uniform = torch.full((count,), 1 / count, dtype=torch.float64)
+    seeds = frequencies(solver.strategy()[1].samples.double().reshape(-1, 1, 2))[0][:, 0]  # [L, 2]
+    mix = least_exploitable_mix(game, placements, uniform, seeds, max_seconds=120)
+    assert mix.optimal and mix.iterations > 1
+    # both are the evaluator's search, a lower bound on the max tight to its resolution: ties in
+    # flat regions may refine different cells
+    assert mix.average_exploitability == pytest.approx(exploitability(game, placements).total, rel=0.01)
+    assert mix.exploitability < mix.average_exploitability  # uniform weights are not the best
+    assert float(mix.probabilities.sum()) == pytest.approx(1.0)
+    stops = polar_grid(101, 360)  # [C, 2]
+    pairs_defender = placements.repeat_interleave(stops.shape[0], 0)  # [P·C, m, 2]
+    pairs_attacker = stops.repeat(count, 1).unsqueeze(1)  # [P·C, 1, 2]
+    one_lumberjack = ForestGame(game.forest, guards=guards, lumberjacks=1)
+    payoff = one_lumberjack.reward(pairs_defender, pairs_attacker)[0].reshape(count, -1)  # [P, C] r_D
+    row_mix, _, value = solve_zero_sum(payoff.numpy())
+    assert mix.exploitability >= -2 * value - 1e-6  # the grid's stops alone already hold any mix to -value
+    grid_optimum = exploitability(game, placements, weights=torch.from_numpy(row_mix).clamp(min=0)).total
+    assert mix.exploitability <= grid_optimum * 1.01

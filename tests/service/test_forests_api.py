@@ -255,12 +255,15 @@ def test_solve_a_forest_with_deepfp_reports_progress_and_plots(client: Client, t
     settings = {"games": 2000, "evaluate_every": 500, "evaluation_samples": 500}
     solution = client.solve_forest(forest, guards=2, lumberjacks=2, deepfp=settings, timeout=300)
     assert solution.algorithm == "deepfp" and solution.games == 2000 and solution.stop_reason == "iterations"
-    assert np.asarray(solution.defender.samples).shape == (1000, 2, 2)  # the belief, thinned to `samples`
+    assert np.asarray(solution.defender.samples).shape == (1000, 2, 2)  # the belief as `samples` samples
     assert np.asarray(solution.attacker.samples).shape == (1000, 2, 2)
     assert [point["games"] for point in solution.convergence] == [500, 1000, 1500, 2000, 2000]
     assert solution.exploitability == pytest.approx(solution.convergence[-1]["exploitability"])
     assert solution.value == pytest.approx(solution.convergence[-1]["reward_defender"])
     assert solution.timings["oracle"] > 0 and solution.timings["evaluation"] > 0
+    # the belief reweighted after play: never more exploitable than as played (same search, then rounded)
+    assert solution.timings["reweighting"] > 0 and solution.belief_exploitability is not None
+    assert solution.exploitability <= solution.belief_exploitability * 1.005
     # two guards: ε_A comes from the greedy oracle, so the gap is an estimate, not a certificate
     assert solution.gap_certified is False and solution.value_bounds is None
     assert solution.duality_gap == pytest.approx(solution.exploitability + solution.attacker_exploitability)
