@@ -264,13 +264,10 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
     )
     budget = Budget(max_iterations=settings.games, max_seconds=settings.max_seconds)
     result = run_with_context(solver, budget, context, "deepfp", report=scaled(context.progress, 0.9))
-    context.progress(
-        0.9, f"evaluating: the exact best response to {params.params.samples} belief samples", {}
-    )
     defender_belief, attacker_belief = solver.strategy()
     defender = _belief_samples(defender_belief, params.params.samples)  # [S, m, 2]
     attacker = _belief_samples(attacker_belief, params.params.samples)  # [S, n, 2]
-    belief_epsilon, reweighting_s = None, 0.0
+    belief_epsilon, reweighting_s, response = None, 0.0, None
     if settings.reweight_seconds > 0:
         context.progress(0.9, "reweighting the belief: the least exploitable mix over its placements", {})
         reweighting_started = time.perf_counter()
@@ -283,12 +280,21 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
             settings.reweight_seconds,
             should_stop=context.should_stop,
         )
-        if mix.exploitability < mix.average_exploitability:
-            defender = mix_samples(mix.placements, mix.probabilities.numpy(), params.params.samples)
         belief_epsilon = mix.average_exploitability
+        if mix.exploitability < belief_epsilon:  # kept only if still better once rounded to samples
+            candidate = mix_samples(mix.placements, mix.probabilities.numpy(), params.params.samples)
+            scored = forest_exploitability(game, candidate, should_stop=context.should_stop)
+            if scored.total < belief_epsilon:
+                defender, response = candidate, scored
         reweighting_s = time.perf_counter() - reweighting_started
+    context.progress(
+        0.95 if settings.reweight_seconds > 0 else 0.9,
+        f"evaluating: the exact best response to {params.params.samples} belief samples",
+        {},
+    )
     evaluation_started = time.perf_counter()
-    response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    if response is None:
+        response = forest_exploitability(game, defender, should_stop=context.should_stop)
     value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
     solver.timings.evaluation += time.perf_counter() - evaluation_started
     convergence = [

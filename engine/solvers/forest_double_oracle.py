@@ -31,12 +31,14 @@ import torch
 from torch import Tensor
 
 from engine.games.base import MixedStrategy
-from engine.games.forest import ForestGame, path_distance_sq, polar_to_cartesian
+from engine.games.forest import ForestGame
 from engine.solvers.forest_exploitability import (
+    PEAKS,
     StopCheck,
     guard_values,
     meeting_maxima,
     merged,
+    placement_payoffs,
     separated_maxima,
     stop_values,
 )
@@ -65,18 +67,6 @@ class DoubleOracleConfig:
     """angles of the screening searches' grid"""
 
 
-def one_lumberjack_payoffs(game: ForestGame, guards: Tensor, stops: Tensor) -> Tensor:
-    """r_D of one guard at each position [G, 2] against one lumberjack at each stop [L, 2] -> [G, L]:
-    r_pen if the guard ambushes it, else minus the trees it chops (the game's own reward)."""
-    guard_xy = polar_to_cartesian(guards.to(torch.float64))  # [G, 2]
-    rho, phi = stops[:, 0].to(torch.float64), stops[:, 1].to(torch.float64)
-    distance_sq = path_distance_sq(
-        guard_xy[:, 0, None], guard_xy[:, 1, None], rho, torch.cos(phi), torch.sin(phi)
-    )  # [G, L]
-    chop = game.chop(polar_to_cartesian(stops.to(torch.float64))).to(torch.float64)  # [L]
-    return torch.where(game.ambushes(distance_sq), game.ambush_penalty, -chop)
-
-
 def rounded_counts(probabilities: np.ndarray, count: int) -> np.ndarray:
     """Integer counts summing to `count` within 1 of probabilities·count (largest remainders)."""
     scaled = probabilities / probabilities.sum() * count
@@ -93,9 +83,6 @@ def mix_samples(points: Tensor, probabilities: np.ndarray, count: int) -> Tensor
     copies = rounded_counts(probabilities, count)
     return points[torch.from_numpy(np.repeat(np.arange(points.shape[0]), copies))]
 
-
-FINE_PEAKS = 8
-"""separate peaks refined by the certifying searches: the evaluator's `refine_top`"""
 
 Maxima = list[tuple[tuple[float, float], float]]
 """best-response peaks, best first: ((ρ, φ), value)"""
@@ -121,7 +108,7 @@ class ForestDoubleOracle:
         self.lp = GrowingZeroSumLP()
         """the restricted game: guard positions are its rows, stops its columns"""
         self.lp.add_rows(np.zeros((1, 0)))
-        self.lp.add_columns(one_lumberjack_payoffs(game, self.guards, self.stops).numpy())
+        self.lp.add_columns(placement_payoffs(game, self.guards.unsqueeze(1), self.stops).numpy())
         self.restricted_value = math.nan
         """the restricted game's value, per lumberjack"""
         self.screening_gap = math.inf
@@ -140,7 +127,7 @@ class ForestDoubleOracle:
     def _peaks(self, fine: bool) -> int:
         """Peaks per search: the certifying ones refine as many as the evaluator does, so a narrow
         escape it would find is not missed by the certificate."""
-        return max(self.config.responses, FINE_PEAKS) if fine else self.config.responses
+        return max(self.config.responses, PEAKS) if fine else self.config.responses
 
     def _stop_maxima(self, guards: Tensor, mix: np.ndarray, fine: bool) -> Maxima:
         """The attacker's best stops against guards [G, 2] mixed by `mix` [G]: per-lumberjack score."""
@@ -281,10 +268,10 @@ class ForestDoubleOracle:
         guards = guards[[not bool(((self.guards - guard).abs().amax(-1) < 1e-12).any()) for guard in guards]]
         stops = stops[[not bool(((self.stops - stop).abs().amax(-1) < 1e-12).any()) for stop in stops]]
         if guards.shape[0]:
-            self.lp.add_rows(one_lumberjack_payoffs(self.game, guards, self.stops).numpy())
+            self.lp.add_rows(placement_payoffs(self.game, guards.unsqueeze(1), self.stops).numpy())
             self.guards = torch.cat((self.guards, guards))
         if stops.shape[0]:
-            self.lp.add_columns(one_lumberjack_payoffs(self.game, self.guards, stops).numpy())
+            self.lp.add_columns(placement_payoffs(self.game, self.guards.unsqueeze(1), stops).numpy())
             self.stops = torch.cat((self.stops, stops))
 
     def mixes(self) -> tuple[tuple[Tensor, np.ndarray], tuple[Tensor, np.ndarray]]:

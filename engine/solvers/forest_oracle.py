@@ -223,9 +223,10 @@ class ForestGuardTally:
     lumberjack), and no exact response is known, so guards go greedily against the same whole belief
     (max coverage): each to the position of largest swing over the stops the guards before it left
     uncaught, then each in turn moves to its best position given the others until none moves. The
-    tally then also keeps the belief's distinct lumberjack stops and their weights; a guard's
-    catches are subtracted from the swing as columns of the coverage matrix, computed only for the
-    stops it catches. The greedy placement covers at least 1 − 1/e of the best one's swing.
+    tally then also keeps the belief's distinct lumberjack stops with their counts; a guard's
+    catches are subtracted from the swing through the grid positions covering each caught stop
+    (cached: a capsule covers a few percent of the grid). The greedy placement covers at least
+    1 − 1/e of the best one's swing.
     """
 
     def __init__(self, game: ForestGame, radial: int = 101, angular: int = 360, sweeps: int = 3) -> None:
@@ -234,11 +235,14 @@ class ForestGuardTally:
         self._xy = polar_to_cartesian(self.positions).to(torch.float64)  # [G, 2]
         self._swing = torch.zeros(self.positions.shape[0], dtype=torch.float64)  # [G]
         self._weight = 0.0
-        # m > 1 only: the belief's distinct stops (polar), each one's summed weight count·(chop + r_pen)
+        # m > 1 only: the belief's distinct stops in growing buffers (the first `_size` rows)
         self._stop_index: dict[tuple[float, float], int] = {}
-        self._stops = torch.zeros(0, 2, dtype=torch.float64)  # [L, 2]
-        self._stop_weight = torch.zeros(0, dtype=torch.float64)  # [L]
+        self._size = 0
+        self._stops = torch.zeros(64, 2, dtype=torch.float64)  # [capacity, 2] polar
+        self._count = torch.zeros(64, dtype=torch.float64)  # [capacity] stored copies (integers)
+        self._worth = torch.zeros(64, dtype=torch.float64)  # [capacity] chop + r_pen
         self._covering_cache: dict[tuple[float, float], Tensor] = {}
+        self._cached_elements = 0
 
     def _coverage(self, stops: Tensor) -> Tensor:
         """[L, 2] polar stops -> [G, L] whether a guard at each grid position catches each."""
@@ -266,33 +270,36 @@ class ForestGuardTally:
         self._swing += weight * (self._coverage(stops).to(torch.float64) @ worth)
         self._weight += weight
         if self.game.guards > 1:
-            self._store(stops, weight * worth)
+            self._store(stops, worth, weight)
 
-    def _store(self, stops: Tensor, worth: Tensor) -> None:
-        """Add `worth` [n] to the summed weights of `stops` [n, 2], new stops appended."""
-        fresh: dict[tuple[float, float], float] = {}  # new stops, an action's copies of one summed
+    def _store(self, stops: Tensor, worth: Tensor, weight: float) -> None:
+        """Add `weight` copies of each of `stops` [n, 2] (worth [n] each) to the distinct stops."""
         for stop, value in zip(stops.tolist(), worth.tolist(), strict=True):
             key = (stop[0], stop[1])
             index = self._stop_index.get(key)
             if index is None:
-                fresh[key] = fresh.get(key, 0.0) + value
-            else:
-                self._stop_weight[index] += value
-        if fresh:
-            for key in fresh:
-                self._stop_index[key] = len(self._stop_index)
-            self._stops = torch.cat((self._stops, torch.tensor(list(fresh), dtype=torch.float64)))
-            self._stop_weight = torch.cat(
-                (self._stop_weight, torch.tensor(list(fresh.values()), dtype=torch.float64))
-            )
-        if len(self._stop_index) > 1024 and bool((self._stop_weight <= 1e-9).float().mean() > 0.5):
+                index = self._stop_index[key] = self._size
+                if self._size == self._stops.shape[0]:  # doubling: appending stays amortised O(1)
+                    self._stops = torch.cat((self._stops, torch.zeros_like(self._stops)))
+                    self._count = torch.cat((self._count, torch.zeros_like(self._count)))
+                    self._worth = torch.cat((self._worth, torch.zeros_like(self._worth)))
+                self._stops[index] = torch.tensor(stop, dtype=torch.float64)
+                self._worth[index] = value
+                self._size += 1
+            self._count[index] += weight
+        if self._size > 1024 and bool((self._count[: self._size] < 0.5).double().mean() > 0.5):
             self._compact()
 
     def _compact(self) -> None:
         """Drop the stops that the memory no longer holds (a bounded memory evicts games)."""
-        alive = self._stop_weight > 1e-9
-        self._stops, self._stop_weight = self._stops[alive], self._stop_weight[alive]
-        self._stop_index = {(stop[0], stop[1]): i for i, stop in enumerate(self._stops.tolist())}
+        alive = (self._count[: self._size] > 0.5).nonzero().squeeze(1)
+        self._size = int(alive.numel())
+        self._stops[: self._size] = self._stops[alive]
+        self._count[: self._size] = self._count[alive]
+        self._worth[: self._size] = self._worth[alive]
+        self._count[self._size :] = 0
+        kept = self._stops[: self._size].tolist()
+        self._stop_index = {(stop[0], stop[1]): i for i, stop in enumerate(kept)}
 
     def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
         """-> [m, 2] polar guard positions against `opponent_actions` [N, n, 2].
@@ -302,26 +309,33 @@ class ForestGuardTally:
             self._swing.zero_()
             self._weight = 0.0
             self._stop_index.clear()
-            self._stops, self._stop_weight = self._stops[:0], self._stop_weight[:0]
+            self._size = 0
+            self._count.zero_()
             for action in opponent_actions:
                 self.observe(action, 1.0)
         if self.game.guards == 1:
             return self.positions[int(self._swing.argmax())].unsqueeze(0).clone()
-        alive = self._stop_weight > 1e-9
-        stops, worth = self._stops[alive], self._stop_weight[alive]  # [L, 2], [L]
+        alive = self._count[: self._size] > 0.5
+        stops = self._stops[: self._size][alive]  # [L, 2]
+        worth = (self._count[: self._size] * self._worth[: self._size])[alive]  # [L] summed weights
+        tolerance = 1e-9 * max(float(self._swing.abs().max()), 1.0)
         catches: list[Tensor] = []  # per guard: [L] the stops it catches
         placed: list[int] = []
         for _ in range(self.game.guards):
-            position = int(self._residual(stops, worth, catches).argmax())
+            residual = self._residual(stops, worth, catches)  # [G]
+            position = int(residual.argmax())
+            if float(residual[position]) <= tolerance:  # all caught: stand where the belief is heaviest
+                spare = self._swing.clone()
+                spare[placed] = -torch.inf
+                position = int(spare.argmax())
             placed.append(position)
             catches.append(self._catches(position, stops))
         for _ in range(self.sweeps):  # each guard in turn to its best position given the others
             moved = False
             for guard in range(len(placed)):
-                others = catches[:guard] + catches[guard + 1 :]
-                residual = self._residual(stops, worth, others)  # [G]
+                residual = self._residual(stops, worth, catches[:guard] + catches[guard + 1 :])  # [G]
                 best = int(residual.argmax())
-                if residual[best] > residual[placed[guard]] + 1e-9:
+                if residual[best] > residual[placed[guard]] + tolerance:
                     placed[guard], catches[guard], moved = best, self._catches(best, stops), True
             if not moved:
                 break
@@ -334,6 +348,11 @@ class ForestGuardTally:
         caught = torch.stack(catches).any(0).nonzero().squeeze(1)  # [K] indices into stops
         if caught.numel() == 0:
             return self._swing
+        if caught.numel() > 256:  # many caught (a network's distinct stops): dense passes, [G, 256] each
+            residual = self._swing.clone()
+            for chunk in caught.split(256):
+                residual -= self._coverage(stops[chunk]).to(torch.float64) @ worth[chunk]
+            return residual
         covering = [self._covering(stops[index]) for index in caught.tolist()]
         sizes = torch.tensor([positions.numel() for positions in covering])
         residual = self._swing.clone()
@@ -341,13 +360,19 @@ class ForestGuardTally:
         return residual
 
     def _covering(self, stop: Tensor) -> Tensor:
-        """The grid positions that catch `stop` [2], cached per stop: a capsule covers a few percent of
-        the grid, so subtracting a caught stop costs that, not a pass over the whole grid."""
+        """The grid positions that catch `stop` [2], cached per stop (bounded in elements: a capsule
+        covers ~5% of the grid at R_g = 0.1, most of it at R_g = 1)."""
         key = (float(stop[0]), float(stop[1]))
         positions = self._covering_cache.get(key)
         if positions is None:
-            if len(self._covering_cache) >= 20_000:  # bounded: a network's play makes every stop new
-                self._covering_cache.clear()
             positions = self._coverage(stop.unsqueeze(0))[:, 0].nonzero().squeeze(1)
+            if self._cached_elements + positions.numel() > COVERING_CACHE_ELEMENTS:
+                self._covering_cache.clear()
+                self._cached_elements = 0
             self._covering_cache[key] = positions
+            self._cached_elements += positions.numel()
         return positions
+
+
+COVERING_CACHE_ELEMENTS = 8_000_000
+"""indices `ForestGuardTally` caches (64 MB): a few thousand stops at R_g = 0.1"""

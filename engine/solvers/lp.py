@@ -95,6 +95,7 @@ class GrowingZeroSumLP:
         self._highs.addRow(1.0, 1.0, 0, np.zeros(0, dtype=np.int32), np.zeros(0))  # Σx = 1
         self._inf = highspy.kHighsInf
         self._ok = highspy.HighsModelStatus.kOptimal
+        self._time_limit = highspy.HighsModelStatus.kTimeLimit
         self.rows = 0
         self.columns = 0
 
@@ -118,9 +119,13 @@ class GrowingZeroSumLP:
             self._highs.addRow(0.0, self._inf, indices.size, indices, np.concatenate(([-1.0], column)))
             self.columns += 1
 
-    def solve(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """(row strategy [rows], column strategy [columns], value), as `solve_zero_sum` answers."""
+    def solve(self, time_limit: float | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+        """(row strategy [rows], column strategy [columns], value), as `solve_zero_sum` answers;
+        TimeoutError past `time_limit` seconds."""
+        self._highs.setOptionValue("time_limit", self._inf if time_limit is None else max(time_limit, 1e-3))
         self._highs.run()
+        if self._highs.getModelStatus() == self._time_limit:
+            raise TimeoutError("the LP solver ran out of time")
         if self._highs.getModelStatus() != self._ok:
             raise RuntimeError(
                 f"the LP solver failed: {self._highs.modelStatusToString(self._highs.getModelStatus())}"

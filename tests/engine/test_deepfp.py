@@ -270,6 +270,28 @@ def test_the_guard_tally_places_several_guards_near_the_best_pair() -> None:
         assert torch.equal(fresh.respond(attacker, generator), guards)
 
 
+def test_the_several_guard_tally_forgets_what_a_bounded_memory_drops() -> None:
+    """m = 2: 700 actions stored (1400 distinct stops), 600 dropped again, as a bounded memory does;
+    the tally compacts its stops on the way and must answer as one built from the 100 left."""
+    game = ForestGame(preset_forest("F3"), guards=2, lumberjacks=2)
+    generator = torch.Generator().manual_seed(5)
+    stored = game.sample_actions(Player.ATTACKER, 700, generator).double()  # [700, 2, 2]
+    tally = ForestGuardTally(game, radial=21, angular=72)
+    for action in stored:
+        tally.observe(action, 1.0)
+    for action in stored[:600]:
+        tally.observe(action, -1.0)
+    assert tally._size < 1400  # compacted (more than 1024 stops, most of them gone)
+    kept = stored[600:]
+    answers = [
+        oracle.respond(kept, generator) for oracle in (tally, ForestGuardTally(game, radial=21, angular=72))
+    ]
+    values = [
+        float(game.reward(guards.unsqueeze(0).expand(100, -1, -1), kept)[0].mean()) for guards in answers
+    ]
+    assert values[0] == pytest.approx(values[1], abs=1e-9)
+
+
 def test_the_guard_tally_splits_guards_between_far_apart_groups() -> None:
     # three lumberjacks on one ray, two on the opposite one: the pair guards both rays, not one twice
     game = ForestGame(uniform_game(guards=2).forest, guards=2, lumberjacks=5)

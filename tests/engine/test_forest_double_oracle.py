@@ -15,13 +15,13 @@ from engine.solvers.forest_double_oracle import (
     DoubleOracleConfig,
     ForestDoubleOracle,
     mix_samples,
-    one_lumberjack_payoffs,
 )
 from engine.solvers.forest_exploitability import (
     defender_best_response,
     exploitability,
     guard_values,
     meeting_maximum,
+    placement_payoffs,
     polar_grid,
     separated_maxima,
 )
@@ -104,7 +104,7 @@ def test_the_double_oracle_agrees_with_an_lp_over_a_fixed_grid() -> None:
     game = ForestGame(clusters_forest(), ambush_penalty=PENALTY)
     solver = solved(game)
     grid = polar_grid(21, 96)  # the same 2016 points for guards and stops
-    payoffs = one_lumberjack_payoffs(game, grid, grid).numpy()
+    payoffs = placement_payoffs(game, grid.unsqueeze(1), grid).numpy()
     guard_mix, stop_mix, grid_value = solve_zero_sum(payoffs, method="highs-ipm")
     lower = -exploitability(game, grid.unsqueeze(1), weights=torch.from_numpy(guard_mix)).total
     upper = defender_best_response(game, grid.unsqueeze(1), weights=torch.from_numpy(stop_mix)).total

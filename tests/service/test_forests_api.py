@@ -261,9 +261,9 @@ def test_solve_a_forest_with_deepfp_reports_progress_and_plots(client: Client, t
     assert solution.exploitability == pytest.approx(solution.convergence[-1]["exploitability"])
     assert solution.value == pytest.approx(solution.convergence[-1]["reward_defender"])
     assert solution.timings["oracle"] > 0 and solution.timings["evaluation"] > 0
-    # the belief reweighted after play: never more exploitable than as played (same search, then rounded)
-    assert solution.timings["reweighting"] > 0 and solution.belief_exploitability is not None
-    assert solution.exploitability <= solution.belief_exploitability * 1.005
+    # the belief reweighted after play: kept only if less exploitable than as played, once rounded
+    assert "reweighting" in solution.timings and solution.belief_exploitability is not None
+    assert solution.exploitability <= solution.belief_exploitability
     # two guards: ε_A comes from the greedy oracle, so the gap is an estimate, not a certificate
     assert solution.gap_certified is False and solution.value_bounds is None
     assert solution.duality_gap == pytest.approx(solution.exploitability + solution.attacker_exploitability)
