@@ -244,24 +244,20 @@ class ForestGuardTally:
         self._covering_cache: dict[tuple[float, float], Tensor] = {}
         self._cached_elements = 0
 
-    def _coverage(self, stops: Tensor) -> Tensor:
-        """[L, 2] polar stops -> [G, L] whether a guard at each grid position catches each."""
+    def _coverage(self, stops: Tensor, positions: Tensor | None = None) -> Tensor:
+        """[L, 2] polar stops -> [G, L] whether a guard at each grid position (or only at the grid
+        indices `positions` [K]: [K, L]) catches each."""
+        xy = self._xy if positions is None else self._xy[positions]  # [G or K, 2]
         distance_sq = path_distance_sq(
-            self._xy[:, 0, None],
-            self._xy[:, 1, None],
-            stops[:, 0],
-            torch.cos(stops[:, 1]),
-            torch.sin(stops[:, 1]),
-        )  # [G, L]
+            xy[:, 0, None], xy[:, 1, None], stops[:, 0], torch.cos(stops[:, 1]), torch.sin(stops[:, 1])
+        )  # [G or K, L]
         # grid guards and grid stops often lie exactly R_g apart, and the played action is stored in
         # float32: count a catch only with a margin, so the guard chosen also catches in the game
         return self.game.ambushes(distance_sq + CATCH_MARGIN_SQ)
 
     def _catches(self, position: int, stops: Tensor) -> Tensor:
-        """[L] whether the guard at grid `position` catches each of `stops` [L, 2], by `_coverage`'s rule."""
-        x, y = self._xy[position]
-        distance_sq = path_distance_sq(x, y, stops[:, 0], torch.cos(stops[:, 1]), torch.sin(stops[:, 1]))
-        return self.game.ambushes(distance_sq + CATCH_MARGIN_SQ)
+        """[L] whether the guard at grid `position` catches each of `stops` [L, 2]."""
+        return self._coverage(stops, torch.tensor([position]))[0]
 
     def observe(self, u_attacker: Tensor, weight: float) -> None:
         """Add (weight 1) or remove (weight -1) one stored attacker action [n, 2] from the tally."""
