@@ -34,13 +34,13 @@ from engine.games.base import MixedStrategy
 from engine.games.forest import ForestGame
 from engine.solvers.forest_exploitability import (
     PEAKS,
+    GuardScores,
     StopCheck,
-    guard_values,
+    StopScores,
     meeting_maxima,
     merged,
     placement_payoffs,
     separated_maxima,
-    stop_values,
 )
 from engine.solvers.lp import GrowingZeroSumLP
 
@@ -133,7 +133,7 @@ class ForestDoubleOracle:
         """The attacker's best stops against guards [G, 2] mixed by `mix` [G]: per-lumberjack score."""
         weights = torch.from_numpy(mix)
         return separated_maxima(
-            lambda points: stop_values(self.game, guards.unsqueeze(1), points, self.should_stop, weights),
+            StopScores(self.game, guards.unsqueeze(1), weights, self.should_stop),
             self._peaks(fine),
             self.game.guard_radius / 2,
             *self._grid(fine),
@@ -143,7 +143,7 @@ class ForestDoubleOracle:
         """The defender's best guard positions against stops [L, 2] mixed by `mix` [L]: E[r_D]."""
         weights = torch.from_numpy(mix)
         maxima = separated_maxima(
-            lambda points: guard_values(self.game, stops.unsqueeze(1), points, weights, self.should_stop),
+            GuardScores(self.game, stops.unsqueeze(1), weights, self.should_stop),
             self._peaks(fine),
             self.game.guard_radius / 2,
             *self._grid(fine),

@@ -33,9 +33,9 @@ from engine.games.forest import ForestGame
 from engine.solvers.forest_exploitability import (
     PEAKS,
     StopCheck,
+    StopScores,
     placement_payoffs,
     separated_maxima,
-    stop_values,
 )
 from engine.solvers.lp import GrowingZeroSumLP
 
@@ -80,7 +80,7 @@ def least_exploitable_mix(
         """`PEAKS` separate best stops against `mix` [P], so the best is the evaluator's ε_D / n."""
         support = mix > 0  # an LP vertex has few: the search scores only those
         return separated_maxima(
-            lambda points: stop_values(game, placements[support], points, should_stop, mix[support]),
+            StopScores(game, placements[support], mix[support], should_stop),
             PEAKS,
             game.guard_radius / 2,
         )

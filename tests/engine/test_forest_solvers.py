@@ -6,15 +6,20 @@ import math
 
 import pytest
 import torch
+from torch import Tensor
 
 from engine.games.base import Player
-from engine.games.forest import ForestGame
+from engine.games.forest import TWO_PI, ForestGame
 from engine.games.forest_presets import PRESETS, preset_forest
 from engine.solvers.dlp import DLPConfig, DLPSolver
 from engine.solvers.forest_exploitability import (
+    GuardScores,
+    StopScores,
     defender_best_response,
     evolutionary_exploitability,
     exploitability,
+    polar_grid,
+    search_grid,
     stop_values,
 )
 
@@ -39,6 +44,36 @@ def test_stop_values_average_over_guard_samples() -> None:
     stop = torch.tensor([[0.5, 0.0]], dtype=torch.float64)
     chop = float(game.chop(torch.tensor([[0.5, 0.0]], dtype=torch.float64)))
     assert float(stop_values(game, torch.cat((on_path, away)), stop)) == pytest.approx(0.5 * chop - 0.5 * 4.0)
+
+
+def _placements(kind: str, count: int, per: int, generator: torch.Generator) -> Tensor:
+    """[count, per, 2] polar points: uniform in the disc, on the search grids' own points (where
+    paths meet guards at exactly R_g), or on its edges (the centre, the boundary, angle 0)."""
+    if kind == "random":
+        radius = torch.rand(count, per, generator=generator, dtype=torch.float64).sqrt()
+        angle = TWO_PI * torch.rand(count, per, generator=generator, dtype=torch.float64)
+        return torch.stack((radius, angle), -1)
+    if kind == "edges":
+        choices = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, math.pi], [0.1, 0.0], [0.9, 0.05], [0.0, 3.0]])
+        return choices.to(torch.float64)[torch.randint(0, 6, (count, per), generator=generator)]
+    grid = torch.cat((polar_grid(101, 360), polar_grid(51, 180)))
+    return grid[torch.randint(0, grid.shape[0], (count, per), generator=generator)]
+
+
+@pytest.mark.parametrize("kind", ["random", "aligned", "edges"])
+@pytest.mark.parametrize("per", [1, 3])
+def test_whole_grid_scores_equal_the_pointwise_ones(kind: str, per: int) -> None:
+    """`on_grid`'s threshold and interval sums against the direct catch test at every grid point,
+    for guard mixes (m = per) and attacker mixes (n = per) of every kind of placement."""
+    generator = torch.Generator().manual_seed(per)
+    game = ForestGame(preset_forest("F3"), guards=per, lumberjacks=per)
+    weights = torch.rand(200, generator=generator, dtype=torch.float64)
+    stops = StopScores(game, _placements(kind, 200, per, generator), weights)
+    guards = GuardScores(game, _placements(kind, 200, per, generator), weights)
+    for radial, angular in ((101, 360), (51, 180), (7, 12)):
+        points = search_grid(radial, angular)
+        assert torch.allclose(stops.on_grid(radial, angular), stops(points), rtol=0, atol=1e-9)
+        assert torch.allclose(guards.on_grid(radial, angular), guards(points), rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("name", list(PRESETS))
