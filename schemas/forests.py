@@ -6,7 +6,15 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from schemas.games import Integer, StrictInput, when, when_given
 
@@ -237,6 +245,63 @@ class DoubleOracleParams(StrictInput):
     )
 
 
+POLICY_GRADIENT_ALGORITHMS = ("optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca")
+"""chapter 5's policy-gradient family: OptGradFP and its baselines (engine/solvers/optgradfp.py)"""
+MAX_POLICY_GRADIENT_EPISODES = 5000
+MAX_POLICY_GRADIENT_MEMORY = 250_000
+"""games a replay memory may hold: 128 MB of actions at m = n = 16"""
+
+
+class PolicyGradientParams(StrictInput):
+    """OptGradFP's and its baselines' settings for `forest.solve` (SPEC §2.1). Left out, each comes
+    from the algorithm's column of the thesis's Table 5.1 (OptGrad: E = n_s = n_b = 50)."""
+
+    episodes: Integer = Field(
+        default=400, ge=1, le=MAX_POLICY_GRADIENT_EPISODES, description="ep_max (β = 9 / ep_max)."
+    )
+    samples: Integer | None = Field(default=None, ge=1, le=1000, description="n_s: actions per episode.")
+    batch: Integer | None = Field(default=None, ge=1, le=5000, description="n_b: games per gradient step.")
+    memory: Integer | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_POLICY_GRADIENT_MEMORY,
+        description="E: the replay memory keeps this many last games (default: every episode's for the FP "
+        "variants, n_s for the others).",
+    )
+    learning_rate: FiniteFloat | None = Field(
+        default=None, gt=0, le=10, description="α (default: Table 5.1's for 'cnn', 0.3 for 'free')."
+    )
+    best_response_steps: Integer | None = Field(
+        default=None,
+        ge=1,
+        le=200,
+        description="CA, StackGrad, StackGradFP: soft steps that train a fresh policy into an emulated best "
+        "response (default 10 for forests).",
+    )
+    policy: Literal["cnn", "free"] = Field(
+        default="cnn",
+        description="'cnn': the thesis's network from a 120×120 image of the forest to the logit-normal "
+        "means and deviations; 'free': the means and deviations as free parameters (one forest).",
+    )
+    max_seconds: FiniteFloat = Field(
+        default=600.0,
+        gt=0,
+        le=1800,
+        description="Wall-clock budget for training; a solve stopped by it returns the policies so far.",
+    )
+
+    @model_validator(mode="after")
+    def _memory_is_bounded(self) -> PolicyGradientParams:
+        # every episode's samples when E is left out (n_s is at most 50 in Table 5.1)
+        memory = self.memory if self.memory is not None else self.episodes * (self.samples or 50)
+        if memory > MAX_POLICY_GRADIENT_MEMORY:
+            raise ValueError(
+                f"the replay memory would hold {memory} games (memory, or episodes × samples when memory is "
+                f"left out); at most {MAX_POLICY_GRADIENT_MEMORY}"
+            )
+        return self
+
+
 class ForestSolveInput(StrictInput):
     model_config = ConfigDict(
         # _resources_per_algorithm, for the document (deepfp is the default).
@@ -258,11 +323,16 @@ class ForestSolveInput(StrictInput):
         }
     )
 
-    algorithm: Literal["deepfp", "dlp", "double_oracle"] = Field(
+    algorithm: Literal[
+        "deepfp", "dlp", "double_oracle", "optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca"
+    ] = Field(
         default="deepfp",
         description="'deepfp': Deep Fictitious Play with the best-response oracle (any m, n <= 16); "
         "'dlp': the discretised LP baseline (m = n = 1 only); 'double_oracle': exact best responses "
-        "grown into a restricted LP until the certified duality gap is small (m = 1, n <= 16).",
+        "grown into a restricted LP until the certified duality gap is small (m = 1, n <= 16); "
+        "'optgradfp': policy gradients with fictitious play (chapter 5, any m, n <= 16), and its "
+        "baselines 'optgrad' (no long memory), 'stackgradfp', 'stackgrad' and 'ca' (emulated best "
+        "responses).",
     )
     forest: ForestId
     guards: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
@@ -271,6 +341,9 @@ class ForestSolveInput(StrictInput):
     deepfp: DeepFPParams = Field(default_factory=DeepFPParams, description="DeepFP's settings.")
     double_oracle: DoubleOracleParams = Field(
         default_factory=DoubleOracleParams, description="The double oracle's settings."
+    )
+    policy_gradient: PolicyGradientParams = Field(
+        default_factory=PolicyGradientParams, description="OptGradFP's and its baselines' settings."
     )
 
     @field_validator("guards", "lumberjacks")
@@ -281,7 +354,10 @@ class ForestSolveInput(StrictInput):
             raise ValueError("dlp accepts only guards = lumberjacks = 1")
         if algorithm == "double_oracle" and info.field_name == "guards" and count != 1:
             raise ValueError("double_oracle accepts only guards = 1 (its exact defender best response)")
-        if algorithm in ("deepfp", "double_oracle") and count > MAX_DEEPFP_RESOURCES:
+        if (
+            algorithm in ("deepfp", "double_oracle", *POLICY_GRADIENT_ALGORITHMS)
+            and count > MAX_DEEPFP_RESOURCES
+        ):
             raise ValueError(f"{algorithm} accepts 1 to {MAX_DEEPFP_RESOURCES} guards and lumberjacks")
         return count
 
@@ -373,18 +449,29 @@ class ForestSolveOutput(BaseModel):
         description="DeepFP: ε_D of the defender's belief as played (its plain average), before "
         "reweighting; `exploitability` is the answer's, never higher.",
     )
-    stop_reason: str | None = Field(default=None, description="DeepFP: 'iterations' or 'time'.")
+    stop_reason: str | None = Field(
+        default=None, description="Iterative solvers: 'converged', 'iterations' or 'time'."
+    )
     game_model_error: float | None = Field(
         default=None, description="DeepFP 'learned': the game model's recent mean squared error per reward."
     )
     convergence: list[dict[str, float]] = Field(
         default_factory=list,
-        description="DeepFP: per evaluation, games, seconds, exploitability and expected rewards.",
+        description="DeepFP: per evaluation, games, seconds, exploitability and expected rewards; the "
+        "double oracle and the policy-gradient solvers: their metrics at log-spaced iterations.",
     )
     timings: dict[str, float] = Field(
         default_factory=dict, description="DeepFP: seconds per part (oracle, networks, evaluation, ...)."
     )
-    iterations: int | None = Field(default=None, description="double_oracle: restricted games solved.")
+    iterations: int | None = Field(
+        default=None, description="double_oracle: restricted games solved; optgradfp and baselines: episodes."
+    )
+    opponent_best_response_utility: float | None = Field(
+        default=None,
+        description="OBU (dissertation §5.6.5.2): the best of k = 25 random attacker actions by its mean "
+        "reward against 25 samples of the defender's strategy; a weak lower bound on `exploitability`, "
+        "reported as the thesis's chapter 5 does.",
+    )
     support: MixSupport | None = Field(
         default=None,
         description="double_oracle: the certified mixes as points with probabilities (the samples "

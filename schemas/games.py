@@ -72,12 +72,21 @@ class MatrixSolveInput(StrictInput):
         f"rectangular, at most {MAX_MATRIX_SIDE}×{MAX_MATRIX_SIDE}, each |A[i][j]| <= {MAX_PAYOFF:g}.",
         examples=[[[0, -1, 1], [1, 0, -1], [-1, 1, 0]]],
     )
-    algorithm: Literal["lp", "fictitious_play"] = Field(
-        default="lp", description="'lp': exact (HiGHS); 'fictitious_play': Brown's iterative method."
+    algorithm: Literal["lp", "fictitious_play", "optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca"] = (
+        Field(
+            default="lp",
+            description="'lp': exact (HiGHS); 'fictitious_play': Brown's iterative method; 'optgradfp': "
+            "policy gradients with fictitious play on softmax policies (dissertation ch. 5, the RPS settings "
+            "of §5.6.2), and its baselines 'optgrad', 'stackgradfp', 'stackgrad' and 'ca'.",
+        )
     )
     iterations: Integer = Field(
         default=20_000, ge=1, le=2_000_000, description="Fictitious play: the iteration budget."
     )
+    episodes: Integer = Field(
+        default=1000, ge=1, le=20_000, description="OptGradFP and its baselines: ep_max (β = 9 / ep_max)."
+    )
+    seed: Integer = Field(default=0, ge=0, le=2**31 - 1, description="OptGradFP and its baselines.")
     target_gap: FiniteFloat | None = Field(
         default=None, gt=0, description="Fictitious play: stop early once the duality gap is this small."
     )
@@ -114,6 +123,12 @@ class MatrixSolveOutput(BaseModel):
     column_exploitability: float = Field(description="ε_A: the row player's best-response reward.")
     row_best_response: int
     column_best_response: int
+    average_row_strategy: list[float] | None = Field(
+        default=None, description="OptGradFP and its baselines: the row policy averaged over the episodes."
+    )
+    average_column_strategy: list[float] | None = Field(
+        default=None, description="OptGradFP and its baselines: the column policy averaged over the episodes."
+    )
     iterations: int
     wall_time_s: float
     stop_reason: str

@@ -90,12 +90,16 @@ class AsyncClient:
         timeout: float | None = None,
         deepfp: dict[str, Any] | None = None,
         double_oracle: dict[str, Any] | None = None,
+        policy_gradient: dict[str, Any] | None = None,
         **params: Any,
     ) -> AsyncForestSolution:
         """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...;
         `deepfp`: DeepFP's settings such as {"games": 40000, "max_seconds": 240};
-        `double_oracle`: the double oracle's, such as {"tolerance": 0.01, "max_seconds": 60})."""
-        request = solve_input(forest, guards, lumberjacks, algorithm, deepfp, params, double_oracle)
+        `double_oracle`: the double oracle's, such as {"tolerance": 0.01, "max_seconds": 60};
+        `policy_gradient`: OptGradFP's and its baselines', such as {"episodes": 400, "policy": "cnn"})."""
+        request = solve_input(
+            forest, guards, lumberjacks, algorithm, deepfp, params, double_oracle, policy_gradient
+        )
         job = await self.jobs.create("forest.solve", request)
         finished = await self.jobs.wait(job.id, timeout=timeout)
         solution = AsyncForestSolution.model_validate({**(finished.output or {}), "job_id": job.id})

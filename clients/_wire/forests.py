@@ -42,6 +42,7 @@ def solve_input(
     deepfp: dict[str, Any] | None,
     params: dict[str, Any],
     double_oracle: dict[str, Any] | None = None,
+    policy_gradient: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """A `forest.solve` job's input; `forest` an id or the uploaded forest itself."""
     request: dict[str, Any] = {
@@ -55,4 +56,6 @@ def solve_input(
         request["deepfp"] = deepfp
     if double_oracle is not None:
         request["double_oracle"] = double_oracle
+    if policy_gradient is not None:
+        request["policy_gradient"] = policy_gradient
     return request

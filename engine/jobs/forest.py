@@ -1,5 +1,5 @@
-"""`forest.solve` (DLP, DeepFP, the double oracle) and `forest.evaluate`: the forest security game
-(SPEC §2).
+"""`forest.solve` (DLP, DeepFP, the double oracle, OptGradFP and its baselines) and
+`forest.evaluate`: the forest security game (SPEC §2).
 
 Every solver answers the same output (`forest_output`): samples of both sides, the exact
 attacker best response and ε_D, the defender's best response and ε_A with the duality gap (a
@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import torch
@@ -21,6 +22,7 @@ from engine.jobs.context import JobContext, run_with_context, scaled
 from engine.solvers.base import Budget
 from engine.solvers.deepfp import DeepFPConfig
 from engine.solvers.dlp import DLPConfig, DLPSolver
+from engine.solvers.exploitability import opponent_best_response_utility
 from engine.solvers.forest_deepfp import forest_deepfp_solver
 from engine.solvers.forest_double_oracle import DoubleOracleConfig, ForestDoubleOracle, mix_samples
 from engine.solvers.forest_exploitability import (
@@ -32,9 +34,12 @@ from engine.solvers.forest_exploitability import (
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.forest_oracle import greedy_defender_response
 from engine.solvers.forest_reweight import least_exploitable_mix
+from engine.solvers.optgradfp import FOREST_SETTINGS, PolicyGradientConfig, PolicyGradientFP
+from engine.solvers.policies import ForestCNN, FreeParameters, LogitNormalPolicy, forest_image
 from forests.records import ForestData
 from forests.render import render_curves, render_forest
 from schemas.forests import (
+    POLICY_GRADIENT_ALGORITHMS,
     DeepFPParams,
     ForestEvaluateInput,
     ForestEvaluateOutput,
@@ -174,6 +179,9 @@ def forest_output(
     `strategy.png`, plus its own fields."""
     context.progress(0.95, "evaluating: the defender's best response to the attacker samples (ε_A)", {})
     gap = duality(game, attacker, response.total, context, seed=params.params.seed)
+    obu = opponent_best_response_utility(
+        game, MixedStrategy(defender), generator=torch.Generator().manual_seed(params.params.seed)
+    )
     context.save_artifact("strategy.png", _picture(data, defender, attacker, response.point), "image/png")
     return ForestSolveOutput(
         **gap,
@@ -187,6 +195,7 @@ def forest_output(
         value=value,
         wall_time_s=time.monotonic() - started,
         params={**params.params.model_dump(), "samples": defender.shape[0]},
+        opponent_best_response_utility=obu,
         **algorithm_fields,
     )
 
@@ -425,10 +434,96 @@ def _convergence_picture(convergence: list[dict[str, float]]) -> bytes:
     )
 
 
+FREE_LEARNING_RATE = 0.3
+"""α for `policy: "free"` unless the request sets one: Table 5.1's rates move a CNN's many weights, and
+on the four free means and deviations of one guard they moved nothing in 400 episodes (F1, m = n = 1:
+ε_D 238.1 before and after at α = 5e-4; 192.6 at 0.3)"""
+
+
+def policy_gradient_config(params: ForestSolveInput) -> PolicyGradientConfig:
+    """The algorithm's Table 5.1 settings, with what the request sets instead."""
+    settings, table = params.policy_gradient, FOREST_SETTINGS[params.algorithm]
+
+    def chosen(value: Any, default: Any) -> Any:
+        return default if value is None else value
+
+    return replace(
+        table,
+        episodes=settings.episodes,
+        seed=params.params.seed,
+        samples=chosen(settings.samples, table.samples),
+        batch=chosen(settings.batch, table.batch),
+        memory=chosen(settings.memory, table.memory),
+        learning_rate=chosen(
+            settings.learning_rate, table.learning_rate if settings.policy == "cnn" else FREE_LEARNING_RATE
+        ),
+        best_response_steps=chosen(settings.best_response_steps, table.best_response_steps),
+    )
+
+
+def solve_forest_policy_gradient(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    """OptGradFP or one of its baselines (chapter 5): logit-normal policies for this forest trained
+    by policy gradients; the answer is samples of the final policies, evaluated exactly."""
+    started = time.monotonic()
+    data = context.forest(params.forest)
+    game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
+    image = forest_image(game.forest)  # [1, 1, 120, 120]
+    network = ForestCNN if params.policy_gradient.policy == "cnn" else FreeParameters
+    config = policy_gradient_config(params)
+    solver = PolicyGradientFP(
+        game,
+        (
+            lambda: LogitNormalPolicy(network(params.guards), image),
+            lambda: LogitNormalPolicy(network(params.lumberjacks), image),
+        ),
+        config,
+    )
+    budget = Budget(max_iterations=config.episodes, max_seconds=params.policy_gradient.max_seconds)
+    report = scaled(context.progress, 0.85)
+    result = run_with_context(solver, budget, context, params.algorithm, report=report)
+    context.progress(0.85, "evaluating: the attacker's exact best response to the final policy", {})
+    defender_mix, attacker_mix = solver.strategy(params.params.samples)
+    defender, attacker = defender_mix.samples, attacker_mix.samples  # [S, m, 2], [S, n, 2]
+    response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    value = expected_rewards(game, defender_mix, attacker_mix)[0]
+    context.save_artifact("convergence.png", _policy_gradient_picture(result.curve), "image/png")
+    return forest_output(
+        params,
+        context,
+        data,
+        game,
+        defender,
+        attacker,
+        response,
+        value,
+        started,
+        iterations=result.iterations,
+        stop_reason=result.stop_reason,
+        convergence=result.curve,
+    )
+
+
+def _policy_gradient_picture(curve: list[dict[str, float]]) -> bytes:
+    return render_curves(
+        [
+            (
+                "opponent's best-response utility (OBU, k = 25) of the defender's policy",
+                [(point["iteration"], point["obu"]) for point in curve if "obu" in point],
+            ),
+            (
+                "the defender's mean reward in the episode's games",
+                [(point["iteration"], point["reward_defender"]) for point in curve if "obu" in point],
+            ),
+        ],
+        x_label="episodes",
+    )
+
+
 FOREST_SOLVERS: dict[str, Callable[[ForestSolveInput, JobContext], ForestSolveOutput]] = {
     "dlp": solve_forest_dlp,
     "deepfp": solve_forest_deepfp,
     "double_oracle": solve_forest_double_oracle,
+    **{name: solve_forest_policy_gradient for name in POLICY_GRADIENT_ALGORITHMS},
 }
 """forest.solve's algorithms by name (`ForestSolveInput.algorithm`)"""
 

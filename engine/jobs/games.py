@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 
 from engine.games.base import Player
 from engine.games.continuous import ConcaveConvexGame, CournotGame, ScalarActionGame
@@ -15,6 +16,8 @@ from engine.solvers.deepfp_nets import ScalarCodec
 from engine.solvers.exploitability import evaluate
 from engine.solvers.fictitious_play import ContinuousFictitiousPlay, MatrixFictitiousPlay
 from engine.solvers.lp import MatrixLPSolver
+from engine.solvers.optgradfp import ALGORITHMS, MATRIX_SETTINGS, PolicyGradientFP
+from engine.solvers.policies import SoftmaxPolicy
 from schemas.games import (
     ContinuousSolveInput,
     ContinuousSolveOutput,
@@ -34,13 +37,22 @@ def convergence_curve(result: RunResult) -> list[ConvergencePoint]:
     ]
 
 
-MatrixSolver = MatrixLPSolver | MatrixFictitiousPlay
+def matrix_policy_gradient(game: MatrixGame, params: MatrixSolveInput) -> tuple[PolicyGradientFP, Budget]:
+    """OptGradFP or a baseline with softmax policies over the rows and the columns (§5.6.4)."""
+    rows, columns = game.shape
+    config = replace(MATRIX_SETTINGS[params.algorithm], episodes=params.episodes, seed=params.seed)
+    solver = PolicyGradientFP(game, (lambda: SoftmaxPolicy(rows), lambda: SoftmaxPolicy(columns)), config)
+    return solver, Budget(max_iterations=config.episodes, max_seconds=params.max_seconds)
+
+
+MatrixSolver = MatrixLPSolver | MatrixFictitiousPlay | PolicyGradientFP
 MATRIX_SOLVERS: dict[str, Callable[[MatrixGame, MatrixSolveInput], tuple[MatrixSolver, Budget]]] = {
     "lp": lambda game, _params: (MatrixLPSolver(game), Budget(max_iterations=1)),
     "fictitious_play": lambda game, params: (
         MatrixFictitiousPlay(game, target_gap=params.target_gap),
         Budget(max_iterations=params.iterations, max_seconds=params.max_seconds),
     ),
+    **{name: matrix_policy_gradient for name in ALGORITHMS},
 }
 """matrix.solve's algorithms by name: (solver, its budget) for a game and the job's input"""
 
@@ -52,6 +64,7 @@ def solve_matrix(params: MatrixSolveInput, context: JobContext) -> MatrixSolveOu
     row, column = solver.strategy()
     evaluation = evaluate(game, row, column)
     value = solver.value if isinstance(solver, MatrixLPSolver) else evaluation.rewards[0]
+    averages = solver.average_probabilities() if isinstance(solver, PolicyGradientFP) else None
     return MatrixSolveOutput(
         algorithm=params.algorithm,
         row_strategy=row.probabilities.tolist(),
@@ -62,6 +75,8 @@ def solve_matrix(params: MatrixSolveInput, context: JobContext) -> MatrixSolveOu
         column_exploitability=evaluation.best_responses[Player.DEFENDER].value,
         row_best_response=int(evaluation.best_responses[Player.ATTACKER].action),
         column_best_response=int(evaluation.best_responses[Player.DEFENDER].action),
+        average_row_strategy=None if averages is None else averages[0].tolist(),
+        average_column_strategy=None if averages is None else averages[1].tolist(),
         iterations=result.iterations,
         wall_time_s=result.elapsed_s,
         stop_reason=result.stop_reason,

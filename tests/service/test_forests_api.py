@@ -288,6 +288,30 @@ def test_a_deepfp_solve_stopped_by_its_wall_clock_budget_returns_its_strategy(cl
     assert len(solution.defender.samples) == 1000 and solution.exploitability > 0
 
 
+def test_solve_a_forest_with_optgradfp_reports_obu_progress_and_plots(client: Client, tmp_path: Path) -> None:
+    forest = client.forests.upload(preset="F1")
+    settings = {"episodes": 40, "policy": "free"}
+    solution = client.solve_forest(
+        forest, guards=2, lumberjacks=2, algorithm="optgradfp", policy_gradient=settings, timeout=300
+    )
+    assert solution.algorithm == "optgradfp" and solution.iterations == 40
+    assert solution.stop_reason == "iterations"
+    assert np.asarray(solution.defender.samples).shape == (1000, 2, 2)
+    assert np.asarray(solution.attacker.samples).shape == (1000, 2, 2)
+    # OBU is the thesis's weak stand-in for ε_D, reported beside the exact number
+    assert solution.opponent_best_response_utility is not None
+    assert 0 < solution.opponent_best_response_utility <= solution.exploitability
+    assert solution.duality_gap == pytest.approx(solution.exploitability + solution.attacker_exploitability)
+    assert solution.convergence[-1]["iteration"] == 40 and "obu" in solution.convergence[-1]
+    reported = [e.data for e in client.jobs.events(solution.job_id) if e.type == "progress"]
+    assert any("obu" in data for data in reported)
+    picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
+    assert picture.size[0] == 640
+    with pytest.raises(APIError) as problem:  # a memory of 40 × 10,000 games
+        client.solve_forest(forest, algorithm="ca", policy_gradient={"episodes": 40, "samples": 10_000})
+    assert problem.value.status == 422
+
+
 def test_continuous_deepfp_job_reaches_the_equilibrium(client: Client) -> None:
     output = client.solve(
         "continuous.solve",

@@ -54,6 +54,19 @@ def test_random_zero_sum_game_value_matches_nashpy(client: Client) -> None:
     assert output["value"] == pytest.approx(float(row @ payoff @ column), abs=1e-6)
 
 
+def test_optgradfp_solves_a_matrix_game_through_the_api(client: Client) -> None:
+    payoff = [[1.0, 2.0], [0.0, 0.5]]  # row 0 dominates; against it, column 0 is best: value 1
+    request = {"payoff": payoff, "algorithm": "optgradfp", "episodes": 500}
+    output = client.solve("matrix.solve", request, timeout=60)
+    assert output["algorithm"] == "optgradfp" and output["iterations"] == 500
+    assert output["row_strategy"][0] > 0.9 and output["column_strategy"][0] > 0.9
+    assert sum(output["average_row_strategy"]) == pytest.approx(1.0)
+    assert output["value"] == pytest.approx(1.0, abs=0.2)
+    gap = output["row_exploitability"] + output["column_exploitability"]
+    assert output["duality_gap"] == pytest.approx(gap)
+    assert {"obu", "reward_defender"} <= set(output["convergence"][-1]["metrics"])
+
+
 def test_continuous_solve_reports_distance_and_curve(client: Client) -> None:
     output = client.solve("continuous.solve", {"game": "cournot", "params": {"a": 4, "c": 1}}, timeout=60)
     assert output["analytic_equilibrium"] == pytest.approx([1.0, 1.0])
