@@ -33,7 +33,7 @@ from torch import Tensor
 
 from engine.games.forest import TWO_PI, ForestGame, path_distance_sq, polar_to_cartesian
 from engine.solvers.forest_capture import axes_close, capture_sets
-from engine.solvers.forest_exploitability import polar_grid
+from engine.solvers.forest_exploitability import polar_grid, swing_on_polar_grid
 
 
 class ForestDefenderOracle:
@@ -223,14 +223,13 @@ class ForestGuardTally:
     lumberjack), and no exact response is known, so guards go greedily against the same whole belief
     (max coverage): each to the position of largest swing over the stops the guards before it left
     uncaught, then each in turn moves to its best position given the others until none moves. The
-    tally then also keeps the belief's distinct lumberjack stops with their counts; a guard's
-    catches are subtracted from the swing through the grid positions covering each caught stop
-    (cached: a capsule covers a few percent of the grid). The greedy placement covers at least
-    1 − 1/e of the best one's swing.
+    tally then also keeps the belief's distinct lumberjack stops with their counts; the swing of a
+    guard's catches is subtracted as a sum over intervals of grid radii per angle
+    (`swing_on_polar_grid`). The greedy placement covers at least 1 − 1/e of the best one's swing.
     """
 
     def __init__(self, game: ForestGame, radial: int = 101, angular: int = 360, sweeps: int = 3) -> None:
-        self.game, self.sweeps = game, sweeps
+        self.game, self.sweeps, self.radial, self.angular = game, sweeps, radial, angular
         self.positions = polar_grid(radial, angular)  # [G, 2]
         self._xy = polar_to_cartesian(self.positions).to(torch.float64)  # [G, 2]
         self._swing = torch.zeros(self.positions.shape[0], dtype=torch.float64)  # [G]
@@ -241,8 +240,6 @@ class ForestGuardTally:
         self._stops = torch.zeros(64, 2, dtype=torch.float64)  # [capacity, 2] polar
         self._count = torch.zeros(64, dtype=torch.float64)  # [capacity] stored copies (integers)
         self._worth = torch.zeros(64, dtype=torch.float64)  # [capacity] chop + r_pen
-        self._covering_cache: dict[tuple[float, float], Tensor] = {}
-        self._cached_elements = 0
 
     def _coverage(self, stops: Tensor, positions: Tensor | None = None) -> Tensor:
         """[L, 2] polar stops -> [G, L] whether a guard at each grid position (or only at the grid
@@ -263,7 +260,7 @@ class ForestGuardTally:
         """Add (weight 1) or remove (weight -1) one stored attacker action [n, 2] from the tally."""
         stops = u_attacker.to(torch.float64)  # [n, 2]
         worth = self.game.chop(polar_to_cartesian(stops)) + self.game.ambush_penalty  # [n]
-        self._swing += weight * (self._coverage(stops).to(torch.float64) @ worth)
+        self._swing += weight * self._swing_of(stops, worth.to(torch.float64))
         self._weight += weight
         if self.game.guards > 1:
             self._store(stops, worth, weight)
@@ -344,31 +341,10 @@ class ForestGuardTally:
         caught = torch.stack(catches).any(0).nonzero().squeeze(1)  # [K] indices into stops
         if caught.numel() == 0:
             return self._swing
-        if caught.numel() > 256:  # many caught (a network's distinct stops): dense passes, [G, 256] each
-            residual = self._swing.clone()
-            for chunk in caught.split(256):
-                residual -= self._coverage(stops[chunk]).to(torch.float64) @ worth[chunk]
-            return residual
-        covering = [self._covering(stops[index]) for index in caught.tolist()]
-        sizes = torch.tensor([positions.numel() for positions in covering])
-        residual = self._swing.clone()
-        residual.index_add_(0, torch.cat(covering), -worth[caught].repeat_interleave(sizes))
-        return residual
+        return self._swing - self._swing_of(stops[caught], worth[caught])
 
-    def _covering(self, stop: Tensor) -> Tensor:
-        """The grid positions that catch `stop` [2], cached per stop (bounded in elements: a capsule
-        covers ~5% of the grid at R_g = 0.1, most of it at R_g = 1)."""
-        key = (float(stop[0]), float(stop[1]))
-        positions = self._covering_cache.get(key)
-        if positions is None:
-            positions = self._coverage(stop.unsqueeze(0))[:, 0].nonzero().squeeze(1)
-            if self._cached_elements + positions.numel() > COVERING_CACHE_ELEMENTS:
-                self._covering_cache.clear()
-                self._cached_elements = 0
-            self._covering_cache[key] = positions
-            self._cached_elements += positions.numel()
-        return positions
-
-
-COVERING_CACHE_ELEMENTS = 8_000_000
-"""indices `ForestGuardTally` caches (64 MB): a few thousand stops at R_g = 0.1"""
+    def _swing_of(self, stops: Tensor, worth: Tensor) -> Tensor:
+        """[G] Σ over stops [L, 2] of worth [L] · [a guard at the grid position catches it], with the
+        catch margin: by intervals of radii per angle (`swing_on_polar_grid`), not a [G, L] test."""
+        reach_sq = self.game.guard_radius**2 + 1e-12 - CATCH_MARGIN_SQ  # `_coverage`'s rule
+        return swing_on_polar_grid(stops, worth, self.radial, self.angular, reach_sq).reshape(-1)
