@@ -13,10 +13,9 @@ from pydantic import (
     FiniteFloat,
     ValidationInfo,
     field_validator,
-    model_validator,
 )
 
-from schemas.games import Integer, StrictInput, when, when_given
+from schemas.games import Integer, OptionalInteger, StrictInput, when, when_given
 
 MAX_TREES = 100_000
 MAX_RESOURCES = 64
@@ -248,8 +247,11 @@ class DoubleOracleParams(StrictInput):
 POLICY_GRADIENT_ALGORITHMS = ("optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca")
 """chapter 5's policy-gradient family: OptGradFP and its baselines (engine/solvers/optgradfp.py)"""
 MAX_POLICY_GRADIENT_EPISODES = 5000
-MAX_POLICY_GRADIENT_MEMORY = 250_000
-"""games a replay memory may hold: 128 MB of actions at m = n = 16"""
+MAX_POLICY_GRADIENT_SAMPLES = 50
+"""n_s at most Table 5.1's largest, so that every episode's samples (the FP variants' default memory)
+stay within MAX_POLICY_GRADIENT_MEMORY"""
+MAX_POLICY_GRADIENT_MEMORY = MAX_POLICY_GRADIENT_EPISODES * MAX_POLICY_GRADIENT_SAMPLES
+"""games a replay memory may hold: 250,000, 128 MB of actions at m = n = 16"""
 
 
 class PolicyGradientParams(StrictInput):
@@ -259,9 +261,11 @@ class PolicyGradientParams(StrictInput):
     episodes: Integer = Field(
         default=400, ge=1, le=MAX_POLICY_GRADIENT_EPISODES, description="ep_max (β = 9 / ep_max)."
     )
-    samples: Integer | None = Field(default=None, ge=1, le=1000, description="n_s: actions per episode.")
-    batch: Integer | None = Field(default=None, ge=1, le=5000, description="n_b: games per gradient step.")
-    memory: Integer | None = Field(
+    samples: OptionalInteger = Field(
+        default=None, ge=1, le=MAX_POLICY_GRADIENT_SAMPLES, description="n_s: actions per episode."
+    )
+    batch: OptionalInteger = Field(default=None, ge=1, le=5000, description="n_b: games per gradient step.")
+    memory: OptionalInteger = Field(
         default=None,
         ge=1,
         le=MAX_POLICY_GRADIENT_MEMORY,
@@ -271,7 +275,7 @@ class PolicyGradientParams(StrictInput):
     learning_rate: FiniteFloat | None = Field(
         default=None, gt=0, le=10, description="α (default: Table 5.1's for 'cnn', 0.3 for 'free')."
     )
-    best_response_steps: Integer | None = Field(
+    best_response_steps: OptionalInteger = Field(
         default=None,
         ge=1,
         le=200,
@@ -289,17 +293,6 @@ class PolicyGradientParams(StrictInput):
         le=1800,
         description="Wall-clock budget for training; a solve stopped by it returns the policies so far.",
     )
-
-    @model_validator(mode="after")
-    def _memory_is_bounded(self) -> PolicyGradientParams:
-        # every episode's samples when E is left out (n_s is at most 50 in Table 5.1)
-        memory = self.memory if self.memory is not None else self.episodes * (self.samples or 50)
-        if memory > MAX_POLICY_GRADIENT_MEMORY:
-            raise ValueError(
-                f"the replay memory would hold {memory} games (memory, or episodes × samples when memory is "
-                f"left out); at most {MAX_POLICY_GRADIENT_MEMORY}"
-            )
-        return self
 
 
 class ForestSolveInput(StrictInput):

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from engine.games.base import MixedStrategy, expected_rewards
+from engine.games.base import MixedStrategy
 from engine.games.forest import Forest, ForestGame, polar_to_cartesian
 from engine.jobs.context import JobContext, run_with_context, scaled
 from engine.solvers.base import Budget
@@ -30,6 +30,7 @@ from engine.solvers.forest_exploitability import (
     defender_best_response,
     evolutionary_exploitability,
     frequencies,
+    sample_value,
 )
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.forest_oracle import greedy_defender_response
@@ -120,8 +121,10 @@ def solve_forest_dlp(params: ForestSolveInput, context: JobContext) -> ForestSol
     defender_mix, attacker_mix = solver.strategy()
     defender, attacker = defender_mix.samples, attacker_mix.samples  # [S, 1, 2] each
     context.progress(0.7, "evaluating: exact best responses of both sides", {"lp_value": solver.value})
-    attacker_response = forest_exploitability(game, defender, should_stop=context.should_stop)
-    value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
+    attacker_response = forest_exploitability(
+        game, defender, should_stop=context.should_stop, candidates=attacker
+    )
+    value = sample_value(game, defender, attacker)
     assert solver.defender_mix is not None
     bins = solver.defender_mix.reshape(solver.config.angular_bins, solver.config.radial_bins)
     return forest_output(
@@ -145,11 +148,15 @@ def duality(
     epsilon_defender: float,
     context: JobContext,
     seed: int = 0,
+    defender: torch.Tensor | None = None,
 ) -> dict[str, Any]:
-    """ε_A against attacker samples [S, n, 2], the gap ε_D + ε_A and, for one guard, the value's
-    bounds: the output fields every forest answer shares."""
+    """ε_A against attacker samples [S, n, 2] (the defender's own samples [S, m, 2], when given, are
+    tried too), the gap ε_D + ε_A and, for one guard, the value's bounds: the output fields every
+    forest answer shares."""
     if game.guards == 1:
-        response = defender_best_response(game, attacker, should_stop=context.should_stop)
+        response = defender_best_response(
+            game, attacker, should_stop=context.should_stop, candidates=defender
+        )
         guards, epsilon_attacker, certified = response.action, response.total, True
     else:
         positions, epsilon_attacker = greedy_defender_response(game, attacker, seed=seed)
@@ -178,7 +185,7 @@ def forest_output(
     """What every forest solver answers (samples, both best responses and the gap, value) and
     `strategy.png`, plus its own fields."""
     context.progress(0.95, "evaluating: the defender's best response to the attacker samples (ε_A)", {})
-    gap = duality(game, attacker, response.total, context, seed=params.params.seed)
+    gap = duality(game, attacker, response.total, context, seed=params.params.seed, defender=defender)
     obu = opponent_best_response_utility(
         game, MixedStrategy(defender), generator=torch.Generator().manual_seed(params.params.seed)
     )
@@ -206,8 +213,9 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
     data = context.forest(params.forest)
     game = build_forest_game(data, samples.shape[1], params.lumberjacks, params.params)
     context.progress(0.1, f"evaluating {samples.shape[0]} defender samples ({params.method})", {})
-    exact = (
-        forest_exploitability(game, samples, should_stop=context.should_stop)
+    attacker = None if params.attacker is None else torch.tensor(params.attacker.polar(), dtype=torch.float64)
+    exact = (  # the attacker's own stops are scored too, as a solve's are
+        forest_exploitability(game, samples, should_stop=context.should_stop, candidates=attacker)
         if params.method in ("exact", "both")
         else None
     )
@@ -218,16 +226,15 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
     )
     chosen = exact or evolutionary
     assert chosen is not None
-    attacker = None if params.attacker is None else torch.tensor(params.attacker.polar(), dtype=torch.float64)
     gap: dict[str, Any] = {}
     if attacker is not None:
         context.progress(0.6, f"evaluating {attacker.shape[0]} attacker samples: ε_A and the duality gap", {})
-        gap = duality(game, attacker, chosen.total, context, seed=params.params.seed)
+        gap = duality(game, attacker, chosen.total, context, seed=params.params.seed, defender=samples)
         # the evolutionary search's ε_D is a lower bound too: only the exact one certifies
         gap["gap_certified"] = gap["gap_certified"] and exact is not None
         if not gap["gap_certified"]:
             gap["value_bounds"] = None
-        gap["value"] = expected_rewards(game, MixedStrategy(samples), MixedStrategy(attacker))[0]
+        gap["value"] = sample_value(game, samples, attacker)
     context.save_artifact("strategy.png", _picture(data, samples, attacker, chosen.point), "image/png")
     return ForestEvaluateOutput(
         exploitability=chosen.total,
@@ -292,7 +299,9 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
         belief_epsilon = mix.average_exploitability
         if mix.exploitability < belief_epsilon:  # kept only if still better once rounded to samples
             candidate = mix_samples(mix.placements, mix.probabilities.numpy(), params.params.samples)
-            scored = forest_exploitability(game, candidate, should_stop=context.should_stop)
+            scored = forest_exploitability(
+                game, candidate, should_stop=context.should_stop, candidates=attacker
+            )
             if scored.total < belief_epsilon:
                 defender, response = candidate, scored
         reweighting_s = time.perf_counter() - reweighting_started
@@ -303,8 +312,8 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
     )
     evaluation_started = time.perf_counter()
     if response is None:
-        response = forest_exploitability(game, defender, should_stop=context.should_stop)
-    value = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
+        response = forest_exploitability(game, defender, should_stop=context.should_stop, candidates=attacker)
+    value = sample_value(game, defender, attacker)
     solver.timings.evaluation += time.perf_counter() - evaluation_started
     convergence = [
         {"games": float(point.games), "elapsed_s": point.elapsed_s, **point.metrics}
@@ -358,9 +367,9 @@ def solve_forest_double_oracle(params: ForestSolveInput, context: JobContext) ->
     context.progress(0.85, f"evaluating: the exact best responses to {samples} samples of each mix", {})
     defender_mix, attacker_mix = solver.strategy()
     defender, attacker = defender_mix.samples, attacker_mix.samples  # [S, 1, 2], [S, n, 2]
-    response = forest_exploitability(game, defender, should_stop=context.should_stop)
-    value = expected_rewards(game, defender_mix, attacker_mix)[0]
+    response = forest_exploitability(game, defender, should_stop=context.should_stop, candidates=attacker)
     (guards, guard_probabilities), (stops, stop_probabilities) = solver.mixes()
+    value = sample_value(game, defender, attacker)  # exact for the mixes as the samples round them
     support = MixSupport(
         guards=guards.tolist(),
         guard_probabilities=guard_probabilities.tolist(),
@@ -484,8 +493,8 @@ def solve_forest_policy_gradient(params: ForestSolveInput, context: JobContext) 
     context.progress(0.85, "evaluating: the attacker's exact best response to the final policy", {})
     defender_mix, attacker_mix = solver.strategy(params.params.samples)
     defender, attacker = defender_mix.samples, attacker_mix.samples  # [S, m, 2], [S, n, 2]
-    response = forest_exploitability(game, defender, should_stop=context.should_stop)
-    value = expected_rewards(game, defender_mix, attacker_mix)[0]
+    response = forest_exploitability(game, defender, should_stop=context.should_stop, candidates=attacker)
+    value = sample_value(game, defender, attacker)
     context.save_artifact("convergence.png", _policy_gradient_picture(result.curve), "image/png")
     return forest_output(
         params,

@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch import Tensor
 
-from engine.games.base import Player
+from engine.games.base import MixedStrategy, Player, expected_rewards
 from engine.games.forest import TWO_PI, ForestGame
 from engine.games.forest_presets import PRESETS, preset_forest
 from engine.solvers.dlp import DLPConfig, DLPSolver
@@ -19,6 +19,7 @@ from engine.solvers.forest_exploitability import (
     evolutionary_exploitability,
     exploitability,
     polar_grid,
+    sample_value,
     search_grid,
     stop_values,
 )
@@ -74,6 +75,24 @@ def test_whole_grid_scores_equal_the_pointwise_ones(kind: str, per: int) -> None
         points = search_grid(radial, angular)
         assert torch.allclose(stops.on_grid(radial, angular), stops(points), rtol=0, atol=1e-9)
         assert torch.allclose(guards.on_grid(radial, angular), guards(points), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("per", [1, 3])
+def test_the_value_of_a_sample_pair_is_every_pair_averaged(per: int) -> None:
+    """`sample_value` (distinct placements × distinct stops) against playing every pair of samples,
+    and the bounds it must lie in once each side's search also tries the other's samples."""
+    generator = torch.Generator().manual_seed(per)
+    game = ForestGame(preset_forest("F3"), guards=per, lumberjacks=per)
+    grid = polar_grid(21, 36)  # repeated points, as a double oracle's rounded samples
+    defender = grid[torch.randint(0, grid.shape[0], (300, per), generator=generator)]
+    attacker = grid[torch.randint(0, grid.shape[0], (400, per), generator=generator)]
+    every_pair = expected_rewards(game, MixedStrategy(defender), MixedStrategy(attacker))[0]
+    assert sample_value(game, defender, attacker) == pytest.approx(every_pair, rel=1e-12)
+    epsilon_defender = exploitability(game, defender, candidates=attacker).total
+    assert -epsilon_defender <= sample_value(game, defender, attacker) + 1e-9
+    if per == 1:
+        epsilon_attacker = defender_best_response(game, attacker, candidates=defender).total
+        assert sample_value(game, defender, attacker) <= epsilon_attacker + 1e-9
 
 
 @pytest.mark.parametrize("name", list(PRESETS))

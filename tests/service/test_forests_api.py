@@ -148,11 +148,12 @@ def test_solve_a_forest_with_dlp_and_evaluate_its_strategy(client: Client, tmp_p
     assert np.asarray(solution.defender.density[0]).sum() == pytest.approx(1.0)
     plot = solution.save_plot(tmp_path / "strategy.png")
     assert Image.open(plot).size == (480, 480)
-    scored = client.solve(
-        "forest.evaluate",
-        {"forest": forest.id, "lumberjacks": 1, "defender": {"samples": solution.defender.samples}},
-        timeout=120,
-    )
+    # the evaluator reproduces ε_D when given the same pair (a solve scores the attacker's stops too)
+    pair = {
+        "defender": {"samples": solution.defender.samples},
+        "attacker": {"samples": solution.attacker.samples},
+    }
+    scored = client.solve("forest.evaluate", {"forest": forest.id, "lumberjacks": 1, **pair}, timeout=120)
     assert scored["exploitability"] == pytest.approx(solution.exploitability, rel=1e-6)
 
 
@@ -272,11 +273,11 @@ def test_solve_a_forest_with_deepfp_reports_progress_and_plots(client: Client, t
     assert any("exploitability" in data for data in reported)
     picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
     assert picture.size[0] == 640
-    scored = client.solve(
-        "forest.evaluate",
-        {"forest": forest.id, "lumberjacks": 2, "defender": {"samples": solution.defender.samples}},
-        timeout=120,
-    )
+    pair = {
+        "defender": {"samples": solution.defender.samples},
+        "attacker": {"samples": solution.attacker.samples},
+    }
+    scored = client.solve("forest.evaluate", {"forest": forest.id, "lumberjacks": 2, **pair}, timeout=120)
     assert scored["exploitability"] == pytest.approx(solution.exploitability, rel=1e-6)
 
 
@@ -307,9 +308,10 @@ def test_solve_a_forest_with_optgradfp_reports_obu_progress_and_plots(client: Cl
     assert any("obu" in data for data in reported)
     picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
     assert picture.size[0] == 640
-    with pytest.raises(APIError) as problem:  # a memory of 40 × 10,000 games
-        client.solve_forest(forest, algorithm="ca", policy_gradient={"episodes": 40, "samples": 10_000})
-    assert problem.value.status == 422
+    with pytest.raises(APIError) as problem:  # n_s caps the memory: at most 5,000 episodes × 50
+        client.solve_forest(forest, algorithm="ca", policy_gradient={"episodes": 40, "samples": 51})
+    errors = problem.value.problem.errors or []
+    assert problem.value.status == 422 and errors[0].pointer.endswith("/samples")
 
 
 def test_continuous_deepfp_job_reaches_the_equilibrium(client: Client) -> None:
