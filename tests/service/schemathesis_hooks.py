@@ -74,6 +74,13 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "validation_error",
+            "/input/training",
+            "speed_scale must be \\[low, high\\] with low <= high",
+            "speed_scale's two bounds must be in order: JSON Schema cannot compare two items of an array",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
             "/input/payoff",
             "rows must be equal",
             "the payoff matrix must be rectangular: JSON Schema cannot compare the lengths of rows",
