@@ -16,6 +16,7 @@ from pydantic import (
 )
 
 from schemas.games import Integer, OptionalInteger, StrictInput, when, when_given
+from schemas.trajectories import MODEL_NAME_PATTERN
 
 MAX_TREES = 100_000
 MAX_RESOURCES = 64
@@ -317,7 +318,7 @@ class ForestSolveInput(StrictInput):
     )
 
     algorithm: Literal[
-        "deepfp", "dlp", "double_oracle", "optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca"
+        "deepfp", "dlp", "double_oracle", "optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca", "policy"
     ] = Field(
         default="deepfp",
         description="'deepfp': Deep Fictitious Play with the best-response oracle (any m, n <= 16); "
@@ -325,7 +326,8 @@ class ForestSolveInput(StrictInput):
         "grown into a restricted LP until the certified duality gap is small (m = 1, n <= 16); "
         "'optgradfp': policy gradients with fictitious play (chapter 5, any m, n <= 16), and its "
         "baselines 'optgrad' (no long memory), 'stackgradfp', 'stackgrad' and 'ca' (emulated best "
-        "responses).",
+        "responses); 'policy': a trained defender policy (`model`, from `policy.train` or shipped) "
+        "answers at once, without solving.",
     )
     forest: ForestId
     guards: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
@@ -338,6 +340,22 @@ class ForestSolveInput(StrictInput):
     policy_gradient: PolicyGradientParams = Field(
         default_factory=PolicyGradientParams, description="OptGradFP's and its baselines' settings."
     )
+    model: Annotated[str, Field(pattern=MODEL_NAME_PATTERN)] | None = Field(
+        default=None,
+        validate_default=True,
+        description="algorithm 'policy' only: a forest policy from GET /v1/models (kind 'forest_policy'), "
+        "trained for these guards, lumberjacks and game constants.",
+    )
+
+    @field_validator("model")
+    @classmethod
+    def _model_with_policy_only(cls, model: str | None, info: ValidationInfo) -> str | None:
+        algorithm = info.data.get("algorithm", "deepfp")
+        if algorithm == "policy" and model is None:
+            raise ValueError("algorithm 'policy' needs a model: a forest policy from GET /v1/models")
+        if algorithm != "policy" and model is not None:
+            raise ValueError(f"model is for algorithm 'policy' only, not {algorithm!r}")
+        return model
 
     @field_validator("guards", "lumberjacks")
     @classmethod
@@ -348,7 +366,7 @@ class ForestSolveInput(StrictInput):
         if algorithm == "double_oracle" and info.field_name == "guards" and count != 1:
             raise ValueError("double_oracle accepts only guards = 1 (its exact defender best response)")
         if (
-            algorithm in ("deepfp", "double_oracle", *POLICY_GRADIENT_ALGORITHMS)
+            algorithm in ("deepfp", "double_oracle", "policy", *POLICY_GRADIENT_ALGORITHMS)
             and count > MAX_DEEPFP_RESOURCES
         ):
             raise ValueError(f"{algorithm} accepts 1 to {MAX_DEEPFP_RESOURCES} guards and lumberjacks")
@@ -464,6 +482,9 @@ class ForestSolveOutput(BaseModel):
         description="OBU (dissertation §5.6.5.2): the best of k = 25 random attacker actions by its mean "
         "reward against 25 samples of the defender's strategy; a weak lower bound on `exploitability`, "
         "reported as the thesis's chapter 5 does.",
+    )
+    model_time_ms: float | None = Field(
+        default=None, description="policy: milliseconds of the policy network's forward pass and sampling."
     )
     support: MixSupport | None = Field(
         default=None,

@@ -26,6 +26,7 @@ from schemas.games import (
     MatrixSolveOutput,
     SleepInput,
 )
+from schemas.policies import PolicyTrainInput, PolicyTrainOutput
 from schemas.trajectories import (
     TrajectoryEvaluateInput,
     TrajectoryEvaluateOutput,
@@ -47,8 +48,9 @@ class JobTypeSpec:
     debug: bool = False
     """only offered when INTERPLAY_DEBUG_JOBS is on (tests and fault drills)"""
     forest_field: str | None = None
-    """input field holding a forest id, checked to exist (and be the caller's) at submit time; a field
-    that may also hold an inline forest (coverage jobs) is checked only when it is an id (a string)"""
+    """input field (a dotted path) holding a forest id or a list of them, checked to exist (and be the
+    caller's) at submit time; a field that may also hold an inline forest (coverage jobs) is checked
+    only where it holds ids (strings)"""
 
     @property
     def task_name(self) -> str:
@@ -111,6 +113,16 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             soft_time_limit_s=600,
             time_limit_s=630,
             forest_field="forest",
+        ),
+        JobTypeSpec(
+            "policy.train",
+            "Train a defender policy (a CNN from a forest's image to its strategy) over many forests; "
+            "registers it by name for forest.solve's algorithm 'policy'.",
+            PolicyTrainInput,
+            PolicyTrainOutput,
+            soft_time_limit_s=7500,
+            time_limit_s=7600,
+            forest_field="forests.uploaded",
         ),
         JobTypeSpec(
             "trajectory.train",

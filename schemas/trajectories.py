@@ -171,18 +171,29 @@ class PredictionResponse(BaseModel):
 
 
 class ModelInfo(BaseModel):
-    """A trained trajectory model, shipped with the service or registered by a `trajectory.train` job."""
+    """A trained model, shipped with the service or registered by a job: a trajectory predictor
+    (`trajectory.train`) or a forest defender policy (`policy.train`)."""
 
     model_config = ConfigDict(protected_namespaces=())
 
     name: str
-    kind: str = Field(description="'fqa', 'vlstm' or 'cvm'.")
+    kind: str = Field(description="'fqa', 'vlstm' or 'cvm' (trajectories); 'forest_policy' (forest.solve).")
     source: Literal["shipped", "trained"]
     dataset: str
     fold: str | None = None
     unit: str = ""
     scale: float = 1.0
-    observed_steps: int
+    observed_steps: int | None = Field(
+        default=None, description="Trajectory models: observed steps per window."
+    )
+    guards: int | None = Field(default=None, description="Forest policies: m, the guards it places.")
+    lumberjacks: int | None = Field(default=None, description="Forest policies: n, the lumberjacks it faces.")
+    game: dict[str, float] | None = Field(
+        default=None, description="Forest policies: the game constants it was trained for."
+    )
+    owner: str | None = Field(
+        default=None, exclude=True, description="The owner id of the key that trained it (never served)."
+    )
     max_step: float | None = Field(
         default=None,
         description="The longest step between consecutive frames in the training data (its units): "

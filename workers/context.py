@@ -57,7 +57,7 @@ class TaskContext:
         self.store.save_artifact(self.job_id, name, data, content_type)
 
     def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any]) -> None:
-        self.store.register_model(name, checkpoint, info)
+        self.store.register_model(name, checkpoint, info, owner=self.store.job_owner(self.job_id))
 
     def model_checkpoint(self, name: str) -> bytes | None:
         return self.store.model_checkpoint(name)

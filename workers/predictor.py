@@ -52,7 +52,9 @@ class ModelCache:
         self.fixed: dict[str, tuple[TrajectoryModel, dict[str, Any]]] = {
             "cvm": (build_model("cvm"), {"scale": 1.0, "unit": ""})
         }
-        for name in modelstore.shipped_models():  # now, so the first request is not slow
+        for name, info in modelstore.shipped_models().items():  # now, so the first request is not slow
+            if info.kind == "forest_policy":
+                continue
             path = modelstore.shipped_checkpoint(name)
             assert path is not None
             self.fixed[name] = self._load(path)

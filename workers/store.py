@@ -21,6 +21,7 @@ class WorkerStore:
         self._progress = client.register_script(js.PROGRESS_SCRIPT)
         self._artifact = client.register_script(js.ARTIFACT_SCRIPT)
         self._log = client.register_script(js.LOG_SCRIPT)
+        self._register = client.register_script(modelstore.REGISTER_SCRIPT)
 
     def start(self, job_id: str, worker: str, pid: int, max_attempts: int) -> tuple[str, int]:
         """Claim the job for a new attempt: ('run', attempt) or why not ('finished', 'canceled', ...)."""
@@ -110,15 +111,24 @@ class WorkerStore:
             args=[name, content_type, data],
         )
 
-    def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any]) -> None:
-        """Store a trained model's checkpoint and metadata (replacing an earlier one of that name)."""
+    def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any], owner: str | None) -> None:
+        """Store a trained model's checkpoint and metadata for `owner` (replacing its own earlier one
+        of that name; another owner's name is refused, atomically)."""
         if name in modelstore.shipped_models():
             raise ValueError(f"{name!r} is a shipped model's name; pick another 'name'")
-        record = modelstore.encode_info({**info, "source": "trained", "created_at": js.now_iso()})
-        with self.redis.pipeline(transaction=True) as pipe:
-            pipe.set(modelstore.checkpoint_key(name), checkpoint)
-            pipe.hset(modelstore.MODELS_KEY, name, record)
-            pipe.execute()
+        record = modelstore.encode_info(
+            {**info, "source": "trained", "created_at": js.now_iso(), "owner": owner}
+        )
+        stored = self._register(
+            keys=[modelstore.MODELS_KEY, modelstore.checkpoint_key(name)],
+            args=[name, record, owner or "", checkpoint],
+        )
+        if not stored:
+            raise ValueError(f"the model name {name!r} is taken by another key; pick another 'name'")
+
+    def job_owner(self, job_id: str) -> str | None:
+        owner = self.redis.hget(js.job_key(job_id), "owner")
+        return owner.decode() if isinstance(owner, bytes) else owner
 
     def model_checkpoint(self, name: str) -> bytes | None:
         """A model's checkpoint bytes: shipped file first, then the trained registry."""

@@ -91,20 +91,42 @@ class Client:
         deepfp: dict[str, Any] | None = None,
         double_oracle: dict[str, Any] | None = None,
         policy_gradient: dict[str, Any] | None = None,
+        model: str | None = None,
         **params: Any,
     ) -> ForestSolution:
         """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...;
         `deepfp`: DeepFP's settings such as {"games": 40000, "max_seconds": 240};
         `double_oracle`: the double oracle's, such as {"tolerance": 0.01, "max_seconds": 60};
-        `policy_gradient`: OptGradFP's and its baselines', such as {"episodes": 400, "policy": "cnn"})."""
+        `policy_gradient`: OptGradFP's and its baselines', such as {"episodes": 400, "policy": "cnn"};
+        `model` with algorithm "policy": a trained forest policy's name, which answers at once)."""
         request = solve_input(
-            forest, guards, lumberjacks, algorithm, deepfp, params, double_oracle, policy_gradient
+            forest, guards, lumberjacks, algorithm, deepfp, params, double_oracle, policy_gradient, model
         )
         job = self.jobs.create("forest.solve", request)
         finished = self.jobs.wait(job.id, timeout=timeout)
         solution = ForestSolution.model_validate({**(finished.output or {}), "job_id": job.id})
         solution._client = self
         return solution
+
+    def train_policy(
+        self,
+        guards: int = 1,
+        lumberjacks: int = 1,
+        name: str | None = None,
+        forests: dict[str, Any] | None = None,
+        training: dict[str, Any] | None = None,
+        timeout: float | None = None,
+        **params: Any,
+    ) -> dict[str, Any]:
+        """Train a defender policy over many forests as a `policy.train` job and wait; it is then
+        usable as `solve_forest(..., algorithm="policy", model=name)`. `forests`: such as
+        {"generated": 200, "uploaded": [forest_id]}; `training`: such as {"episodes": 2000,
+        "max_seconds": 1800}; `params`: the game's constants (guard_radius, ambush_penalty, ...)."""
+        request: dict[str, Any] = {"guards": guards, "lumberjacks": lumberjacks, "params": params}
+        for field, value in (("name", name), ("forests", forests), ("training", training)):
+            if value is not None:
+                request[field] = value
+        return self.solve("policy.train", request, timeout=timeout)
 
     def solve_coverage(
         self,

@@ -43,6 +43,7 @@ def solve_input(
     params: dict[str, Any],
     double_oracle: dict[str, Any] | None = None,
     policy_gradient: dict[str, Any] | None = None,
+    model: str | None = None,
 ) -> dict[str, Any]:
     """A `forest.solve` job's input; `forest` an id or the uploaded forest itself."""
     request: dict[str, Any] = {
@@ -58,4 +59,6 @@ def solve_input(
         request["double_oracle"] = double_oracle
     if policy_gradient is not None:
         request["policy_gradient"] = policy_gradient
+    if model is not None:
+        request["model"] = model
     return request

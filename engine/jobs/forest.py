@@ -34,6 +34,7 @@ from engine.solvers.forest_exploitability import (
 )
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.forest_oracle import greedy_defender_response
+from engine.solvers.forest_policy import load_policy, policy_strategy
 from engine.solvers.forest_reweight import least_exploitable_mix
 from engine.solvers.optgradfp import FOREST_SETTINGS, PolicyGradientConfig, PolicyGradientFP
 from engine.solvers.policies import ForestCNN, FreeParameters, LogitNormalPolicy, forest_image
@@ -68,15 +69,23 @@ def forest_from_data(data: ForestData) -> Forest:
     return Forest.from_density(data.density, data.trees_total)
 
 
-def build_forest_game(data: ForestData, guards: int, lumberjacks: int, params: ForestParams) -> ForestGame:
+def forest_game(
+    forest: Forest, guards: int, lumberjacks: int, params: ForestParams, field_size: int = 401
+) -> ForestGame:
+    """The game on `forest` with m, n and the request's constants."""
     return ForestGame(
-        forest_from_data(data),
+        forest,
         guards=guards,
         lumberjacks=lumberjacks,
         guard_radius=params.guard_radius,
         chop_radius=params.chop_radius,
         ambush_penalty=params.ambush_penalty,
+        field_size=field_size,
     )
+
+
+def build_forest_game(data: ForestData, guards: int, lumberjacks: int, params: ForestParams) -> ForestGame:
+    return forest_game(forest_from_data(data), guards, lumberjacks, params)
 
 
 def resource_densities(samples: torch.Tensor, bins: int = 40) -> list[list[list[float]]]:
@@ -528,11 +537,40 @@ def _policy_gradient_picture(curve: list[dict[str, float]]) -> bytes:
     )
 
 
+def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
+    """A trained defender policy (`policy.train`, or shipped) answers for this forest at once: one
+    CNN pass, then the exact evaluator. The attacker's side is its exact best response (all n
+    lumberjacks at the best stop), so `value` is -ε_D."""
+    started = time.monotonic()
+    assert params.model is not None  # the schema requires it for 'policy'
+    checkpoint = context.model_checkpoint(params.model)
+    if checkpoint is None:
+        raise ValueError(f"no model {params.model!r}; GET /v1/models lists them")
+    net, meta = load_policy(checkpoint)
+    if (meta["guards"], meta["lumberjacks"]) != (params.guards, params.lumberjacks):
+        raise ValueError(
+            f"{params.model!r} was trained for guards = {meta['guards']}, lumberjacks = {meta['lumberjacks']}"
+        )
+    data = context.forest(params.forest)
+    game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
+    model_started = time.perf_counter()
+    defender = policy_strategy(net, game, params.params.samples, params.params.seed)  # [S, m, 2]
+    model_ms = 1000 * (time.perf_counter() - model_started)
+    context.progress(0.3, f"{params.model}: strategy in {model_ms:.0f} ms; evaluating it exactly", {})
+    response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    attacker = torch.tensor([response.action], dtype=torch.float64)  # [1, n, 2]
+    value = sample_value(game, defender, attacker)
+    return forest_output(
+        params, context, data, game, defender, attacker, response, value, started, model_time_ms=model_ms
+    )
+
+
 FOREST_SOLVERS: dict[str, Callable[[ForestSolveInput, JobContext], ForestSolveOutput]] = {
     "dlp": solve_forest_dlp,
     "deepfp": solve_forest_deepfp,
     "double_oracle": solve_forest_double_oracle,
     **{name: solve_forest_policy_gradient for name in POLICY_GRADIENT_ALGORITHMS},
+    "policy": solve_forest_policy,
 }
 """forest.solve's algorithms by name (`ForestSolveInput.algorithm`)"""
 

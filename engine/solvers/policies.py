@@ -111,6 +111,16 @@ class ForestCNN(nn.Module):
         self.hidden = nn.Linear(32 * side * side, 64 * resources)
         self.heads = nn.Linear(64 * resources, 4 * resources)  # the four heads side by side
 
+    def widen(self, raw_deviation: float) -> ForestCNN:
+        """Start the deviation heads at about ReLU(raw_deviation) + 0.1 for every image (their weights
+        shrunk 10×): a policy that covers much of the disk explores where a narrow one, far from any
+        catch, gets no policy-gradient signal at all."""
+        with torch.no_grad():
+            deviation_rows = slice(2 * self.resources, 4 * self.resources)
+            self.heads.bias[deviation_rows] = raw_deviation
+            self.heads.weight[deviation_rows] *= 0.1
+        return self
+
     def forward(self, images: Tensor) -> tuple[Tensor, Tensor]:
         hidden = torch.tanh(self.hidden(self.features(images)))  # [B, 64k]
         heads = self.heads(hidden).reshape(-1, 4, self.resources)  # [B, 4, k]

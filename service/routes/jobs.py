@@ -19,15 +19,17 @@ from core import modelstore
 from core.config import Settings
 from core.jobstore import dumps
 from core.logs import job_context
+from schemas.forests import ForestSolveInput
 from schemas.job_types import JobTypeSpec, offered_job_types
 from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
+from schemas.policies import PolicyTrainInput
 from schemas.problems import FieldError
-from schemas.trajectories import TrajectoryEvaluateInput, TrajectoryTrainInput
+from schemas.trajectories import ModelInfo, TrajectoryEvaluateInput, TrajectoryTrainInput
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
 from service.problems import ProblemError, problem_responses, validation_problem
 from service.routes.models import find_model
-from service.store import CURSOR_PATTERN, InvalidCursorError, JobStore
+from service.store import CURSOR_PATTERN, ForestStore, InvalidCursorError, JobStore
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], route_class=FastJSONRoute)
@@ -113,15 +115,8 @@ async def create_job(
         validated: BaseModel = _strict_input(spec).validate_json(await request.body(), strict=True).input
     except ValidationError as error:
         raise validation_problem(error, ()) from error
-    forest_id = getattr(validated, spec.forest_field) if spec.forest_field is not None else None
-    # an id is checked; coverage jobs may carry their forest inline instead
-    if isinstance(forest_id, str) and not await forests.exists(forest_id, owner):
-        message = f"no forest {forest_id!r}: upload one with POST /v1/forests"
-        pointer = f"/input/{spec.forest_field}"
-        raise ProblemError(
-            422, message, code="forest_not_found", errors=[FieldError(pointer=pointer, message=message)]
-        )
-    await _check_model_names(validated, store)
+    await _check_forests(validated, spec, forests, owner)
+    await _check_model_names(validated, store, owner)
     job_id = str(uuid.uuid4())
     idempotency = None
     if idempotency_key is not None:
@@ -158,27 +153,82 @@ async def create_job(
     return await _respond(store, job, owner, response, _wait_seconds(prefer))
 
 
+async def _check_forests(validated: BaseModel, spec: JobTypeSpec, forests: ForestStore, owner: str) -> None:
+    """The forest ids the input names must exist and be the caller's (else the job would fail on a
+    worker); coverage jobs may carry their forest inline instead, which is not an id."""
+    if spec.forest_field is None:
+        return
+    value: object = validated
+    for part in spec.forest_field.split("."):
+        value = getattr(value, part)
+    pointer = "/input/" + spec.forest_field.replace(".", "/")
+    named = [(pointer, value)] if isinstance(value, str) else []
+    if isinstance(value, list):
+        named = [(f"{pointer}/{index}", item) for index, item in enumerate(value) if isinstance(item, str)]
+    for where, forest_id in named:
+        if not await forests.exists(forest_id, owner):
+            message = f"no forest {forest_id!r}: upload one with POST /v1/forests"
+            raise ProblemError(
+                422, message, code="forest_not_found", errors=[FieldError(pointer=where, message=message)]
+            )
+
+
 def _model_problem(field: str, message: str, code: str) -> ProblemError:
     return ProblemError(
         422, message, code=code, errors=[FieldError(pointer=f"/input/{field}", message=message)]
     )
 
 
-async def _check_model_names(validated: object, store: JobStore) -> None:
-    """Trajectory jobs: a training job may not take a shipped model's name, and the model a job
-    starts from or evaluates must exist (else it would fail on a worker, minutes later)."""
-    required: list[tuple[str, str]] = []  # (field, model name)
-    if isinstance(validated, TrajectoryTrainInput):
-        if validated.name in modelstore.shipped_models():
-            message = f"{validated.name!r} is a shipped model's name; pick another"
-            raise _model_problem("name", message, "model_name_reserved")
-        if validated.init_model is not None:
-            required.append(("init_model", validated.init_model))
+async def _check_model_names(validated: object, store: JobStore, owner: str) -> None:
+    """Model names in an input, checked at submit (else the job would fail on a worker, minutes
+    later): a training job may not take a shipped model's name nor another key's; a model a job
+    starts from, evaluates or answers with must be one the caller may use, of the right kind, and
+    a forest policy must fit the request's m, n and game constants."""
+    name: str | None = None
+    if isinstance(validated, TrajectoryTrainInput | PolicyTrainInput):
+        name = validated.name
+    if name is not None:
+        if name in modelstore.shipped_models():
+            raise _model_problem(
+                "name", f"{name!r} is a shipped model's name; pick another", "model_name_reserved"
+            )
+        record = await store.redis.hget(modelstore.MODELS_KEY, name)
+        if record and not modelstore.visible(modelstore.decode_info(record), owner):
+            raise _model_problem("name", f"{name!r} is taken; pick another", "model_name_taken")
+    required: list[tuple[str, str, bool]] = []  # (field, model name, a forest policy?)
+    if isinstance(validated, TrajectoryTrainInput) and validated.init_model is not None:
+        required.append(("init_model", validated.init_model, False))
     elif isinstance(validated, TrajectoryEvaluateInput) and validated.model != "cvm":
-        required.append(("model", validated.model))
-    for field, name in required:
-        if await find_model(store.redis, name) is None:
-            raise _model_problem(field, f"no model {name!r}; GET /v1/models lists them", "model_not_found")
+        required.append(("model", validated.model, False))
+    elif isinstance(validated, ForestSolveInput) and validated.model is not None:
+        required.append(("model", validated.model, True))
+    for field, model_name, policy in required:
+        info = await find_model(store.redis, model_name, owner)
+        if info is None:
+            raise _model_problem(
+                field, f"no model {model_name!r}; GET /v1/models lists them", "model_not_found"
+            )
+        if (info.kind == "forest_policy") != policy:
+            wanted = "a forest policy (kind 'forest_policy')" if policy else "a trajectory model"
+            raise _model_problem(field, f"{model_name!r} is a {info.kind} model, not {wanted}", "model_kind")
+        if policy and isinstance(validated, ForestSolveInput):
+            _check_policy_fits(validated, info)
+
+
+def _check_policy_fits(validated: ForestSolveInput, info: ModelInfo) -> None:
+    """A forest policy answers only the game it was trained for."""
+    for field in ("guards", "lumberjacks"):
+        trained = getattr(info, field)
+        if trained != getattr(validated, field):
+            message = (
+                f"{info.name!r} was trained for {field} = {trained}; set {field} to {trained} or pick another"
+            )
+            raise _model_problem(field, message, "policy_mismatch")
+    for constant, trained_value in (info.game or {}).items():
+        asked = getattr(validated.params, constant, None)
+        if asked is not None and abs(asked - trained_value) > 1e-9 * max(1.0, abs(trained_value)):
+            message = f"{info.name!r} was trained for params.{constant} = {trained_value:g}, not {asked:g}"
+            raise _model_problem(f"params/{constant}", message, "policy_mismatch")
 
 
 async def _respond(store: JobStore, job: Job, owner: str, response: Response, wait_s: float) -> Job:

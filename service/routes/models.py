@@ -1,4 +1,5 @@
-"""/v1/models: trained trajectory models, shipped with the service or registered by training jobs."""
+"""/v1/models: trained models (trajectory predictors, forest policies), shipped with the service or
+registered by training jobs."""
 
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ router = APIRouter(prefix="/v1/models", tags=["models"])
 ModelNamePath = Annotated[str, Path(pattern=MODEL_NAME_PATTERN, description="A model name.")]
 
 
-async def registered_models(client: aioredis.Redis) -> dict[str, ModelInfo]:
-    """Shipped models, then trained ones (a trained model never shadows a shipped name)."""
+async def registered_models(client: aioredis.Redis, owner: str) -> dict[str, ModelInfo]:
+    """Shipped models, then the caller's trained ones (a trained model never shadows a shipped name)."""
     try:
         raw = await client.hgetall(modelstore.MODELS_KEY)
     except Exception as error:
@@ -26,10 +27,12 @@ async def registered_models(client: aioredis.Redis) -> dict[str, ModelInfo]:
         (name.decode() if isinstance(name, bytes) else name): modelstore.decode_info(record)
         for name, record in raw.items()
     }
-    return {**trained, **modelstore.shipped_models()}
+    mine = {name: info for name, info in trained.items() if modelstore.visible(info, owner)}
+    return {**mine, **modelstore.shipped_models()}
 
 
-async def find_model(client: aioredis.Redis, name: str) -> ModelInfo | None:
+async def find_model(client: aioredis.Redis, name: str, owner: str) -> ModelInfo | None:
+    """A model the caller may use, by name; another key's trained model is None, as a missing one."""
     shipped = modelstore.shipped_models().get(name)
     if shipped is not None:
         return shipped
@@ -37,13 +40,15 @@ async def find_model(client: aioredis.Redis, name: str) -> ModelInfo | None:
         record = await client.hget(modelstore.MODELS_KEY, name)
     except Exception as error:
         raise store_unavailable("the model registry", error) from error
-    return modelstore.decode_info(record) if record else None
+    info = modelstore.decode_info(record) if record else None
+    return info if info is not None and modelstore.visible(info, owner) else None
 
 
 @router.get("", operation_id="models-list", response_model=ModelList, responses=problem_responses(401, 503))
-async def list_models(store: StoreDep, _owner: OwnerDep) -> ModelList:
-    """Every trajectory model: shipped ones (`source: shipped`) and those trained by jobs."""
-    models = await registered_models(store.redis)
+async def list_models(store: StoreDep, owner: OwnerDep) -> ModelList:
+    """The models you may use: shipped ones (`source: shipped`) and those your jobs trained
+    (trajectory predictors and forest policies; `kind` tells them apart)."""
+    models = await registered_models(store.redis, owner)
     return ModelList(data=sorted(models.values(), key=lambda info: (info.source != "shipped", info.name)))
 
 
@@ -53,9 +58,9 @@ async def list_models(store: StoreDep, _owner: OwnerDep) -> ModelList:
     response_model=ModelInfo,
     responses=problem_responses(401, 404, 422, 503),
 )
-async def get_model(name: ModelNamePath, store: StoreDep, _owner: OwnerDep) -> ModelInfo:
-    """One model: kind, training data, units, validation and test metrics."""
-    info = await find_model(store.redis, name)
+async def get_model(name: ModelNamePath, store: StoreDep, owner: OwnerDep) -> ModelInfo:
+    """One model: kind, training data, units or game, validation and test metrics."""
+    info = await find_model(store.redis, name, owner)
     if info is None:
         raise ProblemError(404, f"no model {name!r}; GET /v1/models lists them", code="model_not_found")
     return info

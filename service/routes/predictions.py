@@ -43,7 +43,7 @@ async def predict(
     store: StoreDep,
     prediction_redis: PredictionRedisDep,
     settings: SettingsDep,
-    _owner: OwnerDep,
+    owner: OwnerDep,
     plot: Annotated[bool, Query(description="Answer with a PNG of observed and predicted paths.")] = False,
 ) -> PredictionResponse | Response:
     """Each agent's next `horizon` positions from a scene's observed positions (or many scenes at once)."""
@@ -55,12 +55,15 @@ async def predict(
         errors = [FieldError(pointer=pointer, message=message) for pointer, message in problems]
         summary = "; ".join(f"{e.pointer}: {e.message}" for e in errors[:5])
         raise ProblemError(422, f"the scene is invalid: {summary}", code="invalid_scene", errors=errors)
-    if body.model != "cvm" and await find_model(store.redis, body.model) is None:
+    info = None if body.model == "cvm" else await find_model(store.redis, body.model, owner)
+    if body.model != "cvm" and (info is None or info.kind == "forest_policy"):
         raise ProblemError(
             422,
-            f"unknown model {body.model!r}; GET /v1/models lists them",
+            f"unknown model {body.model!r}; GET /v1/models lists them"
+            if info is None
+            else f"{body.model!r} is a forest policy, not a trajectory model",
             code="unknown_model",
-            errors=[FieldError(pointer="/model", message="not a registered model name")],
+            errors=[FieldError(pointer="/model", message="not a registered trajectory model name")],
         )
     raw = await _ask_predictor(prediction_redis, body, positions, settings.prediction_timeout_s)
     with gc_paused():

@@ -1,0 +1,106 @@
+"""Table 5.4: a shipped forest policy on forests it never saw, beside OptGradFP run on each forest
+separately and the best ring strategy, all on the same exact evaluator.
+
+Usage: python bench/policies.py [--model forest-policy-m8] [--forests G1,...,G10] [--penalty 10]
+       [--optgradfp FILE] [--json-out FILE]
+
+`--optgradfp` reads the per-forest OptGradFP rows `bench/optgradfp.py --algorithms optgradfp
+--json-out FILE` wrote for the same forests. The policy answers through the `forest.solve` handler
+(`algorithm: "policy"`); `model ms` is the fastest of five passes of the network and the sampling
+of 1000 placements on one thread. The G forests are seeds 1–4 of the generator's kinds; the shipped
+policies trained on seeds from 1000 up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.forest_certified import forest_data
+from engine.jobs.context import NullContext
+from engine.jobs.forest import build_forest_game, solve_forest
+from engine.solvers.forest_baselines import best_ring
+from engine.solvers.forest_policy import load_policy, policy_strategy
+from forests.generated import GENERATED
+from schemas.forests import ForestParams, ForestSolveInput
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--model", default="forest-policy-m8")
+    parser.add_argument("--forests", default=",".join(GENERATED))
+    parser.add_argument("--penalty", type=float, default=10.0, help="r_pen (the policy's)")
+    parser.add_argument("--optgradfp", type=Path, help="bench/optgradfp.py's --json-out for these forests")
+    parser.add_argument("--json-out", type=Path)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    names = args.forests.split(",")
+    forest_ids = {name: f"00000000-0000-4000-8000-{index:012d}" for index, name in enumerate(names)}
+    context = NullContext({forest_ids[name]: forest_data(name) for name in names})
+    checkpoint = context.model_checkpoint(args.model)
+    assert checkpoint is not None, f"no model {args.model!r}"
+    net, meta = load_policy(checkpoint)
+    resources = int(meta["guards"])
+    per_forest = {}
+    if args.optgradfp:
+        per_forest = {row["forest"]: row for row in json.loads(args.optgradfp.read_text())}
+    params = ForestParams(ambush_penalty=args.penalty)
+    rows = []
+    for name in names:
+        request = ForestSolveInput(
+            forest=forest_ids[name],
+            algorithm="policy",
+            model=args.model,
+            guards=resources,
+            lumberjacks=int(meta["lumberjacks"]),
+            params=params,
+        )
+        output = solve_forest(request, context)
+        game = build_forest_game(
+            context.forest(forest_ids[name]), resources, int(meta["lumberjacks"]), params
+        )
+        passes = []
+        for _ in range(5):
+            started = time.perf_counter()
+            policy_strategy(net, game, 1000, 0)
+            passes.append(1000 * (time.perf_counter() - started))
+        ring_started = time.perf_counter()
+        ring = best_ring(game, samples=1000)[0]
+        row = {
+            "forest": name,
+            "policy_eps_d": round(output.exploitability, 2),
+            "policy_obu": round(output.opponent_best_response_utility or float("nan"), 2),
+            "model_ms": round(min(passes), 2),
+            "ring_eps_d": round(ring, 2),
+            "ring_s": round(time.perf_counter() - ring_started, 1),
+            "optgradfp_eps_d": per_forest.get(name, {}).get("eps_d"),
+            "optgradfp_obu": per_forest.get(name, {}).get("obu"),
+            "optgradfp_s": per_forest.get(name, {}).get("wall_s"),
+        }
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    if args.json_out:
+        args.json_out.write_text(json.dumps(rows, indent=1))
+    print(
+        f"\n| forest | {args.model} ε_D | OBU | model ms "
+        "| OptGradFP per forest ε_D | OBU | s | best ring ε_D |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        print(
+            f"| {row['forest']} | {row['policy_eps_d']} | {row['policy_obu']} | {row['model_ms']} | "
+            f"{row['optgradfp_eps_d']} | {row['optgradfp_obu']} | {row['optgradfp_s']} | "
+            f"{row['ring_eps_d']} |"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,91 @@
+"""Train the shipped forest policies through the `policy.train` handler and write `models/`.
+
+Usage: python bench/train_policies.py NAME [NAME ...] [--threads N] [--out DIR] [--training JSON]
+
+Each name is one of `SHIPPED` below; the checkpoint goes to `<out>/<name>.pt` (default `models/`)
+and its metadata into `<out>/policies.json` (merged with the entries already there). The training
+curve and the held-out validation (the policy's exact ε_D beside the best ring strategy's) print as
+each finishes, for BENCHMARKS.md. The held-out forests follow the training seeds; the test forests
+G1–G10 (seeds 1–4) are never trained on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from engine.jobs import NullContext  # noqa: E402
+from engine.jobs.policy import train_policy  # noqa: E402
+from schemas.policies import PolicyTrainInput  # noqa: E402
+
+SHIPPED: dict[str, dict[str, Any]] = {
+    "forest-policy-m1": {
+        "guards": 1,
+        "lumberjacks": 1,
+        "forests": {"generated": 200, "validation": 10},
+        "training": {"episodes": 1500, "max_seconds": 3600},
+    },
+    "forest-policy-m8": {
+        "guards": 8,
+        "lumberjacks": 8,
+        "params": {"ambush_penalty": 10.0},
+        "forests": {"generated": 200, "validation": 10},
+        "training": {"episodes": 2000, "max_seconds": 3600},
+    },
+}
+"""m = n = 1 at the service's default constants (r_pen 4); m = n = 8 at chapter 5's r_pen = 10"""
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("names", nargs="+", choices=sorted(SHIPPED))
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=ROOT / "models")
+    parser.add_argument("--training", type=json.loads, default={}, help="overrides of the training block")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    manifest_path = args.out / "policies.json"
+    for name in args.names:
+        recipe = SHIPPED[name]
+        request = PolicyTrainInput.model_validate(
+            {**recipe, "name": name, "training": {**recipe["training"], **args.training}}
+        )
+        context = NullContext()
+        started = time.perf_counter()
+        output = train_policy(request, context)
+        checkpoint, info = context.models[name]
+        (args.out / f"{name}.pt").write_bytes(checkpoint)
+        entries = json.loads(manifest_path.read_text()) if manifest_path.exists() else []
+        info = {**info, "job_id": None, "created_at": datetime.now(UTC).isoformat(timespec="seconds")}
+        info["description"] = f"Shipped forest policy, m = n = {request.guards} (bench/train_policies.py)."
+        entries = [entry for entry in entries if entry["name"] != name] + [info]
+        manifest_path.write_text(json.dumps(entries, indent=2) + "\n")
+        print(
+            f"{name}: {output.episodes} episodes in {output.train_seconds:.0f} s ({output.stop_reason}); "
+            f"wall {time.perf_counter() - started:.0f} s"
+        )
+        for point in output.convergence[:: max(1, len(output.convergence) // 12)]:
+            print("  ", {key: round(value, 2) for key, value in point.items()})
+        for row in output.validation:
+            print(
+                f"   {row.forest}: policy {row.exploitability:.1f}, best ring {row.ring_exploitability:.1f}"
+            )
+        print(
+            f"   mean: policy {output.validation_exploitability:.1f}, ring {output.ring_exploitability:.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

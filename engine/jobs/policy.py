@@ -1,0 +1,145 @@
+"""`policy.train`: a defender CNN trained over many forests (engine/solvers/forest_policy.py),
+scored on held-out forests beside the best ring strategy and registered in the model registry,
+where `forest.solve` with `algorithm: "policy"` finds it."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict
+
+from engine.games.forest import Forest
+from engine.jobs.context import JobCanceledError, JobContext, run_with_context, scaled
+from engine.jobs.forest import forest_from_data, forest_game
+from engine.solvers.base import Budget
+from engine.solvers.forest_baselines import best_ring
+from engine.solvers.forest_exploitability import exploitability
+from engine.solvers.forest_policy import (
+    ForestPolicyTrainer,
+    PolicyTrainingConfig,
+    policy_checkpoint,
+    policy_strategy,
+)
+from forests.generated import generated_density
+from forests.presets import PRESET_TREES
+from schemas.policies import PolicyTrainInput, PolicyTrainOutput, PolicyValidation
+
+TRAINING_FIELD_SIZE = 201
+"""the chop field's grid for training forests: a quarter of the evaluator's 401² cells (0.2 s and
+0.3 MB per forest instead of 1.2 s and 1.3 MB); the held-out scores use the evaluator's own"""
+
+
+def generated_forests(kinds: Sequence[str], seed: int, count: int) -> Iterator[tuple[str, Forest]]:
+    """Forest i: `kinds[i % len(kinds)]` drawn with seed `seed + i`, with the presets' tree count."""
+    for index in range(count):
+        kind = kinds[index % len(kinds)]
+        yield (
+            f"{kind}:{seed + index}",
+            Forest.from_density(generated_density(kind, seed + index), PRESET_TREES),
+        )
+
+
+def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOutput:
+    sources = params.forests
+    total = sources.generated + len(sources.uploaded)
+    forests = [forest for _, forest in generated_forests(sources.kinds, sources.seed, sources.generated)]
+    forests += [forest_from_data(context.forest(forest_id)) for forest_id in sources.uploaded]
+    games = []
+    for index, forest in enumerate(forests):
+        games.append(
+            forest_game(forest, params.guards, params.lumberjacks, params.params, TRAINING_FIELD_SIZE)
+        )
+        if index % 20 == 19:
+            if context.should_stop():
+                raise JobCanceledError("canceled while preparing the training forests")
+            context.progress(
+                0.05 * (index + 1) / total, f"prepared {index + 1} of {total} training forests", {}
+            )
+    settings = params.training
+    config = PolicyTrainingConfig(
+        guards=params.guards,
+        lumberjacks=params.lumberjacks,
+        trainer=settings.trainer,
+        episodes=settings.episodes,
+        forests_per_episode=min(settings.forests_per_episode, total),
+        samples=settings.samples,
+        batch=settings.batch,
+        memory=settings.memory,
+        learning_rate=settings.learning_rate,
+        response_samples=settings.response_samples,
+        seed=params.params.seed,
+    )
+    trainer = ForestPolicyTrainer(games, config, should_stop=context.should_stop)
+    started = time.monotonic()
+    report = scaled(
+        lambda fraction, message, metrics: context.progress(0.05 + fraction, message, metrics), 0.85
+    )
+    result = run_with_context(
+        trainer,
+        Budget(max_iterations=config.episodes, max_seconds=settings.max_seconds),
+        context,
+        "episode",
+        report,
+    )
+    train_seconds = time.monotonic() - started
+    validation = []
+    held_out = generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation)
+    for index, (label, forest) in enumerate(held_out):
+        context.progress(0.9 + 0.09 * index / max(sources.validation, 1), f"scoring on held-out {label}", {})
+        game = forest_game(forest, params.guards, params.lumberjacks, params.params)
+        strategy = policy_strategy(trainer.defender, game, params.params.samples, params.params.seed)
+        epsilon = exploitability(game, strategy, should_stop=context.should_stop).total
+        ring = best_ring(game, samples=params.params.samples, seed=params.params.seed)[0]
+        validation.append(PolicyValidation(forest=label, exploitability=epsilon, ring_exploitability=ring))
+    name = params.name or f"forest-policy-m{params.guards}-n{params.lumberjacks}-{context.job_id[:8]}"
+    policy_epsilon = _mean([row.exploitability for row in validation])
+    ring_epsilon = _mean([row.ring_exploitability for row in validation])
+    parameters = sum(parameter.numel() for parameter in trainer.defender.parameters())
+    game_constants = {
+        "guard_radius": params.params.guard_radius,
+        "chop_radius": params.params.chop_radius,
+        "ambush_penalty": params.params.ambush_penalty,
+    }
+    info = {
+        "name": name,
+        "kind": "forest_policy",
+        "dataset": f"{sources.generated} generated ({', '.join(sources.kinds)}) "
+        f"+ {len(sources.uploaded)} uploaded forests",
+        "guards": params.guards,
+        "lumberjacks": params.lumberjacks,
+        "game": game_constants,
+        "parameters": parameters,
+        "config": {
+            key: value for key, value in asdict(config).items() if key not in ("guards", "lumberjacks")
+        },
+        "metrics": {"validation": {"exploitability": policy_epsilon, "ring_exploitability": ring_epsilon}}
+        if policy_epsilon is not None and ring_epsilon is not None
+        else {},
+        "epochs": trainer.episode,
+        "train_seconds": train_seconds,
+        "job_id": context.job_id,
+    }
+    meta = {"guards": params.guards, "lumberjacks": params.lumberjacks, "game": game_constants}
+    context.register_model(name, policy_checkpoint(trainer.defender, params.guards, meta), info)
+    return PolicyTrainOutput(
+        model=name,
+        guards=params.guards,
+        lumberjacks=params.lumberjacks,
+        trainer=config.trainer,
+        episodes=trainer.episode,
+        stop_reason=result.stop_reason,
+        train_seconds=train_seconds,
+        forests=total,
+        parameters=parameters,
+        validation=validation,
+        validation_exploitability=policy_epsilon,
+        ring_exploitability=ring_epsilon,
+        convergence=result.curve,
+    )
+
+
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+HANDLERS = {"policy.train": train_policy}

@@ -1,0 +1,142 @@
+"""`policy.train`: amortised defender policies for the forest game, trained over many forests
+(dissertation §5.6.5.5; engine/solvers/forest_policy.py), answered by `forest.solve` with
+`algorithm: "policy"`."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, Field, FiniteFloat, field_validator, model_validator
+
+from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams
+from schemas.games import Integer, StrictInput
+from schemas.trajectories import MODEL_NAME_PATTERN
+
+ForestKind = Literal["clusters", "polygons", "ring", "strips"]
+FOREST_KINDS: tuple[ForestKind, ...] = ("clusters", "polygons", "ring", "strips")
+"""forests.generated's families"""
+MAX_TRAINING_FORESTS = 500
+MAX_UPLOADED_FORESTS = 100
+MAX_POLICY_MEMORY_GAMES = 500_000
+"""forests × memory: the thesis's E for many states; at m = n = 16, 256 MB of stored actions"""
+GENERATED_TEST_SEEDS = 4
+"""the fixed test forests G1–G10 are seeds 1–4 of the kinds (forests.generated.GENERATED)"""
+
+
+class PolicyForests(StrictInput):
+    """The forests a policy trains on: generated ones, drawn from forest families like the presets,
+    and/or uploaded ones."""
+
+    generated: Integer = Field(
+        default=200, ge=0, le=MAX_TRAINING_FORESTS, description="Generated training forests."
+    )
+    kinds: list[ForestKind] = Field(
+        default_factory=lambda: list(FOREST_KINDS),
+        min_length=1,
+        max_length=len(FOREST_KINDS),
+        description="Families the generated forests cycle through.",
+    )
+    seed: Integer = Field(
+        default=1000,
+        ge=GENERATED_TEST_SEEDS + 1,
+        le=2**31 - 1 - 2 * MAX_TRAINING_FORESTS,
+        description="Generated forest i is `kinds[i % len(kinds)]` drawn with seed `seed + i`; the held-out "
+        f"validation forests follow. Above {GENERATED_TEST_SEEDS}, so the test forests G1–G10 stay unseen.",
+    )
+    uploaded: list[ForestId] = Field(
+        default_factory=list,
+        max_length=MAX_UPLOADED_FORESTS,
+        description="Your uploaded forests to train on too.",
+    )
+    validation: Integer = Field(
+        default=10,
+        ge=0,
+        le=50,
+        description="Held-out generated forests on which the trained policy is scored (exact ε_D) beside the "
+        "best ring strategy.",
+    )
+
+    @field_validator("kinds")
+    @classmethod
+    def _distinct(cls, kinds: list[str]) -> list[str]:
+        if len(set(kinds)) != len(kinds):
+            raise ValueError("kinds must be distinct")
+        return kinds
+
+
+class PolicyTrainingParams(StrictInput):
+    trainer: Literal["exact", "optgradfp"] = Field(
+        default="exact",
+        description="'exact': fictitious play against the exact attacker best response (DeepFP's oracle) per "
+        "forest; 'optgradfp': the thesis's, an attacker CNN trained alongside.",
+    )
+    episodes: Integer = Field(default=2000, ge=1, le=50_000, description="ep_max (β = 9 / ep_max).")
+    forests_per_episode: Integer = Field(default=8, ge=1, le=32, description="Training forests per episode.")
+    samples: Integer = Field(
+        default=25, ge=1, le=50, description="n_s: actions stored per forest per episode."
+    )
+    batch: Integer = Field(default=64, ge=1, le=500, description="n_b: stored games per forest per step.")
+    memory: Integer = Field(default=200, ge=1, le=5000, description="E per forest: opponent actions kept.")
+    learning_rate: FiniteFloat = Field(default=5e-4, gt=0, le=1, description="α.")
+    response_samples: Integer = Field(
+        default=100, ge=10, le=1000, description="'exact': policy samples each exact best response answers."
+    )
+    max_seconds: FiniteFloat = Field(
+        default=1800.0,
+        gt=0,
+        le=7000,
+        description="Wall-clock budget for training; a run stopped by it registers the policy so far.",
+    )
+
+
+class PolicyTrainInput(StrictInput):
+    name: Annotated[str, Field(pattern=MODEL_NAME_PATTERN)] | None = Field(
+        default=None, description="Register the policy under this name (default: derived from the job id)."
+    )
+    guards: Integer = Field(default=1, ge=1, le=MAX_DEEPFP_RESOURCES, description="m")
+    lumberjacks: Integer = Field(default=1, ge=1, le=MAX_DEEPFP_RESOURCES, description="n")
+    params: ForestParams = Field(
+        default_factory=ForestParams, description="The game's constants (the policy answers for these only)."
+    )
+    forests: PolicyForests = Field(default_factory=PolicyForests)
+    training: PolicyTrainingParams = Field(default_factory=PolicyTrainingParams)
+
+    @model_validator(mode="after")
+    def _bounded(self) -> PolicyTrainInput:
+        total = self.forests.generated + len(self.forests.uploaded)
+        if total < 1:
+            raise ValueError("forests: at least one training forest (generated or uploaded)")
+        if total * self.training.memory > MAX_POLICY_MEMORY_GAMES:
+            raise ValueError(
+                f"training.memory × training forests is {total * self.training.memory:,}; at most "
+                f"{MAX_POLICY_MEMORY_GAMES:,} stored games"
+            )
+        return self
+
+
+class PolicyValidation(BaseModel):
+    forest: str = Field(description="The held-out forest: 'kind:seed'.")
+    exploitability: float = Field(description="ε_D of the trained policy (exact evaluator).")
+    ring_exploitability: float = Field(description="ε_D of the best of 20 ring strategies.")
+
+
+class PolicyTrainOutput(BaseModel):
+    model: str
+    guards: int
+    lumberjacks: int
+    trainer: str
+    episodes: int
+    stop_reason: str
+    train_seconds: float
+    forests: int = Field(description="Training forests.")
+    parameters: int
+    validation: list[PolicyValidation]
+    validation_exploitability: float | None = Field(
+        default=None, description="Mean ε_D of the policy over the held-out forests."
+    )
+    ring_exploitability: float | None = Field(
+        default=None, description="Mean ε_D of the best ring strategy over the same forests."
+    )
+    convergence: list[dict[str, float]] = Field(
+        default_factory=list, description="Training metrics at log-spaced episodes."
+    )

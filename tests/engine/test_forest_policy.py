@@ -1,0 +1,117 @@
+"""Amortised forest policies (engine/solvers/forest_policy.py): the logit-normal sampler against
+torch's own densities, the per-forest memories, checkpoints, and that training over a family of
+forests lowers the exact exploitability on forests it never saw."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from engine.games.forest import Forest, ForestGame
+from engine.solvers.forest_exploitability import exploitability
+from engine.solvers.forest_policy import (
+    ForestPolicyTrainer,
+    PolicyTrainingConfig,
+    load_policy,
+    logit_normal_sample,
+    policy_checkpoint,
+    policy_strategy,
+)
+from engine.solvers.policies import ForestCNN, forest_image
+
+
+def patch_forest(x: float, y: float, trees: int = 400, spread: float = 0.05, seed: int = 0) -> Forest:
+    """One dense patch of trees around (x, y): the defender's best answer stands on it."""
+    generator = torch.Generator().manual_seed(seed)
+    points = torch.tensor([x, y]) + spread * torch.randn(trees, 2, generator=generator)
+    return Forest.from_trees(points[points.norm(dim=1) < 0.98].tolist())
+
+
+def test_logit_normal_log_probabilities_are_the_normals_of_the_logits() -> None:
+    mean = torch.tensor([[[0.3, -1.0], [2.0, 0.5]]], dtype=torch.float64)  # [1, k=2, 2]
+    deviation = torch.tensor([[[0.2, 1.5], [0.7, 0.1]]], dtype=torch.float64)
+    actions, log_prob = logit_normal_sample(mean, deviation, 500, torch.Generator().manual_seed(1))
+    assert actions.shape == (1, 500, 2, 2) and log_prob.shape == (1, 500)
+    assert actions[..., 0].min() > 0 and actions[..., 0].max() < 1  # radii in (0, 1)
+    assert actions[..., 1].min() > 0 and actions[..., 1].max() < 2 * math.pi
+    unit = torch.stack((actions[..., 0], actions[..., 1] / (2 * math.pi)), -1)
+    logits = torch.log(unit) - torch.log1p(-unit)
+    reference = torch.distributions.Normal(mean.unsqueeze(1), deviation.unsqueeze(1)).log_prob(logits)
+    assert torch.allclose(log_prob, reference.sum((-1, -2)), atol=1e-6)
+
+
+def test_memories_keep_each_forests_last_games() -> None:
+    games = [ForestGame(patch_forest(0.5, 0.0, seed=s), field_size=101) for s in range(3)]
+    trainer = ForestPolicyTrainer(games, PolicyTrainingConfig(guards=1, lumberjacks=1, memory=5))
+    for start in (0, 4):  # 4 then 4 more games into forest 2's ring of 5
+        actions = torch.arange(start, start + 4, dtype=torch.float64).reshape(1, 4, 1, 1).expand(1, 4, 1, 2)
+        trainer._store(0, torch.tensor([2]), actions)
+    kept = sorted(trainer.defender_memory[2, :, 0, 0].tolist())
+    assert kept == [3.0, 4.0, 5.0, 6.0, 7.0] and int(trainer.stored[2, 0]) == 8
+    assert trainer.defender_memory[0].abs().sum() == 0  # other forests untouched
+
+
+def test_checkpoints_rebuild_the_policy() -> None:
+    torch.manual_seed(0)
+    net = ForestCNN(3)
+    image = forest_image(patch_forest(0.2, 0.3))
+    loaded, meta = load_policy(policy_checkpoint(net, 3, {"guards": 3, "lumberjacks": 2}))
+    assert meta == {"guards": 3, "lumberjacks": 2}
+    with torch.no_grad():
+        for before, after in zip(net(image), loaded(image), strict=True):
+            assert torch.allclose(before, after, atol=2e-3)  # weights stored as float16
+    with pytest.raises(ValueError, match="not a forest policy"):
+        import io
+
+        buffer = io.BytesIO()
+        torch.save({"format": 1, "kind": "fqa"}, buffer)
+        load_policy(buffer.getvalue())
+
+
+def patch_ring(count: int, offset: float, seed: int) -> list[ForestGame]:
+    return [
+        ForestGame(
+            patch_forest(0.5 * math.cos(angle), 0.5 * math.sin(angle), seed=seed + index), field_size=101
+        )
+        for index, angle in enumerate(2 * math.pi * i / count + offset for i in range(count))
+    ]
+
+
+def test_training_over_patch_forests_lowers_exact_exploitability_also_on_unseen_ones() -> None:
+    """A patch anywhere on a ring of radius 0.5: the policy must read the patch's angle off the
+    image. Trained on 12 angles; held out: 4 angles between them. (Measured: 0.63 and 0.86 of the
+    untrained policy's ε_D; a policy that learns nothing stays at 1.)"""
+    train, held_out = patch_ring(12, 0.0, seed=0), patch_ring(4, 0.26, seed=50)
+    config = PolicyTrainingConfig(
+        guards=1, lumberjacks=1, episodes=120, forests_per_episode=4, learning_rate=2e-3
+    )
+    trainer = ForestPolicyTrainer(train, config)
+
+    def mean_epsilon(games: list[ForestGame]) -> float:
+        scores = [
+            exploitability(game, policy_strategy(trainer.defender, game, 1000, 0)).total for game in games
+        ]
+        return sum(scores) / len(scores)
+
+    before = mean_epsilon(train), mean_epsilon(held_out)
+    trainer.train()
+    after = mean_epsilon(train), mean_epsilon(held_out)
+    assert after[0] < 0.75 * before[0] and after[1] < 0.93 * before[1], (before, after)
+
+
+def test_the_optgradfp_trainer_trains_both_networks_against_each_others_memories() -> None:
+    config = PolicyTrainingConfig(
+        guards=2, lumberjacks=1, trainer="optgradfp", episodes=3, forests_per_episode=2
+    )
+    trainer = ForestPolicyTrainer(patch_ring(3, 0.0, seed=0), config)
+    assert trainer.attacker is not None and trainer.optimizer is None
+    weights = [net.heads.bias.detach().clone() for net in (trainer.defender, trainer.attacker)]
+    metrics = trainer.train() or trainer.step()
+    assert set(metrics) == {"learning_rate", "reward_defender", "reward_attacker"}
+    for net, before in zip((trainer.defender, trainer.attacker), weights, strict=True):
+        assert not torch.equal(net.heads.bias, before)
+    # 4 episodes × 2 forests × n_s = 25 samples per player, spread over the 3 forests' memories
+    assert int(trainer.stored[:, 0].sum()) == int(trainer.stored[:, 1].sum()) == 4 * 2 * 25
+    assert config.rate(4) == pytest.approx(config.learning_rate / (1 + 4 * 9 / 3))

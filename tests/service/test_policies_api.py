@@ -1,0 +1,123 @@
+"""Forest policies over HTTP: `policy.train` registers a policy, `/v1/models` lists it for its key
+only, `forest.solve` with `algorithm: "policy"` answers with it (scored by the same exact evaluator
+as `forest.evaluate`), and a policy that does not fit the request is a 422 at submit."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+
+from clients import APIError, Client
+from tests.service.test_bad_input import assert_problem
+from tests.stack import Stack
+
+TINY = {"forests": {"generated": 4, "validation": 1}, "training": {"episodes": 3, "forests_per_episode": 2}}
+
+
+def submit(stack: Stack, job_type: str, input_: dict, key: str | None = None) -> httpx.Response:
+    headers = {"X-API-Key": key} if key else {}
+    return httpx.post(
+        f"{stack.url}/v1/jobs", json={"type": job_type, "input": input_}, headers=headers, timeout=30
+    )
+
+
+def test_train_a_policy_then_answer_for_a_forest_with_it(
+    stack: Stack, client: Client, tmp_path: Path
+) -> None:
+    trained = client.train_policy(name="tiny-policy", timeout=300, **TINY)
+    assert trained["model"] == "tiny-policy" and trained["episodes"] == 3 and trained["forests"] == 4
+    (row,) = trained["validation"]
+    assert row["forest"] == "clusters:1004" and row["exploitability"] > 0 and row["ring_exploitability"] > 0
+    listed = {model.name: model for model in client.models.list()}
+    info = listed["tiny-policy"]
+    assert info.kind == "forest_policy" and info.source == "trained"
+    assert (info.guards, info.lumberjacks) == (1, 1) and info.game == {
+        "guard_radius": 0.1,
+        "chop_radius": 0.04,
+        "ambush_penalty": 4.0,
+    }
+    forest = client.forests.upload(preset="F1")
+    solution = client.solve_forest(forest, algorithm="policy", model="tiny-policy", timeout=120)
+    assert (
+        solution.algorithm == "policy" and solution.model_time_ms is not None and solution.model_time_ms > 0
+    )
+    samples = np.asarray(solution.defender.samples)
+    assert samples.shape == (1000, 1, 2)
+    # the answer's ε_D is the exact evaluator's on the policy's samples: forest.evaluate agrees
+    evaluated = client.solve(
+        "forest.evaluate", {"forest": forest.id, "defender": {"samples": samples.tolist()}}, timeout=120
+    )
+    assert solution.exploitability == pytest.approx(evaluated["exploitability"], rel=1e-9)
+    assert solution.value == pytest.approx(-solution.exploitability)  # against its exact best response
+    picture = Image.open(solution.save_plot(tmp_path / "strategy.png"))
+    assert picture.size[0] > 0
+
+
+def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client) -> None:
+    client.train_policy(name="tiny-policy-2", timeout=300, **TINY)
+    forest = client.forests.upload(preset="F2").id
+    policy = {"forest": forest, "algorithm": "policy", "model": "tiny-policy-2"}
+    cases = [
+        ({**policy, "model": "no-such-policy"}, "/input/model", "model_not_found"),
+        ({**policy, "guards": 2}, "/input/guards", "policy_mismatch"),
+        ({**policy, "lumberjacks": 3}, "/input/lumberjacks", "policy_mismatch"),
+        ({**policy, "params": {"ambush_penalty": 10}}, "/input/params/ambush_penalty", "policy_mismatch"),
+        ({**policy, "model": "fqa-eth-ucy"}, "/input/model", "model_kind"),
+        ({"forest": forest, "algorithm": "policy"}, "/input/model", None),
+        ({"forest": forest, "algorithm": "dlp", "model": "tiny-policy-2"}, "/input/model", None),
+    ]
+    for body, pointer, code in cases:
+        problem = assert_problem(submit(stack, "forest.solve", body), 422, pointer)
+        if code is not None:
+            assert problem["code"] == code, problem
+    predict = httpx.post(
+        f"{stack.url}/v1/predictions",
+        json={
+            "model": "tiny-policy-2",
+            "scene": {"agents": [{"id": "a", "positions": [[0.3 * t, 0] for t in range(8)]}]},
+        },
+    )
+    assert_problem(predict, 422, "/model")
+    reserved = assert_problem(submit(stack, "policy.train", {"name": "fqa-eth-ucy"}), 422, "/input/name")
+    assert reserved["code"] == "model_name_reserved"
+    too_big = {"forests": {"generated": 500}, "training": {"memory": 5000}}  # 2.5M stored games
+    assert_problem(submit(stack, "policy.train", too_big), 422, "/input")
+    missing = {"forests": {"generated": 0, "uploaded": ["00000000-0000-4000-8000-000000000000"]}}
+    assert_problem(submit(stack, "policy.train", missing), 422, "/input/forests/uploaded/0")
+    with pytest.raises(APIError) as error:
+        client.train_policy(guards=17)
+    assert error.value.status == 422
+
+
+@pytest.fixture(scope="module")
+def keyed_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    stack = Stack(tmp_path_factory.mktemp("keyed"), env={"INTERPLAY_API_KEYS": "alice-key, bob-key"}).start()
+    yield stack
+    stack.stop()
+
+
+def test_a_policy_belongs_to_the_key_that_trained_it(keyed_stack: Stack) -> None:
+    with Client(keyed_stack.url, api_key="alice-key", poll_interval=0.05) as alice:
+        alice.train_policy(name="alice-policy", timeout=300, **TINY)
+        forest = alice.forests.upload(preset="F1").id
+        assert "alice-policy" in {model.name for model in alice.models.list()}
+    with Client(keyed_stack.url, api_key="bob-key", poll_interval=0.05) as bob:
+        names = {model.name for model in bob.models.list()}
+        assert "alice-policy" not in names and "fqa-eth-ucy" in names  # shipped models stay global
+        with pytest.raises(APIError) as error:
+            bob.models.get("alice-policy")
+        assert error.value.status == 404
+        bobs_forest = bob.forests.upload(preset="F1").id
+    body = {"forest": bobs_forest, "algorithm": "policy", "model": "alice-policy"}
+    problem = assert_problem(submit(keyed_stack, "forest.solve", body, key="bob-key"), 422, "/input/model")
+    assert problem["code"] == "model_not_found"
+    taken = assert_problem(
+        submit(keyed_stack, "policy.train", {"name": "alice-policy"}, key="bob-key"), 422, "/input/name"
+    )
+    assert taken["code"] == "model_name_taken"
+    assert forest != bobs_forest
