@@ -17,6 +17,16 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     service.stop()
 
 
+@pytest.fixture(scope="session")
+def keyed_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    """A service with two API keys, alice's and bob's, for tests of what one key may see of another's."""
+    service = Stack(
+        tmp_path_factory.mktemp("keyed"), env={"INTERPLAY_API_KEYS": "alice-key, bob-key"}
+    ).start()
+    yield service
+    service.stop()
+
+
 @pytest.fixture
 def client(stack: Stack) -> Iterator[Client]:
     with Client(stack.url, poll_interval=0.05) as api:

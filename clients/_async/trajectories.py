@@ -1,4 +1,5 @@
-"""`client.models`: the trajectory models the service can predict with (shipped and trained)."""
+"""`client.models`: the models the service offers: trajectory predictors and forest policies, shipped
+and your own trained ones."""
 
 from __future__ import annotations
 
@@ -22,3 +23,7 @@ class AsyncModels:
     async def get(self, name: str) -> ModelInfo:
         response = await self._client.request("GET", f"/v1/models/{name}")
         return ModelInfo.model_validate(response.json())
+
+    async def delete(self, name: str) -> None:
+        """Delete one of your trained models (shipped ones cannot be)."""
+        await self._client.request("DELETE", f"/v1/models/{name}")

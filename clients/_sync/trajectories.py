@@ -1,5 +1,6 @@
 # Generated from clients/_async/trajectories.py by scripts/unasync.py: do not edit.
-"""`client.models`: the trajectory models the service can predict with (shipped and trained)."""
+"""`client.models`: the models the service offers: trajectory predictors and forest policies, shipped
+and your own trained ones."""
 
 from __future__ import annotations
 
@@ -23,3 +24,7 @@ class Models:
     def get(self, name: str) -> ModelInfo:
         response = self._client.request("GET", f"/v1/models/{name}")
         return ModelInfo.model_validate(response.json())
+
+    def delete(self, name: str) -> None:
+        """Delete one of your trained models (shipped ones cannot be)."""
+        self._client.request("DELETE", f"/v1/models/{name}")

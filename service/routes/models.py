@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import redis.asyncio as aioredis
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Response
 
 from core import modelstore
 from schemas.trajectories import MODEL_NAME_PATTERN, ModelInfo, ModelList
@@ -64,3 +64,28 @@ async def get_model(name: ModelNamePath, store: StoreDep, owner: OwnerDep) -> Mo
     if info is None:
         raise ProblemError(404, f"no model {name!r}; GET /v1/models lists them", code="model_not_found")
     return info
+
+
+@router.delete(
+    "/{name}",
+    operation_id="models-delete",
+    status_code=204,
+    responses=problem_responses(401, 404, 409, 422, 503),
+)
+async def delete_model(name: ModelNamePath, store: StoreDep, owner: OwnerDep) -> Response:
+    """Delete one of your trained models (its checkpoint too); shipped models cannot be deleted."""
+    if name in modelstore.shipped_models():
+        raise ProblemError(
+            409, f"{name!r} is shipped with the service; it cannot be deleted", code="model_shipped"
+        )
+    info = await find_model(store.redis, name, owner)
+    if info is None:
+        raise ProblemError(404, f"no model {name!r}; GET /v1/models lists them", code="model_not_found")
+    try:
+        async with store.redis.pipeline(transaction=True) as pipe:
+            pipe.hdel(modelstore.MODELS_KEY, name)
+            pipe.delete(modelstore.checkpoint_key(name))
+            await pipe.execute()
+    except Exception as error:
+        raise store_unavailable("the model registry", error) from error
+    return Response(status_code=204)

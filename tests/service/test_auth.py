@@ -2,20 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import httpx
 import pytest
 
 from clients import APIError, Client
 from tests.stack import Stack
-
-
-@pytest.fixture(scope="module")
-def keyed_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    stack = Stack(tmp_path_factory.mktemp("keyed"), env={"INTERPLAY_API_KEYS": "alice-key, bob-key"}).start()
-    yield stack
-    stack.stop()
 
 
 def test_requests_without_a_valid_key_are_401(keyed_stack: Stack) -> None:

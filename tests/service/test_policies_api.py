@@ -4,7 +4,6 @@ as `forest.evaluate`), and a policy that does not fit the request is a 422 at su
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -94,13 +93,6 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
     assert error.value.status == 422
 
 
-@pytest.fixture(scope="module")
-def keyed_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    stack = Stack(tmp_path_factory.mktemp("keyed"), env={"INTERPLAY_API_KEYS": "alice-key, bob-key"}).start()
-    yield stack
-    stack.stop()
-
-
 def test_a_policy_belongs_to_the_key_that_trained_it(keyed_stack: Stack) -> None:
     with Client(keyed_stack.url, api_key="alice-key", poll_interval=0.05) as alice:
         alice.train_policy(name="alice-policy", timeout=300, **TINY)
@@ -121,3 +113,16 @@ def test_a_policy_belongs_to_the_key_that_trained_it(keyed_stack: Stack) -> None
     )
     assert taken["code"] == "model_name_taken"
     assert forest != bobs_forest
+    deleting = httpx.delete(f"{keyed_stack.url}/v1/models/alice-policy", headers={"X-API-Key": "bob-key"})
+    assert_problem(deleting, 404)
+    shipped = httpx.delete(f"{keyed_stack.url}/v1/models/fqa-eth-ucy", headers={"X-API-Key": "bob-key"})
+    assert_problem(shipped, 409)
+    with Client(keyed_stack.url, api_key="alice-key", poll_interval=0.05) as alice:
+        alice.models.delete("alice-policy")
+        assert "alice-policy" not in {model.name for model in alice.models.list()}
+        with pytest.raises(APIError) as error:
+            alice.models.delete("alice-policy")
+        assert error.value.status == 404
+    # the name is free again, for any key
+    again = submit(keyed_stack, "policy.train", {"name": "alice-policy", **TINY}, key="bob-key")
+    assert again.status_code == 202, again.text
