@@ -17,7 +17,7 @@ COPY workers workers
 COPY engine engine
 COPY forests forests
 RUN pip install '.[server,engine]'
-# The shipped trajectory models (read by the API's registry and by the predictors).
+# The shipped models: trajectory predictors and forest policies (read by the registry, predictors, workers).
 COPY models /app/models
 ENV INTERPLAY_MODELS_DIR=/app/models
 

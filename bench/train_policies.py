@@ -1,12 +1,14 @@
 """Train the shipped forest policies through the `policy.train` handler and write `models/`.
 
 Usage: python bench/train_policies.py NAME [NAME ...] [--threads N] [--out DIR] [--training JSON]
+       python bench/train_policies.py NAME [NAME ...] --rescore [--out DIR]
 
 Each name is one of `SHIPPED` below; the checkpoint goes to `<out>/<name>.pt` (default `models/`)
 and its metadata into `<out>/policies.json` (merged with the entries already there). The training
 curve and the held-out validation (the policy's exact ε_D beside the best ring strategy's) print as
 each finishes, for BENCHMARKS.md. The held-out forests follow the training seeds; the test forests
-G1–G10 (seeds 1–4) are never trained on.
+G1–G10 (seeds 1–4) are never trained on. `--rescore` scores a policy already in `<out>` on its
+held-out forests again (as stored) and rewrites its manifest metrics.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from engine.jobs import NullContext  # noqa: E402
-from engine.jobs.policy import train_policy  # noqa: E402
+from engine.jobs.policy import held_out_scores, train_policy, validation_metrics  # noqa: E402
+from engine.solvers.forest_policy import load_policy  # noqa: E402
 from schemas.policies import PolicyTrainInput  # noqa: E402
 
 SHIPPED: dict[str, dict[str, Any]] = {
@@ -53,6 +56,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=ROOT / "models")
     parser.add_argument("--training", type=json.loads, default={}, help="overrides of the training block")
+    parser.add_argument("--rescore", action="store_true", help="score the policies in --out again")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -62,6 +66,9 @@ def main() -> None:
         request = PolicyTrainInput.model_validate(
             {**recipe, "name": name, "training": {**recipe["training"], **args.training}}
         )
+        if args.rescore:
+            rescore(name, request, manifest_path)
+            continue
         context = NullContext()
         started = time.perf_counter()
         output = train_policy(request, context)
@@ -85,6 +92,18 @@ def main() -> None:
         print(
             f"   mean: policy {output.validation_exploitability:.1f}, ring {output.ring_exploitability:.1f}"
         )
+
+
+def rescore(name: str, request: PolicyTrainInput, manifest_path: Path) -> None:
+    net = load_policy((manifest_path.parent / f"{name}.pt").read_bytes())[0]
+    rows = held_out_scores(net, request, NullContext())
+    entries = json.loads(manifest_path.read_text())
+    for entry in entries:
+        if entry["name"] == name:
+            entry["metrics"] = validation_metrics(rows)
+    manifest_path.write_text(json.dumps(entries, indent=2) + "\n")
+    for row in rows:
+        print(f"   {row.forest}: policy {row.exploitability:.1f}, best ring {row.ring_exploitability:.1f}")
 
 
 if __name__ == "__main__":

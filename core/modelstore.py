@@ -39,7 +39,8 @@ REGISTER_SCRIPT = """
 local existing = redis.call('HGET', KEYS[1], ARGV[1])
 if existing then
   local previous = cjson.decode(existing)['owner']
-  if previous ~= nil and previous ~= cjson.null and previous ~= ARGV[3] then return 0 end
+  if previous == nil or previous == cjson.null then previous = '' end
+  if previous ~= ARGV[3] then return 0 end
 end
 redis.call('SET', KEYS[2], ARGV[4])
 redis.call('HSET', KEYS[1], ARGV[1], ARGV[2])
@@ -90,5 +91,6 @@ def encode_info(info: dict[str, Any]) -> str:
 
 def visible(info: ModelInfo, owner: str) -> bool:
     """Whether a caller may list and use a model: shipped ones and its own trained ones (a model
-    registered before models had owners stays visible to every key)."""
+    registered before models had owners stays visible to every key, and read-only: only its owner
+    may replace or delete a model)."""
     return info.source == "shipped" or info.owner is None or info.owner == owner

@@ -313,6 +313,13 @@ class ForestSolveInput(StrictInput):
                     },
                 ),
                 when("algorithm", "double_oracle", {"properties": {"guards": {"const": 1}}}),
+                # _model_with_policy_only
+                when(
+                    "algorithm",
+                    "policy",
+                    {"required": ["model"], "properties": {"model": {"type": "string"}}},
+                    {"properties": {"model": {"type": "null"}}},
+                ),
             ]
         }
     )

@@ -120,8 +120,8 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             "registers it by name for forest.solve's algorithm 'policy'.",
             PolicyTrainInput,
             PolicyTrainOutput,
-            soft_time_limit_s=7500,
-            time_limit_s=7600,
+            soft_time_limit_s=3500,
+            time_limit_s=3600,
             forest_field="forests.uploaded",
         ),
         JobTypeSpec(

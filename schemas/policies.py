@@ -19,6 +19,8 @@ MAX_TRAINING_FORESTS = 500
 MAX_UPLOADED_FORESTS = 100
 MAX_POLICY_MEMORY_GAMES = 500_000
 """forests × memory: the thesis's E for many states; at m = n = 16, 256 MB of stored actions"""
+MAX_TRAINING_SECONDS = 2400
+MAX_VALIDATION_FORESTS = 20
 GENERATED_TEST_SEEDS = 4
 """the fixed test forests G1–G10 are seeds 1–4 of the kinds (forests.generated.GENERATED)"""
 
@@ -35,6 +37,7 @@ class PolicyForests(StrictInput):
         min_length=1,
         max_length=len(FOREST_KINDS),
         description="Families the generated forests cycle through.",
+        json_schema_extra={"uniqueItems": True},
     )
     seed: Integer = Field(
         default=1000,
@@ -51,7 +54,7 @@ class PolicyForests(StrictInput):
     validation: Integer = Field(
         default=10,
         ge=0,
-        le=50,
+        le=MAX_VALIDATION_FORESTS,
         description="Held-out generated forests on which the trained policy is scored (exact ε_D) beside the "
         "best ring strategy.",
     )
@@ -75,7 +78,12 @@ class PolicyTrainingParams(StrictInput):
     samples: Integer = Field(
         default=25, ge=1, le=50, description="n_s: actions stored per forest per episode."
     )
-    batch: Integer = Field(default=64, ge=1, le=500, description="n_b: stored games per forest per step.")
+    batch: Integer = Field(
+        default=64,
+        ge=2,
+        le=500,
+        description="n_b: stored games per forest per step (2 at least: the baseline).",
+    )
     memory: Integer = Field(default=200, ge=1, le=5000, description="E per forest: opponent actions kept.")
     learning_rate: FiniteFloat = Field(default=5e-4, gt=0, le=1, description="α.")
     response_samples: Integer = Field(
@@ -84,8 +92,9 @@ class PolicyTrainingParams(StrictInput):
     max_seconds: FiniteFloat = Field(
         default=1800.0,
         gt=0,
-        le=7000,
-        description="Wall-clock budget for training; a run stopped by it registers the policy so far.",
+        le=MAX_TRAINING_SECONDS,
+        description="Wall-clock budget for training; a run stopped by it registers the policy so far (the "
+        "job's limit, 3500 s, leaves the rest for preparing the forests and scoring the held-out ones).",
     )
 
 

@@ -95,10 +95,11 @@ def _job_create_schemas(base: dict[str, Any], specs: list[JobTypeSpec]) -> dict[
 def _reserve_shipped_model_names(components: dict[str, Any]) -> None:
     """A training job may not take a shipped model's name (nor 'cvm'): the names are this
     deployment's, so the document states them rather than the static input schema."""
-    train = components.get("TrajectoryTrainInput")
-    if train is not None:
-        reserved = sorted({"cvm", *modelstore.shipped_models()})
-        train["properties"]["name"]["not"] = {"enum": reserved}
+    reserved = sorted({"cvm", *modelstore.shipped_models()})
+    for component in ("TrajectoryTrainInput", "PolicyTrainInput"):
+        train = components.get(component)
+        if train is not None:
+            train["properties"]["name"]["not"] = {"enum": reserved}
 
 
 def _operations(document: dict[str, Any]) -> Iterator[tuple[str, str, dict[str, Any]]]:

@@ -60,4 +60,4 @@ class TaskContext:
         self.store.register_model(name, checkpoint, info, owner=self.store.job_owner(self.job_id))
 
     def model_checkpoint(self, name: str) -> bytes | None:
-        return self.store.model_checkpoint(name)
+        return self.store.model_checkpoint(name, owner=self.store.job_owner(self.job_id))

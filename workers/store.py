@@ -130,11 +130,17 @@ class WorkerStore:
         owner = self.redis.hget(js.job_key(job_id), "owner")
         return owner.decode() if isinstance(owner, bytes) else owner
 
-    def model_checkpoint(self, name: str) -> bytes | None:
-        """A model's checkpoint bytes: shipped file first, then the trained registry."""
+    def model_checkpoint(self, name: str, owner: str | None = None) -> bytes | None:
+        """A model's checkpoint bytes: shipped file first, then the trained registry, where with an
+        `owner` only a model that owner may use (else None, as for a missing one: the name may have
+        changed hands since the job was submitted)."""
         path = modelstore.shipped_checkpoint(name)
         if path is not None:
             return path.read_bytes()
+        if owner is not None:
+            record = self.redis.hget(modelstore.MODELS_KEY, name)
+            if record is None or not modelstore.visible(modelstore.decode_info(cast(bytes, record)), owner):
+                return None
         return cast(bytes | None, self.redis.get(modelstore.checkpoint_key(name)))
 
     def heartbeat(self, worker: str) -> None:

@@ -17,9 +17,11 @@ from engine.solvers.forest_exploitability import exploitability
 from engine.solvers.forest_policy import (
     ForestPolicyTrainer,
     PolicyTrainingConfig,
+    load_policy,
     policy_checkpoint,
     policy_strategy,
 )
+from engine.solvers.policies import ForestCNN
 from forests.generated import generated_density
 from forests.presets import PRESET_TREES
 from schemas.policies import PolicyTrainInput, PolicyTrainOutput, PolicyValidation
@@ -27,6 +29,10 @@ from schemas.policies import PolicyTrainInput, PolicyTrainOutput, PolicyValidati
 TRAINING_FIELD_SIZE = 201
 """the chop field's grid for training forests: a quarter of the evaluator's 401² cells (0.2 s and
 0.3 MB per forest instead of 1.2 s and 1.3 MB); the held-out scores use the evaluator's own"""
+
+
+RING_SAMPLES = 1000
+"""samples of each ring candidate in the held-out comparison (20 candidates × the exact search)"""
 
 
 def generated_forests(kinds: Sequence[str], seed: int, count: int) -> Iterator[tuple[str, Forest]]:
@@ -37,6 +43,47 @@ def generated_forests(kinds: Sequence[str], seed: int, count: int) -> Iterator[t
             f"{kind}:{seed + index}",
             Forest.from_density(generated_density(kind, seed + index), PRESET_TREES),
         )
+
+
+def game_constants(params: PolicyTrainInput) -> dict[str, float]:
+    constants = params.params
+    return {
+        "guard_radius": constants.guard_radius,
+        "chop_radius": constants.chop_radius,
+        "ambush_penalty": constants.ambush_penalty,
+    }
+
+
+def held_out_scores(net: ForestCNN, params: PolicyTrainInput, context: JobContext) -> list[PolicyValidation]:
+    """The policy's exact ε_D beside the best ring's on the held-out forests: the `validation`
+    generated forests that follow the training seeds."""
+    sources, rows = params.forests, []
+    held_out = generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation)
+    for index, (label, forest) in enumerate(held_out):
+        context.progress(0.9 + 0.09 * index / max(sources.validation, 1), f"scoring on held-out {label}", {})
+        game = forest_game(forest, params.guards, params.lumberjacks, params.params)
+        strategy = policy_strategy(net, game, params.params.samples, params.params.seed)
+        epsilon = exploitability(game, strategy, should_stop=context.should_stop).total
+        ring = best_ring(game, samples=RING_SAMPLES, seed=params.params.seed)[0]
+        rows.append(PolicyValidation(forest=label, exploitability=epsilon, ring_exploitability=ring))
+    return rows
+
+
+def validation_metrics(rows: list[PolicyValidation]) -> dict[str, dict[str, float]]:
+    """The registry's `metrics`: the held-out means under "validation", and each forest's scores."""
+    metrics = {
+        f"validation:{row.forest}": {
+            "exploitability": row.exploitability,
+            "ring_exploitability": row.ring_exploitability,
+        }
+        for row in rows
+    }
+    if rows:
+        metrics["validation"] = {
+            "exploitability": sum(row.exploitability for row in rows) / len(rows),
+            "ring_exploitability": sum(row.ring_exploitability for row in rows) / len(rows),
+        }
+    return metrics
 
 
 def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOutput:
@@ -82,24 +129,14 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         report,
     )
     train_seconds = time.monotonic() - started
-    validation = []
-    held_out = generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation)
-    for index, (label, forest) in enumerate(held_out):
-        context.progress(0.9 + 0.09 * index / max(sources.validation, 1), f"scoring on held-out {label}", {})
-        game = forest_game(forest, params.guards, params.lumberjacks, params.params)
-        strategy = policy_strategy(trainer.defender, game, params.params.samples, params.params.seed)
-        epsilon = exploitability(game, strategy, should_stop=context.should_stop).total
-        ring = best_ring(game, samples=params.params.samples, seed=params.params.seed)[0]
-        validation.append(PolicyValidation(forest=label, exploitability=epsilon, ring_exploitability=ring))
+    meta = {"guards": params.guards, "lumberjacks": params.lumberjacks, "game": game_constants(params)}
+    checkpoint = policy_checkpoint(trainer.defender, params.guards, meta)
+    served = load_policy(checkpoint)[0]  # scored as stored (float16 weights), so as it will answer
+    validation = held_out_scores(served, params, context)
     name = params.name or f"forest-policy-m{params.guards}-n{params.lumberjacks}-{context.job_id[:8]}"
     policy_epsilon = _mean([row.exploitability for row in validation])
     ring_epsilon = _mean([row.ring_exploitability for row in validation])
     parameters = sum(parameter.numel() for parameter in trainer.defender.parameters())
-    game_constants = {
-        "guard_radius": params.params.guard_radius,
-        "chop_radius": params.params.chop_radius,
-        "ambush_penalty": params.params.ambush_penalty,
-    }
     info = {
         "name": name,
         "kind": "forest_policy",
@@ -107,20 +144,17 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         f"+ {len(sources.uploaded)} uploaded forests",
         "guards": params.guards,
         "lumberjacks": params.lumberjacks,
-        "game": game_constants,
+        "game": meta["game"],
         "parameters": parameters,
         "config": {
             key: value for key, value in asdict(config).items() if key not in ("guards", "lumberjacks")
         },
-        "metrics": {"validation": {"exploitability": policy_epsilon, "ring_exploitability": ring_epsilon}}
-        if policy_epsilon is not None and ring_epsilon is not None
-        else {},
+        "metrics": validation_metrics(validation),
         "epochs": trainer.episode,
         "train_seconds": train_seconds,
         "job_id": context.job_id,
     }
-    meta = {"guards": params.guards, "lumberjacks": params.lumberjacks, "game": game_constants}
-    context.register_model(name, policy_checkpoint(trainer.defender, params.guards, meta), info)
+    context.register_model(name, checkpoint, info)
     return PolicyTrainOutput(
         model=name,
         guards=params.guards,

@@ -165,7 +165,8 @@ class ForestPolicyTrainer:
         if self.optimizer is not None and net is self.defender:
             for group in self.optimizer.param_groups:
                 group["lr"] = rate
-            loss = -(advantage.detach() * log_prob).mean() / (advantage.std().detach() + 1e-9)
+            scale = advantage.detach().std(correction=0).clamp(min=1e-9)
+            loss = -(advantage.detach() * log_prob).mean() / scale
             self.optimizer.zero_grad()
             loss.backward()
             self.optimizer.step()

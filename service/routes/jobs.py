@@ -27,7 +27,7 @@ from schemas.problems import FieldError
 from schemas.trajectories import ModelInfo, TrajectoryEvaluateInput, TrajectoryTrainInput
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
-from service.problems import ProblemError, problem_responses, validation_problem
+from service.problems import ProblemError, problem_responses, store_unavailable, validation_problem
 from service.routes.models import find_model
 from service.store import CURSOR_PATTERN, ForestStore, InvalidCursorError, JobStore
 
@@ -188,12 +188,15 @@ async def _check_model_names(validated: object, store: JobStore, owner: str) -> 
     if isinstance(validated, TrajectoryTrainInput | PolicyTrainInput):
         name = validated.name
     if name is not None:
-        if name in modelstore.shipped_models():
+        if name in modelstore.shipped_models() or name == "cvm":
             raise _model_problem(
                 "name", f"{name!r} is a shipped model's name; pick another", "model_name_reserved"
             )
-        record = await store.redis.hget(modelstore.MODELS_KEY, name)
-        if record and not modelstore.visible(modelstore.decode_info(record), owner):
+        try:
+            record = await store.redis.hget(modelstore.MODELS_KEY, name)
+        except RedisError as error:
+            raise store_unavailable("the model registry", error) from error
+        if record and modelstore.decode_info(record).owner != owner:
             raise _model_problem("name", f"{name!r} is taken; pick another", "model_name_taken")
     required: list[tuple[str, str, bool]] = []  # (field, model name, a forest policy?)
     if isinstance(validated, TrajectoryTrainInput) and validated.init_model is not None:

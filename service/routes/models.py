@@ -81,6 +81,10 @@ async def delete_model(name: ModelNamePath, store: StoreDep, owner: OwnerDep) ->
     info = await find_model(store.redis, name, owner)
     if info is None:
         raise ProblemError(404, f"no model {name!r}; GET /v1/models lists them", code="model_not_found")
+    if info.owner != owner:
+        raise ProblemError(
+            409, f"{name!r} was registered without an owner; it is read-only", code="model_read_only"
+        )
     try:
         async with store.redis.pipeline(transaction=True) as pipe:
             pipe.hdel(modelstore.MODELS_KEY, name)

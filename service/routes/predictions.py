@@ -63,7 +63,9 @@ async def predict(
             if info is None
             else f"{body.model!r} is a forest policy, not a trajectory model",
             code="unknown_model",
-            errors=[FieldError(pointer="/model", message="not a registered trajectory model name")],
+            errors=[
+                FieldError(pointer="/model", message="not a registered model name (of a trajectory model)")
+            ],
         )
     raw = await _ask_predictor(prediction_redis, body, positions, settings.prediction_timeout_s)
     with gc_paused():

@@ -53,9 +53,38 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "forest_not_found",
-            "/input/forest",
+            r"/input/forests?(/uploaded/\d+)?",
             "no forest",
             "a forest id must name a forest the caller uploaded: state, not shape",
+        ),
+        Inexpressible(
+            422,
+            "model_kind",
+            "/input/(init_model|model)",
+            "model, not",
+            "a model name must be of the kind the job uses (trajectory model, forest policy): registry state",
+        ),
+        Inexpressible(
+            422,
+            "policy_mismatch",
+            r"/input/(guards|lumberjacks|params/\w+)",
+            "was trained for",
+            "a forest policy answers only the m, n and constants it was trained for: registry state",
+        ),
+        Inexpressible(
+            422,
+            "model_name_taken",
+            "/input/name",
+            "is taken",
+            "a model name another key registered is not free: registry state",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input",
+            "at least one training forest|stored games",
+            "policy.train needs a training forest, and forests × memory <= 500,000: JSON Schema cannot sum "
+            "a number with an array's length, nor multiply",
         ),
         Inexpressible(
             422,
