@@ -7,7 +7,8 @@ Usage: python bench/policies.py [--model forest-policy-m8] [--forests G1,...,G10
 `--optgradfp` reads the per-forest OptGradFP rows `bench/optgradfp.py --algorithms optgradfp
 --json-out FILE` wrote for the same forests. The policy answers through the `forest.solve` handler
 (`algorithm: "policy"`); `model ms` is the fastest of five passes of the network and the sampling
-of 1000 placements on one thread. The G forests are seeds 1–4 of the generator's kinds; the shipped
+of 1000 placements on one thread. The best ring is `best_ring`'s (20 candidates on 2000 samples),
+or read from `--rings`. The G forests are seeds 1–4 of the generator's kinds; the shipped
 policies trained on seeds from 1000 up.
 """
 
@@ -39,6 +40,9 @@ def main() -> None:
     parser.add_argument("--forests", default=",".join(GENERATED))
     parser.add_argument("--penalty", type=float, default=10.0, help="r_pen (the policy's)")
     parser.add_argument("--optgradfp", type=Path, help="bench/optgradfp.py's --json-out for these forests")
+    parser.add_argument(
+        "--rings", type=Path, help="JSON {forest: best ring ε_D} measured before (2000 samples)"
+    )
     parser.add_argument("--json-out", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -53,6 +57,7 @@ def main() -> None:
     if args.optgradfp:
         per_forest = {row["forest"]: row for row in json.loads(args.optgradfp.read_text())}
     params = ForestParams(ambush_penalty=args.penalty)
+    known_rings = json.loads(args.rings.read_text()) if args.rings else {}
     rows = []
     for name in names:
         request = ForestSolveInput(
@@ -73,7 +78,7 @@ def main() -> None:
             policy_strategy(net, game, 1000, 0)
             passes.append(1000 * (time.perf_counter() - started))
         ring_started = time.perf_counter()
-        ring = best_ring(game, samples=1000)[0]
+        ring = known_rings[name] if name in known_rings else best_ring(game)[0]
         row = {
             "forest": name,
             "policy_eps_d": round(output.exploitability, 2),

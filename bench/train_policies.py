@@ -35,14 +35,14 @@ SHIPPED: dict[str, dict[str, Any]] = {
         "guards": 1,
         "lumberjacks": 1,
         "forests": {"generated": 200, "validation": 10},
-        "training": {"episodes": 1500, "max_seconds": 3600},
+        "training": {"episodes": 1500, "max_seconds": 2400},
     },
     "forest-policy-m8": {
         "guards": 8,
         "lumberjacks": 8,
         "params": {"ambush_penalty": 10.0},
         "forests": {"generated": 200, "validation": 10},
-        "training": {"episodes": 2000, "max_seconds": 3600},
+        "training": {"episodes": 2000, "max_seconds": 2400},
     },
 }
 """m = n = 1 at the service's default constants (r_pen 4); m = n = 8 at chapter 5's r_pen = 10"""
@@ -96,8 +96,14 @@ def main() -> None:
 
 def rescore(name: str, request: PolicyTrainInput, manifest_path: Path) -> None:
     net = load_policy((manifest_path.parent / f"{name}.pt").read_bytes())[0]
-    rows = held_out_scores(net, request, NullContext())
     entries = json.loads(manifest_path.read_text())
+    metrics = next(entry["metrics"] for entry in entries if entry["name"] == name)
+    rings = {  # the ring's scores do not depend on the policy
+        key.split(":", 1)[1]: value["ring_exploitability"]
+        for key, value in metrics.items()
+        if key.startswith("validation:")
+    }
+    rows = held_out_scores(net, request, NullContext(), rings)
     for entry in entries:
         if entry["name"] == name:
             entry["metrics"] = validation_metrics(rows)

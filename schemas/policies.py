@@ -89,6 +89,13 @@ class PolicyTrainingParams(StrictInput):
     response_samples: Integer = Field(
         default=100, ge=10, le=1000, description="'exact': policy samples each exact best response answers."
     )
+    initial_deviation: FiniteFloat = Field(
+        default=1.0,
+        ge=0,
+        le=5,
+        description="The deviation heads' starting raw value (deviations start at about it + 0.1 in logit "
+        "space; 1.7 is close to uniform over radius and angle).",
+    )
     max_seconds: FiniteFloat = Field(
         default=1800.0,
         gt=0,

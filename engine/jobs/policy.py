@@ -54,9 +54,11 @@ def game_constants(params: PolicyTrainInput) -> dict[str, float]:
     }
 
 
-def held_out_scores(net: ForestCNN, params: PolicyTrainInput, context: JobContext) -> list[PolicyValidation]:
+def held_out_scores(
+    net: ForestCNN, params: PolicyTrainInput, context: JobContext, rings: dict[str, float] | None = None
+) -> list[PolicyValidation]:
     """The policy's exact ε_D beside the best ring's on the held-out forests: the `validation`
-    generated forests that follow the training seeds."""
+    generated forests that follow the training seeds (`rings`: the ring's scores already known)."""
     sources, rows = params.forests, []
     held_out = generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation)
     for index, (label, forest) in enumerate(held_out):
@@ -64,7 +66,10 @@ def held_out_scores(net: ForestCNN, params: PolicyTrainInput, context: JobContex
         game = forest_game(forest, params.guards, params.lumberjacks, params.params)
         strategy = policy_strategy(net, game, params.params.samples, params.params.seed)
         epsilon = exploitability(game, strategy, should_stop=context.should_stop).total
-        ring = best_ring(game, samples=RING_SAMPLES, seed=params.params.seed)[0]
+        known = (rings or {}).get(label)
+        ring = (
+            known if known is not None else best_ring(game, samples=RING_SAMPLES, seed=params.params.seed)[0]
+        )
         rows.append(PolicyValidation(forest=label, exploitability=epsilon, ring_exploitability=ring))
     return rows
 
@@ -114,6 +119,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         memory=settings.memory,
         learning_rate=settings.learning_rate,
         response_samples=settings.response_samples,
+        initial_deviation=settings.initial_deviation,
         seed=params.params.seed,
     )
     trainer = ForestPolicyTrainer(games, config, should_stop=context.should_stop)
