@@ -27,7 +27,6 @@ m = 1: ε_D 111 → 107 in 150 episodes; started wide, 111 → 35; BENCHMARKS).
 from __future__ import annotations
 
 import io
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
@@ -36,9 +35,10 @@ import torch
 from torch import Tensor, nn
 
 from engine.games.base import MixedStrategy
-from engine.games.forest import TWO_PI, ForestGame
+from engine.games.forest import ForestGame
 from engine.solvers.forest_exploitability import exploitability
-from engine.solvers.policies import ForestCNN, forest_image, seeded
+from engine.solvers.optgradfp import clipped_ascent
+from engine.solvers.policies import ForestCNN, forest_image, logit_normal_sample, seeded
 
 Trainer = Literal["exact", "optgradfp"]
 CHECKPOINT_FORMAT = 1
@@ -72,21 +72,6 @@ class PolicyTrainingConfig:
         default = 9.0 / self.episodes if self.trainer == "optgradfp" else 0.0
         decay = default if self.decay is None else self.decay
         return self.learning_rate / (1.0 + episode * decay)
-
-
-def logit_normal_sample(
-    mean: Tensor, deviation: Tensor, count: int, generator: torch.Generator
-) -> tuple[Tensor, Tensor]:
-    """Per state (mean, deviation) [F, k, 2] -> (`count` polar actions [F, count, k, 2], their
-    log-probabilities [F, count], differentiable in mean and deviation)."""
-    mean, deviation = mean.double().unsqueeze(1), deviation.double().unsqueeze(1)  # [F, 1, k, 2]
-    noise = torch.randn(mean.shape[0], count, *mean.shape[2:], generator=generator, dtype=torch.float64)
-    logits = (mean + deviation * noise).detach()  # [F, count, k, 2]
-    log_prob = (
-        -0.5 * ((logits - mean) / deviation) ** 2 - torch.log(deviation) - 0.5 * math.log(2 * math.pi)
-    ).sum((-1, -2))
-    unit = torch.sigmoid(logits)
-    return torch.stack((unit[..., 0], TWO_PI * unit[..., 1]), -1), log_prob
 
 
 class ForestPolicyTrainer:
@@ -171,11 +156,7 @@ class ForestPolicyTrainer:
             loss.backward()
             self.optimizer.step()
             return float(reward.mean())
-        parameters = [parameter for parameter in net.parameters() if parameter.requires_grad]
-        gradients = torch.autograd.grad((advantage.detach() * log_prob).mean(), parameters)
-        with torch.no_grad():
-            for parameter, gradient in zip(parameters, gradients, strict=True):
-                parameter.add_(gradient.clamp(-self.config.clip, self.config.clip), alpha=rate)
+        clipped_ascent(net, (advantage.detach() * log_prob).mean(), self.config.clip, rate)
         return float(reward.mean())
 
     def step(self) -> dict[str, float]:

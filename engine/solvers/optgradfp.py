@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from engine.games.base import Game, MixedStrategy, Player
 from engine.solvers.exploitability import opponent_best_response_utility
@@ -112,6 +112,15 @@ episode (E = ep_max·n_s, Algorithm 1) except for CA and StackGrad (E = n_s) and
 (E = n_s = n_b)."""
 
 
+def clipped_ascent(policy: Policy | nn.Module, objective: Tensor, clip: float, rate: float) -> None:
+    """One step up `objective`'s gradient, every component clipped to [-clip, clip] (SPEC §2.1)."""
+    parameters = [parameter for parameter in policy.parameters() if parameter.requires_grad]
+    gradients = torch.autograd.grad(objective, parameters)
+    with torch.no_grad():
+        for parameter, gradient in zip(parameters, gradients, strict=True):
+            parameter.add_(gradient.clamp(-clip, clip), alpha=rate)
+
+
 class PolicyGradientFP:
     """Algorithm 1 and its baselines (`PolicyGradientConfig`'s updates and memory) on any game with
     batched rewards; `policies` build each player's fresh policy (a best response starts from one)."""
@@ -167,11 +176,7 @@ class PolicyGradientFP:
         games = torch.randint(self.stored, (self.config.batch,), generator=self.generator)
         actions, log_prob = policy.sample(self.config.batch, self.generator)  # [n_b, ...], [n_b]
         reward = self._reward(player, actions, memory[games]).to(log_prob.dtype)  # [n_b]
-        parameters = [parameter for parameter in policy.parameters() if parameter.requires_grad]
-        gradients = torch.autograd.grad((reward.detach() * log_prob).mean(), parameters)
-        with torch.no_grad():
-            for parameter, gradient in zip(parameters, gradients, strict=True):
-                parameter.add_(gradient.clamp(-self.config.clip, self.config.clip), alpha=rate)
+        clipped_ascent(policy, (reward.detach() * log_prob).mean(), self.config.clip, rate)
         return float(reward.mean())
 
     def _best_response(self, player: Player, rate: float) -> tuple[Policy, float]:

@@ -148,18 +148,28 @@ class LogitNormalPolicy:
 
     def sample(self, count: int, generator: torch.Generator) -> tuple[Tensor, Tensor]:
         mean, deviation = self._normal()
-        noise = torch.randn(count, *mean.shape, generator=generator, dtype=torch.float64)
-        logits = (mean + deviation * noise).detach()  # [count, k, 2]
-        log_prob = (
-            -0.5 * ((logits - mean) / deviation) ** 2 - torch.log(deviation) - 0.5 * math.log(2 * math.pi)
-        ).sum((-1, -2))  # [count]
-        unit = torch.sigmoid(logits)
-        return torch.stack((unit[..., 0], TWO_PI * unit[..., 1]), -1), log_prob
+        actions, log_prob = logit_normal_sample(mean[None], deviation[None], count, generator)
+        return actions[0], log_prob[0]
 
     @torch.no_grad()
     def mixed(self, count: int, generator: torch.Generator) -> MixedStrategy:
         """`count` samples [count, k, 2], equally likely."""
         return MixedStrategy(self.sample(count, generator)[0])
+
+
+def logit_normal_sample(
+    mean: Tensor, deviation: Tensor, count: int, generator: torch.Generator
+) -> tuple[Tensor, Tensor]:
+    """Per state (mean, deviation) [F, k, 2] -> (`count` polar actions [F, count, k, 2], their
+    log-probabilities [F, count], differentiable in mean and deviation)."""
+    mean, deviation = mean.double().unsqueeze(1), deviation.double().unsqueeze(1)  # [F, 1, k, 2]
+    noise = torch.randn(mean.shape[0], count, *mean.shape[2:], generator=generator, dtype=torch.float64)
+    logits = (mean + deviation * noise).detach()  # [F, count, k, 2]
+    log_prob = (
+        -0.5 * ((logits - mean) / deviation) ** 2 - torch.log(deviation) - 0.5 * math.log(2 * math.pi)
+    ).sum((-1, -2))
+    unit = torch.sigmoid(logits)
+    return torch.stack((unit[..., 0], TWO_PI * unit[..., 1]), -1), log_prob
 
 
 def seeded(build: Callable[[], T], seed: int) -> T:
