@@ -354,6 +354,20 @@ class ForestSolveInput(StrictInput):
         "trained for these guards, lumberjacks and game constants.",
     )
 
+    @field_validator("policy_gradient")
+    @classmethod
+    def _policy_gradient_settings_for_their_algorithms(
+        cls, settings: PolicyGradientParams, info: ValidationInfo
+    ) -> PolicyGradientParams:
+        algorithm = info.data.get("algorithm", "deepfp")
+        # settings other than the defaults were meant for another solver (the stored input spells the
+        # defaults out, so only changed settings can be told apart)
+        if algorithm not in POLICY_GRADIENT_ALGORITHMS and settings != PolicyGradientParams():
+            raise ValueError(
+                f"policy_gradient is for {', '.join(POLICY_GRADIENT_ALGORITHMS)}, not {algorithm!r}"
+            )
+        return settings
+
     @field_validator("model")
     @classmethod
     def _model_with_policy_only(cls, model: str | None, info: ValidationInfo) -> str | None:

@@ -59,6 +59,14 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         ),
         Inexpressible(
             422,
+            "validation_error",
+            "/input/policy_gradient",
+            "policy_gradient is for",
+            "policy-gradient settings other than the defaults with another algorithm: JSON Schema cannot "
+            "compare an object with its defaults",
+        ),
+        Inexpressible(
+            422,
             "model_kind",
             "/input/(init_model|model)",
             "model, not",

@@ -69,6 +69,8 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
         ({**policy, "model": "fqa-eth-ucy"}, "/input/model", "model_kind"),
         ({"forest": forest, "algorithm": "policy"}, "/input/model", None),
         ({"forest": forest, "algorithm": "dlp", "model": "tiny-policy-2"}, "/input/model", None),
+        ({**policy, "policy_gradient": {"episodes": 10}}, "/input/policy_gradient", None),
+        ({"forest": forest, "policy_gradient": {"episodes": 10}}, "/input/policy_gradient", None),
     ]
     for body, pointer, code in cases:
         problem = assert_problem(submit(stack, "forest.solve", body), 422, pointer)
