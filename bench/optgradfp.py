@@ -1,7 +1,7 @@
 """Tables 5.2–5.3: OptGradFP and its baselines on one forest state, m = n = 8, r_pen = 10.
 
 Usage: python bench/optgradfp.py [--forests F1,F2,F3,F4] [--algorithms optgradfp,optgrad,...]
-       [--episodes 400] [--policy cnn|free] [--seeds 0] [--json-out FILE]
+       [--episodes 400] [--policy cnn|free] [--seeds 0] [--learning-rate A] [--json-out FILE]
 
 Every solve runs through the `forest.solve` handler (what a user gets) with the algorithm's Table 5.1
 settings, and reports the handler's own numbers: OBU (k = 25, the thesis's metric), the exact ε_D,
@@ -37,6 +37,7 @@ def main() -> None:
     parser.add_argument("--resources", type=int, default=8, help="m = n")
     parser.add_argument("--penalty", type=float, default=10.0, help="r_pen")
     parser.add_argument("--seeds", default="0")
+    parser.add_argument("--learning-rate", type=float, help="α for every algorithm (default: Table 5.1's)")
     parser.add_argument("--json-out", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -53,7 +54,12 @@ def main() -> None:
                     guards=args.resources,
                     lumberjacks=args.resources,
                     params={"ambush_penalty": args.penalty, "seed": seed},
-                    policy_gradient={"episodes": args.episodes, "policy": args.policy, "max_seconds": 1800},
+                    policy_gradient={
+                        "episodes": args.episodes,
+                        "policy": args.policy,
+                        "max_seconds": 1800,
+                        "learning_rate": args.learning_rate,
+                    },
                 )
                 started = time.monotonic()
                 output = solve_forest(request, context)
