@@ -24,6 +24,7 @@ from engine.solvers.forest_policy import (
 from engine.solvers.policies import ForestCNN
 from forests.generated import generated_density
 from forests.presets import PRESET_TREES
+from forests.render import render_curves
 from schemas.policies import PolicyTrainInput, PolicyTrainOutput, PolicyValidation
 
 TRAINING_FIELD_SIZE = 201
@@ -161,6 +162,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         "job_id": context.job_id,
     }
     context.register_model(name, checkpoint, info)
+    context.save_artifact("convergence.png", _training_picture(result.curve), "image/png")
     return PolicyTrainOutput(
         model=name,
         guards=params.guards,
@@ -175,6 +177,30 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         validation_exploitability=policy_epsilon,
         ring_exploitability=ring_epsilon,
         convergence=result.curve,
+    )
+
+
+def _training_picture(curve: list[dict[str, float]]) -> bytes:
+    return render_curves(
+        [
+            (
+                "exact ε_D of the policy on the episode's forests (the exact trainer)",
+                [
+                    (point["iteration"], point["exploitability"])
+                    for point in curve
+                    if "exploitability" in point
+                ],
+            ),
+            (
+                "the defender's mean reward in its gradient step's games",
+                [
+                    (point["iteration"], point["reward_defender"])
+                    for point in curve
+                    if "reward_defender" in point
+                ],
+            ),
+        ],
+        x_label="episodes",
     )
 
 

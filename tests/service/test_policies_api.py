@@ -4,6 +4,7 @@ as `forest.evaluate`), and a policy that does not fit the request is a 422 at su
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import httpx
@@ -28,8 +29,11 @@ def submit(stack: Stack, job_type: str, input_: dict, key: str | None = None) ->
 def test_train_a_policy_then_answer_for_a_forest_with_it(
     stack: Stack, client: Client, tmp_path: Path
 ) -> None:
-    trained = client.train_policy(name="tiny-policy", timeout=300, **TINY)
+    job = client.jobs.create("policy.train", {"name": "tiny-policy", **TINY})
+    trained = client.jobs.wait(job.id, timeout=300).output or {}
     assert trained["model"] == "tiny-policy" and trained["episodes"] == 3 and trained["forests"] == 4
+    assert Image.open(io.BytesIO(client.jobs.artifact(job.id, "convergence.png"))).size[0] == 640
+    assert any(event.type == "progress" for event in client.jobs.events(job.id))
     (row,) = trained["validation"]
     assert row["forest"] == "clusters:1004" and row["exploitability"] > 0 and row["ring_exploitability"] > 0
     listed = {model.name: model for model in client.models.list()}
