@@ -134,25 +134,14 @@ def test_a_policy_belongs_to_the_key_that_trained_it(keyed_stack: Stack) -> None
     assert again.status_code == 202, again.text
 
 
-def test_the_shipped_policies_answer_right_after_start(client: Client) -> None:
+def test_the_shipped_policy_answers_right_after_start(client: Client) -> None:
     shipped = {model.name: model for model in client.models.list() if model.kind == "forest_policy"}
-    assert {"forest-policy-m1", "forest-policy-m8"} <= set(shipped)
-    assert (
-        shipped["forest-policy-m8"].game is not None
-        and shipped["forest-policy-m8"].game["ambush_penalty"] == 10
-    )
+    assert "forest-policy-m1" in shipped and shipped["forest-policy-m1"].game == {
+        "guard_radius": 0.1,
+        "chop_radius": 0.04,
+        "ambush_penalty": 4.0,
+    }
     forest = client.forests.upload(preset="F3")
     solution = client.solve_forest(forest, algorithm="policy", model="forest-policy-m1", timeout=120)
     assert solution.exploitability > 0 and np.asarray(solution.defender.samples).shape == (1000, 1, 2)
-    eight = client.solve_forest(
-        forest,
-        guards=8,
-        lumberjacks=8,
-        algorithm="policy",
-        model="forest-policy-m8",
-        ambush_penalty=10,
-        timeout=120,
-    )
-    assert np.asarray(eight.defender.samples).shape == (1000, 8, 2) and eight.value == pytest.approx(
-        -eight.exploitability
-    )
+    assert solution.value == pytest.approx(-solution.exploitability)
