@@ -28,13 +28,12 @@ from __future__ import annotations
 
 import io
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import torch
 from torch import Tensor, nn
 
-from engine.games.base import MixedStrategy
 from engine.games.forest import ForestGame
 from engine.solvers.forest_exploitability import exploitability
 from engine.solvers.optgradfp import clipped_ascent
@@ -192,15 +191,6 @@ class ForestPolicyTrainer:
         mean, deviation = self.defender(self.images[forests])
         return logit_normal_sample(mean, deviation, count, self.generator)[0]
 
-    def strategy(self) -> tuple[MixedStrategy, MixedStrategy]:
-        """The defender's policy and the attacker's stored responses on the first training forest."""
-        first = torch.zeros(1, dtype=torch.long)
-        held = int(self.stored[0, 1].clamp(max=self.config.memory))
-        return (
-            MixedStrategy(self.sample(first, 1000)[0]),
-            MixedStrategy(self.attacker_memory[0, : max(held, 1)]),
-        )
-
 
 def policy_checkpoint(net: nn.Module, guards: int, meta: dict[str, Any]) -> bytes:
     """A defender CNN as checkpoint bytes: its config (m, the image size), weights stored as float16
@@ -236,7 +226,3 @@ def policy_strategy(net: ForestCNN, game: ForestGame, samples: int, seed: int) -
     """The policy's mixed strategy for `game`'s forest: `samples` guard placements [S, m, 2]."""
     mean, deviation = net(forest_image(game.forest))
     return logit_normal_sample(mean, deviation, samples, torch.Generator().manual_seed(seed))[0][0]
-
-
-def config_dict(config: PolicyTrainingConfig) -> dict[str, Any]:
-    return asdict(config)

@@ -121,7 +121,8 @@ def test_the_optgradfp_trainer_trains_both_networks_against_each_others_memories
     trainer = ForestPolicyTrainer(patch_ring(3, 0.0, seed=0), config)
     assert trainer.attacker is not None and trainer.optimizer is None
     weights = [net.heads.bias.detach().clone() for net in (trainer.defender, trainer.attacker)]
-    metrics = trainer.train() or trainer.step()
+    trainer.train()
+    metrics = trainer.step()
     assert set(metrics) == {"learning_rate", "reward_defender", "reward_attacker"}
     for net, before in zip((trainer.defender, trainer.attacker), weights, strict=True):
         assert not torch.equal(net.heads.bias, before)
