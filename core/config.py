@@ -19,7 +19,34 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = 8000
     api_keys: str = ""
-    """comma-separated API keys; empty = open (the embedded localhost default)"""
+    """comma-separated API keys; empty = open, which only a loopback address may serve (the embedded
+    localhost default) unless `allow_open` is set"""
+    allow_open: bool = False
+    """serve without keys on a non-loopback address (every caller is then one owner): an explicit
+    opt-in for a trusted network; without it such a start is refused"""
+    redis_password: str | None = None
+    """the embedded Redis's password (generated per start when unset); a Redis of one's own takes
+    its password in INTERPLAY_REDIS_URL (redis://:password@host:6379/0)"""
+    redis_maxmemory: str = "1gb"
+    """the embedded Redis's `maxmemory` (with `noeviction`: a full store answers 503, never drops a
+    queue); compose's Redis takes INTERPLAY_REDIS_MAXMEMORY"""
+    max_active_jobs: int = Field(default=200, ge=1)
+    """queued + running jobs one key may have at once; past it a submit is 429"""
+    submit_rate: float = Field(default=20.0, gt=0)
+    """job submits per second one key may sustain (a token bucket refilled at this rate)"""
+    submit_burst: int = Field(default=200, ge=1)
+    """submits one key may make at once before `submit_rate` applies"""
+    max_forests: int = Field(default=1000, ge=1)
+    """uploaded forests one key may keep"""
+    max_models: int = Field(default=50, ge=1)
+    """trained models one key may keep (a training job past it fails at submit with 429)"""
+    max_artifact_bytes: int = Field(default=1024**3, ge=1)
+    """bytes of job artifacts (plots, checkpoints' side files) one key may keep; past it a job's
+    further artifacts are dropped with a warning event, and its output is kept"""
+    retention_days: float = Field(default=7.0, gt=0)
+    """finished jobs (with their events and artifacts) are deleted this long after they finish"""
+    max_upload_decodes: int = Field(default=2, ge=1)
+    """images an API process decodes at once (each 4096² decode holds ~300 MB); more wait"""
     max_body_bytes: int = 20 * 1024 * 1024
     """request bodies above this are refused with 413 while they stream in"""
     max_job_seconds: float = 3600.0
@@ -54,6 +81,10 @@ class Settings(BaseSettings):
     @property
     def api_key_list(self) -> list[str]:
         return [key.strip() for key in self.api_keys.split(",") if key.strip()]
+
+    @property
+    def retention_s(self) -> int:
+        return max(1, int(self.retention_days * 86400))
 
     @property
     def visibility_timeout_s(self) -> int:
