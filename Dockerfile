@@ -4,8 +4,14 @@ FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 WORKDIR /app
 
-# CPU-only torch from its own index, pinned as in pyproject.toml.
-RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
+# CPU-only torch from its own index, pinned as in pyproject.toml; its own dependencies are pinned
+# in the lock with everything else.
+RUN pip install --no-deps --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
+
+# Every other runtime dependency at the exact version of requirements.lock (tests/test_deploy.py
+# holds it to pyproject.toml's ranges), so a rebuild months later gets the same packages.
+COPY requirements.lock ./
+RUN pip install --no-deps -r requirements.lock
 
 COPY pyproject.toml README.md ./
 COPY schemas schemas
@@ -16,7 +22,8 @@ COPY service service
 COPY workers workers
 COPY engine engine
 COPY forests forests
-RUN pip install '.[server,engine]'
+# The project alone, then `pip check`: a lock that misses a dependency fails the build here.
+RUN pip install --no-deps . && pip check
 # The shipped models: trajectory predictors and forest policies (read by the registry, predictors, workers).
 COPY models /app/models
 ENV INTERPLAY_MODELS_DIR=/app/models
@@ -24,4 +31,7 @@ ENV INTERPLAY_MODELS_DIR=/app/models
 RUN useradd --create-home interplay
 USER interplay
 EXPOSE 8000
+# The CMD listens on every interface: the API checks at start that it has INTERPLAY_API_KEYS
+# (or INTERPLAY_ALLOW_OPEN=1), and needs to know the host to do so.
+ENV INTERPLAY_HOST=0.0.0.0
 CMD ["uvicorn", "service.app:app", "--host", "0.0.0.0", "--port", "8000"]

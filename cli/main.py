@@ -74,7 +74,9 @@ def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurren
 def build_parser() -> argparse.ArgumentParser:
     parser, commands = client_cli.build_parser()
     serve = commands.add_parser("serve", help="run the service (embedded Redis unless INTERPLAY_REDIS_URL)")
-    serve.add_argument("--host")
+    serve.add_argument(
+        "--host", help="address to listen on (INTERPLAY_HOST); off loopback it needs INTERPLAY_API_KEYS"
+    )
     serve.add_argument("--port", type=int)
     serve.add_argument("--workers", type=int, default=1, help="worker processes to start")
     serve.set_defaults(func=_cmd_serve)

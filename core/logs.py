@@ -10,12 +10,20 @@ import contextlib
 import contextvars
 import json
 import logging
+import re
 import sys
 from collections.abc import Iterator
 from datetime import UTC, datetime
 
 current_job_id: contextvars.ContextVar[str | None] = contextvars.ContextVar("job_id", default=None)
 _STANDARD_ATTRS = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {"message", "asctime"}
+# scheme://user:password@ — the password part of any URL (the Redis URL carries one).
+_URL_PASSWORD = re.compile(r"(?P<head>\b[a-zA-Z][a-zA-Z0-9+.-]*://[^:/?#@\s]*:)[^@/?#\s]+@")
+
+
+def mask_url(text: str) -> str:
+    """`text` with the password of every URL in it replaced by *** (redis://:***@host:6379/0)."""
+    return _URL_PASSWORD.sub(r"\g<head>***@", text)
 
 
 @contextlib.contextmanager
@@ -48,7 +56,8 @@ class JsonFormatter(logging.Formatter):
                 entry[key] = value
         if record.exc_info:
             entry["exception"] = self.formatException(record.exc_info)
-        return json.dumps(entry, default=str)
+        # Masked on the way out, so no message, extra field or traceback can leak a URL's password.
+        return mask_url(json.dumps(entry, default=str))
 
 
 class TextFormatter(logging.Formatter):
@@ -56,7 +65,7 @@ class TextFormatter(logging.Formatter):
         job_id = getattr(record, "job_id", None) or current_job_id.get()
         prefix = f"[{job_id}] " if job_id else ""
         record.msg = prefix + str(record.msg)
-        return super().format(record)
+        return mask_url(super().format(record))
 
 
 def configure_logging(component: str, fmt: str = "json", level: str = "INFO") -> None:

@@ -4,7 +4,8 @@ Against the Compose specification's JSON schema (vendored in tests/fixtures/comp
 docker-compose 1.29 validates with), then for what a schema cannot see: interpolations without
 defaults, references to services, volumes and networks that are not declared, build contexts
 without a Dockerfile, commands naming modules or subcommands that do not exist, settings the app
-does not have.
+does not have, and a deployment that would start open (no required API keys, a Redis without a
+password or memory cap).
 """
 
 from __future__ import annotations
@@ -238,10 +239,21 @@ def _pyproject() -> dict[str, Any]:
     return tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 
-def _installed_extras() -> set[str]:
-    """The extras the Dockerfile's `pip install '.[a,b]'` puts in the image."""
-    found = re.findall(r"pip install '\.\[([\w,-]+)\]'", (ROOT / "Dockerfile").read_text())
-    return {extra for group in found for extra in group.split(",")}
+def _image_distributions() -> set[str]:
+    """Names of what the Dockerfile installs: the requirement files of its `pip install -r FILE`
+    (the lock), and the dependencies of the project's extras in any `pip install '.[a,b]'`."""
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    found: set[str] = set()
+    for lock in re.findall(r"pip install [^\n]*?-r (\S+)", dockerfile):
+        for line in (ROOT / lock).read_text().splitlines():
+            line = line.split("#", 1)[0].strip()
+            if line:
+                found.add(re.split(r"[\s\[=<>!~;]", line, maxsplit=1)[0].lower())
+    optional = _pyproject()["project"]["optional-dependencies"]
+    for group in re.findall(r"pip install [^\n]*'\.\[([\w,-]+)\]'", dockerfile):
+        for extra in group.split(","):
+            found |= {re.split(r"[\s\[=<>!~;]", dep, maxsplit=1)[0].lower() for dep in optional[extra]}
+    return found
 
 
 def _image_command(context: Path) -> list[str]:
@@ -270,12 +282,8 @@ def _argv_problems(where: str, argv: list[str]) -> tuple[list[str], int | None]:
         from uvicorn.main import main as uvicorn_cli  # the click command the `uvicorn` script runs
 
         problems = []
-        if not any(
-            dependency.startswith("uvicorn")
-            for extra in _installed_extras()
-            for dependency in project["optional-dependencies"].get(extra, [])
-        ):
-            problems.append(f"{where}: the image installs no extra that brings uvicorn")
+        if "uvicorn" not in _image_distributions():
+            problems.append(f"{where}: the image installs no uvicorn (requirements.lock)")
         try:
             params = uvicorn_cli.make_context("uvicorn", list(args)).params
         except click.ClickException as error:
@@ -363,6 +371,87 @@ def _environment_problems(config: dict[str, Any]) -> list[str]:
     return problems
 
 
+# --- what keeps the deployment closed: required secrets, an authenticated and capped Redis ---
+
+_REQUIRED = re.compile(r"^\$\{(?P<name>[_a-zA-Z][_a-zA-Z0-9]*):\?[^}]*\}$")
+_URL_PASSWORD_VARIABLE = re.compile(r"^rediss?://[^:@/]*:\$\{(?P<name>[_a-zA-Z][_a-zA-Z0-9]*)[^}]*\}@")
+
+
+def _is_redis(service: dict[str, Any]) -> bool:
+    return str(service.get("image", "")).split("/")[-1].startswith(("redis:", "valkey:"))
+
+
+def _argv(service: dict[str, Any]) -> list[str]:
+    command = service.get("command")
+    if command is None:
+        context = _build_context(service)
+        return _image_command(context[0]) if context is not None and context[0] == ROOT else []
+    return shlex.split(command) if isinstance(command, str) else [str(part) for part in command]
+
+
+def _option(argv: list[str], name: str) -> str | None:
+    """The value after `name` in argv (`--opt value` or `--opt=value`), or None when absent."""
+    for index, part in enumerate(argv):
+        if part == name and index + 1 < len(argv):
+            return argv[index + 1]
+        if part.startswith(f"{name}="):
+            return part.split("=", 1)[1]
+    return None
+
+
+def _exposure_problems(raw: dict[str, Any]) -> list[str]:
+    """On the file as written (before interpolation): the secrets are `${NAME:?...}`, so compose
+    refuses to start without them, and everything that talks to Redis carries its password."""
+    problems: list[str] = []
+    services = _services(raw)
+    passwords: dict[str, str] = {}  # Redis service -> the variable its --requirepass takes
+    for name, service in services.items():
+        if not _is_redis(service):
+            continue
+        argv = _argv(service)
+        where = f"services.{name}.command"
+        password = _option(argv, "--requirepass")
+        required = _REQUIRED.match(password or "")
+        if required is None:
+            problems.append(f"{where}: no --requirepass ${{VARIABLE:?...}}: Redis would take anyone")
+        else:
+            passwords[name] = required["name"]
+        if (_option(argv, "--protected-mode") or "yes").lower() != "yes":
+            problems.append(f"{where}: --protected-mode is turned off")
+        if _option(argv, "--maxmemory") is None:
+            problems.append(f"{where}: no --maxmemory: a flood of jobs would fill the host's memory")
+        test = " ".join(map(str, (service.get("healthcheck") or {}).get("test") or []))
+        if "REDISCLI_AUTH" not in _environment(service) and not re.search(r"(^|\s)(-a|--pass)\s", test):
+            problems.append(f"services.{name}.healthcheck does not authenticate (REDISCLI_AUTH or -a)")
+    for name, service in services.items():
+        environment = _environment(service)
+        redis_url = environment.get("INTERPLAY_REDIS_URL")
+        if redis_url is not None:
+            target = urlparse(re.sub(r"\$\{[^}]*\}", "x", redis_url)).hostname
+            carried = _URL_PASSWORD_VARIABLE.match(redis_url)
+            if target in passwords and (carried is None or carried["name"] != passwords[target]):
+                problems.append(
+                    f"services.{name}.environment: INTERPLAY_REDIS_URL carries no password "
+                    f"${{{passwords[target]}}} for {target!r}"
+                )
+        argv = _argv(service)
+        if argv[:1] != ["uvicorn"]:
+            continue
+        keys = environment.get("INTERPLAY_API_KEYS", "")
+        if not _REQUIRED.match(keys):
+            problems.append(
+                f"services.{name}.environment: INTERPLAY_API_KEYS must be required "
+                "(${INTERPLAY_API_KEYS:?...}): without keys the API would serve open"
+            )
+        host = _option(argv, "--host") or "127.0.0.1"
+        if environment.get("INTERPLAY_HOST") != host:
+            problems.append(
+                f"services.{name}.environment: INTERPLAY_HOST is not {host!r}, the host its command "
+                "binds (the API checks at start that a non-loopback host has keys)"
+            )
+    return problems
+
+
 def compose_problems(raw: dict[str, Any]) -> list[str]:
     """Everything wrong with a parsed compose file, as docker-compose or the running stack would find it."""
     problems: list[str] = []
@@ -372,6 +461,7 @@ def compose_problems(raw: dict[str, Any]) -> list[str]:
     problems += _image_problems(config)
     problems += _command_problems(config)
     problems += _environment_problems(config)
+    problems += _exposure_problems(raw)
     return problems
 
 

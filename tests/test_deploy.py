@@ -4,12 +4,21 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
+import os
+import re
 import shutil
 import subprocess
+import sys
+import tomllib
+from pathlib import Path
 
 import jsonschema
 import pytest
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
+from packaging.version import Version
 
 from tests.compose_check import (
     COMPOSE_FILE,
@@ -43,7 +52,7 @@ BROKEN_COPIES = {
         "depends_on cycle",
     ),
     "waits on a dependency without healthcheck": (
-        'test: ["CMD", "redis-cli", "ping"]',
+        'test: ["CMD-SHELL", "redis-cli ping | grep -q PONG"]',
         "disable: true",
         "has no healthcheck",
     ),
@@ -53,7 +62,11 @@ BROKEN_COPIES = {
         "${INTERPLAY_MAX_JOB_SECONDS}",
         "${INTERPLAY_MAX_JOB_SECONDS} has no default",
     ),
-    "broken interpolation": ("${INTERPLAY_API_KEYS:-}", "${INTERPLAY API_KEYS}", "invalid interpolation"),
+    "broken interpolation": (
+        "${INTERPLAY_REDIS_MAXMEMORY:-2gb}",
+        "${INTERPLAY REDIS_MAXMEMORY}",
+        "invalid interpolation",
+    ),
     "build context without Dockerfile": ("build: .", "build: ./tests", "no Dockerfile"),
     "untagged image": ("image: redis:7-alpine", "image: redis", "names no tag"),
     "bad duration": ("interval: 5s", "interval: 5 seconds", "'5 seconds' is not a 'duration'"),
@@ -69,7 +82,40 @@ BROKEN_COPIES = {
     "published port is not the served one": ('"8000:8000"', '"8000:8080"', "serves on 8000"),
     "unknown setting": ("INTERPLAY_LOG_FORMAT: json", "INTERPLAY_LOG_FORMATT: json", "INTERPLAY_LOG_FORMATT"),
     "setting of the wrong type": ("${INTERPLAY_WORKER_CONCURRENCY:-2}", "two", "worker_concurrency"),
-    "redis url naming no service": ("redis://redis:6379/0", "redis://cache:6379/0", "names no service"),
+    "redis url naming no service": ("@redis:6379/0", "@cache:6379/0", "names no service"),
+    # what keeps it closed
+    "api keys may be left unset": (
+        "${INTERPLAY_API_KEYS:?set INTERPLAY_API_KEYS (comma-separated keys)}",
+        "${INTERPLAY_API_KEYS:-}",
+        "INTERPLAY_API_KEYS must be required",
+    ),
+    "redis without a password": (
+        "      - --requirepass\n      - ${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}\n",
+        "",
+        "no --requirepass",
+    ),
+    "redis password with a default": (
+        "      - ${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}\n      # A cap",
+        "      - ${INTERPLAY_REDIS_PASSWORD:-changeme}\n      # A cap",
+        "no --requirepass",
+    ),
+    "redis url without the password": (
+        "redis://:${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}@redis:6379/0",
+        "redis://redis:6379/0",
+        "carries no password",
+    ),
+    "protected mode off": (
+        '      - --protected-mode\n      - "yes"',
+        '      - --protected-mode\n      - "no"',
+        "protected-mode",
+    ),
+    "no memory cap": (
+        "      - --maxmemory\n      - ${INTERPLAY_REDIS_MAXMEMORY:-2gb}\n",
+        "",
+        "no --maxmemory",
+    ),
+    "healthcheck without the password": ("REDISCLI_AUTH:", "REDISCLI_AUTHX:", "does not authenticate"),
+    "api host not told": ("      INTERPLAY_HOST: 0.0.0.0\n", "", "INTERPLAY_HOST is not '0.0.0.0'"),
 }
 
 
@@ -90,18 +136,53 @@ def test_interpolation_follows_docker_compose_grammar() -> None:
     assert problems == ["t: ${PLAIN} has no default (write ${PLAIN:-...})"]
 
 
-def test_docker_compose_binary_accepts_the_file_when_installed() -> None:
+SECRETS = {"INTERPLAY_API_KEYS": "key-1,key-2", "INTERPLAY_REDIS_PASSWORD": "0123abcd"}
+
+
+def _docker_compose_config(tmp_path: Path, **variables: str) -> subprocess.CompletedProcess[str]:
     # Optional second opinion: CI needs no binary, but a machine that has one runs it too.
     binary = shutil.which("docker-compose")
     if binary is None:
         pytest.skip("no docker-compose binary here; the schema check above stands in for it")
-    result = subprocess.run([binary, "config", "-q"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    env_file = tmp_path / "empty.env"  # not a developer's .env beside the compose file
+    env_file.write_text("")
+    env = {key: value for key, value in os.environ.items() if key not in SECRETS} | variables
+    return subprocess.run(
+        [binary, "--env-file", str(env_file), "config", "-q"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def test_docker_compose_binary_accepts_the_file_when_installed(tmp_path: Path) -> None:
+    result = _docker_compose_config(tmp_path, **SECRETS)
     assert result.returncode == 0, result.stderr
+
+
+@pytest.mark.parametrize("missing", list(SECRETS))
+def test_docker_compose_refuses_to_start_without_a_secret(tmp_path: Path, missing: str) -> None:
+    given = {key: value for key, value in SECRETS.items() if key != missing}
+    result = _docker_compose_config(tmp_path, **given)
+    assert result.returncode != 0 and f"set {missing}" in result.stderr, result.stderr
+    empty = _docker_compose_config(tmp_path, **given, **{missing: ""})  # set but empty: refused too
+    assert empty.returncode != 0 and f"set {missing}" in empty.stderr, empty.stderr
+
+
+def test_the_checker_sees_which_secrets_compose_requires() -> None:
+    # The binary-free counterpart: both secrets appear, each only as a required interpolation.
+    text = COMPOSE_FILE.read_text()
+    for name in SECRETS:
+        uses = re.findall(rf"\$\{{{name}(:?[-?]?)", text)
+        assert uses and set(uses) == {":?"}, f"{name}: {uses}"
 
 
 def test_compose_redis_keeps_queues_durable() -> None:
     text = COMPOSE_FILE.read_text()
     assert "--appendonly" in text and "noeviction" in text
+    assert "--maxmemory\n      - ${INTERPLAY_REDIS_MAXMEMORY:-2gb}" in text
 
 
 def test_makefile_offers_run_and_test() -> None:
@@ -115,3 +196,145 @@ def test_the_image_carries_every_package_and_the_shipped_models() -> None:
     for package in ("schemas", "clients", "core", "cli", "service", "workers", "engine", "forests"):
         assert f"COPY {package} {package}" in dockerfile, package
     assert "COPY models /app/models" in dockerfile and "INTERPLAY_MODELS_DIR=/app/models" in dockerfile
+
+
+# --- the image's lock (requirements.lock): pinned, inside pyproject's ranges, past the CVE floors ---
+
+LOCK_FILE = ROOT / "requirements.lock"
+LOCKED_EXTRAS = ("server", "engine")  # what the Dockerfile installs: `.[server,engine]`
+UNLOCKED = {"torch"}  # installed pinned from the CPU index by the Dockerfile itself
+# Security floors (pyproject.toml says why): pyproject must refuse anything below, and the lock too.
+FLOORS = {
+    "fastapi": "0.115.3",
+    "starlette": "0.49.1",
+    "python-multipart": "0.0.18",
+    "pillow": "10.3",
+}
+
+
+def _runtime_requirements() -> list[Requirement]:
+    """pyproject's base dependencies and those of the locked extras."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    listed = [*project["dependencies"]]
+    for extra in LOCKED_EXTRAS:
+        listed += project["optional-dependencies"][extra]
+    return [Requirement(text) for text in listed]
+
+
+def read_lock(text: str) -> dict[str, Version]:
+    pins: dict[str, Version] = {}
+    for number, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        requirement = Requirement(line)
+        specifiers = list(requirement.specifier)
+        assert len(specifiers) == 1 and specifiers[0].operator == "==", f"line {number}: {raw!r} is no pin"
+        name = canonicalize_name(requirement.name)
+        assert name not in pins, f"line {number}: {name} is pinned twice"
+        pins[name] = Version(specifiers[0].version)
+    return pins
+
+
+def _requires(name: str, extras: set[str]) -> list[Requirement]:
+    """What the installed distribution `name` needs here, with `extras`, markers evaluated."""
+    needed = []
+    for text in importlib.metadata.requires(name) or []:
+        requirement = Requirement(text)
+        if requirement.marker is None or any(
+            requirement.marker.evaluate({"extra": extra}) for extra in {"", *extras}
+        ):
+            needed.append(requirement)
+    return needed
+
+
+def installed_closure() -> dict[str, str]:
+    """Every distribution `.[server,engine]` needs, as installed here (name -> version), less torch.
+
+    torch's own dependencies are in it: the Dockerfile installs torch with --no-deps.
+    """
+    found: dict[str, str] = {}
+    todo = [
+        (requirement, set(requirement.extras))
+        for requirement in _runtime_requirements()
+        if requirement.marker is None or requirement.marker.evaluate({"extra": ""})
+    ]
+    seen: set[tuple[str, frozenset[str]]] = set()
+    while todo:  # _requires has evaluated the markers of what it returns
+        requirement, extras = todo.pop()
+        name = canonicalize_name(requirement.name)
+        if (name, frozenset(extras)) in seen:
+            continue
+        seen.add((name, frozenset(extras)))
+        if name not in UNLOCKED:
+            found[name] = importlib.metadata.version(name)
+        todo += [(dependency, set(dependency.extras)) for dependency in _requires(name, extras)]
+    return dict(sorted(found.items()))
+
+
+def test_the_lock_pins_every_runtime_dependency_within_pyproject_ranges() -> None:
+    pins = read_lock(LOCK_FILE.read_text())
+    assert not UNLOCKED & set(pins), "torch comes from the CPU index in the Dockerfile, not the lock"
+    for requirement in _runtime_requirements():
+        name = canonicalize_name(requirement.name)
+        if name in UNLOCKED:
+            continue
+        assert name in pins, f"{name} ({requirement}) is not in requirements.lock"
+        assert requirement.specifier.contains(pins[name], prereleases=True), (
+            f"requirements.lock pins {name}=={pins[name]}, outside pyproject.toml's {requirement}"
+        )
+
+
+def test_pyproject_and_the_lock_hold_the_security_floors() -> None:
+    pins = read_lock(LOCK_FILE.read_text())
+    ranges = {canonicalize_name(r.name): r.specifier for r in _runtime_requirements()}
+    for name, floor in FLOORS.items():
+        name = canonicalize_name(name)
+        lowest = [Version(s.version) for s in ranges[name] if s.operator in (">=", "==", "~=")]
+        assert lowest and min(lowest) >= Version(floor), f"pyproject.toml lets {name} below {floor}"
+        assert pins[name] >= Version(floor), f"requirements.lock pins {name}=={pins[name]}, below {floor}"
+
+
+def test_the_lock_is_closed_under_the_dependencies_of_what_it_pins() -> None:
+    # Checked from installed metadata, for the pins installed here at the locked version (a venv
+    # that has moved on checks the rest the next time the lock is regenerated from it).
+    pins = read_lock(LOCK_FILE.read_text())
+    checked = 0
+    for name, version in pins.items():
+        try:
+            if Version(importlib.metadata.version(name)) != version:
+                continue
+        except importlib.metadata.PackageNotFoundError:
+            continue
+        checked += 1
+        for dependency in _requires(name, set()):
+            dependency_name = canonicalize_name(dependency.name)
+            assert dependency_name in pins, f"{name}=={version} needs {dependency}, not in the lock"
+            assert dependency.specifier.contains(pins[dependency_name], prereleases=True), (
+                f"{name}=={version} needs {dependency}; the lock pins {pins[dependency_name]}"
+            )
+    assert checked, "no pin of requirements.lock is installed here at its version: nothing was checked"
+
+
+def test_the_image_installs_the_lock_then_the_project_without_dependencies() -> None:
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    assert "COPY requirements.lock" in dockerfile
+    assert "pip install --no-deps -r requirements.lock" in dockerfile
+    assert "pip install --no-deps ." in dockerfile and "pip check" in dockerfile
+    assert re.search(r"pip install --no-deps --index-url \S+/whl/cpu torch==2\.13\.0\b", dockerfile)
+    assert "ENV INTERPLAY_HOST=0.0.0.0" in dockerfile  # its CMD binds 0.0.0.0: the API checks keys
+
+
+def _lock_text() -> str:
+    header = (
+        "# The Docker image's runtime dependencies: `.[server,engine]` less torch (the Dockerfile\n"
+        "# installs torch==2.13.0 from the CPU index), pinned as installed in the venv the tests ran\n"
+        "# in. Regenerate after changing pyproject.toml or the venv:\n"
+        "#   .venv/bin/python -m tests.test_deploy > requirements.lock\n"
+        "# tests/test_deploy.py checks it against pyproject.toml's ranges and security floors.\n"
+    )
+    return header + "".join(f"{name}=={version}\n" for name, version in installed_closure().items())
+
+
+if __name__ == "__main__":
+    sys.stdout.write(_lock_text())
