@@ -53,6 +53,11 @@ def forest_key(forest_id: str) -> str:
     return f"{PREFIX}forest:{forest_id}"
 
 
+def forests_key(owner: str) -> str:
+    """Set of the forest ids an owner uploaded: its size is the owner's count against `max_forests`."""
+    return f"{PREFIX}forests:{owner}"
+
+
 def index_key(owner: str) -> str:
     return f"{PREFIX}jobs:{owner}"
 

@@ -12,7 +12,19 @@ MAX_SIDE = 4096
 MIN_SIDE = 16
 GRID = 200
 """densities are resampled to GRID × GRID over [-1, 1]² (the image's inscribed circle is the forest)"""
-FORMATS = {"PNG", "JPEG"}
+OPENERS = ("PNG", "JPEG")
+"""the only Pillow plugins an upload's bytes reach: no other format's parser runs on untrusted input"""
+FORMATS = {"PNG", "JPEG", "MPO"}
+"""what those open as: MPO is a phone camera's multi-picture JPEG (its first picture is used); Pillow
+opens it through JPEG's plugin, which is why it is no opener of its own"""
+MAGIC = (
+    ((b"GIF87a", b"GIF89a"), 0, "a GIF"),
+    ((b"BM",), 0, "a BMP"),
+    ((b"II*\x00", b"MM\x00*"), 0, "a TIFF"),
+    ((b"WEBP",), 8, "a WebP"),
+    ((b"ftyp",), 4, "a HEIF/AVIF"),
+)
+"""(prefixes, offset, name) of formats people send instead, to name them in the refusal (no parsing)"""
 
 
 class ForestImageError(ValueError):
@@ -28,8 +40,8 @@ def density_from_image(data: bytes, trees_are: str = "dark", grid: int = GRID) -
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
-            image = Image.open(io.BytesIO(data))  # reads the header only
-            if image.format not in FORMATS:
+            image = Image.open(io.BytesIO(data), formats=OPENERS)  # reads the header only
+            if image.format not in FORMATS:  # unreachable with OPENERS; kept as a guard
                 raise ForestImageError(f"send a PNG or JPEG image, not {image.format or 'this'}", status=415)
             width, height = image.size
             if width > MAX_SIDE or height > MAX_SIDE:
@@ -42,7 +54,9 @@ def density_from_image(data: bytes, trees_are: str = "dark", grid: int = GRID) -
     except ForestImageError:
         raise
     except UnidentifiedImageError as error:
-        raise ForestImageError("the upload is not a PNG or JPEG image", status=415) from error
+        seen = _looks_like(data)
+        start = f"send a PNG or JPEG image, not {seen}" if seen else "the upload is not a PNG or JPEG image"
+        raise ForestImageError(f"{start} (only PNG and JPEG uploads are read)", status=415) from error
     except (
         OSError,
         SyntaxError,
@@ -57,6 +71,11 @@ def density_from_image(data: bytes, trees_are: str = "dark", grid: int = GRID) -
     pixels = np.asarray(square.resize((grid, grid), Image.Resampling.BOX), dtype=np.float64).clip(0.0, 1.0)
     density = 1.0 - pixels if trees_are == "dark" else pixels
     return density * disk_mask(grid)  # pixels outside the inscribed circle carry no trees
+
+
+def _looks_like(data: bytes) -> str | None:
+    """What a refused upload seems to be, by its first bytes alone (for the message); None: unknown."""
+    return next((name for prefixes, offset, name in MAGIC if data.startswith(prefixes, offset)), None)
 
 
 def _brightness(image: Image.Image) -> Image.Image:

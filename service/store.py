@@ -195,10 +195,30 @@ class JobStore:
 
 
 class ForestStore:
-    """Uploaded forests: metadata and raw arrays in one hash, owned like jobs."""
+    """Uploaded forests: metadata and raw arrays in one hash, owned like jobs; each owner's ids in a
+    set (`forests_key`), whose size is what the per-key quota counts."""
+
+    # Write the forest unless its owner already keeps the cap's worth: one script, so concurrent
+    # uploads of one key never pass the cap together.
+    # KEYS: forest, owner's forests. ARGV: cap, forest id, then the forest's field/value pairs.
+    CREATE_SCRIPT = """
+if redis.call('SCARD', KEYS[2]) >= tonumber(ARGV[1]) then return 0 end
+redis.call('HSET', KEYS[1], unpack(ARGV, 3))
+redis.call('SADD', KEYS[2], ARGV[2])
+return 1
+"""
+    # KEYS: forest, owner's forests. ARGV: owner, forest id. 0: missing or another owner's.
+    DELETE_SCRIPT = """
+if redis.call('HGET', KEYS[1], 'owner') ~= ARGV[1] then return 0 end
+redis.call('DEL', KEYS[1])
+redis.call('SREM', KEYS[2], ARGV[2])
+return 1
+"""
 
     def __init__(self, client: aioredis.Redis) -> None:
         self.redis = client
+        self._create = client.register_script(self.CREATE_SCRIPT)
+        self._delete = client.register_script(self.DELETE_SCRIPT)
 
     async def create(
         self,
@@ -207,11 +227,15 @@ class ForestStore:
         kind: str,
         trees_total: float,
         data: bytes,
+        *,
+        max_forests: int,
         preset: str | None = None,
         name: str | None = None,
         grid_size: int | None = None,
         tree_count: int | None = None,
-    ) -> dict[str, str]:
+    ) -> dict[str, str] | None:
+        """The forest's fields as stored; None, with nothing written, when the owner already keeps
+        `max_forests`."""
         fields = {
             "id": forest_id,
             "owner": owner,
@@ -223,9 +247,12 @@ class ForestStore:
             "grid_size": str(grid_size or ""),
             "tree_count": str(tree_count or ""),
         }
-        mapping: dict[str, str | bytes] = {**fields, "data": data}
-        await self.redis.hset(js.forest_key(forest_id), mapping=mapping)  # type: ignore[arg-type]
-        return fields
+        flat: list[str | bytes] = [item for pair in fields.items() for item in pair]
+        created = await self._create(
+            keys=[js.forest_key(forest_id), js.forests_key(owner)],
+            args=[max_forests, forest_id, *flat, "data", data],
+        )
+        return fields if created else None
 
     async def get(self, forest_id: str, owner: str, with_data: bool = False) -> dict[str, object] | None:
         names = [
@@ -250,6 +277,15 @@ class ForestStore:
 
     async def exists(self, forest_id: str, owner: str) -> bool:
         return _text(await self.redis.hget(js.forest_key(forest_id), "owner")) == owner
+
+    async def count(self, owner: str) -> int:
+        """Forests the owner keeps (those uploaded since the quota was kept: older ones are uncounted)."""
+        return int(await self.redis.scard(js.forests_key(owner)))
+
+    async def delete(self, forest_id: str, owner: str) -> bool:
+        """Delete the owner's forest, freeing its place in the quota; False: missing or another's."""
+        keys = [js.forest_key(forest_id), js.forests_key(owner)]
+        return bool(await self._delete(keys=keys, args=[owner, forest_id]))
 
 
 def _text(value: bytes | str | None) -> str:

@@ -1,4 +1,4 @@
-"""`client.forests.upload / get / image`, and `ForestSolution`, the result of `client.solve_forest`."""
+"""`client.forests.upload / get / image / delete`, and `ForestSolution`, the result of `solve_forest`."""
 
 from __future__ import annotations
 
@@ -57,3 +57,7 @@ class AsyncForests:
     async def image(self, forest_id: str) -> bytes:
         response = await self._client.request("GET", f"/v1/forests/{forest_id}/image.png")
         return response.content
+
+    async def delete(self, forest_id: str) -> None:
+        """Delete one of your forests (each key keeps a limited number: this frees a place)."""
+        await self._client.request("DELETE", f"/v1/forests/{forest_id}")

@@ -1,5 +1,5 @@
 # Generated from clients/_async/forests.py by scripts/unasync.py: do not edit.
-"""`client.forests.upload / get / image`, and `ForestSolution`, the result of `client.solve_forest`."""
+"""`client.forests.upload / get / image / delete`, and `ForestSolution`, the result of `solve_forest`."""
 
 from __future__ import annotations
 
@@ -58,3 +58,7 @@ class Forests:
     def image(self, forest_id: str) -> bytes:
         response = self._client.request("GET", f"/v1/forests/{forest_id}/image.png")
         return response.content
+
+    def delete(self, forest_id: str) -> None:
+        """Delete one of your forests (each key keeps a limited number: this frees a place)."""
+        self._client.request("DELETE", f"/v1/forests/{forest_id}")

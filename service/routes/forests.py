@@ -10,6 +10,7 @@ import anyio
 import numpy as np
 from fastapi import APIRouter, Path, Request, Response
 from pydantic import ValidationError
+from starlette.applications import Starlette
 from starlette.datastructures import UploadFile
 
 from forests.images import GRID, ForestImageError, density_from_image
@@ -18,7 +19,8 @@ from forests.records import ForestData
 from forests.render import render_forest
 from schemas.forests import UUID_PATTERN, ForestCreate, ForestInfo
 from schemas.problems import FieldError
-from service.deps import ForestStoreDep, OwnerDep
+from service.deps import ForestStoreDep, OwnerDep, SettingsDep
+from service.middleware import BodyTooLargeError
 from service.problems import ProblemError, problem_responses, validation_problem
 
 router = APIRouter(prefix="/v1/forests", tags=["forests"])
@@ -79,9 +81,27 @@ def _info(record: dict) -> ForestInfo:
     )
 
 
+def decode_limiter(app: Starlette) -> anyio.CapacityLimiter:
+    """The process's bound on images decoded at once (`max_upload_decodes`: a 4096² decode holds
+    ~300 MB), made at first use; uploads past it wait their turn."""
+    limiter: anyio.CapacityLimiter | None = getattr(app.state, "decode_limiter", None)
+    if limiter is None:  # no await since the check: one event loop never makes two
+        limiter = app.state.decode_limiter = anyio.CapacityLimiter(app.state.settings.max_upload_decodes)
+    return limiter
+
+
+async def decode(app: Starlette, data: bytes, trees_are: str) -> np.ndarray:
+    """`density_from_image` in a thread, at most `max_upload_decodes` at once in this process."""
+    return await anyio.to_thread.run_sync(density_from_image, data, trees_are, limiter=decode_limiter(app))
+
+
 async def _from_image(request: Request) -> tuple[str, float, bytes, dict]:
     try:
         form = await request.form(max_files=1, max_fields=4)
+    except BodyTooLargeError as error:  # the limit was passed while the parts streamed in
+        raise ProblemError(
+            413, str(error.detail), code="body_too_large", headers={"Connection": "close"}
+        ) from error
     except Exception as error:  # malformed multipart of any kind
         raise ProblemError(400, f"the multipart body could not be parsed: {error}") from error
     unknown = sorted(set(form.keys()) - set(IMAGE_FIELDS))
@@ -111,7 +131,7 @@ async def _from_image(request: Request) -> tuple[str, float, bytes, dict]:
         )
     data = await upload.read()
     try:
-        grid = await anyio.to_thread.run_sync(density_from_image, data, trees_are)
+        grid = await decode(request.app, data, trees_are)
     except ForestImageError as error:
         pointer = "/density" if "density must" in str(error) else "/file"
         raise ProblemError(
@@ -158,12 +178,15 @@ def _from_json(raw: bytes) -> tuple[str, float, bytes, dict]:
     status_code=201,
     response_model=ForestInfo,
     openapi_extra=UPLOAD_BODY,
-    responses=problem_responses(400, 401, 413, 415, 422, 503),
+    responses=problem_responses(400, 401, 413, 415, 422, 429, 503),
 )
 async def create_forest(
-    request: Request, response: Response, forests: ForestStoreDep, owner: OwnerDep
+    request: Request, response: Response, forests: ForestStoreDep, owner: OwnerDep, settings: SettingsDep
 ) -> ForestInfo:
-    """Upload a forest: multipart PNG/JPEG (`file`, `density`, `trees_total`), or JSON trees / preset."""
+    """Upload a forest: multipart PNG/JPEG (`file`, `density`, `trees_total`), or JSON trees / preset.
+    A key keeps at most `max_forests` of them (429 past it: delete some)."""
+    if await forests.count(owner) >= settings.max_forests:  # before the body is read and decoded
+        raise _quota_exceeded(settings.max_forests)
     media = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
     if media == "multipart/form-data":
         kind, trees_total, data, extra = await _from_image(request)
@@ -172,9 +195,22 @@ async def create_forest(
     else:
         raise ProblemError(415, f"send multipart/form-data (an image) or application/json, not {media}")
     forest_id = str(uuid.uuid4())
-    record = await forests.create(forest_id, owner, kind, trees_total, data, **extra)
+    record = await forests.create(
+        forest_id, owner, kind, trees_total, data, max_forests=settings.max_forests, **extra
+    )
+    if record is None:  # the count above raced with other uploads of this key: the store decides
+        raise _quota_exceeded(settings.max_forests)
     response.headers["Location"] = f"/v1/forests/{forest_id}"
     return _info(record)
+
+
+def _quota_exceeded(cap: int) -> ProblemError:
+    # No Retry-After: a storage quota frees up when forests are deleted, not with time.
+    return ProblemError(
+        429,
+        f"this API key keeps {cap} forests, its quota: DELETE /v1/forests/{{id}} those no longer needed",
+        code="quota_exceeded",
+    )
 
 
 @router.get(
@@ -189,6 +225,20 @@ async def get_forest(forest_id: ForestIdPath, forests: ForestStoreDep, owner: Ow
     if record is None:
         raise ProblemError(404, f"no forest {forest_id!r}", code="forest_not_found")
     return _info(record)
+
+
+@router.delete(
+    "/{forest_id}",
+    operation_id="forests-delete",
+    status_code=204,
+    response_class=Response,
+    responses=problem_responses(401, 404, 422, 503),
+)
+async def delete_forest(forest_id: ForestIdPath, forests: ForestStoreDep, owner: OwnerDep) -> Response:
+    """Delete one of your forests, freeing its place in your quota; jobs that read it later fail."""
+    if not await forests.delete(forest_id, owner):
+        raise ProblemError(404, f"no forest {forest_id!r}", code="forest_not_found")
+    return Response(status_code=204)
 
 
 def _render(record: dict) -> bytes:

@@ -4,15 +4,23 @@ from __future__ import annotations
 
 import io
 import struct
+import threading
+import time
+import uuid
 import zlib
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import anyio
 import httpx
 import numpy as np
 import pytest
 from PIL import Image
+from starlette.applications import Starlette
 
 from clients import APIError, Client
+from core.config import Settings
 from tests.service.test_bad_input import assert_problem
 from tests.stack import Stack
 
@@ -326,3 +334,241 @@ def test_continuous_deepfp_job_reaches_the_equilibrium(client: Client) -> None:
         timeout=120,
     )
     assert output["distance"] < 0.01 and output["iterations"] == 3000
+
+
+# --- upload hardening: decode concurrency, formats, oversize bodies, delete, the per-key quota ----------
+
+LIMITED_BODY_BYTES = 64 * 1024
+LIMITED_KEYS = ("quota-key", "race-key", "decode-key", "body-key")
+
+
+@pytest.fixture(scope="module")
+def limited_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    """A service with small limits (64 KiB bodies, 3 forests a key, one decode at a time) and a key
+    per test, so no test's forests count against another's quota."""
+    env = {
+        "INTERPLAY_API_KEYS": ",".join(LIMITED_KEYS),
+        "INTERPLAY_MAX_BODY_BYTES": str(LIMITED_BODY_BYTES),
+        "INTERPLAY_MAX_FORESTS": "3",
+        "INTERPLAY_MAX_UPLOAD_DECODES": "1",
+        "INTERPLAY_PREDICTOR": "0",
+    }
+    service = Stack(tmp_path_factory.mktemp("limited"), env=env).start()
+    yield service
+    service.stop()
+
+
+def encoded(image: Image.Image, format_: str, **options: object) -> bytes:
+    buffer = io.BytesIO()
+    image.save(buffer, format=format_, **options)
+    return buffer.getvalue()
+
+
+def a_forest_picture(mode: str = "L") -> Image.Image:
+    """64² white with a dark square in the middle: trees there."""
+    image = Image.new(mode, (64, 64), "white")
+    image.paste("black", (24, 24, 40, 40))
+    return image
+
+
+def keyed_upload(stack: Stack, key: str, data: bytes | None = None) -> httpx.Response:
+    """An image upload (a small PNG unless `data`) as the key's holder."""
+    return httpx.post(
+        f"{stack.url}/v1/forests",
+        files={"file": ("forest.png", data or encoded(a_forest_picture(), "PNG"), "image/png")},
+        headers={"Authorization": f"Bearer {key}"},
+        timeout=60,
+    )
+
+
+def test_image_decodes_are_bounded_per_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    from service.routes import forests as routes
+
+    app = Starlette()
+    app.state.settings = Settings(max_upload_decodes=2)
+    running, peak, lock = 0, 0, threading.Lock()
+
+    def slow_decode(data: bytes, trees_are: str) -> np.ndarray:
+        nonlocal running, peak
+        with lock:
+            running += 1
+            peak = max(peak, running)
+        time.sleep(0.2)
+        with lock:
+            running -= 1
+        return np.zeros((2, 2))
+
+    monkeypatch.setattr(routes, "density_from_image", slow_decode)
+
+    async def six_uploads() -> None:
+        async with anyio.create_task_group() as group:
+            for _ in range(6):
+                group.start_soon(routes.decode, app, b"", "dark")
+
+    started = time.monotonic()
+    anyio.run(six_uploads)
+    assert peak == 2  # six decodes, two at a time: the others waited their turn
+    assert time.monotonic() - started >= 0.55
+    limiter = routes.decode_limiter(app)
+    assert limiter is routes.decode_limiter(app) and limiter.total_tokens == 2  # one per process
+
+
+def test_uploads_wait_for_the_decode_limit_and_all_succeed(limited_stack: Stack) -> None:
+    """With one decode at a time, concurrent uploads queue for it; none is refused or lost."""
+    pictures = [
+        encoded(a_forest_picture(), "PNG"),
+        encoded(a_forest_picture("RGB"), "JPEG"),
+        encoded(Image.new("L", (1024, 1024), 0), "PNG"),
+    ]
+    with ThreadPoolExecutor(3) as pool:
+        responses = list(pool.map(lambda data: keyed_upload(limited_stack, "decode-key", data), pictures))
+    assert [response.status_code for response in responses] == [201, 201, 201], [r.text for r in responses]
+
+
+def gif_header(width: int, height: int) -> bytes:
+    """A GIF that claims width × height (a logical screen, one image descriptor, a tiny LZW stream)."""
+    screen = struct.pack("<HHBBB", width, height, 0, 0, 0)
+    descriptor = b"," + struct.pack("<HHHHB", 0, 0, width, height, 0)
+    return b"GIF89a" + screen + descriptor + b"\x02\x02\x44\x01\x00;"
+
+
+def bmp_header(width: int, height: int) -> bytes:
+    """A BMP file and info header that claim width × height, and no pixels."""
+    info = struct.pack("<IiiHHIIiiII", 40, width, height, 1, 24, 0, 0, 0, 0, 0, 0)
+    return b"BM" + struct.pack("<IHHI", 14 + len(info), 0, 0, 14 + len(info)) + info
+
+
+@pytest.mark.parametrize(
+    ("data", "seen"),
+    [
+        (encoded(a_forest_picture(), "GIF"), "GIF"),
+        (encoded(a_forest_picture(), "BMP"), "BMP"),
+        (encoded(a_forest_picture(), "TIFF"), "TIFF"),
+        (encoded(a_forest_picture(), "WEBP"), "WebP"),
+        # Headers that Pillow's GIF and BMP parsers would read as decompression bombs (a 422): they are
+        # never parsed at all, only PNG's and JPEG's plugin see an upload.
+        (gif_header(65535, 65535), "GIF"),
+        (bmp_header(100_000, 100_000), "BMP"),
+    ],
+    ids=["gif", "bmp", "tiff", "webp", "gif-bomb-header", "bmp-bomb-header"],
+)
+def test_only_png_and_jpeg_are_parsed(stack: Stack, data: bytes, seen: str) -> None:
+    problem = assert_problem(upload(stack, data), 415, "/file")
+    assert problem["code"] == "unsupported_media_type"
+    assert "PNG or JPEG" in problem["detail"] and seen in problem["detail"], problem
+
+
+def test_png_jpeg_and_a_phones_mpo_jpeg_are_accepted(stack: Stack) -> None:
+    picture, other = a_forest_picture("RGB"), Image.new("RGB", (64, 64), "white")
+    mpo = encoded(picture, "MPO", save_all=True, append_images=[other])
+    assert Image.open(io.BytesIO(mpo)).format == "MPO"  # what a phone's camera writes
+    for data in (encoded(picture, "PNG"), encoded(picture, "JPEG"), mpo):
+        response = upload(stack, data)
+        assert response.status_code == 201, response.text
+    rendering = Image.open(io.BytesIO(httpx.get(f"{stack.url}{response.json()['urls']['image']}").content))
+    green = np.asarray(rendering.convert("RGB"))[:, :, 1]
+    assert green[240, 240] < green[60, 240]  # the MPO's first picture is the forest (its second is blank)
+
+
+def test_an_oversize_chunked_multipart_upload_is_413(limited_stack: Stack) -> None:
+    boundary = "interplay-test-boundary"
+    head = (
+        f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"big.png\"\r\n"
+        "Content-Type: image/png\r\n\r\n"
+    ).encode()
+
+    def body() -> Iterator[bytes]:  # a generator: httpx sends it chunked, with no Content-Length
+        yield head
+        for _ in range(16):  # 256 KiB of file, four times the limit
+            yield b"\0" * 16384
+        yield f"\r\n--{boundary}--\r\n".encode()
+
+    response = httpx.post(
+        f"{limited_stack.url}/v1/forests",
+        content=body(),
+        headers={
+            "Content-Type": f"multipart/form-data; boundary={boundary}",
+            "Authorization": "Bearer body-key",
+        },
+        timeout=30,
+    )
+    assert "content-length" not in response.request.headers
+    assert response.request.headers["transfer-encoding"] == "chunked"
+    problem = assert_problem(response, 413)
+    assert problem["code"] == "body_too_large" and str(LIMITED_BODY_BYTES) in problem["detail"]
+    # the same body with its Content-Length is refused before it is read, alike
+    declared = httpx.post(
+        f"{limited_stack.url}/v1/forests",
+        content=b"".join(body()),
+        headers={
+            "Content-Type": f"multipart/form-data; boundary={boundary}",
+            "Authorization": "Bearer body-key",
+        },
+        timeout=30,
+    )
+    assert assert_problem(declared, 413)["code"] == "body_too_large"
+
+
+def test_delete_a_forest_of_ones_own_only(keyed_stack: Stack) -> None:
+    with (
+        Client(keyed_stack.url, api_key="alice-key") as alice,
+        Client(keyed_stack.url, api_key="bob-key") as bob,
+    ):
+        forest = alice.forests.upload(preset="F1")
+        for call in (bob.forests.delete, bob.forests.get):
+            with pytest.raises(APIError) as error:
+                call(forest.id)
+            assert error.value.status == 404 and error.value.problem.code == "forest_not_found"
+        assert alice.forests.get(forest.id) == forest  # bob's delete touched nothing
+        url = f"{keyed_stack.url}/v1/forests/{forest.id}"
+        deleted = httpx.delete(url, headers={"Authorization": "Bearer alice-key"})
+        assert deleted.status_code == 204 and deleted.content == b""
+        for response in (
+            httpx.get(url, headers={"Authorization": "Bearer alice-key"}),
+            httpx.get(f"{url}/image.png", headers={"Authorization": "Bearer alice-key"}),
+            httpx.delete(url, headers={"Authorization": "Bearer alice-key"}),  # gone: deleted once
+            httpx.delete(
+                f"{keyed_stack.url}/v1/forests/{uuid.uuid4()}", headers={"Authorization": "Bearer alice-key"}
+            ),
+        ):
+            assert assert_problem(response, 404)["code"] == "forest_not_found"
+        assert httpx.delete(url).status_code == 401
+        again = alice.forests.upload(trees=[[0.0, 0.0]])
+        alice.forests.delete(again.id)  # the client's way
+        with pytest.raises(APIError):
+            alice.forests.get(again.id)
+
+
+def test_a_key_keeps_at_most_max_forests(limited_stack: Stack) -> None:
+    with Client(limited_stack.url, api_key="quota-key") as client:
+        kept = [
+            client.forests.upload(preset="F1"),
+            client.forests.upload(trees=[[0.1, 0.2]]),
+            client.forests.upload(preset="F2"),
+        ]
+        headers = {"Authorization": "Bearer quota-key"}
+        for refused in (
+            httpx.post(f"{limited_stack.url}/v1/forests", json={"preset": "F3"}, headers=headers),
+            keyed_upload(limited_stack, "quota-key"),
+        ):
+            problem = assert_problem(refused, 429)
+            assert problem["code"] == "quota_exceeded" and "DELETE" in problem["detail"]
+            assert "retry-after" not in refused.headers  # time frees no storage quota; deletes do
+        client.forests.delete(kept[1].id)
+        assert keyed_upload(limited_stack, "quota-key").status_code == 201
+        assert_problem(keyed_upload(limited_stack, "quota-key"), 429)
+        assert [client.forests.get(forest.id) for forest in (kept[0], kept[2])] == [kept[0], kept[2]]
+
+
+def test_concurrent_uploads_never_pass_the_quota_together(limited_stack: Stack) -> None:
+    def upload_preset(_: int) -> int:
+        return httpx.post(
+            f"{limited_stack.url}/v1/forests",
+            json={"preset": "F1"},
+            headers={"Authorization": "Bearer race-key"},
+            timeout=60,
+        ).status_code
+
+    with ThreadPoolExecutor(8) as pool:
+        statuses = sorted(pool.map(upload_preset, range(8)))
+    assert statuses == [201] * 3 + [429] * 5
