@@ -39,6 +39,10 @@ def start_service(port: int, data_dir: str, concurrency: int) -> subprocess.Pope
         "INTERPLAY_DATA_DIR": data_dir,
         "INTERPLAY_LOG_LEVEL": "WARNING",
         "INTERPLAY_WORKER_CONCURRENCY": str(concurrency),
+        # a throughput benchmark from one owner: lift the per-key limits it would otherwise meet
+        "INTERPLAY_SUBMIT_BURST": "1000000",
+        "INTERPLAY_SUBMIT_RATE": "1000000",
+        "INTERPLAY_MAX_ACTIVE_JOBS": "1000000",
     }
     env.pop("INTERPLAY_REDIS_URL", None)  # the embedded default
     process = subprocess.Popen(

@@ -11,6 +11,7 @@ from typing import Any
 from celery import Celery
 
 from core.config import Settings
+from core.jobstore import QUEUE_TIERS
 
 QUEUE = "interplay"
 
@@ -24,6 +25,9 @@ def celery_config(settings: Settings, redis_url: str) -> dict[str, Any]:
         "unacked_restore_throttle": 1,
         "socket_timeout": settings.redis_timeout_s,
         "socket_connect_timeout": settings.redis_timeout_s,
+        # The lists the job store's create script pushes to by the owner's active jobs, popped in
+        # this order (kombu's default steps, pinned: the script depends on them).
+        "priority_steps": [0, *(priority for _, priority in QUEUE_TIERS)],
     }
     return {
         "broker_url": redis_url,

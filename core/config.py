@@ -30,12 +30,15 @@ class Settings(BaseSettings):
     redis_maxmemory: str = "1gb"
     """the embedded Redis's `maxmemory` (with `noeviction`: a full store answers 503, never drops a
     queue); compose's Redis takes INTERPLAY_REDIS_MAXMEMORY"""
-    max_active_jobs: int = Field(default=200, ge=1)
+    max_active_jobs: int = Field(default=500, ge=1)
     """queued + running jobs one key may have at once; past it a submit is 429"""
-    submit_rate: float = Field(default=20.0, gt=0)
+    submit_rate: float = Field(default=50.0, gt=0)
     """job submits per second one key may sustain (a token bucket refilled at this rate)"""
-    submit_burst: int = Field(default=200, ge=1)
+    submit_burst: int = Field(default=500, ge=1)
     """submits one key may make at once before `submit_rate` applies"""
+    max_requests_in_flight: int = Field(default=8, ge=1)
+    """requests of one key an API process handles at once; more wait their turn (so one key's many
+    connections cannot crowd everyone else's requests out of the event loop)"""
     max_forests: int = Field(default=1000, ge=1)
     """uploaded forests one key may keep"""
     max_models: int = Field(default=50, ge=1)

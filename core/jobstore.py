@@ -1,17 +1,25 @@
 """The job store: Redis is the source of truth for every job (not Celery's result backend).
 
 Layout (all keys under `ip:`):
-- `ip:job:{id}`                hash: status, type, input, output, error, progress, metrics, attempt, ...
+- `ip:job:{id}`                hash: status, type, error, progress, metrics, attempt, owner, ... (small:
+                               what polling and listing read)
+- `ip:job:{id}:input`, `ip:job:{id}:output`   the job's input and output JSON (big; read by GET)
 - `ip:job:{id}:events`         list of JSON events; an event's seq is its 1-based position
 - `ip:job:{id}:artifacts`      hash name -> bytes; `ip:job:{id}:artifact_types` name -> content type
 - `ip:jobs:{owner}`            sorted set (all scores 0) of "{created_ns:020d}:{id}", newest last,
                                listed by lexicographic range for stable cursor pagination
+- `ip:active:{owner}`          set of the owner's queued and running job ids (the active-jobs quota)
+- `ip:rate:{owner}`            hash tokens, at: the owner's submit token bucket
+- `ip:usage:{owner}`           hash artifact_bytes: what the owner's artifacts hold
+- `ip:expiry`                  sorted set of finished job ids scored by when they are deleted
 - `ip:idem:{owner}:{key}`      {"job_id", "body_hash"} of an Idempotency-Key, 24 h
 - `ip:workers`                 sorted set of worker names scored by their last heartbeat
 - `ip:forest:{id}`             hash: kind, owner, trees_total, preset, name, created_at, and `data`:
                                a density grid (float32, row-major) or tree points (float64 [T, 2])
 
-Every status change is one Lua script, so the API (cancel) and workers (start, finish) never race.
+Every status change is one Lua script, so the API (cancel) and workers (start, finish) never race,
+and the quotas are counted in the same scripts that change what they count. A job that ends is
+scheduled for deletion `retention_s` later (`SWEEP_SCRIPT`, run by the API).
 This module imports only redis and the wire schemas: the API (async client) and the workers
 (sync client) share it.
 """
@@ -24,17 +32,48 @@ from collections.abc import Mapping
 from datetime import UTC, datetime
 from typing import Any
 
-from schemas.jobs import Event, Job, Progress
+from schemas.jobs import Event, Job, JobSummary, Progress
 from schemas.problems import Problem
 
 PREFIX = "ip:"
 WORKERS_KEY = PREFIX + "workers"
+EXPIRY_KEY = PREFIX + "expiry"
+QUEUE_TIERS = ((4, 3), (20, 6), (100, 9))
+"""(active jobs of the owner at submit, from which its message goes to this Celery priority):
+below 4 the default list (priority 0, taken first); kombu's Redis transport keeps priorities
+3, 6 and 9 in lists named `<queue>\x06\x16<priority>` and its workers pop them in that order"""
+KOMBU_PRIORITY_SEP = "\x06\x16"
+
+
+def priority_queues(queue: str) -> list[str]:
+    """The lists of `queue`'s lower priorities, in `QUEUE_TIERS` order."""
+    return [f"{queue}{KOMBU_PRIORITY_SEP}{priority}" for _, priority in QUEUE_TIERS]
 IDEMPOTENCY_TTL_S = 24 * 3600
 JSON_FIELDS = ("input", "output", "error", "progress", "metrics", "metadata", "artifacts")
 
 
 def job_key(job_id: str) -> str:
     return f"{PREFIX}job:{job_id}"
+
+
+def input_key(job_id: str) -> str:
+    return f"{PREFIX}job:{job_id}:input"
+
+
+def output_key(job_id: str) -> str:
+    return f"{PREFIX}job:{job_id}:output"
+
+
+def active_key(owner: str) -> str:
+    return f"{PREFIX}active:{owner}"
+
+
+def rate_key(owner: str) -> str:
+    return f"{PREFIX}rate:{owner}"
+
+
+def usage_key(owner: str) -> str:
+    return f"{PREFIX}usage:{owner}"
 
 
 def events_key(job_id: str) -> str:
@@ -81,8 +120,7 @@ def make_event(type_: str, message: str, level: str = "info", data: dict[str, An
     )
 
 
-def decode_job(raw: Mapping[Any, Any], base_url: str = "/v1") -> Job:
-    """A job from its hash as Redis returns it (bytes or str keys and values)."""
+def _fields(raw: Mapping[Any, Any]) -> dict[str, Any]:
     fields = {
         (k.decode() if isinstance(k, bytes) else k): (v.decode() if isinstance(v, bytes) else v)
         for k, v in raw.items()
@@ -90,30 +128,57 @@ def decode_job(raw: Mapping[Any, Any], base_url: str = "/v1") -> Job:
     for name in JSON_FIELDS:
         if name in fields:
             fields[name] = json.loads(fields[name])
-    job_id = fields["id"]
+    return fields
+
+
+def _links(job_id: str, artifacts: list[str], base_url: str) -> dict[str, str]:
     links = {
         "self": f"{base_url}/jobs/{job_id}",
         "cancel": f"{base_url}/jobs/{job_id}/cancel",
         "events": f"{base_url}/jobs/{job_id}/events",
     }
-    for name in fields.get("artifacts") or []:
+    for name in artifacts:
         links[f"artifact:{name}"] = f"{base_url}/jobs/{job_id}/artifacts/{name}"
+    return links
+
+
+def _summary_fields(fields: dict[str, Any], base_url: str) -> dict[str, Any]:
+    job_id = fields["id"]
+    return {
+        "id": job_id,
+        "type": fields["type"],
+        "status": fields["status"],
+        "error": Problem.model_validate(fields["error"]) if fields.get("error") else None,
+        "progress": Progress.model_validate(fields.get("progress") or {}),
+        "metrics": fields.get("metrics") or {},
+        "metadata": fields.get("metadata"),
+        "attempt": int(fields.get("attempt", 0)),
+        "created_at": fields["created_at"],
+        "started_at": fields.get("started_at") or None,
+        "completed_at": fields.get("completed_at") or None,
+        "artifacts": fields.get("artifacts") or [],
+        "urls": _links(job_id, fields.get("artifacts") or [], base_url),
+    }
+
+
+def decode_summary(raw: Mapping[Any, Any], base_url: str = "/v1") -> JobSummary:
+    """A listing's entry from the job's status hash alone (no input, no output)."""
+    return JobSummary(**_summary_fields(_fields(raw), base_url))
+
+
+def decode_job(
+    raw: Mapping[Any, Any],
+    input_json: bytes | str | None = None,
+    output_json: bytes | str | None = None,
+    base_url: str = "/v1",
+) -> Job:
+    """A job from its status hash and its input and output keys, as Redis returns them (bytes or
+    str); a hash that still holds `input`/`output` (an older layout) is read as well."""
+    fields = _fields(raw)
     return Job(
-        id=job_id,
-        type=fields["type"],
-        status=fields["status"],
-        input=fields.get("input") or {},
-        output=fields.get("output"),
-        error=Problem.model_validate(fields["error"]) if fields.get("error") else None,
-        progress=Progress.model_validate(fields.get("progress") or {}),
-        metrics=fields.get("metrics") or {},
-        metadata=fields.get("metadata"),
-        attempt=int(fields.get("attempt", 0)),
-        created_at=fields["created_at"],
-        started_at=fields.get("started_at") or None,
-        completed_at=fields.get("completed_at") or None,
-        artifacts=fields.get("artifacts") or [],
-        urls=links,
+        **_summary_fields(fields, base_url),
+        input=json.loads(input_json) if input_json else (fields.get("input") or {}),
+        output=json.loads(output_json) if output_json else fields.get("output"),
     )
 
 
@@ -124,16 +189,16 @@ def decode_events(raw_events: list[bytes | str], first_seq: int) -> list[Event]:
 def new_job_fields(
     job_id: str,
     job_type: str,
-    input_: dict[str, Any],
     metadata: dict[str, Any] | None,
     owner: str,
     index_member: str,
+    retention_s: int,
 ) -> dict[str, str]:
+    """The status hash of a new job (its input goes to `input_key`)."""
     return {
         "id": job_id,
         "type": job_type,
         "status": "queued",
-        "input": dumps(input_),
         "metadata": dumps(metadata),
         "progress": dumps({"fraction": 0.0, "message": "queued"}),
         "metrics": dumps({}),
@@ -143,6 +208,7 @@ def new_job_fields(
         "created_at": now_iso(),
         "owner": owner,
         "index_member": index_member,
+        "retention_s": str(retention_s),
     }
 
 
@@ -152,26 +218,101 @@ def index_member(job_id: str) -> str:
 
 # --- status transitions (Lua, atomic) -----------------------------------------------------------
 
-# Create a job and enqueue its Celery message in one step, honouring an Idempotency-Key.
-# KEYS: job, events, index, queue, idempotency ('' = none).
-# ARGV: claim_json, created_event, index_member, message, ttl_s, then the job's field/value pairs.
-# Returns the earlier claim when the key was used before (nothing is written then), else false.
-CREATE_SCRIPT = """
+# Shared by the scripts below; keys built here from the job's own hash (its id and owner), so every
+# transition to a finished status releases the active-jobs slot and schedules the deletion in the
+# same step, wherever it happens (a worker's finish, a cancel, an exhausted retry).
+_LUA_HELPERS = """
+local PREFIX = '@PREFIX@'
+local function ended(job_key)
+  local fields = redis.call('HMGET', job_key, 'id', 'owner', 'retention_s')
+  if not fields[1] then return end
+  redis.call('SREM', PREFIX .. 'active:' .. (fields[2] or ''), fields[1])
+  local now = tonumber(redis.call('TIME')[1])
+  redis.call('ZADD', PREFIX .. 'expiry', now + tonumber(fields[3] or '604800'), fields[1])
+end
+local function delete_job(job_id)
+  local job_key = PREFIX .. 'job:' .. job_id
+  local fields = redis.call('HMGET', job_key, 'owner', 'index_member')
+  local owner = fields[1] or ''
+  local artifacts = job_key .. ':artifacts'
+  local bytes = 0
+  for _, name in ipairs(redis.call('HKEYS', artifacts)) do
+    bytes = bytes + redis.call('HSTRLEN', artifacts, name)
+  end
+  if bytes > 0 then redis.call('HINCRBY', PREFIX .. 'usage:' .. owner, 'artifact_bytes', -bytes) end
+  redis.call('DEL', job_key, job_key .. ':events', artifacts, job_key .. ':artifact_types',
+             job_key .. ':input', job_key .. ':output')
+  if fields[2] then redis.call('ZREM', PREFIX .. 'jobs:' .. owner, fields[2]) end
+  redis.call('SREM', PREFIX .. 'active:' .. owner, job_id)
+  redis.call('ZREM', PREFIX .. 'expiry', job_id)
+end
+"""
+
+
+def _lua(body: str) -> str:
+    return (_LUA_HELPERS + body).replace("@PREFIX@", PREFIX)
+
+
+# Create a job and enqueue its Celery message in one step, honouring an Idempotency-Key, the
+# owner's submit rate (a token bucket on Redis's clock) and its cap on active jobs. The message
+# goes to the queue's priority list for how many jobs its owner has active (`QUEUE_TIERS`): an
+# owner's first few jobs run ahead of another owner's backlog, so one key's flood of jobs does not
+# delay everyone else's (workers take the lists in priority order).
+# KEYS: job, events, index, queue, idempotency ('' = none), input, active set, rate bucket, then the
+#       queue's three lower-priority lists.
+# ARGV: claim_json, created_event, index_member, message, idempotency_ttl_s, input_json, job_id,
+#       max_active, rate_per_s, burst, the three tiers' active counts, then the job's field/value pairs.
+# Returns {'exists', earlier claim} | {'rate', seconds until a token} | {'active', count} | {'created', ''}.
+CREATE_SCRIPT = _lua("""
 if KEYS[5] ~= '' then
   local existing = redis.call('GET', KEYS[5])
-  if existing then return existing end
-  redis.call('SET', KEYS[5], ARGV[1], 'EX', ARGV[5])
+  if existing then return {'exists', existing} end
 end
-redis.call('HSET', KEYS[1], unpack(ARGV, 6))
+local rate, burst = tonumber(ARGV[9]), tonumber(ARGV[10])
+local clock = redis.call('TIME')
+local now = tonumber(clock[1]) + tonumber(clock[2]) / 1000000
+local bucket = redis.call('HMGET', KEYS[8], 'tokens', 'at')
+local elapsed = math.max(0, now - (tonumber(bucket[2]) or now))
+local tokens = math.min(burst, (tonumber(bucket[1]) or burst) + elapsed * rate)
+if tokens < 1 then return {'rate', tostring((1 - tokens) / rate)} end
+local active = redis.call('SCARD', KEYS[7])
+if active >= tonumber(ARGV[8]) then return {'active', tostring(active)} end
+redis.call('HSET', KEYS[8], 'tokens', tostring(tokens - 1), 'at', tostring(now))
+redis.call('EXPIRE', KEYS[8], math.ceil(burst / rate) + 60)
+if KEYS[5] ~= '' then redis.call('SET', KEYS[5], ARGV[1], 'EX', ARGV[5]) end
+redis.call('HSET', KEYS[1], unpack(ARGV, 14))
+redis.call('SET', KEYS[6], ARGV[6])
 redis.call('RPUSH', KEYS[2], ARGV[2])
 redis.call('ZADD', KEYS[3], 0, ARGV[3])
-redis.call('LPUSH', KEYS[4], ARGV[4])
-return false
+redis.call('SADD', KEYS[7], ARGV[7])
+local queue = KEYS[4]
+for tier = 3, 1, -1 do
+  if active >= tonumber(ARGV[10 + tier]) then queue = KEYS[8 + tier]; break end
+end
+redis.call('LPUSH', queue, ARGV[4])
+return {'created', ''}
+""")
+
+# What CREATE_SCRIPT would say of the owner's next submit, without writing: the API asks before it
+# reads a request's body, so a flood past the limits costs one round trip per request, not a parse.
+# KEYS: active set, rate bucket. ARGV: max_active, rate_per_s, burst.
+# Returns {'rate', seconds until a token} | {'active', count} | {'ok', ''}.
+SUBMIT_PEEK_SCRIPT = """
+local rate, burst = tonumber(ARGV[2]), tonumber(ARGV[3])
+local clock = redis.call('TIME')
+local now = tonumber(clock[1]) + tonumber(clock[2]) / 1000000
+local bucket = redis.call('HMGET', KEYS[2], 'tokens', 'at')
+local elapsed = math.max(0, now - (tonumber(bucket[2]) or now))
+local tokens = math.min(burst, (tonumber(bucket[1]) or burst) + elapsed * rate)
+if tokens < 1 then return {'rate', tostring((1 - tokens) / rate)} end
+local active = redis.call('SCARD', KEYS[1])
+if active >= tonumber(ARGV[1]) then return {'active', tostring(active)} end
+return {'ok', ''}
 """
 
 # KEYS: job, events.
 # ARGV: now, worker, pid, max_attempts, exhausted_error_json, started_event, failed_event, canceled_event
-START_SCRIPT = """
+START_SCRIPT = _lua("""
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return {'missing', '0'} end
 if status == 'succeeded' or status == 'failed' or status == 'canceled' then return {'finished', status} end
@@ -179,12 +320,14 @@ if status == 'canceling' then
   -- cancel was requested while a dead worker held it: it is redelivered only to end here
   redis.call('HSET', KEYS[1], 'status', 'canceled', 'completed_at', ARGV[1])
   redis.call('RPUSH', KEYS[2], ARGV[8])
+  ended(KEYS[1])
   return {'canceled', '0'}
 end
 local attempt = tonumber(redis.call('HGET', KEYS[1], 'attempt') or '0')
 if attempt >= tonumber(ARGV[4]) then
   redis.call('HSET', KEYS[1], 'status', 'failed', 'error', ARGV[5], 'completed_at', ARGV[1])
   redis.call('RPUSH', KEYS[2], ARGV[7])
+  ended(KEYS[1])
   return {'exhausted', tostring(attempt)}
 end
 attempt = attempt + 1
@@ -192,11 +335,11 @@ redis.call('HSET', KEYS[1], 'status', 'running', 'attempt', tostring(attempt), '
            'worker', ARGV[2], 'worker_pid', ARGV[3])
 redis.call('RPUSH', KEYS[2], ARGV[6])
 return {'run', tostring(attempt)}
-"""
+""")
 
-# KEYS: job, events.
+# KEYS: job, events, output.
 # ARGV: status, output_json, error_json, now, event_json, attempt, final_fraction ('' = keep it)
-FINISH_SCRIPT = """
+FINISH_SCRIPT = _lua("""
 local status = redis.call('HGET', KEYS[1], 'status')
 if status ~= 'running' and status ~= 'canceling' then return 0 end
 if redis.call('HGET', KEYS[1], 'attempt') ~= ARGV[6] then return 0 end
@@ -204,12 +347,13 @@ local progress = cjson.decode(redis.call('HGET', KEYS[1], 'progress') or '{}')
 progress['message'] = ARGV[1]
 if ARGV[7] ~= '' then progress['fraction'] = tonumber(ARGV[7]) end
 redis.call('HSET', KEYS[1], 'status', ARGV[1], 'completed_at', ARGV[4], 'progress', cjson.encode(progress))
-if ARGV[2] ~= '' then redis.call('HSET', KEYS[1], 'output', ARGV[2]) end
+if ARGV[2] ~= '' then redis.call('SET', KEYS[3], ARGV[2]) end
 if ARGV[3] ~= '' then redis.call('HSET', KEYS[1], 'error', ARGV[3]) end
 redis.call('HINCRBY', KEYS[1], 'completions', 1)
 redis.call('RPUSH', KEYS[2], ARGV[5])
+ended(KEYS[1])
 return 1
-"""
+""")
 
 # KEYS: job, events. ARGV: progress_json, metrics_json, event_json ('' = none), attempt
 PROGRESS_SCRIPT = """
@@ -231,12 +375,13 @@ return 1
 """
 
 # KEYS: job, events. ARGV: now, canceled_event, canceling_event
-CANCEL_SCRIPT = """
+CANCEL_SCRIPT = _lua("""
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return 'missing' end
 if status == 'queued' then
   redis.call('HSET', KEYS[1], 'status', 'canceled', 'completed_at', ARGV[1])
   redis.call('RPUSH', KEYS[2], ARGV[2])
+  ended(KEYS[1])
   return 'canceled'
 end
 if status == 'running' then
@@ -245,21 +390,38 @@ if status == 'running' then
   return 'canceling'
 end
 return status
-"""
+""")
 
-# KEYS: job, events, artifacts, artifact_types, index. ARGV: index_member
-DELETE_SCRIPT = """
+# KEYS: job. ARGV: job_id. Deletes a finished job with everything it holds.
+DELETE_SCRIPT = _lua("""
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return 'missing' end
 if status ~= 'succeeded' and status ~= 'failed' and status ~= 'canceled' then return status end
-redis.call('DEL', KEYS[1], KEYS[2], KEYS[3], KEYS[4])
-redis.call('ZREM', KEYS[5], ARGV[1])
+delete_job(ARGV[1])
 return 'deleted'
-"""
+""")
 
-# KEYS: job, artifacts, artifact_types. ARGV: name, content_type, data
-ARTIFACT_SCRIPT = """
+# ARGV: at most this many. Deletes the finished jobs whose retention has passed; returns how many.
+SWEEP_SCRIPT = _lua("""
+local now = tonumber(redis.call('TIME')[1])
+local due = redis.call('ZRANGEBYSCORE', PREFIX .. 'expiry', '-inf', now, 'LIMIT', 0, tonumber(ARGV[1]))
+for _, job_id in ipairs(due) do delete_job(job_id) end
+return #due
+""")
+
+# KEYS: job, artifacts, artifact_types. ARGV: name, content_type, data, max_owner_bytes, refused_event.
+# Counts the bytes against the owner's artifact quota; past it the artifact is dropped with a
+# warning event (-1), and the job goes on.
+ARTIFACT_SCRIPT = _lua("""
 if redis.call('EXISTS', KEYS[1]) == 0 then return 0 end
+local usage = PREFIX .. 'usage:' .. (redis.call('HGET', KEYS[1], 'owner') or '')
+local delta = string.len(ARGV[3]) - redis.call('HSTRLEN', KEYS[2], ARGV[1])
+local used = tonumber(redis.call('HGET', usage, 'artifact_bytes') or '0')
+if delta > 0 and used + delta > tonumber(ARGV[4]) then
+  redis.call('RPUSH', KEYS[1] .. ':events', ARGV[5])
+  return -1
+end
+redis.call('HINCRBY', usage, 'artifact_bytes', delta)
 redis.call('HSET', KEYS[2], ARGV[1], ARGV[3])
 redis.call('HSET', KEYS[3], ARGV[1], ARGV[2])
 local names = cjson.decode(redis.call('HGET', KEYS[1], 'artifacts') or '[]')
@@ -270,4 +432,4 @@ if not seen then
   redis.call('HSET', KEYS[1], 'artifacts', cjson.encode(names))
 end
 return 1
-"""
+""")

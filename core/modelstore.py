@@ -4,11 +4,12 @@
 Shipped models are files beside the code (`models/<name>.pt`, listed in `models/manifest.json` by
 `bench/ship_models.py` through the `trajectory.train` handler, and forest policies in
 `models/policies.json` by `bench/train_policies.py` through `policy.train`), so they work right after
-`make run`. A `trajectory.train` job registers its best checkpoint in Redis: the metadata in the
-hash `ip:models` (name -> ModelInfo JSON) and the bytes under `ip:model:<name>`, so every API
-process and every predictor on every machine sees it at once. A trained model may not take a
-shipped model's name, nor another key's: each trained model has the owner of the key whose job
-trained it, and only that key sees it (`visible`). No torch here: the API lists models from this module.
+`make run`. A training job registers its model in Redis under the owner of the key that submitted
+it: the metadata in the hash `ip:models:<owner>` (name -> ModelInfo JSON) and the bytes under
+`ip:model:<owner>:<name>`, so every API process and every predictor on every machine sees it at
+once, and only that owner does. Names are per owner (two keys may each have a "mine"); a trained
+model may not take a shipped model's name, and an owner keeps at most `max_models` of them, counted
+in the script that registers one. No torch here: the API lists models from this module.
 
 Predictions travel on two Redis lists: the API pushes a request on `ip:predict` and waits on its
 own reply list; any predictor process (`workers.predictor`) pops it, runs the model, and pushes
@@ -28,30 +29,30 @@ from schemas.trajectories import ModelInfo
 
 SHIPPED_DIR = Path(os.environ.get("INTERPLAY_MODELS_DIR") or Path(__file__).resolve().parents[1] / "models")
 """the checkout's `models/`, or INTERPLAY_MODELS_DIR (the Docker image, installed non-editable)"""
-MODELS_KEY = PREFIX + "models"
 PREDICT_QUEUE = PREFIX + "predict"
 PREDICTORS_KEY = PREFIX + "predictors"
 REPLY_TTL_S = 60
 
 
 REGISTER_SCRIPT = """
--- KEYS: models hash, checkpoint key; ARGV: name, record JSON, owner ('' for none), checkpoint bytes
-local existing = redis.call('HGET', KEYS[1], ARGV[1])
-if existing then
-  local previous = cjson.decode(existing)['owner']
-  if previous == nil or previous == cjson.null then previous = '' end
-  if previous ~= ARGV[3] then return 0 end
+-- KEYS: the owner's models hash, the checkpoint key; ARGV: name, record JSON, checkpoint, max models
+if redis.call('HEXISTS', KEYS[1], ARGV[1]) == 0 and redis.call('HLEN', KEYS[1]) >= tonumber(ARGV[4]) then
+  return 0
 end
-redis.call('SET', KEYS[2], ARGV[4])
+redis.call('SET', KEYS[2], ARGV[3])
 redis.call('HSET', KEYS[1], ARGV[1], ARGV[2])
 return 1
 """
-"""register a trained model unless its name is another owner's (one script: the check and the write
-cannot interleave with another registration)"""
+"""register (or replace) an owner's trained model unless that would take it past its quota (one
+script: the count and the write cannot interleave with another registration)"""
 
 
-def checkpoint_key(name: str) -> str:
-    return f"{PREFIX}model:{name}"
+def models_key(owner: str) -> str:
+    return f"{PREFIX}models:{owner}"
+
+
+def checkpoint_key(owner: str, name: str) -> str:
+    return f"{PREFIX}model:{owner}:{name}"
 
 
 def reply_key(request_id: str) -> str:
@@ -87,10 +88,3 @@ def encode_info(info: dict[str, Any]) -> str:
     """The registry's record: the wire shape plus the owner it never serves."""
     model = ModelInfo.model_validate(info)
     return json.dumps({**model.model_dump(mode="json"), "owner": model.owner})
-
-
-def visible(info: ModelInfo, owner: str) -> bool:
-    """Whether a caller may list and use a model: shipped ones and its own trained ones (a model
-    registered before models had owners stays visible to every key, and read-only: only its owner
-    may replace or delete a model)."""
-    return info.source == "shipped" or info.owner is None or info.owner == owner

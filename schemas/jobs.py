@@ -68,14 +68,12 @@ class Progress(BaseModel):
     message: str = Field(default="", description="What the job is doing now.")
 
 
-class Job(BaseModel):
-    """A job, the unit of every long computation."""
+class JobSummary(BaseModel):
+    """A job as `GET /v1/jobs` lists it: everything but its input and output (GET the job for those)."""
 
     id: str = Field(json_schema_extra={"pattern": UUID_PATTERN})
     type: str
     status: JobStatus
-    input: dict[str, Any]
-    output: dict[str, Any] | None = Field(default=None, description="Set only once the job succeeded.")
     error: Problem | None = Field(default=None, description="Set when the job failed.")
     progress: Progress = Field(default_factory=Progress)
     metrics: dict[str, Any] = Field(default_factory=dict, description="The solver's latest metrics.")
@@ -92,8 +90,15 @@ class Job(BaseModel):
         return self.status in FINISHED_STATUSES
 
 
+class Job(JobSummary):
+    """A job, the unit of every long computation."""
+
+    input: dict[str, Any]
+    output: dict[str, Any] | None = Field(default=None, description="Set only once the job succeeded.")
+
+
 class JobList(BaseModel):
-    data: list[Job]
+    data: list[JobSummary] = Field(description="Newest first; each without input and output.")
     next_cursor: str | None = Field(description="Pass as `cursor` for the next page; null on the last.")
 
 

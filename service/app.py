@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -9,16 +10,24 @@ from typing import Any
 
 import redis.asyncio as aioredis
 from fastapi import FastAPI
+from redis.exceptions import RedisError
 
 from core.config import Settings, get_settings
+from core.exposure import open_refusal
 from core.logs import configure_logging
 from service import __version__
-from service.middleware import AccessLogMiddleware, BodySizeLimitMiddleware
+from service.middleware import (
+    AccessGuardMiddleware,
+    AccessLogMiddleware,
+    BodySizeLimitMiddleware,
+    FairShareMiddleware,
+    SubmitGateMiddleware,
+)
 from service.openapi import build_openapi, operation_id
 from service.problems import install_handlers
 from service.queue import TaskMessages
 from service.routes import forests, jobs, models, predictions, system
-from service.store import ForestStore, JobStore
+from service.store import ForestStore, JobStore, SubmitLimits
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +41,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise RuntimeError(
                 "INTERPLAY_REDIS_URL is not set: run `interplay serve` for the embedded default"
             )
+        refusal = open_refusal(settings)  # INTERPLAY_HOST: where this process was told it listens
+        if refusal is not None:
+            raise RuntimeError(refusal)
         client = aioredis.Redis.from_url(
             settings.redis_url,
             socket_timeout=settings.redis_timeout_s,
@@ -49,10 +61,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.store = JobStore(client)
         app.state.forests = ForestStore(client)
         app.state.messages = TaskMessages(settings, settings.redis_url)
+        sweeper = asyncio.create_task(_sweep_forever(app.state.store, settings))
         log.info("api started", extra={"version": __version__})
         try:
             yield
         finally:
+            sweeper.cancel()
             await client.aclose()
             await app.state.prediction_redis.aclose()
 
@@ -79,10 +93,27 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(predictions.router)
     app.include_router(system.router)
 
+    # Innermost first: the fair share and the submit gate need the owner the guard decides.
+    app.add_middleware(FairShareMiddleware, per_owner=settings.max_requests_in_flight)
+    app.add_middleware(SubmitGateMiddleware, limits=SubmitLimits.from_settings(settings), settings=settings)
+    app.add_middleware(AccessGuardMiddleware, keys=settings.api_key_list, allow_open=settings.allow_open)
     app.add_middleware(AccessLogMiddleware)
     # Outermost, so an oversized body is refused before any other work.
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
     return app
+
+
+async def _sweep_forever(store: JobStore, settings: Settings) -> None:
+    """Delete finished jobs past their retention, now and then (every API process does; the sweep
+    is one atomic script, so several of them never delete twice)."""
+    interval_s = min(60.0, max(0.5, settings.retention_s / 4))
+    while True:
+        try:
+            while await store.sweep() > 0:  # a backlog: keep going in bounded steps
+                await asyncio.sleep(0)
+        except RedisError as error:
+            log.warning("retention sweep failed: %s", error)
+        await asyncio.sleep(interval_s)
 
 
 def _app_from_env() -> FastAPI:

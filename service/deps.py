@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hmac
 from typing import Annotated
 
 import redis.asyncio as aioredis
@@ -11,7 +10,7 @@ from fastapi import Depends, Header, Request
 from core.config import Settings
 from service.problems import ProblemError
 from service.queue import TaskMessages
-from service.store import ForestStore, JobStore, owner_of
+from service.store import ForestStore, JobStore
 
 
 async def get_settings(request: Request) -> Settings:
@@ -34,26 +33,17 @@ async def get_prediction_redis(request: Request) -> aioredis.Redis:
     return request.app.state.prediction_redis
 
 
-async def get_owner(
-    request: Request,
-    authorization: Annotated[str | None, Header(include_in_schema=False)] = None,
-    x_api_key: Annotated[str | None, Header(include_in_schema=False)] = None,
-) -> str:
-    """The caller's owner id: 'public' when no keys are configured, else derived from a valid key."""
-    keys: list[str] = request.app.state.settings.api_key_list
-    if not keys:
-        return owner_of(None)
-    presented = x_api_key
-    if authorization and authorization.lower().startswith("bearer "):
-        presented = authorization[7:].strip()
-    if presented and any(hmac.compare_digest(presented.encode(), key.encode()) for key in keys):
-        return owner_of(presented)
-    raise ProblemError(
-        401,
-        "a valid API key is required: send 'Authorization: Bearer <key>'",
-        code="invalid_api_key",
-        headers={"WWW-Authenticate": "Bearer"},
-    )
+async def get_owner(request: Request) -> str:
+    """The caller's owner id, as `AccessGuardMiddleware` decided it before the body was read."""
+    owner = request.scope.get("state", {}).get("owner")
+    if owner is None:  # a public path (health) asked for an owner: only a valid key gives one
+        raise ProblemError(
+            401,
+            "a valid API key is required: send 'Authorization: Bearer <key>'",
+            code="invalid_api_key",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    return str(owner)
 
 
 async def require_json(content_type: Annotated[str | None, Header(include_in_schema=False)] = None) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -17,13 +18,16 @@ from redis.exceptions import ReadOnlyError as RedisReadOnlyError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from core.config import Settings
 from schemas.problems import PROBLEM_CONTENT_TYPE, FieldError, Problem
+from service.store import QuotaExceededError
 
 log = logging.getLogger(__name__)
 
 TITLES = {
     400: "Bad request",
     401: "Unauthorized",
+    403: "Forbidden",
     404: "Not found",
     405: "Method not allowed",
     409: "Conflict",
@@ -38,6 +42,7 @@ HTTP_METHODS = frozenset({"get", "put", "post", "delete", "options", "head", "pa
 CODES = {
     400: "bad_request",
     401: "unauthorized",
+    403: "forbidden",
     404: "not_found",
     405: "method_not_allowed",
     409: "conflict",
@@ -70,6 +75,26 @@ def store_unavailable(what: str, error: Exception) -> ProblemError:
     """503 + Retry-After for a Redis that did not answer (`what`: the part that needed it)."""
     return ProblemError(
         503, f"{what} is unreachable: {error}", code="store_unavailable", headers={"Retry-After": "2"}
+    )
+
+
+def quota_problem(error: QuotaExceededError, settings: Settings) -> ProblemError:
+    """429 with Retry-After for a submit past the key's rate or its cap on active jobs."""
+    if error.which == "rate":
+        retry = max(1, math.ceil(error.retry_after_s or 1.0))
+        return ProblemError(
+            429,
+            f"too many submits: this key may submit {settings.submit_rate:g} jobs per second "
+            f"(bursts of {settings.submit_burst}); retry in {retry} s",
+            code="rate_limited",
+            headers={"Retry-After": str(retry)},
+        )
+    return ProblemError(
+        429,
+        f"this key has {settings.max_active_jobs} jobs queued or running, its limit; "
+        "wait for some to finish or cancel them",
+        code="too_many_active_jobs",
+        headers={"Retry-After": "5"},
     )
 
 

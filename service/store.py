@@ -9,17 +9,44 @@ import hashlib
 import json
 import re
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import redis.asyncio as aioredis
 
 from core import jobstore as js
 from core import modelstore
-from schemas.jobs import Event, Job
+from core.config import Settings
+from schemas.jobs import Event, Job, JobSummary
 
 
 class InvalidCursorError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class SubmitLimits:
+    """An owner's limits at submit, from the settings."""
+
+    max_active: int
+    rate_per_s: float
+    burst: int
+    retention_s: int
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> SubmitLimits:
+        return cls(
+            settings.max_active_jobs, settings.submit_rate, settings.submit_burst, settings.retention_s
+        )
+
+
+class QuotaExceededError(Exception):
+    """A submit past the owner's rate ('rate', with the seconds until it may retry) or its cap on
+    queued and running jobs ('active')."""
+
+    def __init__(self, which: str, retry_after_s: float | None) -> None:
+        super().__init__(which)
+        self.which, self.retry_after_s = which, retry_after_s
 
 
 def owner_of(api_key: str | None) -> str:
@@ -55,6 +82,8 @@ class JobStore:
         self._create = client.register_script(js.CREATE_SCRIPT)
         self._cancel = client.register_script(js.CANCEL_SCRIPT)
         self._delete = client.register_script(js.DELETE_SCRIPT)
+        self._sweep = client.register_script(js.SWEEP_SCRIPT)
+        self._peek = client.register_script(js.SUBMIT_PEEK_SCRIPT)
 
     async def ping(self) -> bool:
         return bool(await self.redis.ping())
@@ -68,40 +97,86 @@ class JobStore:
         owner: str,
         queue: str,
         message: str,
+        limits: SubmitLimits,
         idempotency: tuple[str, str] | None = None,
     ) -> tuple[Job, dict[str, str] | None]:
-        """Write the job and enqueue its message atomically.
+        """Write the job and enqueue its message atomically, within the owner's limits.
 
         With `idempotency=(key, body_hash)`, a key seen before writes nothing and returns the
-        earlier claim `{"job_id", "body_hash"}` instead.
+        earlier claim `{"job_id", "body_hash"}` instead. Past the owner's submit rate or its cap on
+        active jobs nothing is written and `QuotaExceededError` says which.
         """
         member = js.index_member(job_id)
-        fields = js.new_job_fields(job_id, job_type, input_, metadata, owner, member)
+        fields = js.new_job_fields(job_id, job_type, metadata, owner, member, limits.retention_s)
         claim_key = js.idempotency_key(owner, idempotency[0]) if idempotency else ""
         claim = js.dumps({"job_id": job_id, "body_hash": idempotency[1]}) if idempotency else ""
+        input_json = js.dumps(input_)
         flat = [item for pair in fields.items() for item in pair]
-        earlier = await self._create(
-            keys=[js.job_key(job_id), js.events_key(job_id), js.index_key(owner), queue, claim_key],
+        outcome, detail = await self._create(
+            keys=[
+                js.job_key(job_id),
+                js.events_key(job_id),
+                js.index_key(owner),
+                queue,
+                claim_key,
+                js.input_key(job_id),
+                js.active_key(owner),
+                js.rate_key(owner),
+                *js.priority_queues(queue),
+            ],
             args=[
                 claim,
                 js.make_event("created", f"job created ({job_type})"),
                 member,
                 message,
                 js.IDEMPOTENCY_TTL_S,
+                input_json,
+                job_id,
+                limits.max_active,
+                repr(float(limits.rate_per_s)),
+                limits.burst,
+                *(active for active, _ in js.QUEUE_TIERS),
                 *flat,
             ],
         )
-        if earlier:
-            return js.decode_job(fields), json.loads(earlier)
-        return js.decode_job(fields), None
+        outcome = _text(outcome)
+        if outcome == "exists":
+            return js.decode_job(fields, input_json), json.loads(detail)
+        if outcome == "rate":
+            raise QuotaExceededError("rate", float(_text(detail)))
+        if outcome == "active":
+            raise QuotaExceededError("active", None)
+        return js.decode_job(fields, input_json), None
+
+    async def check_submit(self, owner: str, limits: SubmitLimits) -> None:
+        """Raise `QuotaExceededError` if the owner's next submit would be refused (nothing written;
+        `create` decides for good)."""
+        outcome, detail = await self._peek(
+            keys=[js.active_key(owner), js.rate_key(owner)],
+            args=[limits.max_active, repr(float(limits.rate_per_s)), limits.burst],
+        )
+        outcome = _text(outcome)
+        if outcome == "rate":
+            raise QuotaExceededError("rate", float(_text(detail)))
+        if outcome == "active":
+            raise QuotaExceededError("active", None)
 
     async def get(self, job_id: str, owner: str) -> Job | None:
-        raw = await self.redis.hgetall(js.job_key(job_id))
+        async with self.redis.pipeline(transaction=False) as pipe:
+            pipe.hgetall(js.job_key(job_id))
+            pipe.get(js.input_key(job_id))
+            pipe.get(js.output_key(job_id))
+            raw, input_json, output_json = await pipe.execute()
         if not raw or _text(raw.get(b"owner")) != owner:
             return None
-        return js.decode_job(raw)
+        return js.decode_job(raw, input_json, output_json)
 
-    async def get_many(self, job_ids: list[str]) -> list[dict[bytes, bytes]]:
+    async def status(self, job_id: str, owner: str) -> str | None:
+        """The job's status alone (what a waiting request polls: a few bytes, not the job)."""
+        status, job_owner = await self.redis.hmget(js.job_key(job_id), ["status", "owner"])
+        return _text(status) if status and _text(job_owner) == owner else None
+
+    async def summaries(self, job_ids: list[str]) -> list[dict[bytes, bytes]]:
         async with self.redis.pipeline(transaction=False) as pipe:
             for job_id in job_ids:
                 pipe.hgetall(js.job_key(job_id))
@@ -115,10 +190,10 @@ class JobStore:
         limit: int,
         cursor: str | None,
         scan_limit: int = 2000,
-    ) -> tuple[builtins.list[Job], str | None]:
+    ) -> tuple[builtins.list[JobSummary], str | None]:
         """Newest first. Filters scan at most `scan_limit` entries per call, then hand back a cursor."""
         upper: str | bytes = b"(" + decode_cursor(cursor) if cursor else "+"
-        found: list[Job] = []
+        found: list[JobSummary] = []
         scanned = 0
         last_member: str | None = None
         while len(found) < limit and scanned < scan_limit:
@@ -127,13 +202,13 @@ class JobStore:
             if not members:
                 return found, None
             decoded = [_text(m) for m in members]
-            raws = await self.get_many([m.split(":", 1)[1] for m in decoded])
+            raws = await self.summaries([m.split(":", 1)[1] for m in decoded])
             for member, raw in zip(decoded, raws, strict=True):
                 scanned += 1
                 last_member = member
                 if not raw:
                     continue
-                job = js.decode_job(raw)
+                job = js.decode_summary(raw)
                 if (status is None or job.status == status) and (job_type is None or job.type == job_type):
                     found.append(job)
                     if len(found) == limit:
@@ -159,20 +234,12 @@ class JobStore:
             )
         ).decode()
 
-    async def delete(self, job: Job, owner: str) -> str:
-        member = await self.redis.hget(js.job_key(job.id), "index_member")
-        return (
-            await self._delete(
-                keys=[
-                    js.job_key(job.id),
-                    js.events_key(job.id),
-                    js.artifacts_key(job.id),
-                    js.artifact_types_key(job.id),
-                    js.index_key(owner),
-                ],
-                args=[member or b""],
-            )
-        ).decode()
+    async def delete(self, job_id: str) -> str:
+        return _text(await self._delete(keys=[js.job_key(job_id)], args=[job_id]))
+
+    async def sweep(self, limit: int = 500) -> int:
+        """Delete finished jobs past their retention; how many were deleted."""
+        return int(await self._sweep(args=[limit]))
 
     async def events(self, job_id: str, after: int, limit: int) -> builtins.list[Event]:
         raw = await self.redis.lrange(js.events_key(job_id), after, after + limit - 1)

@@ -8,11 +8,19 @@ import pytest
 from clients import Client
 from tests.stack import Stack
 
+SUITE_LIMITS = {
+    "INTERPLAY_SUBMIT_BURST": "100000",
+    "INTERPLAY_MAX_ACTIVE_JOBS": "100000",
+    "INTERPLAY_MAX_FORESTS": "100000",
+}
+"""the whole suite (the API fuzzer included) shares one owner per stack: more than one user makes;
+the limits themselves are tested on stacks of their own (tests/service/test_limits.py)"""
+
 
 @pytest.fixture(scope="session")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     """One shared service (Redis + API + one worker of 2 processes) for tests that do not break it."""
-    service = Stack(tmp_path_factory.mktemp("stack")).start()
+    service = Stack(tmp_path_factory.mktemp("stack"), env=SUITE_LIMITS).start()
     yield service
     service.stop()
 
@@ -21,7 +29,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
 def keyed_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     """A service with two API keys, alice's and bob's, for tests of what one key may see of another's."""
     service = Stack(
-        tmp_path_factory.mktemp("keyed"), env={"INTERPLAY_API_KEYS": "alice-key, bob-key"}
+        tmp_path_factory.mktemp("keyed"), env={"INTERPLAY_API_KEYS": "alice-key, bob-key", **SUITE_LIMITS}
     ).start()
     yield service
     service.stop()

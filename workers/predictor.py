@@ -19,6 +19,7 @@ import socket
 import threading
 import time
 import uuid
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any, cast
 
@@ -39,6 +40,7 @@ from schemas.trajectories import MAX_PAIR_STEPS
 log = logging.getLogger(__name__)
 HEARTBEAT_INTERVAL_S = 2.0
 POP_TIMEOUT_S = 1
+TRAINED_CACHE_SIZE = 32
 
 
 class ModelCache:
@@ -58,22 +60,30 @@ class ModelCache:
             path = modelstore.shipped_checkpoint(name)
             assert path is not None
             self.fixed[name] = self._load(path)
-        self.trained: dict[str, tuple[bytes, TrajectoryModel, dict[str, Any]]] = {}
+        # (owner, name) -> (record, model, meta), least recently used first; bounded, as owners and
+        # their models are many and each loaded model holds memory
+        self.trained: OrderedDict[tuple[str, str], tuple[bytes, TrajectoryModel, dict[str, Any]]] = (
+            OrderedDict()
+        )
 
-    def get(self, name: str) -> tuple[TrajectoryModel, dict[str, Any]]:
+    def get(self, name: str, owner: str = "public") -> tuple[TrajectoryModel, dict[str, Any]]:
+        """A shipped model, or `owner`'s trained one of that name (KeyError when it has none)."""
         if name in self.fixed:
             return self.fixed[name]
-        record = cast(bytes | None, self.redis.hget(modelstore.MODELS_KEY, name))
+        record = cast(bytes | None, self.redis.hget(modelstore.models_key(owner), name))
         if record is None:
             raise KeyError(name)
-        cached = self.trained.get(name)
+        cached = self.trained.get((owner, name))
         if cached is not None and cached[0] == record:
+            self.trained.move_to_end((owner, name))
             return cached[1], cached[2]
-        checkpoint = cast(bytes | None, self.redis.get(modelstore.checkpoint_key(name)))
+        checkpoint = cast(bytes | None, self.redis.get(modelstore.checkpoint_key(owner, name)))
         if checkpoint is None:
             raise KeyError(name)
         model, meta = self._load(checkpoint)
-        self.trained[name] = (record, model, meta)
+        self.trained[(owner, name)] = (record, model, meta)
+        while len(self.trained) > TRAINED_CACHE_SIZE:
+            self.trained.popitem(last=False)
         return model, meta
 
     def _load(self, checkpoint: bytes | Path) -> tuple[TrajectoryModel, dict[str, Any]]:
@@ -95,7 +105,7 @@ def answer(
             f"{request.get('wire')}: run the API and the workers of one release",
         }, None
     try:
-        model, meta = cache.get(request["model"])
+        model, meta = cache.get(request["model"], request.get("owner") or "public")
     except KeyError:
         return {"status": 422, "code": "unknown_model", "detail": f"unknown model {request['model']!r}"}, None
     except redis.RedisError as error:

@@ -24,7 +24,9 @@ def get_store() -> WorkerStore:
     client = redis.Redis.from_url(
         settings.redis_url, socket_timeout=10, socket_connect_timeout=5, health_check_interval=30
     )
-    return WorkerStore(client)
+    return WorkerStore(
+        client, max_artifact_bytes=settings.max_artifact_bytes, max_models=settings.max_models
+    )
 
 
 def torch_threads(setting: int, concurrency: int) -> int:

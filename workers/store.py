@@ -14,8 +14,9 @@ from schemas.problems import Problem
 
 
 class WorkerStore:
-    def __init__(self, client: redis.Redis) -> None:
+    def __init__(self, client: redis.Redis, max_artifact_bytes: int = 1024**3, max_models: int = 50) -> None:
         self.redis = client
+        self.max_artifact_bytes, self.max_models = max_artifact_bytes, max_models
         self._start = client.register_script(js.START_SCRIPT)
         self._finish = client.register_script(js.FINISH_SCRIPT)
         self._progress = client.register_script(js.PROGRESS_SCRIPT)
@@ -48,8 +49,8 @@ class WorkerStore:
         return outcome, int(detail) if detail.isdigit() else 0
 
     def input(self, job_id: str) -> dict[str, Any]:
-        raw = self.redis.hget(js.job_key(job_id), "input")
-        return json.loads(raw) if raw else {}
+        raw = self.redis.get(js.input_key(job_id)) or self.redis.hget(js.job_key(job_id), "input")
+        return json.loads(cast(bytes, raw)) if raw else {}
 
     def attempt(self, job_id: str) -> int:
         return int(self.redis.hget(js.job_key(job_id), "attempt") or 0)
@@ -94,7 +95,7 @@ class WorkerStore:
         error_json = js.dumps(error.model_dump(exclude_none=True)) if error else ""
         return bool(
             self._finish(
-                keys=[js.job_key(job_id), js.events_key(job_id)],
+                keys=[js.job_key(job_id), js.events_key(job_id), js.output_key(job_id)],
                 args=[status, output_json, error_json, js.now_iso(), event, attempt, final_fraction],
             )
         )
@@ -105,43 +106,53 @@ class WorkerStore:
             raise ValueError(f"forest {forest_id!r} no longer exists")
         return {key.decode(): value for key, value in record.items()}
 
-    def save_artifact(self, job_id: str, name: str, data: bytes, content_type: str) -> None:
-        self._artifact(
-            keys=[js.job_key(job_id), js.artifacts_key(job_id), js.artifact_types_key(job_id)],
-            args=[name, content_type, data],
+    def save_artifact(self, job_id: str, name: str, data: bytes, content_type: str) -> bool:
+        """Store an artifact; False when the owner's artifact quota refused it (the job's events
+        say so) or the job is gone."""
+        refused = js.make_event(
+            "log",
+            f"artifact {name!r} ({len(data)} bytes) dropped: this key's artifacts would exceed "
+            f"{self.max_artifact_bytes} bytes; delete finished jobs to make room",
+            level="warning",
         )
+        stored = self._artifact(
+            keys=[js.job_key(job_id), js.artifacts_key(job_id), js.artifact_types_key(job_id)],
+            args=[name, content_type, data, self.max_artifact_bytes, refused],
+        )
+        return int(stored) == 1
 
-    def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any], owner: str | None) -> None:
+    def register_model(
+        self, name: str, checkpoint: bytes, info: dict[str, Any], owner: str | None
+    ) -> None:
         """Store a trained model's checkpoint and metadata for `owner` (replacing its own earlier one
-        of that name; another owner's name is refused, atomically)."""
+        of that name), unless that takes the owner past its `max_models` (atomically)."""
         if name in modelstore.shipped_models():
             raise ValueError(f"{name!r} is a shipped model's name; pick another 'name'")
+        owner = owner or "public"
         record = modelstore.encode_info(
             {**info, "source": "trained", "created_at": js.now_iso(), "owner": owner}
         )
         stored = self._register(
-            keys=[modelstore.MODELS_KEY, modelstore.checkpoint_key(name)],
-            args=[name, record, owner or "", checkpoint],
+            keys=[modelstore.models_key(owner), modelstore.checkpoint_key(owner, name)],
+            args=[name, record, checkpoint, self.max_models],
         )
         if not stored:
-            raise ValueError(f"the model name {name!r} is taken by another key; pick another 'name'")
+            raise ValueError(
+                f"this key already has {self.max_models} trained models, its limit: "
+                "DELETE /v1/models/{name} one to register another"
+            )
 
     def job_owner(self, job_id: str) -> str | None:
         owner = self.redis.hget(js.job_key(job_id), "owner")
         return owner.decode() if isinstance(owner, bytes) else owner
 
-    def model_checkpoint(self, name: str, owner: str | None = None) -> bytes | None:
-        """A model's checkpoint bytes: shipped file first, then the trained registry, where with an
-        `owner` only a model that owner may use (else None, as for a missing one: the name may have
-        changed hands since the job was submitted)."""
+    def model_checkpoint(self, name: str, owner: str | None) -> bytes | None:
+        """A model's checkpoint bytes: the shipped file, else `owner`'s trained one (None when it
+        has none of that name, e.g. deleted since the job was submitted)."""
         path = modelstore.shipped_checkpoint(name)
         if path is not None:
             return path.read_bytes()
-        if owner is not None:
-            record = self.redis.hget(modelstore.MODELS_KEY, name)
-            if record is None or not modelstore.visible(modelstore.decode_info(cast(bytes, record)), owner):
-                return None
-        return cast(bytes | None, self.redis.get(modelstore.checkpoint_key(name)))
+        return cast(bytes | None, self.redis.get(modelstore.checkpoint_key(owner or "public", name)))
 
     def heartbeat(self, worker: str) -> None:
         now = time.time()

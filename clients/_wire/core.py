@@ -58,8 +58,12 @@ class ClientCore:
         return min(0.25 * 2**attempt, 8.0)
 
     def retry_delay(self, attempt: int, retryable: bool, response: httpx.Response | None) -> float | None:
-        """Seconds to wait before trying again, or None to stop (`response` None = network error)."""
-        if not retryable or attempt >= self.max_retries:
+        """Seconds to wait before trying again, or None to stop (`response` None = network error).
+
+        A 429 is retried whatever the method: the service answers it before writing anything.
+        """
+        refused = response is not None and response.status_code == 429
+        if not (retryable or refused) or attempt >= self.max_retries:
             return None
         if response is not None and response.status_code not in RETRY_STATUSES:
             return None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import functools
 import hashlib
+import json
 import logging
 import re
 import time
@@ -17,26 +18,32 @@ from redis.exceptions import RedisError
 
 from core import modelstore
 from core.config import Settings
-from core.jobstore import dumps
 from core.logs import job_context
 from schemas.forests import ForestSolveInput
 from schemas.job_types import JobTypeSpec, offered_job_types
-from schemas.jobs import Event, Job, JobCreate, JobList, JobStatus
+from schemas.jobs import FINISHED_STATUSES, Event, Job, JobCreate, JobList, JobStatus
 from schemas.policies import PolicyTrainInput
 from schemas.problems import FieldError
 from schemas.trajectories import ModelInfo, TrajectoryEvaluateInput, TrajectoryTrainInput
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
-from service.problems import ProblemError, problem_responses, store_unavailable, validation_problem
-from service.routes.models import find_model
-from service.store import CURSOR_PATTERN, ForestStore, InvalidCursorError, JobStore
+from service.problems import ProblemError, problem_responses, quota_problem, validation_problem
+from service.routes.models import find_model, trained_count
+from service.store import (
+    CURSOR_PATTERN,
+    ForestStore,
+    InvalidCursorError,
+    JobStore,
+    QuotaExceededError,
+    SubmitLimits,
+)
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], route_class=FastJSONRoute)
 
 MAX_WAIT_S = 60.0
 UUID_PATTERN = r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
-JobId = Annotated[str, Path(pattern=UUID_PATTERN, description="The job id (a UUID) returned at creation.")]
+JobId = Annotated[str, Path(description="The job id returned at creation (opaque: any other string is 404).")]
 BINARY = {"schema": {"type": "string", "format": "binary"}}
 PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
 
@@ -70,16 +77,20 @@ def _wait_seconds(prefer: str | None) -> float:
 
 
 async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: float) -> Job:
+    """Polls the status alone (a few bytes), then reads the whole job once, when it is answered."""
     deadline = time.monotonic() + seconds
     delay = 0.02
-    while not job.finished and time.monotonic() < deadline:
-        await asyncio.sleep(min(delay, max(deadline - time.monotonic(), 0)))
-        delay = min(delay * 1.5, 0.25)
-        try:
-            job = await store.get(job.id, owner) or job
-        except RedisError:  # the job is queued already: answer 202 with what we know, never 503
-            break
-    return job
+    status: str | None = job.status
+    try:
+        while status not in FINISHED_STATUSES and time.monotonic() < deadline:
+            await asyncio.sleep(min(delay, max(deadline - time.monotonic(), 0)))
+            delay = min(delay * 1.5, 0.25)
+            status = await store.status(job.id, owner)
+            if status is None:  # deleted meanwhile
+                return job
+        return await store.get(job.id, owner) or job
+    except RedisError:  # the job is queued already: answer 202 with what we know, never 503
+        return job
 
 
 @router.post(
@@ -90,7 +101,7 @@ async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: f
     dependencies=[JsonBody],
     responses={
         200: {"model": Job, "description": "The job finished within the `Prefer: wait` time."},
-        **problem_responses(400, 401, 409, 413, 415, 422, 503),
+        **problem_responses(400, 401, 409, 413, 415, 422, 429, 503),
     },
 )
 async def create_job(
@@ -116,24 +127,32 @@ async def create_job(
     except ValidationError as error:
         raise validation_problem(error, ()) from error
     await _check_forests(validated, spec, forests, owner)
-    await _check_model_names(validated, store, owner)
+    await _check_model_names(validated, store, owner, settings.max_models)
     job_id = str(uuid.uuid4())
+    input_ = validated.model_dump(mode="json")
     idempotency = None
     if idempotency_key is not None:
-        body_hash = hashlib.sha256(dumps(body.model_dump(mode="json")).encode()).hexdigest()
+        # The validated input with sorted keys: the same request re-serialised (key order,
+        # spacing, 1 for 1.0) hashes the same.
+        canonical = {"type": spec.name, "input": input_, "metadata": body.metadata}
+        body_hash = hashlib.sha256(json.dumps(canonical, sort_keys=True).encode()).hexdigest()
         idempotency = (idempotency_key, body_hash)
     with job_context(job_id):
         message = messages.build(spec, job_id)
-        job, earlier = await store.create(
-            job_id,
-            spec.name,
-            validated.model_dump(mode="json"),
-            body.metadata,
-            owner,
-            messages.queue,
-            message,
-            idempotency,
-        )
+        try:
+            job, earlier = await store.create(
+                job_id,
+                spec.name,
+                input_,
+                body.metadata,
+                owner,
+                messages.queue,
+                message,
+                SubmitLimits.from_settings(settings),
+                idempotency,
+            )
+        except QuotaExceededError as error:
+            raise quota_problem(error, settings) from error
         if earlier is None:
             log.info("job created", extra={"job_type": spec.name})
     if earlier is not None:
@@ -179,11 +198,12 @@ def _model_problem(field: str, message: str, code: str) -> ProblemError:
     )
 
 
-async def _check_model_names(validated: object, store: JobStore, owner: str) -> None:
+async def _check_model_names(validated: object, store: JobStore, owner: str, max_models: int) -> None:
     """Model names in an input, checked at submit (else the job would fail on a worker, minutes
-    later): a training job may not take a shipped model's name nor another key's; a model a job
-    starts from, evaluates or answers with must be one the caller may use, of the right kind, and
-    a forest policy must fit the request's m, n and game constants."""
+    later): a training job may not take a shipped model's name, nor register a model past the
+    key's quota (retraining one of its own replaces it); a model a job starts from, evaluates or
+    answers with must be one the caller may use, of the right kind, and a forest policy must fit
+    the request's m, n and game constants."""
     name: str | None = None
     if isinstance(validated, TrajectoryTrainInput | PolicyTrainInput):
         name = validated.name
@@ -192,12 +212,16 @@ async def _check_model_names(validated: object, store: JobStore, owner: str) -> 
             raise _model_problem(
                 "name", f"{name!r} is a shipped model's name; pick another", "model_name_reserved"
             )
-        try:
-            record = await store.redis.hget(modelstore.MODELS_KEY, name)
-        except RedisError as error:
-            raise store_unavailable("the model registry", error) from error
-        if record and modelstore.decode_info(record).owner != owner:
-            raise _model_problem("name", f"{name!r} is taken; pick another", "model_name_taken")
+        if await find_model(store.redis, name, owner) is None and (
+            await trained_count(store.redis, owner) >= max_models
+        ):
+            raise ProblemError(
+                429,
+                f"this key has {max_models} trained models, its limit: DELETE /v1/models/{{name}} "
+                "one, or train under the name of one to replace it",
+                code="model_quota_exceeded",
+                errors=[FieldError(pointer="/input/name", message="a new model past the quota")],
+            )
     required: list[tuple[str, str, bool]] = []  # (field, model name, a forest policy?)
     if isinstance(validated, TrajectoryTrainInput) and validated.init_model is not None:
         required.append(("init_model", validated.init_model, False))
@@ -266,7 +290,9 @@ async def list_jobs(
 
 
 async def _owned(store: JobStore, job_id: str, owner: str) -> Job:
-    job = await store.get(job_id, owner)
+    # An id this API never issues is simply not found: ids are opaque to clients (and a string
+    # that is no UUID never reaches a Redis key name).
+    job = await store.get(job_id, owner) if re.fullmatch(UUID_PATTERN, job_id) else None
     if job is None:
         raise ProblemError(404, f"no job {job_id!r}", code="job_not_found")
     return job
@@ -275,9 +301,24 @@ async def _owned(store: JobStore, job_id: str, owner: str) -> Job:
 @router.get(
     "/{job_id}", operation_id="jobs-get", response_model=Job, responses=problem_responses(401, 404, 422, 503)
 )
-async def get_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Job:
-    """One job: status, progress, output or error."""
-    return await _owned(store, job_id, owner)
+async def get_job(
+    job_id: JobId,
+    response: Response,
+    store: StoreDep,
+    owner: OwnerDep,
+    prefer: Annotated[
+        str | None,
+        Header(max_length=200, description="`wait=N`: hold up to N <= 60 s until the job finishes."),
+    ] = None,
+) -> Job:
+    """One job: status, progress, output or error (with `Prefer: wait=N`, once it finished or N
+    seconds passed: a long poll that costs the store a few bytes per check)."""
+    job = await _owned(store, job_id, owner)
+    wait_s = _wait_seconds(prefer)
+    if wait_s > 0:
+        job = await _wait_until_finished(store, job, owner, wait_s)
+        response.headers["Preference-Applied"] = f"wait={wait_s:g}"
+    return job
 
 
 @router.post(
@@ -348,8 +389,8 @@ async def job_artifact(
 )
 async def delete_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Response:
     """Delete a finished job with its events and artifacts."""
-    job = await _owned(store, job_id, owner)
-    outcome = await store.delete(job, owner)
+    await _owned(store, job_id, owner)
+    outcome = await store.delete(job_id)
     if outcome == "missing":
         raise ProblemError(404, f"no job {job_id!r}", code="job_not_found")
     if outcome != "deleted":

@@ -3,6 +3,7 @@ registered by training jobs."""
 
 from __future__ import annotations
 
+import re
 from typing import Annotated
 
 import redis.asyncio as aioredis
@@ -14,34 +15,42 @@ from service.deps import OwnerDep, StoreDep
 from service.problems import ProblemError, problem_responses, store_unavailable
 
 router = APIRouter(prefix="/v1/models", tags=["models"])
-ModelNamePath = Annotated[str, Path(pattern=MODEL_NAME_PATTERN, description="A model name.")]
+ModelNamePath = Annotated[str, Path(description="A model name (one that no model can have is 404).")]
 
 
 async def registered_models(client: aioredis.Redis, owner: str) -> dict[str, ModelInfo]:
     """Shipped models, then the caller's trained ones (a trained model never shadows a shipped name)."""
     try:
-        raw = await client.hgetall(modelstore.MODELS_KEY)
+        raw = await client.hgetall(modelstore.models_key(owner))
     except Exception as error:
         raise store_unavailable("the model registry", error) from error
     trained = {
         (name.decode() if isinstance(name, bytes) else name): modelstore.decode_info(record)
         for name, record in raw.items()
     }
-    mine = {name: info for name, info in trained.items() if modelstore.visible(info, owner)}
-    return {**mine, **modelstore.shipped_models()}
+    return {**trained, **modelstore.shipped_models()}
 
 
 async def find_model(client: aioredis.Redis, name: str, owner: str) -> ModelInfo | None:
-    """A model the caller may use, by name; another key's trained model is None, as a missing one."""
+    """A model the caller may use, by name: a shipped one or its own; another key's is None, as a
+    missing one (names are per owner, so another key's "mine" is simply not in this one's registry)."""
     shipped = modelstore.shipped_models().get(name)
     if shipped is not None:
         return shipped
+    if re.fullmatch(MODEL_NAME_PATTERN, name) is None:
+        return None
     try:
-        record = await client.hget(modelstore.MODELS_KEY, name)
+        record = await client.hget(modelstore.models_key(owner), name)
     except Exception as error:
         raise store_unavailable("the model registry", error) from error
-    info = modelstore.decode_info(record) if record else None
-    return info if info is not None and modelstore.visible(info, owner) else None
+    return modelstore.decode_info(record) if record else None
+
+
+async def trained_count(client: aioredis.Redis, owner: str) -> int:
+    try:
+        return int(await client.hlen(modelstore.models_key(owner)))
+    except Exception as error:
+        raise store_unavailable("the model registry", error) from error
 
 
 @router.get("", operation_id="models-list", response_model=ModelList, responses=problem_responses(401, 503))
@@ -78,18 +87,15 @@ async def delete_model(name: ModelNamePath, store: StoreDep, owner: OwnerDep) ->
         raise ProblemError(
             409, f"{name!r} is shipped with the service; it cannot be deleted", code="model_shipped"
         )
-    info = await find_model(store.redis, name, owner)
-    if info is None:
+    if re.fullmatch(MODEL_NAME_PATTERN, name) is None:
         raise ProblemError(404, f"no model {name!r}; GET /v1/models lists them", code="model_not_found")
-    if info.owner != owner:
-        raise ProblemError(
-            409, f"{name!r} was registered without an owner; it is read-only", code="model_read_only"
-        )
     try:
         async with store.redis.pipeline(transaction=True) as pipe:
-            pipe.hdel(modelstore.MODELS_KEY, name)
-            pipe.delete(modelstore.checkpoint_key(name))
-            await pipe.execute()
+            pipe.hdel(modelstore.models_key(owner), name)
+            pipe.delete(modelstore.checkpoint_key(owner, name))
+            deleted, _ = await pipe.execute()
     except Exception as error:
         raise store_unavailable("the model registry", error) from error
+    if not deleted:
+        raise ProblemError(404, f"no model {name!r}; GET /v1/models lists them", code="model_not_found")
     return Response(status_code=204)

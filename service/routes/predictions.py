@@ -67,7 +67,7 @@ async def predict(
                 FieldError(pointer="/model", message="not a registered model name (of a trajectory model)")
             ],
         )
-    raw = await _ask_predictor(prediction_redis, body, positions, settings.prediction_timeout_s)
+    raw = await _ask_predictor(prediction_redis, body, owner, positions, settings.prediction_timeout_s)
     with gc_paused():
         reply, values = predictwire.decode(raw)
         if reply["status"] != 200:
@@ -145,7 +145,7 @@ def _plot(body: PredictionRequest, predicted: np.ndarray) -> Response:
 
 
 async def _ask_predictor(
-    client: aioredis.Redis, body: PredictionRequest, positions: np.ndarray, timeout_s: float
+    client: aioredis.Redis, body: PredictionRequest, owner: str, positions: np.ndarray, timeout_s: float
 ) -> bytes:
     """Push the request for any predictor and wait for its answer on a private reply list (both
     `core.predictwire` messages: the positions and the predictions travel as float64 bytes)."""
@@ -153,6 +153,7 @@ async def _ask_predictor(
     request = {
         "id": request_id,
         "model": body.model,
+        "owner": owner,
         "horizon": body.horizon,
         "timeout_s": timeout_s,
         "shapes": [[len(scene.agents), len(scene.agents[0].positions)] for scene in body.all_scenes()],

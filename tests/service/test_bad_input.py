@@ -69,10 +69,20 @@ def test_metadata_must_be_shallow_small_and_finite(stack: Stack) -> None:
     assert "/metadata/a~1b" in assert_problem(post_raw(stack, body), 422, "/metadata")["detail"]
 
 
-def test_malformed_job_ids_are_422_not_500(stack: Stack) -> None:
-    for path in ("/v1/jobs/x:events", "/v1/jobs/not-a-uuid/events", "/v1/jobs/abc/cancel"):
+def test_malformed_ids_are_404_like_any_unknown_id(stack: Stack) -> None:
+    """Ids are opaque to clients: one the API could never have issued is simply not found (and a
+    string like 'x:events' never reaches a Redis key name)."""
+    for path in (
+        "/v1/jobs/x:events",
+        "/v1/jobs/not-a-uuid/events",
+        "/v1/jobs/abc/cancel",
+        "/v1/jobs/" + "a" * 300,
+    ):
         method = httpx.post if path.endswith("cancel") else httpx.get
-        assert_problem(method(f"{stack.url}{path}"), 422)
+        assert assert_problem(method(f"{stack.url}{path}"), 404)["code"] == "job_not_found"
+    assert assert_problem(httpx.delete(f"{stack.url}/v1/jobs/x:y"), 404)["code"] == "job_not_found"
+    for name in ("Not_A_Name", "x" * 100):
+        assert assert_problem(httpx.get(f"{stack.url}/v1/models/{name}"), 404)["code"] == "model_not_found"
 
 
 def test_ragged_payoff_names_the_row(stack: Stack) -> None:
@@ -137,7 +147,7 @@ def test_oversized_chunked_body_is_cut_off_while_streaming(stack: Stack) -> None
     chunk = b"0," * 512 * 1024  # 1 MiB
     with socket.create_connection((host, port), timeout=10) as sock:
         sock.sendall(
-            b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            b"POST /v1/jobs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
             b"Transfer-Encoding: chunked\r\n\r\n"
         )
         for _ in range(21):  # just past the 20 MiB default, and no terminating chunk

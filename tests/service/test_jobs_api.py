@@ -96,6 +96,25 @@ def test_idempotency_key_returns_the_same_job(stack: Stack) -> None:
     assert other.json()["code"] == "idempotency_key_reused"
 
 
+def test_an_idempotent_retry_may_reserialise_the_same_body(stack: Stack) -> None:
+    """Key order, spacing and 1 for 1.0 are the same request (the hash is of the validated input)."""
+    key = str(uuid.uuid4())
+    texts = [
+        '{"type": "matrix.solve", "input": {"payoff": [[1, 2], [3, 4]], "algorithm": "lp"}}',
+        '{"input":{"algorithm":"lp","payoff":[[1.0,2.0],[3.0,4.0]]},"type":"matrix.solve"}',
+    ]
+    ids = []
+    for text in texts:
+        response = httpx.post(
+            f"{stack.url}/v1/jobs",
+            content=text,
+            headers={"Content-Type": "application/json", "Idempotency-Key": key},
+        )
+        assert response.status_code in (200, 202), response.text
+        ids.append(response.json()["id"])
+    assert ids[0] == ids[1]
+
+
 def test_list_paginates_with_cursor_and_filters(stack: Stack, client: Client) -> None:
     tag = str(uuid.uuid4())
     ids = [

@@ -114,10 +114,13 @@ def test_a_policy_belongs_to_the_key_that_trained_it(keyed_stack: Stack) -> None
     body = {"forest": bobs_forest, "algorithm": "policy", "model": "alice-policy"}
     problem = assert_problem(submit(keyed_stack, "forest.solve", body, key="bob-key"), 422, "/input/model")
     assert problem["code"] == "model_not_found"
-    taken = assert_problem(
-        submit(keyed_stack, "policy.train", {"name": "alice-policy"}, key="bob-key"), 422, "/input/name"
-    )
-    assert taken["code"] == "model_name_taken"
+    # names are per key: bob may have an "alice-policy" of his own, beside alice's
+    with Client(keyed_stack.url, api_key="bob-key", poll_interval=0.05) as bob:
+        bob.train_policy(name="alice-policy", timeout=300, **TINY)
+        bobs = bob.models.get("alice-policy")
+    with Client(keyed_stack.url, api_key="alice-key", poll_interval=0.05) as alice:
+        assert alice.models.get("alice-policy").created_at != bobs.created_at
+    httpx.delete(f"{keyed_stack.url}/v1/models/alice-policy", headers={"X-API-Key": "bob-key"})
     assert forest != bobs_forest
     deleting = httpx.delete(f"{keyed_stack.url}/v1/models/alice-policy", headers={"X-API-Key": "bob-key"})
     assert_problem(deleting, 404)
@@ -129,9 +132,6 @@ def test_a_policy_belongs_to_the_key_that_trained_it(keyed_stack: Stack) -> None
         with pytest.raises(APIError) as error:
             alice.models.delete("alice-policy")
         assert error.value.status == 404
-    # the name is free again, for any key
-    again = submit(keyed_stack, "policy.train", {"name": "alice-policy", **TINY}, key="bob-key")
-    assert again.status_code == 202, again.text
 
 
 def test_the_shipped_policy_answers_right_after_start(client: Client) -> None:

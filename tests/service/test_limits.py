@@ -1,0 +1,212 @@
+"""Per-key limits on a real stack: submit rate (429 + Retry-After), active jobs, trained models and
+artifact bytes; retention of finished jobs; a full store answers 503; and the access guard (a
+missing key is refused before the body is read, open mode answers only to localhost)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import time
+from collections.abc import Iterator
+from datetime import datetime
+
+import httpx
+import pytest
+
+from cli.embedded import api_command, free_port
+from service.store import owner_of
+from tests.stack import ROOT, Stack
+
+ALICE = {"X-API-Key": "alice-key"}
+BOB = {"X-API-Key": "bob-key"}
+SLEEP = {"type": "debug.sleep", "input": {"seconds": 30, "steps": 300}}
+
+
+@pytest.fixture(scope="module")
+def limited(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    service = Stack(
+        tmp_path_factory.mktemp("limited"),
+        concurrency=3,  # alice's two active jobs hold two processes; bob's run on the third
+        env={
+            "INTERPLAY_API_KEYS": "alice-key,bob-key",
+            "INTERPLAY_MAX_ACTIVE_JOBS": "2",
+            "INTERPLAY_SUBMIT_BURST": "8",
+            "INTERPLAY_SUBMIT_RATE": "0.2",
+            "INTERPLAY_MAX_MODELS": "1",
+            "INTERPLAY_MAX_ARTIFACT_BYTES": "1000",
+            "INTERPLAY_RETENTION_DAYS": str(2 / 86400),  # 2 s
+            "INTERPLAY_PREDICTOR": "0",
+        },
+    ).start()
+    yield service
+    service.stop()
+
+
+def post_job(stack: Stack, body: dict, headers: dict[str, str]) -> httpx.Response:
+    return httpx.post(f"{stack.url}/v1/jobs", json=body, headers=headers, timeout=30)
+
+
+def wait_finished(stack: Stack, job_id: str, headers: dict[str, str], timeout_s: float = 60) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        job = httpx.get(f"{stack.url}/v1/jobs/{job_id}", headers=headers).json()
+        if job["status"] in ("succeeded", "failed", "canceled"):
+            return job
+        time.sleep(0.1)
+    raise AssertionError(f"job {job_id} did not finish")
+
+
+def test_active_jobs_rate_and_retention_per_key(limited: Stack) -> None:
+    first, second = (post_job(limited, SLEEP, ALICE) for _ in range(2))
+    assert first.status_code == second.status_code == 202
+    refused = post_job(limited, SLEEP, ALICE)
+    assert refused.status_code == 429 and refused.json()["code"] == "too_many_active_jobs"
+    assert int(refused.headers["Retry-After"]) > 0
+    # bob is not alice: his jobs run while she is at her limit
+    started = time.monotonic()
+    bobs = post_job(limited, {"type": "matrix.solve", "input": {"payoff": [[1.0]]}}, BOB)
+    assert wait_finished(limited, bobs.json()["id"], BOB)["status"] == "succeeded"
+    assert time.monotonic() - started < 30
+    for job in (first, second):
+        httpx.post(f"{limited.url}/v1/jobs/{job.json()['id']}/cancel", headers=ALICE)
+        wait_finished(limited, job.json()["id"], ALICE)
+    # the burst of 8 is spent (2 accepted + bob's own bucket aside); keep submitting until refused
+    statuses = []
+    for _ in range(10):
+        response = post_job(limited, {"type": "matrix.solve", "input": {"payoff": [[2.0]]}}, ALICE)
+        statuses.append(response.status_code)
+        if response.status_code == 429 and response.json()["code"] == "rate_limited":
+            assert 1 <= int(response.headers["Retry-After"]) <= 5  # one token per 5 s
+            break
+    assert statuses.count(202) <= 6 and statuses[-1] == 429, statuses
+    # retention: a finished job is gone about 2 s after it finished, events and all
+    done = first.json()["id"]
+    deadline = time.monotonic() + 15
+    while httpx.get(f"{limited.url}/v1/jobs/{done}", headers=ALICE).status_code == 200:
+        assert time.monotonic() < deadline, "the finished job outlived its retention"
+        time.sleep(0.25)
+    assert httpx.get(f"{limited.url}/v1/jobs/{done}/events", headers=ALICE).status_code == 404
+    assert not limited.redis_client().exists(f"ip:job:{done}:events")
+
+
+def test_model_and_artifact_quotas(limited: Stack) -> None:
+    tiny = {
+        "forests": {"generated": 4, "validation": 1},
+        "training": {"episodes": 2, "forests_per_episode": 2},
+    }
+    trained = post_job(limited, {"type": "policy.train", "input": {"name": "one", **tiny}}, BOB)
+    assert trained.status_code == 202, trained.text
+    job = wait_finished(limited, trained.json()["id"], BOB, timeout_s=300)
+    assert job["status"] == "succeeded", job
+    # its convergence plot is far over the 1000-byte artifact quota: dropped, with a warning
+    assert job["artifacts"] == []
+    events = httpx.get(f"{limited.url}/v1/jobs/{job['id']}/events", headers=BOB).json()
+    assert any("dropped" in event["message"] and event["level"] == "warning" for event in events)
+    # a second model is past the quota of one; retraining "one" replaces it and is allowed
+    second = post_job(limited, {"type": "policy.train", "input": {"name": "two", **tiny}}, BOB)
+    assert second.status_code == 429 and second.json()["code"] == "model_quota_exceeded"
+    again = post_job(limited, {"type": "policy.train", "input": {"name": "one", **tiny}}, BOB)
+    assert again.status_code == 202, again.text
+    httpx.post(f"{limited.url}/v1/jobs/{again.json()['id']}/cancel", headers=BOB)
+
+
+def test_a_full_store_answers_503_and_keeps_what_it_has(limited: Stack) -> None:
+    redis = limited.redis_client()
+    redis.config_set("maxmemory", 1024)  # far below what it holds: full, with noeviction
+    try:
+        body = {
+            "type": "matrix.solve",
+            "input": {"payoff": [[float(i + j) for i in range(300)] for j in range(300)]},
+        }
+        response = post_job(limited, body, BOB)
+        assert response.status_code == 503, response.text
+        assert response.headers["Retry-After"]
+    finally:
+        redis.config_set("maxmemory", 0)
+    assert httpx.get(f"{limited.url}/v1/ready").status_code == 200
+
+
+def test_a_keyless_request_is_refused_before_its_body_is_read(limited: Stack) -> None:
+    """20 MB announced, nothing sent: a server that read the body first would wait for it."""
+    host, port = "127.0.0.1", int(limited.url.rsplit(":", 1)[1])
+    with socket.create_connection((host, port), timeout=5) as sock:
+        sock.sendall(
+            b"POST /v1/jobs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+            b"Content-Length: 20000000\r\n\r\n"
+        )
+        reply = b""
+        while chunk := sock.recv(65536):  # the server answers and closes without waiting
+            reply += chunk
+    assert reply.startswith(b"HTTP/1.1 401"), reply[:200]
+    assert b"invalid_api_key" in reply
+
+
+def test_open_mode_answers_only_to_localhost(stack: Stack) -> None:
+    port = stack.url.rsplit(":", 1)[1]
+    for host in (f"127.0.0.1:{port}", f"localhost:{port}", "[::1]"):
+        assert httpx.get(f"{stack.url}/v1/jobs", headers={"Host": host}).status_code == 200, host
+    for host in ("attacker.example", f"attacker.example:{port}", "10.0.0.5"):
+        response = httpx.get(f"{stack.url}/v1/jobs", headers={"Host": host})
+        assert response.status_code == 403 and response.json()["code"] == "host_not_allowed", host
+
+
+def test_a_flood_from_one_key_gets_429s_and_does_not_delay_another_keys_jobs(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """The quota drill, small: the flood key's backlog sinks to the low-priority lists (its owner
+    has many jobs active), so the calm key's job waits at most for a worker to free up, not for
+    the backlog (BENCHMARKS has the 10,000-submit run)."""
+    service = Stack(
+        tmp_path_factory.mktemp("drill"),
+        env={
+            "INTERPLAY_API_KEYS": "flood-key,calm-key",
+            "INTERPLAY_SUBMIT_BURST": "150",
+            "INTERPLAY_SUBMIT_RATE": "5",
+            "INTERPLAY_MAX_ACTIVE_JOBS": "400",
+            "INTERPLAY_PREDICTOR": "0",
+        },
+    ).start()
+    try:
+        flood = {"X-API-Key": "flood-key"}
+        calm = {"X-API-Key": "calm-key"}
+        sleepy = {"type": "debug.sleep", "input": {"seconds": 0.2, "steps": 2}}
+        statuses: dict[int, int] = {}
+        with httpx.Client(base_url=service.url, headers=flood, timeout=30) as http:
+            for _ in range(400):
+                status = http.post("/v1/jobs", json=sleepy).status_code
+                statuses[status] = statuses.get(status, 0) + 1
+        assert statuses.get(429, 0) >= 200 and 150 <= statuses.get(202, 0) <= 200, statuses
+        backlog = service.redis_client().scard("ip:active:" + owner_of("flood-key"))
+        assert backlog > 100  # the flood's jobs wait: 2 processes, 0.2 s each
+        waits = []
+        for _ in range(3):
+            job = post_job(service, {"type": "matrix.solve", "input": {"payoff": [[1.0]]}}, calm).json()
+            done = wait_finished(service, job["id"], calm)
+            assert done["status"] == "succeeded"
+            waits.append(
+                (
+                    datetime.fromisoformat(done["started_at"]) - datetime.fromisoformat(done["created_at"])
+                ).total_seconds()
+            )
+        # FIFO would have put each behind > 100 sleeps of 0.2 s on 2 processes (> 10 s)
+        assert max(waits) < 2.0, waits
+        assert service.redis_client().scard("ip:active:" + owner_of("flood-key")) > 50  # still flooded
+    finally:
+        service.stop()
+
+
+def test_an_api_process_told_it_serves_openly_refuses_to_start() -> None:
+    """No keys, INTERPLAY_HOST=0.0.0.0 (as in the image) and no opt-in: the process exits at start."""
+    env = {
+        **os.environ,
+        "INTERPLAY_REDIS_URL": "redis://127.0.0.1:1/0",
+        "INTERPLAY_HOST": "0.0.0.0",
+        "INTERPLAY_API_KEYS": "",
+        "INTERPLAY_ALLOW_OPEN": "0",
+    }
+    process = subprocess.run(
+        api_command("127.0.0.1", free_port()), env=env, cwd=ROOT, capture_output=True, timeout=60
+    )
+    assert process.returncode != 0
+    assert b"refusing to serve without API keys" in process.stderr + process.stdout
