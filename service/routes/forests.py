@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import re
 import uuid
 from typing import Annotated
 
 import anyio
 import numpy as np
-from fastapi import APIRouter, Path, Request, Response
+from fastapi import APIRouter, Depends, Path, Request, Response
 from pydantic import ValidationError
 from starlette.applications import Starlette
 from starlette.datastructures import UploadFile
@@ -24,7 +25,20 @@ from service.middleware import BodyTooLargeError
 from service.problems import ProblemError, problem_responses, validation_problem
 
 router = APIRouter(prefix="/v1/forests", tags=["forests"])
-ForestIdPath = Annotated[str, Path(pattern=UUID_PATTERN, description="The forest id returned at upload.")]
+
+
+def _forest_id(
+    forest_id: Annotated[
+        str, Path(description="The forest id returned at upload (any other string is 404).")
+    ],
+) -> str:
+    """Ids are opaque to clients: one this API never issues is not found, and never reaches a key."""
+    if re.fullmatch(UUID_PATTERN, forest_id) is None:
+        raise ProblemError(404, f"no forest {forest_id!r}", code="forest_not_found")
+    return forest_id
+
+
+ForestIdPath = Annotated[str, Depends(_forest_id)]
 MAX_TREES_TOTAL = 1e9
 IMAGE_FIELDS = ("file", "density", "trees_total")
 

@@ -81,6 +81,9 @@ def test_malformed_ids_are_404_like_any_unknown_id(stack: Stack) -> None:
         method = httpx.post if path.endswith("cancel") else httpx.get
         assert assert_problem(method(f"{stack.url}{path}"), 404)["code"] == "job_not_found"
     assert assert_problem(httpx.delete(f"{stack.url}/v1/jobs/x:y"), 404)["code"] == "job_not_found"
+    for path in ("/v1/forests/x:y", "/v1/forests/not-a-uuid/image.png"):
+        assert assert_problem(httpx.get(f"{stack.url}{path}"), 404)["code"] == "forest_not_found"
+    assert assert_problem(httpx.delete(f"{stack.url}/v1/forests/zzz"), 404)["code"] == "forest_not_found"
     for name in ("Not_A_Name", "x" * 100):
         assert assert_problem(httpx.get(f"{stack.url}/v1/models/{name}"), 404)["code"] == "model_not_found"
 
