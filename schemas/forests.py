@@ -164,8 +164,8 @@ class DeepFPParams(StrictInput):
         default=240.0,
         gt=0,
         le=3000,
-        description="Wall-clock budget for play (evaluation comes after); a solve stopped by it still "
-        "returns the strategy so far.",
+        description="Wall-clock budget for play (evaluation comes after; clamped to the job's time "
+        "limit less a reserve for it); a solve stopped by it still returns the strategy so far.",
     )
     memory_fraction: FiniteFloat = Field(
         default=1.0, gt=0, le=1, description="η: the belief keeps the most recent η·games games."
@@ -215,7 +215,8 @@ class DeepFPParams(StrictInput):
         le=300,
         description="After play, seconds to choose the belief's weights again: the least exploitable mix "
         "over the placements played (an LP grown by the attacker's exact best responses), kept only "
-        "if its ε_D is lower than the plain average's. 0: return the belief as played.",
+        "if its ε_D is lower than the plain average's, within what play left of the job's time. 0: "
+        "return the belief as played.",
     )
 
 
@@ -235,7 +236,8 @@ class DoubleOracleParams(StrictInput):
         default=60.0,
         gt=0,
         le=600,
-        description="Wall-clock budget; a solve stopped by it returns its best certified strategies so far.",
+        description="Wall-clock budget (clamped to the job's time limit less a reserve for the evaluation); "
+        "a solve stopped by it returns its best certified strategies so far.",
     )
     responses: Integer = Field(
         default=4,
@@ -292,7 +294,8 @@ class PolicyGradientParams(StrictInput):
         default=600.0,
         gt=0,
         le=1800,
-        description="Wall-clock budget for training; a solve stopped by it returns the policies so far.",
+        description="Wall-clock budget for training (clamped to the job's time limit less a reserve for "
+        "the evaluation); a solve stopped by it returns the policies so far.",
     )
 
 

@@ -18,6 +18,9 @@ MAX_MATRIX_SIDE = 1000
 MAX_PAYOFF = 1e12
 """|payoff| bound: sums over two million fictitious-play iterations stay far from overflow"""
 BoundedFloat = Annotated[float, Field(ge=-MAX_PAYOFF, le=MAX_PAYOFF, allow_inf_nan=False)]
+MAX_GAME_SECONDS = 600
+"""matrix.solve's and continuous.solve's soft time limit (schemas/job_types.py; a test checks they
+agree): a longer wall-clock budget could never be spent"""
 
 
 def _whole_number_as_int(value: Any) -> Any:
@@ -91,7 +94,11 @@ class MatrixSolveInput(StrictInput):
         default=None, gt=0, description="Fictitious play: stop early once the duality gap is this small."
     )
     max_seconds: FiniteFloat | None = Field(
-        default=None, gt=0, description="Wall-clock budget; a run stopped by it still returns its strategy."
+        default=None,
+        gt=0,
+        le=MAX_GAME_SECONDS,
+        description="Wall-clock budget (at most the job type's time limit, and clamped to what the "
+        "deployment leaves it); a run stopped by it still returns its strategy.",
     )
 
     @field_validator("payoff")
@@ -194,7 +201,13 @@ class ContinuousSolveInput(StrictInput):
         le=2_000_000,
         description="The iteration budget (DeepFP: games; at most 200,000, about 1 ms each).",
     )
-    max_seconds: FiniteFloat | None = Field(default=None, gt=0, description="Wall-clock budget.")
+    max_seconds: FiniteFloat | None = Field(
+        default=None,
+        gt=0,
+        le=MAX_GAME_SECONDS,
+        description="Wall-clock budget (at most the job type's time limit, and clamped to what the "
+        "deployment leaves it); a run stopped by it still returns its strategy.",
+    )
     initial: tuple[BoundedFloat, BoundedFloat] | None = Field(
         default=None, description="Both players' first actions (default: the middle of each range)."
     )
@@ -247,6 +260,11 @@ class SleepInput(StrictInput):
 
     seconds: FiniteFloat = Field(default=1.0, ge=0, le=60)
     steps: Integer = Field(default=10, ge=1, le=10_000)
+    ignore_deadline: bool = Field(
+        default=False,
+        description="Sleep on past the job's deadline into its soft time limit (the last-resort drill); "
+        "by default the sleep ends at the deadline, as every solver's loop does, and succeeds.",
+    )
 
 
 class CrashInput(StrictInput):

@@ -101,7 +101,8 @@ class PolicyTrainingParams(StrictInput):
         gt=0,
         le=MAX_TRAINING_SECONDS,
         description="Wall-clock budget for training; a run stopped by it registers the policy so far (the "
-        "job's limit, 3500 s, leaves the rest for preparing the forests and scoring the held-out ones).",
+        "job's limit, 3500 s, leaves the rest for preparing the forests and scoring the held-out ones; "
+        "a deployment's lower limit clamps it).",
     )
 
 

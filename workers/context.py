@@ -18,8 +18,10 @@ CANCEL_STATUSES = frozenset({"canceling", "canceled", "missing"})
 
 
 class TaskContext:
-    def __init__(self, store: WorkerStore, job_id: str, attempt: int) -> None:
+    def __init__(self, store: WorkerStore, job_id: str, attempt: int, deadline: float | None = None) -> None:
+        """`deadline`: the `time.monotonic()` instant the job's loops end by (engine.jobs.context)."""
         self.store, self.job_id, self.attempt = store, job_id, attempt
+        self.deadline = deadline
         self._last_event = 0.0
         self._status = "running"
 

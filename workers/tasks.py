@@ -17,7 +17,8 @@ from pydantic import ValidationError
 from core.config import get_settings
 from core.logs import job_context
 from engine.jobs import HANDLERS, JobCanceledError
-from schemas.job_types import JOB_TYPES
+from engine.jobs.context import loop_deadline
+from schemas.job_types import JOB_TYPES, time_limits
 from schemas.problems import Problem
 from workers.app import app
 from workers.context import TaskContext
@@ -77,13 +78,29 @@ def execute(task: Task, job_id: str) -> None:
             raise Reject(str(error), requeue=True) from error
 
 
+def soft_time_limit(task: Task, job_type: str) -> float | None:
+    """The task's soft time limit in seconds: Celery's `request.timelimit` is the message's
+    (hard, soft) pair, which the API always sets (service/queue.py); a message without one gets
+    the job type's limits as this deployment caps them."""
+    limits = task.request.timelimit
+    soft = limits[1] if isinstance(limits, list | tuple) and len(limits) > 1 else None
+    if soft is None and job_type in JOB_TYPES:
+        soft = time_limits(JOB_TYPES[job_type], get_settings().max_job_seconds)[0]
+    return float(soft) if soft else None
+
+
 def _run(task: Task, store: WorkerStore, worker: str, job_id: str, job_type: str) -> None:
+    started = time.monotonic()  # the soft limit's clock started as the pool handed us the task
     outcome, attempt = store.start(job_id, worker, os.getpid(), get_settings().max_attempts)
     if outcome != "run":
         log.warning("not running job: %s", outcome, extra={"attempt": attempt})
         return
     log.info("job started", extra={"attempt": attempt, "job_type": job_type})
-    context = TaskContext(store, job_id, attempt)
+    soft = soft_time_limit(task, job_type)
+    # every loop ends here with its result so far, leaving the rest of the soft limit to the work
+    # after it: the soft limit (below) is the last resort, not how a long solve ends
+    deadline = None if soft is None else loop_deadline(started, soft)
+    context = TaskContext(store, job_id, attempt, deadline=deadline)
     try:
         if job_type not in JOB_TYPES or job_type not in HANDLERS:
             raise UnknownJobTypeError(
@@ -96,6 +113,8 @@ def _run(task: Task, store: WorkerStore, worker: str, job_id: str, job_type: str
         _finish(store, job_id, attempt, "canceled", message=str(canceled))
         log.info("job canceled")
     except SoftTimeLimitExceeded:
+        # the last resort: the loops stopped at the deadline, so what overran is the work after
+        # them (or one step longer than the reserve)
         limit = task.request.timelimit
         problem = Problem.make(
             500,

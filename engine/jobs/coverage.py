@@ -27,7 +27,7 @@ from engine.coverage.field import Grid
 from engine.coverage.game import AdversarialCoverageGame, SurveillanceGame, clamp_drones
 from engine.coverage.inputs import BuiltForest, coverage_forest, stored_coverage_forest
 from engine.coverage.rewards import CoverageParams, sensing_quality
-from engine.jobs.context import JobContext, run_with_context, scaled
+from engine.jobs.context import JobContext, clamped_seconds, run_with_context, scaled
 from engine.solvers.base import Budget
 from engine.solvers.coverage_deepfp import CoverageDeepFP, CoverageDeepFPConfig, coverage_deepfp_solver
 from engine.solvers.coverage_exploitability import CoverageBestResponse, exploitability, point_values, thin
@@ -169,9 +169,11 @@ class _Search:
     fields: dict[str, Any]
 
 
-def search_seconds(requested: float) -> float:
-    """The search's wall-clock budget: as asked, within the job type's soft limit less the reserve."""
-    return min(requested, JOB_TYPES["coverage.solve"].soft_time_limit_s - EVALUATION_RESERVE_S)
+def search_seconds(requested: float, context: JobContext) -> float:
+    """The search's wall-clock budget: as asked, within the job type's soft limit less the reserve
+    (library use too) and within the job's deadline (a deployment's lower limit)."""
+    seconds = min(requested, JOB_TYPES["coverage.solve"].soft_time_limit_s - EVALUATION_RESERVE_S)
+    return clamped_seconds(seconds, context, "coverage.solve search")
 
 
 def _surveillance(
@@ -290,7 +292,7 @@ def solve_coverage(params: CoverageSolveInput, context: JobContext) -> CoverageS
     context.progress(0.0, f"building the forest on {params.bins} × {params.bins} bins", {})
     built = build_forest(params.forest, params.bins, context)
     rules = game_params(params.params)
-    seconds = search_seconds(params.budget.max_seconds)
+    seconds = search_seconds(params.budget.max_seconds, context)
     search = (_surveillance if params.mode == "surveillance" else _adversarial)(
         params, built, rules, context, seconds
     )

@@ -8,8 +8,8 @@ import time
 
 import torch
 
-from engine.jobs.context import JobContext, run_with_context
-from engine.solvers.base import Budget
+from engine.jobs.context import JobCanceledError, JobContext, run_with_context
+from engine.solvers.base import Budget, run
 from schemas.games import CrashInput, DebugOutput, SleepInput
 
 
@@ -27,12 +27,24 @@ class SleepStepper:
 
 
 def sleep(params: SleepInput, context: JobContext) -> DebugOutput:
-    """debug.sleep: the shared loop over `steps` sleeps, so cancellation is exercised for real."""
+    """debug.sleep: the shared loop over `steps` sleeps, so cancellation and the deadline are
+    exercised for real (`ignore_deadline`: the soft time limit instead)."""
     stepper = SleepStepper(params.seconds / params.steps)
-    result = run_with_context(stepper, Budget(max_iterations=params.steps), context, "sleep")
+    budget = Budget(max_iterations=params.steps)
+    if params.ignore_deadline:
+
+        def report(iteration: int, fraction: float, metrics: dict[str, float]) -> None:
+            context.progress(fraction, f"sleep: iteration {iteration}", metrics)
+
+        result = run(stepper, budget, on_progress=report, should_stop=context.should_stop)
+        if result.stop_reason == "canceled":
+            raise JobCanceledError(f"canceled after {result.iterations} iterations")
+    else:
+        result = run_with_context(stepper, budget, context, "sleep")
     detail = {
         "slept_s": result.elapsed_s,
         "steps": result.iterations,
+        "stop_reason": result.stop_reason,
         "torch_threads": torch.get_num_threads(),
     }
     return DebugOutput(detail=detail)

@@ -18,7 +18,7 @@ import torch
 
 from engine.games.base import MixedStrategy
 from engine.games.forest import Forest, ForestGame, polar_to_cartesian
-from engine.jobs.context import JobContext, run_with_context, scaled
+from engine.jobs.context import JobContext, clamped_seconds, run_with_context, scaled
 from engine.solvers.base import Budget
 from engine.solvers.deepfp import DeepFPConfig
 from engine.solvers.dlp import DLPConfig, DLPSolver
@@ -293,7 +293,9 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
     defender = _belief_samples(defender_belief, params.params.samples)  # [S, m, 2]
     attacker = _belief_samples(attacker_belief, params.params.samples)  # [S, n, 2]
     belief_epsilon, reweighting_s, response = None, 0.0, None
-    if settings.reweight_seconds > 0:
+    # within what the loop left of the deadline: play that ran into it leaves no time to reweight
+    reweight_seconds = clamped_seconds(settings.reweight_seconds, context, "deepfp reweighting")
+    if reweight_seconds > 0:
         context.progress(0.9, "reweighting the belief: the least exploitable mix over its placements", {})
         reweighting_started = time.perf_counter()
         placements, frequency = frequencies(defender)
@@ -302,7 +304,7 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
             placements,
             frequency,
             torch.unique(attacker.reshape(-1, 2).double(), dim=0),  # [L, 2] the stops the attacker played
-            settings.reweight_seconds,
+            reweight_seconds,
             should_stop=context.should_stop,
         )
         belief_epsilon = mix.average_exploitability
@@ -315,7 +317,7 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
                 defender, response = candidate, scored
         reweighting_s = time.perf_counter() - reweighting_started
     context.progress(
-        0.95 if settings.reweight_seconds > 0 else 0.9,
+        0.95 if reweight_seconds > 0 else 0.9,
         f"evaluating: the exact best response to {params.params.samples} belief samples",
         {},
     )

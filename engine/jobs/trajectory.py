@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from engine.jobs.context import JobCanceledError, JobContext, run_with_context
+from engine.jobs.context import JobCanceledError, JobContext, clamped_seconds, run_with_context
 from engine.solvers.base import Budget
 from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint
 from engine.trajectories.data import (
@@ -170,7 +170,8 @@ def train_trajectory(params: TrajectoryTrainInput, context: JobContext) -> Traje
         splits["val"],
         config,
         should_stop=context.should_stop,
-        max_seconds=params.training.max_seconds,
+        # checked every batch, so an epoch that would run past the job's deadline is cut short too
+        max_seconds=clamped_seconds(params.training.max_seconds, context, "training"),
         score_initial=params.init_model is not None,
         device=current_device(),
     )

@@ -1,7 +1,7 @@
 """The solver interface and the one loop that drives every solver.
 
-The loop owns budgets (iterations, wall clock), progress reporting, cooperative cancellation and
-the convergence curve, so each algorithm only says how to take one step.
+The loop owns budgets (iterations, wall clock, the job's deadline), progress reporting, cooperative
+cancellation and the convergence curve, so each algorithm only says how to take one step.
 """
 
 from __future__ import annotations
@@ -73,15 +73,23 @@ def run(
     should_stop: Callable[[], bool] | None = None,
     progress_interval_s: float = 0.5,
     curve_points: int = 200,
+    deadline: float | None = None,
 ) -> RunResult:
     """Step `solver` until it converges, the budget is spent or `should_stop()` says so.
 
     `should_stop` and `on_progress` are called between iterations at most every
     `progress_interval_s` (they may touch the network), and always after the last iteration.
+    `deadline` (a `time.monotonic()` instant, the job's: `JobContext.deadline`) ends the run with
+    'time' whatever `budget.max_seconds` asks, so a solver past its job's time still returns its
+    strategy so far; at least one iteration is always taken.
     """
     if budget.max_iterations < 1:
         raise ValueError("the iteration budget must be at least 1")
     started = time.monotonic()
+    max_seconds = budget.max_seconds
+    if deadline is not None:
+        left = max(deadline - started, 0.0)
+        max_seconds = left if max_seconds is None else min(max_seconds, left)
     next_report = started + progress_interval_s
     # Log-spaced recording keeps both the early transient and the tail of a long run in ~curve_points rows.
     growth = math.exp(math.log(max(budget.max_iterations, 2)) / max(curve_points - 1, 1))
@@ -101,7 +109,7 @@ def run(
             stop_reason = "converged"
             break
         now = time.monotonic()
-        if budget.max_seconds is not None and now - started >= budget.max_seconds:
+        if max_seconds is not None and now - started >= max_seconds:
             stop_reason = "time"
             break
         if now >= next_report:
@@ -110,7 +118,8 @@ def run(
                 stop_reason = "canceled"
                 break
             if on_progress is not None:
-                on_progress(iteration, _fraction(iteration, now - started, budget), metrics)
+                fraction = _fraction(iteration, now - started, budget.max_iterations, max_seconds)
+                on_progress(iteration, fraction, metrics)
     if curve and curve[-1]["iteration"] != iteration:
         curve.append({"iteration": float(iteration), **metrics})
     elapsed = time.monotonic() - started
@@ -121,8 +130,8 @@ def run(
     )
 
 
-def _fraction(iteration: int, elapsed_s: float, budget: Budget) -> float:
-    fraction = iteration / budget.max_iterations
-    if budget.max_seconds:
-        fraction = max(fraction, elapsed_s / budget.max_seconds)
+def _fraction(iteration: int, elapsed_s: float, max_iterations: int, max_seconds: float | None) -> float:
+    fraction = iteration / max_iterations
+    if max_seconds:
+        fraction = max(fraction, elapsed_s / max_seconds)
     return min(fraction, 1.0)

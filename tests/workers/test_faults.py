@@ -121,7 +121,8 @@ def test_restarting_the_api_loses_nothing(make_stack: Callable[..., Stack]) -> N
 def test_soft_time_limit_fails_the_job_cleanly(make_stack: Callable[..., Stack]) -> None:
     stack = make_stack(env={"INTERPLAY_MAX_JOB_SECONDS": "3"}).start()
     with Client(stack.url, poll_interval=0.05) as client:
-        job = client.jobs.create("debug.sleep", {"seconds": 30, "steps": 30})
+        # past the deadline the sleep would end with its result so far, as every loop: the drill sleeps on
+        job = client.jobs.create("debug.sleep", {"seconds": 30, "steps": 30, "ignore_deadline": True})
         with pytest.raises(JobFailed) as failure:
             client.jobs.wait(job.id, timeout=30)
         assert failure.value.job.error.code == "time_limit_exceeded"
