@@ -3,11 +3,23 @@
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, Strict, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    Strict,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from schemas.games import Integer, OptionalInteger, StrictInput, when, when_given
 
@@ -276,6 +288,40 @@ class CVMOptions(StrictInput):
 
 
 MODEL_OPTIONS: dict[str, type[StrictInput]] = {"fqa": FQAOptions, "vlstm": VLSTMOptions, "cvm": CVMOptions}
+
+PAIR_BUDGET = 8192
+"""engine/trajectories/batch.py's PAIR_BUDGET (the schemas cannot import it; a test checks they
+agree): training runs a batch in chunks of at most this many agent pairs, or one larger scene alone"""
+MAX_TRAINING_PAIR_BYTES = 2 * 1024**3
+"""FQA training's pair tensors of one chunk, as `fqa_pair_bytes` estimates them (a worker's peak,
+beside some 0.3 GB of process): the default options need 0.72 GB on the named datasets and 1.0 GB
+on custom data of MAX_WINDOW_AGENTS agents; decisions = key_dim = 32 alone would need 7.3 GB"""
+
+
+def fqa_pair_floats(options: FQAOptions) -> float:
+    """Floats autograd keeps per agent pair per step in FQA training: fitted to measured peaks (one
+    60-agent scene a step, each option raised alone from the defaults; 730 at the defaults, close
+    to the 650 that 100 and 200 agents measured, and above the 12,000 measured at every option's
+    largest), so an upper estimate."""
+    decisions = options.decisions + (1 if options.human_knowledge else 0)
+    return (
+        options.hidden
+        + 6 * options.decisions * options.key_dim
+        + 4 * options.response_hidden
+        + 5.5 * decisions * options.response_dim
+        + 2.5 * options.attention
+    )
+
+
+def fqa_pair_bytes(options: FQAOptions, custom: bool) -> float:
+    """Training's pair tensors in one chunk: the pairs of PAIR_BUDGET, or of one window of custom
+    data's MAX_WINDOW_AGENTS (the named datasets' windows hold at most 65 agents, 4,225 pairs), over
+    the longest window's steps (custom data's are 20 or 21 frames, nba's 30)."""
+    pairs = max(PAIR_BUDGET, MAX_WINDOW_AGENTS**2) if custom else PAIR_BUDGET
+    steps = 21 if custom else 30
+    return pairs * steps * fqa_pair_floats(options) * 4
+
+
 DatasetName = Literal["eth_ucy", "fqa_ethucy", "fqa_ngsim", "nba", "charges", "collisions"]
 """the datasets a model may be trained on"""
 EvaluationDatasetName = Literal[DatasetName, "trajnet_dev"]
@@ -331,7 +377,8 @@ class TrainingParams(StrictInput):
         default=3000,
         gt=0,
         le=3300,
-        description="Wall-clock budget (checked every batch; the job's limit is 3500 s).",
+        description="Wall-clock budget (checked every batch; clamped to the job's time limit, 3500 s, "
+        "less a reserve for the final scores).",
     )
 
     @model_validator(mode="after")
@@ -341,11 +388,114 @@ class TrainingParams(StrictInput):
         return self
 
 
+# Custom data is windowed on dense grids and trained on pair tensors, so its sizes are capped here
+# (a 422 at submit, naming data.rows) and not found out by a worker's OOM. The shipped datasets'
+# largest file, NGSIM us-101_1, has 64,443 rows, 5,357 frames, 5,615 agents (a 30M-cell grid) and
+# at most 15 agents in a frame; ETH-UCY's students001 has 75 in a frame.
+MAX_TRAJECTORY_ROWS = 200_000
+"""rows of custom data (3× us-101_1's; a 20 MB body could hold 2 million short ones)"""
+MAX_TRAJECTORY_AGENTS = 20_000
+"""distinct agent ids in custom data"""
+MAX_TRAJECTORY_FRAMES = 20_000
+"""distinct frame ids in custom data (windowing loops over them: one window each)"""
+MAX_TRAJECTORY_GRID = 40_000_000
+"""agents × frames: windowing (engine/trajectories/data.py `_grid`) holds the rows as dense [agents,
+frames] float64 positions and a mask, 17 bytes a cell: 680 MB at this cap"""
+MAX_WINDOW_AGENTS = 128
+"""agents in one frame, so in any window (both protocols keep only agents present at one of its
+frames): training's pair tensors grow with its square (measured: a one-scene step of FQA with the
+default options takes 0.55 GB at 100 agents, 2 GB at 200; about 0.85 GB at 128)"""
+
+
+def _data_rows(rows: str | list[tuple[float, float, float, float]]) -> list[tuple[float, float]]:
+    """(frame, agent) of each row, checked as the engine will read them (engine/trajectories/data.py
+    `parse_rows`): text lines of 4 numbers, or JSON rows in the text, all finite; a ValueError
+    names the first bad one, or says there are more than MAX_TRAJECTORY_ROWS."""
+    if isinstance(rows, list):  # JSON rows of the body: the schema checked them
+        if len(rows) > MAX_TRAJECTORY_ROWS:
+            raise ValueError(f"{len(rows):,} rows; custom data takes at most {MAX_TRAJECTORY_ROWS:,}")
+        return [(frame, agent) for frame, agent, _, _ in rows]
+    is_json = rows.lstrip().startswith("[")
+    if is_json:
+        try:
+            parsed = json.loads(rows)
+        except (ValueError, RecursionError) as error:  # not JSON, or nested past the parser's depth
+            raise ValueError(f"JSON rows are not valid JSON: {error}") from error
+    else:
+        parsed = [parts for parts in map(str.split, rows.splitlines()) if parts]
+    if len(parsed) > MAX_TRAJECTORY_ROWS:
+        raise ValueError(f"{len(parsed):,} rows; custom data takes at most {MAX_TRAJECTORY_ROWS:,}")
+    try:  # in bulk; row by row only to name a bad one
+        values = [(float(f), float(a), float(x), float(y)) for f, a, x, y in parsed]
+        good = all(type(row) is list for row in parsed) and all(
+            map(math.isfinite, itertools.chain.from_iterable(values))
+        )
+    except (TypeError, ValueError, OverflowError):  # not 4 values, "x", an integer past float's range
+        good = False
+    if good:
+        return [(frame, agent) for frame, agent, _, _ in values]
+    if is_json:
+        index = next(index for index, row in enumerate(parsed) if _finite_numbers(row) is None)
+        raise ValueError(f"row {index} is not 4 finite numbers [frame, agent, x, y]")
+    number = next(
+        number
+        for number, line in enumerate(rows.splitlines(), start=1)
+        if line.split() and _finite_numbers(line.split()) is None
+    )
+    raise ValueError(f"line {number} is not 4 finite numbers 'frame agent x y'")
+
+
+def _finite_numbers(values: Any) -> list[float] | None:
+    """A row of 4 numbers (or number strings) as floats; None unless it is, all finite."""
+    if type(values) is not list or len(values) != 4:
+        return None
+    try:
+        numbers = [float(value) for value in values]
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return numbers if all(map(math.isfinite, numbers)) else None
+
+
+def check_trajectory_rows(rows: str | list[tuple[float, float, float, float]]) -> None:
+    """Every cap on custom rows (a ValueError naming the one exceeded): rows, distinct agents and
+    frames, their grid, agents in one frame."""
+    frames: dict[float, set[float]] = {}  # frame -> its agents (a row repeated is one cell)
+    for frame, agent in _data_rows(rows):
+        present = frames.get(frame)
+        if present is None:
+            frames[frame] = present = set()
+        present.add(agent)
+    agents = set().union(*frames.values())
+    crowds = {frame: len(present) for frame, present in frames.items()}
+    if len(agents) > MAX_TRAJECTORY_AGENTS:
+        raise ValueError(
+            f"{len(agents):,} distinct agents; custom data takes at most {MAX_TRAJECTORY_AGENTS:,}"
+        )
+    if len(crowds) > MAX_TRAJECTORY_FRAMES:
+        raise ValueError(
+            f"{len(crowds):,} distinct frames; custom data takes at most {MAX_TRAJECTORY_FRAMES:,}"
+        )
+    if len(agents) * len(crowds) > MAX_TRAJECTORY_GRID:
+        raise ValueError(
+            f"{len(agents):,} agents × {len(crowds):,} frames is a grid of {len(agents) * len(crowds):,} "
+            f"cells; at most {MAX_TRAJECTORY_GRID:,} (split the file by time)"
+        )
+    if crowds:
+        frame = max(crowds, key=crowds.__getitem__)
+        if (crowd := crowds[frame]) > MAX_WINDOW_AGENTS:
+            raise ValueError(
+                f"frame {frame:g} has {crowd:,} agents; a window takes at most {MAX_WINDOW_AGENTS}"
+            )
+
+
 class TrajectoryData(StrictInput):
     """A user's own trajectories: `frame agent x y` rows (text, whitespace separated, or JSON rows)."""
 
     rows: str | list[tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]] = Field(
-        description="'frame agent x y' lines, or [[frame, agent, x, y], ...]."
+        description=f"'frame agent x y' lines, or [[frame, agent, x, y], ...]: at most "
+        f"{MAX_TRAJECTORY_ROWS:,} rows, {MAX_TRAJECTORY_AGENTS:,} distinct agents, "
+        f"{MAX_TRAJECTORY_FRAMES:,} distinct frames, {MAX_TRAJECTORY_GRID:,} agents × frames and "
+        f"{MAX_WINDOW_AGENTS} agents in one frame.",
     )
     protocol: Literal["social_gan", "fqa"] = Field(
         default="social_gan",
@@ -354,6 +504,14 @@ class TrajectoryData(StrictInput):
     scale: float = Field(
         default=1.0, gt=0, description="Divide positions by this before the model sees them."
     )
+
+    @field_validator("rows")
+    @classmethod
+    def _bounded(
+        cls, rows: str | list[tuple[float, float, float, float]]
+    ) -> str | list[tuple[float, float, float, float]]:
+        check_trajectory_rows(rows)
+        return rows
 
 
 def _training_rules(schema: dict[str, Any]) -> None:
@@ -409,6 +567,26 @@ class TrajectoryTrainInput(StrictInput):
         le=20_000,
         description="Scenes to generate for charges / collisions (default: thesis).",
     )
+
+    @field_validator("model_options")
+    @classmethod
+    def _fits_in_memory(cls, options: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        if info.data.get("model", "fqa") != "fqa" or info.data.get("init_model") is not None:
+            return options  # no pair tensors, or the checkpoint's config (one this check passed)
+        try:
+            config = FQAOptions.model_validate(options, strict=True)
+        except ValidationError:
+            return options  # _consistent reports it
+        if not config.interactions:
+            return options
+        needed = fqa_pair_bytes(config, custom=info.data.get("dataset") == "custom")
+        if needed > MAX_TRAINING_PAIR_BYTES:
+            raise ValueError(
+                f"FQA training with these options would hold about {needed / 1024**3:.1f} GiB of pair "
+                f"tensors at once; at most {MAX_TRAINING_PAIR_BYTES / 1024**3:.0f} GiB: lower decisions × "
+                "key_dim, response_dim, response_hidden, attention or hidden"
+            )
+        return options
 
     @model_validator(mode="after")
     def _consistent(self) -> TrajectoryTrainInput:

@@ -142,7 +142,9 @@ def fqa_windows(
         keep = (window_mask.sum(axis=1) >= window / 2) & window_mask[:, observed_steps - 3]
         if not keep.any():
             continue
-        window_positions = positions[keep][:, index] * window_mask[keep][..., None]  # [n, W, 2]
+        # the kept agents' rows of the window only: a copy of all their frames first would cost
+        # agents × frames per window, quadratic in a long file
+        window_positions = positions[np.ix_(keep, index)] * window_mask[keep][..., None]  # [n, W, 2]
         scenes.append(
             Scene(
                 window_positions.astype(np.float32),
