@@ -11,6 +11,9 @@ $(STAMP): pyproject.toml
 	# torch first and pinned: it is the CPU build on this machine's disk; anything looser pulls CUDA.
 	$(BIN)/pip install --quiet --disable-pip-version-check torch==2.13.0
 	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[server,engine,test]'
+	# The browser tests drive Debian's chromium: Playwright cannot download one here.
+	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium) \
+		|| echo "no chromium: the browser tests will be skipped (fail under CI)"
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -10,6 +10,7 @@ from typing import Any
 
 import redis.asyncio as aioredis
 from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
 from redis.exceptions import RedisError
 
 from core.config import Settings, get_settings
@@ -26,7 +27,7 @@ from service.middleware import (
 from service.openapi import build_openapi, operation_id
 from service.problems import install_handlers
 from service.queue import TaskMessages
-from service.routes import forests, jobs, models, predictions, system
+from service.routes import forests, jobs, models, page, predictions, system
 from service.store import ForestStore, JobStore, SubmitLimits
 
 log = logging.getLogger(__name__)
@@ -92,6 +93,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(models.router)
     app.include_router(predictions.router)
     app.include_router(system.router)
+    app.include_router(page.router)
+    app.mount("/static", StaticFiles(directory=page.STATIC_DIR), name="static")
 
     # Innermost first: the fair share and the submit gate need the owner the guard decides.
     app.add_middleware(FairShareMiddleware, per_owner=settings.max_requests_in_flight)

@@ -117,7 +117,8 @@ class FairShareMiddleware:
     otherwise make everyone else's request wait behind 50 of its own. A submit that asks to wait
     for its job (`Prefer: wait`) is not counted while it waits: every such submit spends one of
     the key's rate-limited tokens, and they are meant to be many and long; nor is a long poll
-    of one job (`GET /v1/jobs/{id}` with `Prefer: wait`), which holds no CPU while it waits.
+    of one job (`GET /v1/jobs/{id}` with `Prefer: wait`) or its event stream, which hold no CPU
+    while they wait.
     """
 
     def __init__(self, app: ASGIApp, per_owner: int) -> None:
@@ -135,6 +136,8 @@ class FairShareMiddleware:
 
 
 def _waits(scope: Scope) -> bool:
+    if scope["method"] == "GET" and scope["path"].endswith("/events/stream"):
+        return True  # a live event stream: long, and idle between events
     return scope["method"] in ("GET", "POST") and any(
         name == b"prefer" and b"wait" in value.lower() for name, value in scope.get("headers", [])
     )
@@ -171,9 +174,15 @@ class SubmitGateMiddleware:
 
 
 PUBLIC_PATHS = frozenset(
-    {"/v1/health", "/v1/ready", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
+    {"/", "/v1/health", "/v1/ready", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
 )
-"""answered without a key: liveness, readiness and the API's own description"""
+"""answered without a key: the page, liveness, readiness and the API's own description"""
+PUBLIC_PREFIXES = ("/static/",)
+"""the page's files"""
+
+
+def _public(path: str) -> bool:
+    return path in PUBLIC_PATHS or path.startswith(PUBLIC_PREFIXES)
 
 
 def presented_key(headers: dict[bytes, bytes]) -> str | None:
@@ -226,7 +235,7 @@ class AccessGuardMiddleware:
         key = presented_key(headers)
         if key is not None and any(hmac.compare_digest(key.encode(), known) for known in self.keys):
             state["owner"] = owner_of(key)
-        elif scope.get("path") not in PUBLIC_PATHS:
+        elif not _public(scope.get("path", "")):
             detail = "a valid API key is required: send 'Authorization: Bearer <key>'"
             challenge = [(b"www-authenticate", b"Bearer")]
             await send_problem(scope, send, 401, "invalid_api_key", "Unauthorized", detail, challenge)

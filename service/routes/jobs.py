@@ -10,9 +10,11 @@ import logging
 import re
 import time
 import uuid
+from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Path, Query, Request, Response
+from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, TypeAdapter, ValidationError, create_model
 from redis.exceptions import RedisError
 
@@ -354,6 +356,86 @@ async def job_events(
     """The job's log: lifecycle, progress and solver messages, oldest first."""
     await _owned(store, job_id, owner)
     return await store.events(job_id, after, limit)
+
+
+STREAM_POLL_S = 0.25
+STREAM_HEARTBEAT_S = 15.0
+STREAM_MAX_S = 600.0
+"""a stream ends after this long even if its job has not (EventSource reconnects with Last-Event-ID)"""
+
+
+@router.get(
+    "/{job_id}/events/stream",
+    operation_id="jobs-events-stream",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "description": "Server-sent events: one `id: <seq>`, `event: <type>`, `data: <event JSON>` "
+            "message per event, oldest first, as they happen; an `end` event once the job finished "
+            "and every event was sent. Reconnect with `Last-Event-ID` (or `after`) to go on.",
+            "content": {
+                "text/event-stream": {
+                    "schema": {  # one server-sent event
+                        "type": "object",
+                        "required": ["event", "data"],
+                        "properties": {
+                            "id": {"type": "string", "description": "The event's seq."},
+                            "event": {"type": "string", "description": "The event's type, or 'end'."},
+                            "data": {"type": "string", "description": "The event as JSON."},
+                        },
+                    }
+                }
+            },
+        },
+        **problem_responses(401, 404, 422, 503),
+    },
+)
+async def job_events_stream(
+    job_id: JobId,
+    store: StoreDep,
+    owner: OwnerDep,
+    after: Annotated[int, Query(ge=0, le=10_000_000, description="Only events with seq > after.")] = 0,
+    last_event_id: Annotated[
+        str | None, Header(max_length=20, description="The last seq received (a reconnecting EventSource).")
+    ] = None,
+) -> StreamingResponse:
+    """The job's events as a server-sent event stream, live until the job finishes."""
+    await _owned(store, job_id, owner)
+    if last_event_id is not None and last_event_id.isdigit():
+        after = max(after, int(last_event_id))
+    return StreamingResponse(
+        _event_stream(store, job_id, owner, after),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
+
+
+async def _event_stream(store: JobStore, job_id: str, owner: str, after: int) -> AsyncIterator[bytes]:
+    """Polls the events list and the status alone (a few bytes) every STREAM_POLL_S."""
+    started = last_sent = time.monotonic()
+    seen = after
+    while True:
+        try:
+            events = await store.events(job_id, seen, 1000)
+            status = await store.status(job_id, owner)
+        except RedisError:
+            yield b'event: error\ndata: {"detail": "the job store is unreachable"}\n\n'
+            return
+        for event in events:
+            seen = event.seq
+            yield f"id: {event.seq}\nevent: {event.type}\ndata: {event.model_dump_json()}\n\n".encode()
+            last_sent = time.monotonic()
+        if status is None or (status in FINISHED_STATUSES and not events):
+            yield f"event: end\ndata: {json.dumps({'status': status or 'deleted'})}\n\n".encode()
+            return
+        now = time.monotonic()
+        if now - started > STREAM_MAX_S:
+            return
+        if now - last_sent > STREAM_HEARTBEAT_S:
+            yield b": keep-alive\n\n"
+            last_sent = now
+        if not events:
+            await asyncio.sleep(STREAM_POLL_S)
 
 
 @router.get(

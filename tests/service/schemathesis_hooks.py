@@ -52,6 +52,30 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
     "jobs-create": [
         Inexpressible(
             422,
+            "validation_error",
+            "/input/data/rows",
+            r"rows; custom data takes at most|distinct (agents|frames)|is a grid of"
+            r"|agents; a window takes at most|is not 4 finite numbers|not valid JSON",
+            "custom trajectory rows are capped by what they hold (distinct agents and frames, agents per "
+            "frame) and must parse: properties of the rows' contents, not of their JSON shape",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/model_options",
+            "GiB of pair tensors",
+            "FQA options are refused when their pair tensors would not fit in memory: a product of several "
+            "fields, which JSON Schema cannot bound",
+        ),
+        Inexpressible(
+            429,
+            "model_quota_exceeded",
+            "/input/name",
+            "trained models, its limit",
+            "a key's trained-model quota depends on what it registered: state, not shape",
+        ),
+        Inexpressible(
+            422,
             "forest_not_found",
             r"/input/forests?(/uploaded/\d+)?",
             "no forest",

@@ -223,3 +223,36 @@ def test_list_filters_by_status_and_type(client: Client) -> None:
     ids = {job.id for job in page.data}
     assert canceled.id in ids and done.id not in ids
     assert all(job.type == "debug.sleep" and job.status == "canceled" for job in page.data)
+
+
+def _read_stream(
+    stack: Stack, job_id: str, headers: dict[str, str] | None = None
+) -> list[tuple[str, str, dict]]:
+    """(id, event, data) of each server-sent event until the stream ends."""
+    messages, fields = [], {}
+    url = f"{stack.url}/v1/jobs/{job_id}/events/stream"
+    with httpx.stream("GET", url, headers=headers or {}, timeout=60) as response:
+        assert response.status_code == 200
+        assert response.headers["content-type"].startswith("text/event-stream")
+        for line in response.iter_lines():
+            if not line:
+                if fields:
+                    messages.append((fields.get("id", ""), fields["event"], json.loads(fields["data"])))
+                fields = {}
+            elif not line.startswith(":"):
+                name, _, value = line.partition(": ")
+                fields[name] = value
+    return messages
+
+
+def test_events_stream_live_and_resume_from_the_last_id(stack: Stack) -> None:
+    job = post_job(stack, {"type": "debug.sleep", "input": {"seconds": 3, "steps": 6}}).json()
+    streamed = _read_stream(stack, job["id"])
+    assert streamed[-1][1] == "end" and streamed[-1][2] == {"status": "succeeded"}
+    logged = httpx.get(f"{stack.url}/v1/jobs/{job['id']}/events").json()
+    assert [(str(e["seq"]), e["type"]) for e in logged] == [(m[0], m[1]) for m in streamed[:-1]]
+    assert any(m[1] == "progress" for m in streamed)
+    resumed = _read_stream(stack, job["id"], {"Last-Event-ID": str(len(logged) - 1)})
+    assert [m[1] for m in resumed] == [logged[-1]["type"], "end"]
+    missing = httpx.get(f"{stack.url}/v1/jobs/{uuid.uuid4()}/events/stream")
+    assert missing.status_code == 404

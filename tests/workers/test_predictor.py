@@ -17,7 +17,7 @@ from workers.predictor import answer
 class CVMOnly:
     """The part of ModelCache that `answer` uses, with the built-in model only."""
 
-    def get(self, name: str) -> tuple[TrajectoryModel, dict[str, Any]]:
+    def get(self, name: str, owner: str = "public") -> tuple[TrajectoryModel, dict[str, Any]]:
         if name != "cvm":
             raise KeyError(name)
         return build_model("cvm"), {"scale": 1.0, "unit": ""}
