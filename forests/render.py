@@ -1,4 +1,6 @@
-"""PNG pictures of forests and strategies, in the style of the thesis's figures (Pillow only).
+"""PNG pictures the API draws itself (Pillow only: the API process never imports matplotlib):
+a stored forest (`GET /v1/forests/{id}/image.png`) and predicted trajectories
+(`POST /v1/predictions?plot=1`). The job artifacts are drawn on the workers by forests/plots.py.
 
 Trees green (darker = denser), guard samples blue, lumberjack samples red, the best-response
 lumberjack's stop and radial path highlighted in orange.
@@ -63,74 +65,6 @@ def render_forest(
         stop = _polar_pixel(point, size)
         draw.line((edge, stop), fill=(255, 140, 0), width=3)
         draw.ellipse((stop[0] - 6, stop[1] - 6, stop[0] + 6, stop[1] + 6), outline=(255, 140, 0), width=3)
-    buffer = io.BytesIO()
-    canvas.save(buffer, format="PNG")
-    return buffer.getvalue()
-
-
-def render_curves(
-    panels: Sequence[tuple[str, Sequence[tuple[float, float]]]],
-    x_label: str,
-    width: int = 640,
-    panel_height: int = 220,
-) -> bytes:
-    """A PNG of line charts stacked vertically: each panel is (title, [(x, y), ...])."""
-    margin_left, margin_right, margin_top, margin_bottom = 70, 20, 26, 34
-    canvas = Image.new("RGB", (width, panel_height * len(panels)), "white")
-    draw = ImageDraw.Draw(canvas)
-    for index, (title, points) in enumerate(panels):
-        top = index * panel_height
-        left, right = margin_left, width - margin_right
-        plot_top, plot_bottom = top + margin_top, top + panel_height - margin_bottom
-        draw.text((left, top + 6), title, fill="black")
-        draw.rectangle((left, plot_top, right, plot_bottom), outline=(160, 160, 160))
-        finite = [(x, y) for x, y in points if math.isfinite(x) and math.isfinite(y)]
-        if not finite:
-            draw.text((left + 10, plot_top + 10), "no data", fill=(120, 120, 120))
-            continue
-        xs, ys = [x for x, _ in finite], [y for _, y in finite]
-        x_low, x_high = min(xs), max(xs)
-        y_low, y_high = min(ys), max(ys)
-        if x_high == x_low:
-            x_high = x_low + 1
-        if y_high == y_low:
-            y_low, y_high = y_low - 1, y_high + 1
-        pad = 0.05 * (y_high - y_low)
-        y_low, y_high = y_low - pad, y_high + pad
-
-        def pixel(
-            x: float,
-            y: float,
-            x_low: float = x_low,
-            x_high: float = x_high,
-            y_low: float = y_low,
-            y_high: float = y_high,
-            top: float = plot_top,
-            bottom: float = plot_bottom,
-            left: float = left,
-            right: float = right,
-        ) -> tuple[float, float]:
-            return (
-                left + (x - x_low) / (x_high - x_low) * (right - left),
-                bottom - (y - y_low) / (y_high - y_low) * (bottom - top),
-            )
-
-        for fraction in (0.0, 0.5, 1.0):
-            y_tick = y_low + fraction * (y_high - y_low)
-            _, y_pixel = pixel(x_low, y_tick)
-            draw.text((4, y_pixel - 6), f"{y_tick:.4g}", fill="black")
-            x_tick = x_low + fraction * (x_high - x_low)
-            x_pixel, _ = pixel(x_tick, y_low)
-            draw.text((x_pixel - 12, plot_bottom + 4), f"{x_tick:.4g}", fill="black")
-        draw.text((right - 60, plot_bottom + 18), x_label, fill="black")
-        draw.line(
-            [pixel(x, y) for x, y in finite] if len(finite) > 1 else [pixel(*finite[0])] * 2,
-            fill=(30, 90, 200),
-            width=2,
-        )
-        for x, y in finite:
-            px, py = pixel(x, y)
-            draw.ellipse((px - 2, py - 2, px + 2, py + 2), fill=(30, 90, 200))
     buffer = io.BytesIO()
     canvas.save(buffer, format="PNG")
     return buffer.getvalue()

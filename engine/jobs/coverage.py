@@ -10,7 +10,8 @@ stored forest's disc and trees), then:
   response, and the expected rewards under both strategies (never with the μ term).
 
 `coverage.evaluate` scores given samples the same way, on the same thinned samples, so evaluating a
-solve's samples reproduces its numbers. Both save `coverage.png`.
+solve's samples reproduces its numbers. Both save `coverage.png` and `coverage.svg`
+(forests/plots.py).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from engine.solvers.base import Budget
 from engine.solvers.coverage_deepfp import CoverageDeepFP, CoverageDeepFPConfig, coverage_deepfp_solver
 from engine.solvers.coverage_exploitability import CoverageBestResponse, exploitability, point_values, thin
 from engine.solvers.coverage_search import SURVEILLANCE_ALGORITHMS, service_config
-from forests.coverage_render import Disc, render_coverage
+from forests.plots import Disc, Picture, number, plot_coverage
 from schemas.coverage import (
     CoverageEvaluateInput,
     CoverageEvaluateOutput,
@@ -53,7 +54,7 @@ EXPLOITABILITY_SAMPLES = 1000
 REWARD_SAMPLES = 1000
 """samples of each side the expected rewards of two mixed strategies are computed over"""
 PICTURE_SAMPLES = 300
-"""samples of each side drawn in coverage.png"""
+"""samples of each side drawn in coverage.png (the drones' as a raster, the lumberjacks' as points)"""
 
 
 def build_forest(forest: str | CoverageForestInput, bins: int, context: JobContext) -> BuiltForest:
@@ -132,9 +133,10 @@ def _picture(
     attacker: Tensor | None,
     best_response: list[list[float]] | None,
     title: str,
-) -> bytes:
+) -> Picture:
     shown = thin(defender, PICTURE_SAMPLES)
-    return render_coverage(
+    projection = built.projection
+    return plot_coverage(
         built.forest.mass.numpy(),
         built.rings,
         discs=_discs(shown, params),
@@ -143,7 +145,23 @@ def _picture(
         best_response=best_response or [],
         chop_radius=params.chop_radius,
         title=title,
+        unit="" if projection is None else f"1 unit = {projection.metres_per_unit:.0f} m",
     )
+
+
+def _numbers(fields: dict[str, Any]) -> str:
+    """The title's second line: a surveillance answer's reward, an adversarial one's ε_D and rewards."""
+    shown = []
+    if "reward" in fields:
+        shown.append(f"reward = {number(fields['reward'])}")
+        if "coverage_fraction" in fields:
+            shown[-1] += f" ({100 * fields['coverage_fraction']:.1f}% of the trees)"
+    if "exploitability" in fields:
+        shown.append(f"ε_D = {number(fields['exploitability'])}")
+    if "rewards" in fields:
+        r_defender, r_attacker = fields["rewards"]
+        shown.append(f"r_D = {number(r_defender)}, r_A = {number(r_attacker)}")
+    return ", ".join(shown)
 
 
 def _response_fields(response: CoverageBestResponse, projection: Projection | None) -> dict[str, Any]:
@@ -299,9 +317,10 @@ def solve_coverage(params: CoverageSolveInput, context: JobContext) -> CoverageS
     title = f"coverage.solve {params.mode} {params.algorithm}: m = {params.drones}" + (
         f", n = {params.lumberjacks}" if params.lumberjacks else ""
     )
+    title += f"\n{_numbers(search.fields)}"
     best = search.fields.get("best_response")
     picture = _picture(built, rules, search.defender, search.attacker, best, title)
-    context.save_artifact("coverage.png", picture, "image/png")
+    picture.save(context.save_artifact, "coverage")
     return CoverageSolveOutput(
         mode=params.mode,
         algorithm=params.algorithm,
@@ -379,10 +398,11 @@ def evaluate_coverage(params: CoverageEvaluateInput, context: JobContext) -> Cov
         else:
             fields["rewards"] = [-response.total, response.total]
             fields["rewards_against"] = "best_response"
-    title = f"coverage.evaluate {params.mode}: m = {defender.shape[1]}"
-    context.save_artifact(
-        "coverage.png", _picture(built, rules, defender, attacker, best, title), "image/png"
+    title = f"coverage.evaluate {params.mode}: m = {defender.shape[1]}" + (
+        f", n = {params.lumberjacks}" if params.mode == "adversarial" else ""
     )
+    title += f"\n{_numbers(fields)}"
+    _picture(built, rules, defender, attacker, best, title).save(context.save_artifact, "coverage")
     return CoverageEvaluateOutput(
         mode=params.mode,
         trees_total=built.forest.total,

@@ -3,7 +3,8 @@
 
 Every solver answers the same output (`forest_output`): samples of both sides, the exact
 attacker best response and ε_D, the defender's best response and ε_A with the duality gap (a
-certificate for one guard), the value and `strategy.png`, plus fields of its own.
+certificate for one guard), the value and `strategy.png` (with `strategy.svg`: forests/plots.py),
+plus fields of its own; the iterative solvers add `convergence.png` and `.svg`.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ from engine.solvers.forest_policy import load_policy, policy_strategy
 from engine.solvers.forest_reweight import least_exploitable_mix
 from engine.solvers.optgradfp import FOREST_SETTINGS, PolicyGradientConfig, PolicyGradientFP
 from engine.solvers.policies import ForestCNN, FreeParameters, LogitNormalPolicy, forest_image
+from forests.plots import Panel, Picture, number, plot_curves, plot_forest
 from forests.records import ForestData
-from forests.render import render_curves, render_forest
 from schemas.forests import (
     POLICY_GRADIENT_ALGORITHMS,
     DeepFPParams,
@@ -59,6 +60,9 @@ and what it certifies is the mixes rounded to the samples, which coarse rounding
 points, which the evaluator merges."""
 MAX_OUTPUT_POSITIONS = 200_000
 """samples × resources of one side in an output, as an input strategy may hold"""
+PICTURE_POSITIONS = 400
+"""positions of each side drawn in strategy.png (samples evenly thinned): enough to see the mix, few
+enough to see the forest and keep strategy.svg small"""
 
 
 def forest_from_data(data: ForestData) -> Forest:
@@ -104,20 +108,37 @@ def _strategy_out(samples: torch.Tensor) -> StrategyOut:
     return StrategyOut(samples=samples.tolist(), density=resource_densities(samples))
 
 
+def _shown(samples: torch.Tensor) -> list[list[float]]:
+    """About `PICTURE_POSITIONS` positions of samples [S, k, 2], evenly thinned: a mix's samples come
+    grouped by action (`mix_samples`), so the first few hundred could all be one of them."""
+    step = max(1, math.ceil(samples.shape[0] * samples.shape[1] / PICTURE_POSITIONS))
+    return samples[::step].reshape(-1, 2).tolist()
+
+
 def _picture(
     data: ForestData,
+    game: ForestGame,
     defender: torch.Tensor,
     attacker: torch.Tensor | None,
     best_stop: tuple[float, float],
-) -> bytes:
-    shown = slice(0, 400)  # enough samples to see the mix, few enough to see the forest
-    return render_forest(
+    title: str,
+) -> Picture:
+    return plot_forest(
         density=data.density,
         trees=data.trees,
-        guards=defender[shown].reshape(-1, 2).tolist(),
-        lumberjacks=[] if attacker is None else attacker[shown].reshape(-1, 2).tolist(),
+        trees_total=data.trees_total,
+        guards=_shown(defender),
+        lumberjacks=[] if attacker is None else _shown(attacker),
         best_response=[best_stop],
+        chop_radius=game.chop_radius,
+        title=title,
     )
+
+
+def _heading(params: ForestSolveInput) -> str:
+    """What a forest.solve picture's title starts with: the algorithm (and model), m and n."""
+    algorithm = params.algorithm + (f" ({params.model})" if params.algorithm == "policy" else "")
+    return f"forest.solve {algorithm}: m = {params.guards}, n = {params.lumberjacks}"
 
 
 def solve_forest_dlp(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
@@ -198,7 +219,11 @@ def forest_output(
     obu = opponent_best_response_utility(
         game, MixedStrategy(defender), generator=torch.Generator().manual_seed(params.params.seed)
     )
-    context.save_artifact("strategy.png", _picture(data, defender, attacker, response.point), "image/png")
+    title = (
+        f"{_heading(params)}\nε_D = {number(response.total)}, ε_A = "
+        f"{number(gap['attacker_exploitability'])}, value = {number(value)}"
+    )
+    _picture(data, game, defender, attacker, response.point, title).save(context.save_artifact, "strategy")
     return ForestSolveOutput(
         **gap,
         algorithm=params.algorithm,
@@ -244,7 +269,15 @@ def evaluate_forest(params: ForestEvaluateInput, context: JobContext) -> ForestE
         if not gap["gap_certified"]:
             gap["value_bounds"] = None
         gap["value"] = sample_value(game, samples, attacker)
-    context.save_artifact("strategy.png", _picture(data, samples, attacker, chosen.point), "image/png")
+    shown = (("attacker_exploitability", "ε_A"), ("value", "value"))
+    numbers = [f"ε_D = {number(chosen.total)}"] + [
+        f"{label} = {number(gap[field])}" for field, label in shown if field in gap
+    ]
+    method = "exact" if exact is not None else "evolutionary"
+    title = f"forest.evaluate ({method}): m = {samples.shape[1]}, n = {params.lumberjacks}\n" + ", ".join(
+        numbers
+    )
+    _picture(data, game, samples, attacker, chosen.point, title).save(context.save_artifact, "strategy")
     return ForestEvaluateOutput(
         exploitability=chosen.total,
         best_response=[list(chosen.point)] * params.lumberjacks,
@@ -339,7 +372,7 @@ def solve_forest_deepfp(params: ForestSolveInput, context: JobContext) -> Forest
             "reward_attacker": -value,
         }
     )
-    context.save_artifact("convergence.png", _convergence_picture(convergence), "image/png")
+    _convergence_picture(convergence, _heading(params)).save(context.save_artifact, "convergence")
     return forest_output(
         params,
         context,
@@ -389,7 +422,7 @@ def solve_forest_double_oracle(params: ForestSolveInput, context: JobContext) ->
         duality_gap=solver.gap,
         value_bounds=[game.lumberjacks * solver.lower, game.lumberjacks * solver.upper],
     )
-    context.save_artifact("convergence.png", _gap_picture(result.curve), "image/png")
+    _gap_picture(result.curve, _heading(params)).save(context.save_artifact, "convergence")
     return forest_output(
         params,
         context,
@@ -407,23 +440,27 @@ def solve_forest_double_oracle(params: ForestSolveInput, context: JobContext) ->
     )
 
 
-def _gap_picture(curve: list[dict[str, float]]) -> bytes:
-    return render_curves(
+def _gap_picture(curve: list[dict[str, float]], title: str) -> Picture:
+    return plot_curves(
         [
-            (
+            Panel(
                 "duality gap ε_D + ε_A: certified (fine searches), else screening",
+                "ε_D + ε_A",
                 [(p["iteration"], p.get("duality_gap", p["screening_gap"])) for p in curve],
             ),
-            (
+            Panel(
                 "the value's lower bound -ε_D",
+                "-ε_D",
                 [(p["iteration"], p["value_lower"]) for p in curve if "value_lower" in p],
             ),
-            (
+            Panel(
                 "the value's upper bound ε_A",
+                "ε_A",
                 [(p["iteration"], p["value_upper"]) for p in curve if "value_upper" in p],
             ),
         ],
         x_label="iterations",
+        title=title,
     )
 
 
@@ -438,19 +475,22 @@ def _belief_samples(belief: MixedStrategy, count: int) -> torch.Tensor:
     return belief.thinned(count).samples
 
 
-def _convergence_picture(convergence: list[dict[str, float]]) -> bytes:
-    return render_curves(
+def _convergence_picture(convergence: list[dict[str, float]], title: str) -> Picture:
+    return plot_curves(
         [
-            (
+            Panel(
                 "exploitability ε_D (exact, on the defender's belief)",
+                "ε_D",
                 [(point["games"], point["exploitability"]) for point in convergence],
             ),
-            (
+            Panel(
                 "expected attacker reward E[r_A] under both beliefs",
+                "E[r_A]",
                 [(point["games"], point["reward_attacker"]) for point in convergence],
             ),
         ],
         x_label="games",
+        title=title,
     )
 
 
@@ -506,7 +546,7 @@ def solve_forest_policy_gradient(params: ForestSolveInput, context: JobContext) 
     defender, attacker = defender_mix.samples, attacker_mix.samples  # [S, m, 2], [S, n, 2]
     response = forest_exploitability(game, defender, should_stop=context.should_stop, candidates=attacker)
     value = sample_value(game, defender, attacker)
-    context.save_artifact("convergence.png", _policy_gradient_picture(result.curve), "image/png")
+    _policy_gradient_picture(result.curve, _heading(params)).save(context.save_artifact, "convergence")
     return forest_output(
         params,
         context,
@@ -523,19 +563,22 @@ def solve_forest_policy_gradient(params: ForestSolveInput, context: JobContext) 
     )
 
 
-def _policy_gradient_picture(curve: list[dict[str, float]]) -> bytes:
-    return render_curves(
+def _policy_gradient_picture(curve: list[dict[str, float]], title: str) -> Picture:
+    return plot_curves(
         [
-            (
+            Panel(
                 "opponent's best-response utility (OBU, k = 25) of the defender's policy",
+                "OBU",
                 [(point["iteration"], point["obu"]) for point in curve if "obu" in point],
             ),
-            (
+            Panel(
                 "the defender's mean reward in the episode's games",
+                "E[r_D]",
                 [(point["iteration"], point["reward_defender"]) for point in curve if "obu" in point],
             ),
         ],
         x_label="episodes",
+        title=title,
     )
 
 

@@ -23,8 +23,8 @@ from engine.solvers.forest_policy import (
 )
 from engine.solvers.policies import ForestCNN
 from forests.generated import generated_density
+from forests.plots import Panel, Picture, plot_curves
 from forests.presets import PRESET_TREES
-from forests.render import render_curves
 from schemas.policies import PolicyTrainInput, PolicyTrainOutput, PolicyValidation
 
 TRAINING_FIELD_SIZE = 201
@@ -162,7 +162,8 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         "job_id": context.job_id,
     }
     context.register_model(name, checkpoint, info)
-    context.save_artifact("convergence.png", _training_picture(result.curve), "image/png")
+    title = f"policy.train {name}: m = {params.guards}, n = {params.lumberjacks}, {config.trainer} trainer"
+    _training_picture(result.curve, title).save(context.save_artifact, "convergence")
     return PolicyTrainOutput(
         model=name,
         guards=params.guards,
@@ -180,19 +181,21 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     )
 
 
-def _training_picture(curve: list[dict[str, float]]) -> bytes:
-    return render_curves(
+def _training_picture(curve: list[dict[str, float]], title: str) -> Picture:
+    return plot_curves(
         [
-            (
+            Panel(
                 "exact ε_D of the policy on the episode's forests (the exact trainer)",
+                "ε_D",
                 [
                     (point["iteration"], point["exploitability"])
                     for point in curve
                     if "exploitability" in point
                 ],
             ),
-            (
+            Panel(
                 "the defender's mean reward in its gradient step's games",
+                "E[r_D]",
                 [
                     (point["iteration"], point["reward_defender"])
                     for point in curve
@@ -201,6 +204,7 @@ def _training_picture(curve: list[dict[str, float]]) -> bytes:
             ),
         ],
         x_label="episodes",
+        title=title,
     )
 
 
