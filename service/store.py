@@ -171,6 +171,22 @@ class JobStore:
             return None
         return js.decode_job(raw, input_json, output_json)
 
+    async def get_json(self, job_id: str, owner: str) -> bytes | None:
+        """The job as the API serves it, its input and output spliced in as stored: a job of many
+        MB is never parsed and re-serialised (what the stored JSON holds was validated at submit
+        and at finish)."""
+        async with self.redis.pipeline(transaction=False) as pipe:
+            pipe.hgetall(js.job_key(job_id))
+            pipe.get(js.input_key(job_id))
+            pipe.get(js.output_key(job_id))
+            raw, input_json, output_json = await pipe.execute()
+        if not raw or _text(raw.get(b"owner")) != owner:
+            return None
+        head = js.decode_summary(raw).model_dump_json().encode()
+        input_part = input_json or raw.get(b"input") or b"{}"
+        output_part = output_json or raw.get(b"output") or b"null"
+        return head[:-1] + b',"input":' + input_part + b',"output":' + output_part + b"}"
+
     async def status(self, job_id: str, owner: str) -> str | None:
         """The job's status alone (what a waiting request polls: a few bytes, not the job)."""
         status, job_owner = await self.redis.hmget(js.job_key(job_id), ["status", "owner"])

@@ -78,21 +78,27 @@ def _wait_seconds(prefer: str | None) -> float:
     return min(float(match.group(1)), MAX_WAIT_S) if match else 0.0
 
 
-async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: float) -> Job:
-    """Polls the status alone (a few bytes), then reads the whole job once, when it is answered."""
+async def _wait_until_finished(store: JobStore, job_id: str, owner: str, status: str, seconds: float) -> str:
+    """Polls the status alone (a few bytes) until the job finished or `seconds` passed; its status
+    then (the caller reads the whole job once)."""
     deadline = time.monotonic() + seconds
     delay = 0.02
-    status: str | None = job.status
     try:
         while status not in FINISHED_STATUSES and time.monotonic() < deadline:
             await asyncio.sleep(min(delay, max(deadline - time.monotonic(), 0)))
             delay = min(delay * 1.5, 0.25)
-            status = await store.status(job.id, owner)
-            if status is None:  # deleted meanwhile
-                return job
-        return await store.get(job.id, owner) or job
-    except RedisError:  # the job is queued already: answer 202 with what we know, never 503
-        return job
+            status = await store.status(job_id, owner) or status
+    except RedisError:  # the job is queued already: answer with what we know, never 503
+        pass
+    return status
+
+
+async def _job_response(store: JobStore, job_id: str, owner: str, **extra: Any) -> Response:
+    """The job's JSON as stored (`JobStore.get_json`): 404 if it is gone or another key's."""
+    content = await store.get_json(job_id, owner)
+    if content is None:
+        raise ProblemError(404, f"no job {job_id!r}", code="job_not_found")
+    return Response(content, media_type="application/json", **extra)
 
 
 @router.post(
@@ -109,7 +115,6 @@ async def _wait_until_finished(store: JobStore, job: Job, owner: str, seconds: f
 async def create_job(
     body: JobCreate,
     request: Request,
-    response: Response,
     store: StoreDep,
     messages: MessagesDep,
     forests: ForestStoreDep,
@@ -121,7 +126,7 @@ async def create_job(
     idempotency_key: Annotated[
         str | None, Header(min_length=1, max_length=200, description="Makes retries of this POST safe.")
     ] = None,
-) -> Job:
+) -> Response:
     """Create a job; it is queued at once and run by the next free worker."""
     spec = _job_type(body.type, settings)
     try:
@@ -171,7 +176,7 @@ async def create_job(
                 409, "this Idempotency-Key belongs to a job that was deleted", code="idempotency_job_deleted"
             )
         job = existing
-    return await _respond(store, job, owner, response, _wait_seconds(prefer))
+    return await _respond(store, job, owner, _wait_seconds(prefer))
 
 
 async def _check_forests(validated: BaseModel, spec: JobTypeSpec, forests: ForestStore, owner: str) -> None:
@@ -260,14 +265,29 @@ def _check_policy_fits(validated: ForestSolveInput, info: ModelInfo) -> None:
             raise _model_problem(f"params/{constant}", message, "policy_mismatch")
 
 
-async def _respond(store: JobStore, job: Job, owner: str, response: Response, wait_s: float) -> Job:
+async def _respond(store: JobStore, job: Job, owner: str, wait_s: float) -> Response:
+    headers = {"Location": job.urls["self"]}
+    status: str = job.status
     if wait_s > 0:
-        job = await _wait_until_finished(store, job, owner, wait_s)
-        response.headers["Preference-Applied"] = f"wait={wait_s:g}"
-    response.headers["Location"] = job.urls["self"]
-    if job.finished:
-        response.status_code = 200
-    return job
+        status = await _wait_until_finished(store, job.id, owner, status, wait_s)
+        headers["Preference-Applied"] = f"wait={wait_s:g}"
+        if status != job.status:
+            try:
+                return await _job_response(
+                    store,
+                    job.id,
+                    owner,
+                    status_code=200 if status in FINISHED_STATUSES else 202,
+                    headers=headers,
+                )
+            except RedisError:
+                pass  # queued already: answer 202 with what we know, never 503
+    return Response(
+        job.model_dump_json().encode(),
+        status_code=200 if status in FINISHED_STATUSES and status == job.status else 202,
+        media_type="application/json",
+        headers=headers,
+    )
 
 
 @router.get("", operation_id="jobs-list", response_model=JobList, responses=problem_responses(401, 422, 503))
@@ -291,13 +311,13 @@ async def list_jobs(
     return JobList(data=jobs, next_cursor=next_cursor)
 
 
-async def _owned(store: JobStore, job_id: str, owner: str) -> Job:
-    # An id this API never issues is simply not found: ids are opaque to clients (and a string
-    # that is no UUID never reaches a Redis key name).
-    job = await store.get(job_id, owner) if re.fullmatch(UUID_PATTERN, job_id) else None
-    if job is None:
+async def _owned(store: JobStore, job_id: str, owner: str) -> str:
+    """The job's status, after checking it exists and is the caller's (404 otherwise, as for any
+    id this API never issues: ids are opaque, and a string that is no UUID never reaches a key)."""
+    status = await store.status(job_id, owner) if re.fullmatch(UUID_PATTERN, job_id) else None
+    if status is None:
         raise ProblemError(404, f"no job {job_id!r}", code="job_not_found")
-    return job
+    return status
 
 
 @router.get(
@@ -305,22 +325,22 @@ async def _owned(store: JobStore, job_id: str, owner: str) -> Job:
 )
 async def get_job(
     job_id: JobId,
-    response: Response,
     store: StoreDep,
     owner: OwnerDep,
     prefer: Annotated[
         str | None,
         Header(max_length=200, description="`wait=N`: hold up to N <= 60 s until the job finishes."),
     ] = None,
-) -> Job:
+) -> Response:
     """One job: status, progress, output or error (with `Prefer: wait=N`, once it finished or N
     seconds passed: a long poll that costs the store a few bytes per check)."""
-    job = await _owned(store, job_id, owner)
+    status = await _owned(store, job_id, owner)
     wait_s = _wait_seconds(prefer)
+    headers = {}
     if wait_s > 0:
-        job = await _wait_until_finished(store, job, owner, wait_s)
-        response.headers["Preference-Applied"] = f"wait={wait_s:g}"
-    return job
+        await _wait_until_finished(store, job_id, owner, status, wait_s)
+        headers["Preference-Applied"] = f"wait={wait_s:g}"
+    return await _job_response(store, job_id, owner, headers=headers)
 
 
 @router.post(
@@ -329,15 +349,15 @@ async def get_job(
     response_model=Job,
     responses=problem_responses(401, 404, 409, 422, 503),
 )
-async def cancel_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Job:
+async def cancel_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Response:
     """Cancel: a queued job at once, a running one at its solver's next check (status `canceling`)."""
-    job = await _owned(store, job_id, owner)
+    await _owned(store, job_id, owner)
     with job_context(job_id):
         outcome = await store.cancel(job_id)
         if outcome in ("succeeded", "failed"):
             raise ProblemError(409, f"the job already {outcome}; nothing to cancel", code="job_finished")
         log.info("cancel requested", extra={"outcome": outcome})
-    return await _owned(store, job.id, owner)
+    return await _job_response(store, job_id, owner)
 
 
 @router.get(
