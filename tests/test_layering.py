@@ -199,7 +199,7 @@ FORBIDDEN: dict[str, frozenset[str]] = {
         {"fastapi", "starlette", "uvicorn", "celery", "kombu", "httpx", "redis"}
         | {"service", "workers", "cli", "clients"}
     ),
-    "service": frozenset({"torch", "engine", "workers", "cli"}),
+    "service": frozenset({"torch", "engine", "workers", "cli", "matplotlib"}),
     "core": frozenset({"fastapi", "starlette", "uvicorn", "torch", "engine", "service", "workers", "cli"}),
 }
 # package -> all it may import besides the standard library: what installs with the base package.

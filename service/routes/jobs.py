@@ -465,7 +465,12 @@ async def _event_stream(store: JobStore, job_id: str, owner: str, after: int) ->
     responses={
         200: {
             "description": "The file, with its media type.",
-            "content": {"application/octet-stream": BINARY, "image/png": BINARY, "application/json": {}},
+            "content": {
+                "application/octet-stream": BINARY,
+                "image/png": BINARY,
+                "image/svg+xml": {"schema": {"type": "string"}},
+                "application/json": {},
+            },
         },
         **problem_responses(401, 404, 422, 503),
     },

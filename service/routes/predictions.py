@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import uuid
 from itertools import chain
-from typing import Annotated, Any, cast
+from typing import Annotated, Any, Literal, cast
 
 import numpy as np
 import redis.asyncio as aioredis
@@ -31,8 +31,12 @@ PREDICTOR_WINDOW_S = 10.0
     dependencies=[JsonBody],
     responses={
         200: {
-            "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
-            "description": "Predicted positions (JSON), or with ?plot=1 a PNG.",
+            "content": {
+                "image/png": {"schema": {"type": "string", "format": "binary"}},
+                "image/svg+xml": {"schema": {"type": "string"}},
+            },
+            "description": "Predicted positions (JSON), or with ?plot=1 a picture (PNG, or SVG with "
+            "format=svg).",
         },
         **problem_responses(400, 401, 413, 415, 422, 503),
     },
@@ -44,7 +48,10 @@ async def predict(
     prediction_redis: PredictionRedisDep,
     settings: SettingsDep,
     owner: OwnerDep,
-    plot: Annotated[bool, Query(description="Answer with a PNG of observed and predicted paths.")] = False,
+    plot: Annotated[
+        bool, Query(description="Answer with a picture of observed and predicted paths.")
+    ] = False,
+    format: Annotated[Literal["png", "svg"], Query(description="The picture's format, with plot.")] = "png",
 ) -> PredictionResponse | Response:
     """Each agent's next `horizon` positions from a scene's observed positions (or many scenes at once)."""
     fastjson.freeze_validated(request)  # a big batch: ~1M acyclic objects the collector would walk
@@ -75,7 +82,7 @@ async def predict(
         agents = sum(len(scene.agents) for scene in body.all_scenes())
         predicted = values.reshape(agents, body.horizon, 2)
         if plot:
-            return _plot(body, predicted)
+            return _plot(body, predicted, reply.get("unit", ""), format)
         # Plain dicts with numpy rows straight to JSON: building pydantic objects for every point of a
         # 1000-scene batch and re-validating them as the response model cost more than the model.
         content = _content(body, reply, predicted)
@@ -133,15 +140,16 @@ def _content(body: PredictionRequest, reply: dict, predicted: np.ndarray) -> dic
     }
 
 
-def _plot(body: PredictionRequest, predicted: np.ndarray) -> Response:
-    from forests.render import render_trajectories
+def _plot(body: PredictionRequest, predicted: np.ndarray, unit: str, format: str) -> Response:
+    from forests.render import render_trajectories, trajectories_svg
 
     first = body.all_scenes()[0]
     observed = [agent.positions for agent in first.agents]
-    png = render_trajectories(
-        observed, predicted[: len(first.agents)].tolist(), title=f"{body.model}, {body.horizon} steps"
+    draw, media = (
+        (trajectories_svg, "image/svg+xml") if format == "svg" else (render_trajectories, "image/png")
     )
-    return Response(png, media_type="image/png")
+    title = f"{body.model}: {len(first.agents)} agents, {body.horizon} steps predicted"
+    return Response(draw(observed, predicted[: len(first.agents)].tolist(), title, unit), media_type=media)
 
 
 async def _ask_predictor(

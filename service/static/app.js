@@ -338,6 +338,7 @@ async function solveCoverage(event) {
     forest: { boundary },
     mode: form.elements.mode.value,
     drones: Number(form.elements.drones.value),
+    budget: { max_seconds: Number(form.elements.max_seconds.value) },
   };
   if (input.mode === "adversarial") input.lumberjacks = Number(form.elements.lumberjacks.value);
   const bar = $("#coverage-progress");
@@ -583,6 +584,9 @@ document.addEventListener("DOMContentLoaded", () => {
     coverageBoundary = geojson.type === "Feature" ? geojson.geometry : geojson;
   });
   $("#coverage-form").addEventListener("submit", solveCoverage);
+  $('#coverage-form select[name="mode"]').addEventListener("change", (event) => {
+    $("#coverage-lumberjacks").hidden = event.target.value !== "adversarial";
+  });
   $("#trajectory-form").addEventListener("submit", predict);
   $("#jobs-refresh").addEventListener("click", refreshJobs);
   drawOutline();

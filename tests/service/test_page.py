@@ -143,6 +143,11 @@ def test_the_coverage_page_draws_and_keyboard_reaches_the_controls(page) -> None
     for fx, fy in ((0.2, 0.2), (0.8, 0.25), (0.7, 0.8), (0.25, 0.75)):
         page.mouse.click(box["x"] + fx * box["width"], box["y"] + fy * box["height"])
     assert page.evaluate("outline.length") == 4
+    page.fill("#coverage-form input[name=drones]", "1")
+    page.fill("#coverage-form input[name=max_seconds]", "5")
+    page.click("#coverage-form button[type=submit]")
+    page.wait_for_selector("#coverage-result:not([hidden])", timeout=300_000)
+    page.wait_for_function("document.querySelector('#coverage-image').naturalWidth > 0")
     screenshots(page, "coverage")
     page.focus(".tab[data-page=forest]")
     page.keyboard.press("Tab")  # the page tabs are in the tab order, and Enter opens one

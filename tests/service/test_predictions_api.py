@@ -116,6 +116,16 @@ def test_plot_answers_a_png_of_the_scene(stack: Stack):
     assert response.content.startswith(b"\x89PNG")
 
 
+def test_plot_as_svg_draws_each_agent_with_a_scale_bar_in_metres(stack: Stack):
+    scene = walking_scene(5)
+    response = predict(stack, {"model": "fqa-eth-ucy", "scene": scene, "horizon": 6}, plot="1", format="svg")
+    assert response.status_code == 200 and response.headers["content-type"].startswith("image/svg+xml")
+    svg = response.text
+    assert svg.count('class="agent"') == 5 and svg.count('class="predicted"') == 5
+    assert 'class="scale"' in svg and " m</text>" in svg  # the model's unit on the bar
+    assert "fqa-eth-ucy: 5 agents, 6 steps predicted" in svg
+
+
 @pytest.mark.parametrize(
     ("body", "status", "pointer"),
     [
