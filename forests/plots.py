@@ -51,11 +51,11 @@ RESPONSE_ORANGE = "#ff8c00"
 TREE_GREEN = "#1e821e"
 OUTSIDE_GREY = "0.93"
 
-SQUARE_INCHES, SQUARE_DPI = 6.0, 80
-"""strategy.png and coverage.png: 480 × 480 pixels, as the Pillow pictures were (clients and tests
-read that size), laid out on 6 inches so the text keeps a readable size against the drawing"""
-CURVES_WIDTH_INCHES, CURVES_DPI, PANEL_INCHES = 6.4, 100, 2.4
-"""convergence.png: 640 pixels wide, 240 per panel"""
+SQUARE_INCHES, SQUARE_DPI = 6.0, 120
+"""strategy.png and coverage.png: 720 × 720 pixels, laid out on 6 inches so the text keeps its
+size against the drawing (at 480 pixels the labels were too small to read on the page)"""
+CURVES_WIDTH_INCHES, CURVES_DPI, PANEL_INCHES = 6.4, 150, 2.4
+"""convergence.png: 960 pixels wide, 360 per panel"""
 MAX_TREE_POINTS = 5000
 """tree points drawn of a tree list (evenly thinned): enough to see the forest"""
 COVERAGE_LAYER_PIXELS = 240

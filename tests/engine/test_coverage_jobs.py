@@ -85,7 +85,7 @@ def test_surveillance_solve_reports_its_placement_and_evaluate_agrees() -> None:
     assert 0 < out.reward <= out.trees_total and out.coverage_fraction == pytest.approx(out.reward / 5000)
     assert out.iterations == 2 and out.stop_reason == "iterations" and out.convergence
     assert out.defender.samples_lonlat is None and out.projection is None
-    assert picture(context).size == (480, 480)
+    assert picture(context).size == (720, 720)
     fractions = [fraction for fraction, _, _ in context.reports]
     assert fractions == sorted(fractions) and fractions[-1] >= 0.9
     scored = evaluate(NullContext(), forest=forest, defender={"samples": out.defender.samples})

@@ -65,7 +65,7 @@ def forest_picture(**overrides: object) -> plots.Picture:
 
 def test_the_strategy_figure_shows_its_legend_colour_bar_axes_and_numbers() -> None:
     picture = forest_picture()
-    assert png_size(picture.png) == (480, 480)
+    assert png_size(picture.png) == (720, 720)
     text = svg_text(picture.svg)
     for label in ("trees", "guards (samples)", "lumberjacks (samples)", "best response (path and stop)"):
         assert label in text
@@ -80,7 +80,7 @@ def test_a_tree_list_forest_is_drawn_as_points() -> None:
     rng = np.random.default_rng(0)
     trees = rng.uniform(-0.6, 0.6, (50_000, 2))  # thinned to MAX_TREE_POINTS, rasterized
     picture = forest_picture(density=None, trees=trees, trees_total=None, lumberjacks=[])
-    assert png_size(picture.png) == (480, 480)
+    assert png_size(picture.png) == (720, 720)
     text = svg_text(picture.svg)
     assert "trees" in text and "guards (samples)" in text and "trees per cell" not in text
     assert "lumberjacks (samples)" not in text  # nothing drawn, nothing named
@@ -102,7 +102,7 @@ def test_the_curves_figure_has_a_panel_per_series_with_labels() -> None:
         x_label="games",
         title="forest.solve deepfp: m = 2, n = 2",
     )
-    assert png_size(picture.png) == (640, 3 * 240)
+    assert png_size(picture.png) == (960, 3 * 360)
     text = svg_text(picture.svg)
     assert "exploitability ε_D (exact, on the defender's belief)" in text and "E[r_A]" in text
     assert text.count("games") >= 3 and "no data" in text and "forest.solve deepfp: m = 2, n = 2" in text
@@ -123,7 +123,7 @@ def test_the_coverage_figure_shades_drones_by_quality(samples: int) -> None:
         title=f"coverage.solve adversarial deepfp: m = 2, n = 1\nε_D = {plots.number(12.345)}",
         unit="1 unit = 729 m",
     )
-    assert png_size(picture.png) == (480, 480)
+    assert png_size(picture.png) == (720, 720)
     text = svg_text(picture.svg)
     for label in (
         "trees",
@@ -154,7 +154,7 @@ def test_a_policy_solve_and_an_evaluation_save_strategy_png_and_svg() -> None:
     params = {"forest": FOREST_ID, "algorithm": "policy", "model": "forest-policy-m1"}
     out = solve_forest(ForestSolveInput.model_validate(params), context)
     assert set(context.artifacts) == {"strategy.png", "strategy.svg"}
-    assert png_size(context.artifacts["strategy.png"]) == (480, 480)
+    assert png_size(context.artifacts["strategy.png"]) == (720, 720)
     text = svg_text(context.artifacts["strategy.svg"])
     assert "forest.solve policy (forest-policy-m1): m = 1, n = 1" in text
     assert (
@@ -182,7 +182,7 @@ def test_a_coverage_solve_saves_coverage_png_and_svg() -> None:
     }
     out = solve_coverage(CoverageSolveInput.model_validate(params), context)
     assert set(context.artifacts) == {"coverage.png", "coverage.svg"}
-    assert png_size(context.artifacts["coverage.png"]) == (480, 480)
+    assert png_size(context.artifacts["coverage.png"]) == (720, 720)
     text = svg_text(context.artifacts["coverage.svg"])
     assert out.reward is not None and "coverage.solve surveillance agen-diff: m = 2" in text
     assert f"reward = {plots.number(out.reward)}" in text
@@ -193,7 +193,7 @@ def test_the_api_serves_the_svg_beside_the_png(stack: Stack, client: Client) -> 
     solution = client.solve_forest(forest, algorithm="policy", model="forest-policy-m1", timeout=120)
     base = f"{stack.url}/v1/jobs/{solution.job_id}/artifacts"
     png, svg = httpx.get(f"{base}/strategy.png", timeout=30), httpx.get(f"{base}/strategy.svg", timeout=30)
-    assert png.headers["content-type"] == "image/png" and png_size(png.content) == (480, 480)
+    assert png.headers["content-type"] == "image/png" and png_size(png.content) == (720, 720)
     assert svg.headers["content-type"].startswith("image/svg+xml")
     assert f"ε_D = {plots.number(solution.exploitability)}" in svg_text(svg.content)
 

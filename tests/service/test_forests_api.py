@@ -155,7 +155,7 @@ def test_solve_a_forest_with_dlp_and_evaluate_its_strategy(client: Client, tmp_p
     assert np.asarray(solution.bin_probabilities).shape == (72, 20)
     assert np.asarray(solution.defender.density[0]).sum() == pytest.approx(1.0)
     plot = solution.save_plot(tmp_path / "strategy.png")
-    assert Image.open(plot).size == (480, 480)
+    assert Image.open(plot).size == (720, 720)
     # the evaluator reproduces ε_D when given the same pair (a solve scores the attacker's stops too)
     pair = {
         "defender": {"samples": solution.defender.samples},
