@@ -34,6 +34,8 @@ from schemas.trajectories import (
     TrajectoryTrainOutput,
 )
 
+MIB = 1024 * 1024
+
 
 @dataclass(frozen=True)
 class JobTypeSpec:
@@ -42,11 +44,15 @@ class JobTypeSpec:
     input_model: type[BaseModel]
     output_model: type[BaseModel]
     soft_time_limit_s: float
-    """the task gets SoftTimeLimitExceeded here and fails cleanly"""
+    """the task gets SoftTimeLimitExceeded here and fails cleanly: the last resort, as every loop
+    stops earlier at the job's deadline with what it has (engine/jobs/context.py `loop_deadline`)"""
     time_limit_s: float
     """the worker process is killed here"""
     debug: bool = False
     """only offered when INTERPLAY_DEBUG_JOBS is on (tests and fault drills)"""
+    max_input_bytes: int = 20 * MIB
+    """a request body for this type larger than this is 413 before it is parsed (the service's body
+    limit, INTERPLAY_MAX_BODY_BYTES, caps every type; types whose inputs are small say so here)"""
     forest_field: str | None = None
     """input field (a dotted path) holding a forest id or a list of them, checked to exist (and be the
     caller's) at submit time; a field that may also hold an inline forest (coverage jobs) is checked
@@ -75,6 +81,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             ContinuousSolveOutput,
             soft_time_limit_s=600,
             time_limit_s=630,
+            max_input_bytes=MIB,
         ),
         JobTypeSpec(
             "forest.solve",
@@ -84,6 +91,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             soft_time_limit_s=900,
             time_limit_s=930,
             forest_field="forest",
+            max_input_bytes=MIB,
         ),
         JobTypeSpec(
             "forest.evaluate",
@@ -123,6 +131,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             soft_time_limit_s=3500,
             time_limit_s=3600,
             forest_field="forests.uploaded",
+            max_input_bytes=MIB,
         ),
         JobTypeSpec(
             "trajectory.train",
@@ -148,6 +157,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             soft_time_limit_s=120,
             time_limit_s=130,
             debug=True,
+            max_input_bytes=64 * 1024,
         ),
         JobTypeSpec(
             "debug.crash",
@@ -157,6 +167,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             soft_time_limit_s=60,
             time_limit_s=70,
             debug=True,
+            max_input_bytes=64 * 1024,
         ),
     ]
 }

@@ -122,6 +122,7 @@ class JobTypeInfo(BaseModel):
     output_schema: dict[str, Any]
     soft_time_limit_s: float
     time_limit_s: float
+    max_input_bytes: int = Field(description="A larger request body for this type is 413.")
 
 
 class JobTypeList(BaseModel):

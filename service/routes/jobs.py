@@ -129,8 +129,15 @@ async def create_job(
 ) -> Response:
     """Create a job; it is queued at once and run by the next free worker."""
     spec = _job_type(body.type, settings)
+    raw = await request.body()
+    if len(raw) > spec.max_input_bytes:
+        raise ProblemError(
+            413,
+            f"a {spec.name} request is at most {spec.max_input_bytes} bytes; this one has {len(raw)}",
+            code="body_too_large",
+        )
     try:
-        validated: BaseModel = _strict_input(spec).validate_json(await request.body(), strict=True).input
+        validated: BaseModel = _strict_input(spec).validate_json(raw, strict=True).input
     except ValidationError as error:
         raise validation_problem(error, ()) from error
     await _check_forests(validated, spec, forests, owner)

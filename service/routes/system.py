@@ -57,6 +57,7 @@ async def job_types(settings: SettingsDep, _owner: OwnerDep) -> JobTypeList:
                 output_schema=spec.output_model.model_json_schema(),
                 soft_time_limit_s=soft,
                 time_limit_s=hard,
+                max_input_bytes=spec.max_input_bytes,
             )
         )
     return JobTypeList(data=entries)

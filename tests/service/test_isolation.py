@@ -41,7 +41,11 @@ def test_another_keys_resources_are_404_everywhere_and_unchanged(keyed_stack: St
         assert artifacts, "the solve wrote no artifact to probe"
         running = alice.jobs.create("debug.sleep", {"seconds": 60})
 
-    job_paths = [f"/v1/jobs/{solved.id}", f"/v1/jobs/{solved.id}/events"]
+    job_paths = [
+        f"/v1/jobs/{solved.id}",
+        f"/v1/jobs/{solved.id}/events",
+        f"/v1/jobs/{solved.id}/events/stream",
+    ]
     job_paths += [f"/v1/jobs/{solved.id}/artifacts/{name}" for name in artifacts]
     reads = [
         *[("GET", path, None) for path in job_paths],

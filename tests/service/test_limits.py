@@ -210,3 +210,14 @@ def test_an_api_process_told_it_serves_openly_refuses_to_start() -> None:
     )
     assert process.returncode != 0
     assert b"refusing to serve without API keys" in process.stderr + process.stdout
+
+
+def test_each_job_type_caps_its_request_body(stack: Stack) -> None:
+    """A forest.solve input is a forest id and settings: past 1 MiB it is refused before parsing."""
+    types = {entry["name"]: entry for entry in httpx.get(f"{stack.url}/v1/job-types").json()["data"]}
+    assert types["forest.solve"]["max_input_bytes"] == 1024 * 1024
+    assert types["matrix.solve"]["max_input_bytes"] >= 4 * 1024 * 1024  # a 1000 × 1000 matrix fits
+    body = {"type": "forest.solve", "input": {"forest": "x" * (1024 * 1024 + 1)}}
+    response = httpx.post(f"{stack.url}/v1/jobs", json=body, timeout=30)
+    assert response.status_code == 413 and response.json()["code"] == "body_too_large", response.text
+    assert "forest.solve" in response.json()["detail"]
