@@ -91,7 +91,7 @@ def test_async_solve_forest_and_save_its_plot(stack: Stack, tmp_path: Path) -> N
     assert isinstance(solution, AsyncForestSolution) and solution.algorithm == "deepfp"
     assert solution.games == 10 and len(solution.defender.samples) == 1000
     assert plot.read_bytes().startswith(PNG_SIGNATURE)
-    assert Image.open(plot).size == (480, 480)
+    assert Image.open(plot).size == (720, 720)
 
 
 def test_async_predictions_batched_single_and_plotted(stack: Stack) -> None:

@@ -177,7 +177,7 @@ def test_surveillance_solve_end_to_end_with_the_client(client: Client, tmp_path:
     assert np.asarray(solution.defender.samples).shape == (1, 2, 3)
     assert 0 < solution.reward <= solution.trees_total == pytest.approx(5000)
     assert solution.stop_reason == "iterations" and solution.iterations == 2
-    assert Image.open(solution.save_plot(tmp_path / "coverage.png")).size == (480, 480)
+    assert Image.open(solution.save_plot(tmp_path / "coverage.png")).size == (720, 720)
     progress = [event for event in client.jobs.events(solution.job_id) if event.type == "progress"]
     assert progress and progress[-1].data.get("fraction", 1) <= 1
     scored = client.evaluate_coverage(forest, solution.defender, bins=50, timeout=60)
@@ -220,7 +220,7 @@ def test_adversarial_solve_end_to_end_with_the_async_client(stack: Stack, tmp_pa
     assert solution.projection is not None and solution.projection.metres_per_unit > 0
     assert scored.exploitability == pytest.approx(solution.exploitability, rel=1e-6)
     assert scored.rewards == pytest.approx(solution.rewards, rel=1e-6)
-    assert Image.open(plot).size == (480, 480)
+    assert Image.open(plot).size == (720, 720)
 
 
 async def _with_async(stack: Stack, use: Any) -> Any:

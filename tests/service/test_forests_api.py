@@ -182,7 +182,7 @@ def test_the_double_oracle_certifies_its_answer_on_clustered_f5(client: Client, 
     reported = [e.data for e in client.jobs.events(solution.job_id) if e.type == "progress"]
     assert any("screening_gap" in data for data in reported)
     picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
-    assert picture.size[0] == 640
+    assert picture.size[0] == 960
     # the evaluator, given both sides, reproduces the certificate
     scored = client.solve(
         "forest.evaluate",
@@ -280,7 +280,7 @@ def test_solve_a_forest_with_deepfp_reports_progress_and_plots(client: Client, t
     reported = [e.data for e in client.jobs.events(solution.job_id) if e.type == "progress"]
     assert any("exploitability" in data for data in reported)
     picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
-    assert picture.size[0] == 640
+    assert picture.size[0] == 960
     pair = {
         "defender": {"samples": solution.defender.samples},
         "attacker": {"samples": solution.attacker.samples},
@@ -315,7 +315,7 @@ def test_solve_a_forest_with_optgradfp_reports_obu_progress_and_plots(client: Cl
     reported = [e.data for e in client.jobs.events(solution.job_id) if e.type == "progress"]
     assert any("obu" in data for data in reported)
     picture = Image.open(solution.save_plot(tmp_path / "convergence.png", name="convergence.png"))
-    assert picture.size[0] == 640
+    assert picture.size[0] == 960
     with pytest.raises(APIError) as problem:  # n_s caps the memory: at most 5,000 episodes × 50
         client.solve_forest(forest, algorithm="ca", policy_gradient={"episodes": 40, "samples": 51})
     errors = problem.value.problem.errors or []

@@ -32,7 +32,7 @@ def test_train_a_policy_then_answer_for_a_forest_with_it(
     job = client.jobs.create("policy.train", {"name": "tiny-policy", **TINY})
     trained = client.jobs.wait(job.id, timeout=300).output or {}
     assert trained["model"] == "tiny-policy" and trained["episodes"] == 3 and trained["forests"] == 4
-    assert Image.open(io.BytesIO(client.jobs.artifact(job.id, "convergence.png"))).size[0] == 640
+    assert Image.open(io.BytesIO(client.jobs.artifact(job.id, "convergence.png"))).size[0] == 960
     assert any(event.type == "progress" for event in client.jobs.events(job.id))
     (row,) = trained["validation"]
     assert row["forest"] == "clusters:1004" and row["exploitability"] > 0 and row["ring_exploitability"] > 0
