@@ -91,7 +91,9 @@ class EmbeddedRedis:
         return f'requirepass "{escaped}"\n'.encode()
 
     def start(self, timeout_s: float = 10.0) -> EmbeddedRedis:
-        self.data_dir.mkdir(parents=True, exist_ok=True)
+        # Every key's inputs, outputs and models are in the append-only file: the owner alone reads it.
+        self.data_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+        self.data_dir.chmod(0o700)
         command = [
             redis_server_binary(),
             "-",  # read (the rest of) the config from stdin: the password
@@ -222,7 +224,8 @@ def serve(settings: Settings, workers: int = 1, ready_timeout_s: float = 90.0) -
         )
     url = f"http://{settings.host}:{settings.port}"
     log_dir = Path(settings.data_dir) / "logs"
-    log_dir.mkdir(parents=True, exist_ok=True)
+    log_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+    log_dir.chmod(0o700)
 
     def spawn(command: list[str], name: str) -> subprocess.Popen[bytes]:
         # The terminal shows only the supervisor; each child's JSON log goes to its own file.

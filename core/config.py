@@ -39,11 +39,18 @@ class Settings(BaseSettings):
     max_requests_in_flight: int = Field(default=8, ge=1)
     """requests of one key an API process handles at once; more wait their turn (so one key's many
     connections cannot crowd everyone else's requests out of the event loop)"""
+    max_waits_in_flight: int = Field(default=200, ge=1)
+    """waiting requests (long polls, event streams) of one key an API process holds at once; more
+    are 429"""
     max_forests: int = Field(default=1000, ge=1)
     """uploaded forests one key may keep"""
     max_models: int = Field(default=50, ge=1)
     """trained models one key may keep (a training job past it fails at submit with 429)"""
-    max_artifact_bytes: int = Field(default=1024**3, ge=1)
+    max_stored_bytes: int = Field(default=512 * 1024**2, ge=1)
+    """bytes of job inputs, job outputs and uploaded forests one key may keep (finished jobs count
+    until they expire or are deleted); past it a submit or upload is 429. Size it so that the keys
+    together fit the store's maxmemory"""
+    max_artifact_bytes: int = Field(default=256 * 1024**2, ge=1)
     """bytes of job artifacts (plots, checkpoints' side files) one key may keep; past it a job's
     further artifacts are dropped with a warning event, and its output is kept"""
     retention_days: float = Field(default=7.0, gt=0)

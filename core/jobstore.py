@@ -235,22 +235,29 @@ local function delete_job(job_id)
   local fields = redis.call('HMGET', job_key, 'owner', 'index_member')
   local owner = fields[1] or ''
   local artifacts = job_key .. ':artifacts'
-  local bytes = 0
+  local artifact_bytes = 0
   for _, name in ipairs(redis.call('HKEYS', artifacts)) do
-    bytes = bytes + redis.call('HSTRLEN', artifacts, name)
+    artifact_bytes = artifact_bytes + redis.call('HSTRLEN', artifacts, name)
   end
-  if bytes > 0 then redis.call('HINCRBY', PREFIX .. 'usage:' .. owner, 'artifact_bytes', -bytes) end
-  redis.call('DEL', job_key, job_key .. ':events', artifacts, job_key .. ':artifact_types',
+  local stored = redis.call('STRLEN', job_key .. ':input') + redis.call('STRLEN', job_key .. ':output')
+  -- deletions first: they are allowed on a full store, and they make the room
+  redis.call('UNLINK', job_key, job_key .. ':events', artifacts, job_key .. ':artifact_types',
              job_key .. ':input', job_key .. ':output')
   if fields[2] then redis.call('ZREM', PREFIX .. 'jobs:' .. owner, fields[2]) end
   redis.call('SREM', PREFIX .. 'active:' .. owner, job_id)
   redis.call('ZREM', PREFIX .. 'expiry', job_id)
+  local usage = PREFIX .. 'usage:' .. owner
+  if artifact_bytes > 0 then redis.call('HINCRBY', usage, 'artifact_bytes', -artifact_bytes) end
+  if stored > 0 then redis.call('HINCRBY', usage, 'stored_bytes', -stored) end
 end
 """
 
 
-def _lua(body: str) -> str:
-    return (_LUA_HELPERS + body).replace("@PREFIX@", PREFIX)
+def _lua(body: str, allow_oom: bool = False) -> str:
+    """A script with the shared helpers; `allow_oom` for those that must work on a full store
+    (cancel, delete, sweep: they write a few bytes or free memory)."""
+    shebang = "#!lua flags=allow-oom\n" if allow_oom else ""
+    return (shebang + _LUA_HELPERS + body).replace("@PREFIX@", PREFIX)
 
 
 # Create a job and enqueue its Celery message in one step, honouring an Idempotency-Key, the
@@ -259,10 +266,12 @@ def _lua(body: str) -> str:
 # owner's first few jobs run ahead of another owner's backlog, so one key's flood of jobs does not
 # delay everyone else's (workers take the lists in priority order).
 # KEYS: job, events, index, queue, idempotency ('' = none), input, active set, rate bucket, then the
-#       queue's three lower-priority lists.
+#       queue's three lower-priority lists, then the owner's usage hash.
 # ARGV: claim_json, created_event, index_member, message, idempotency_ttl_s, input_json, job_id,
-#       max_active, rate_per_s, burst, the three tiers' active counts, then the job's field/value pairs.
-# Returns {'exists', earlier claim} | {'rate', seconds until a token} | {'active', count} | {'created', ''}.
+#       max_active, rate_per_s, burst, the three tiers' active counts, max_stored_bytes, then the
+#       job's field/value pairs.
+# Returns {'exists', earlier claim} | {'rate', seconds until a token} | {'active', count} |
+#         {'storage', bytes stored} | {'created', ''}.
 CREATE_SCRIPT = _lua("""
 if KEYS[5] ~= '' then
   local existing = redis.call('GET', KEYS[5])
@@ -277,10 +286,13 @@ local tokens = math.min(burst, (tonumber(bucket[1]) or burst) + elapsed * rate)
 if tokens < 1 then return {'rate', tostring((1 - tokens) / rate)} end
 local active = redis.call('SCARD', KEYS[7])
 if active >= tonumber(ARGV[8]) then return {'active', tostring(active)} end
+local stored = tonumber(redis.call('HGET', KEYS[12], 'stored_bytes') or '0')
+if stored + string.len(ARGV[6]) > tonumber(ARGV[14]) then return {'storage', tostring(stored)} end
+redis.call('HINCRBY', KEYS[12], 'stored_bytes', string.len(ARGV[6]))
 redis.call('HSET', KEYS[8], 'tokens', tostring(tokens - 1), 'at', tostring(now))
 redis.call('EXPIRE', KEYS[8], math.ceil(burst / rate) + 60)
 if KEYS[5] ~= '' then redis.call('SET', KEYS[5], ARGV[1], 'EX', ARGV[5]) end
-redis.call('HSET', KEYS[1], unpack(ARGV, 14))
+redis.call('HSET', KEYS[1], unpack(ARGV, 15))
 redis.call('SET', KEYS[6], ARGV[6])
 redis.call('RPUSH', KEYS[2], ARGV[2])
 redis.call('ZADD', KEYS[3], 0, ARGV[3])
@@ -347,7 +359,11 @@ local progress = cjson.decode(redis.call('HGET', KEYS[1], 'progress') or '{}')
 progress['message'] = ARGV[1]
 if ARGV[7] ~= '' then progress['fraction'] = tonumber(ARGV[7]) end
 redis.call('HSET', KEYS[1], 'status', ARGV[1], 'completed_at', ARGV[4], 'progress', cjson.encode(progress))
-if ARGV[2] ~= '' then redis.call('SET', KEYS[3], ARGV[2]) end
+if ARGV[2] ~= '' then
+  redis.call('SET', KEYS[3], ARGV[2])
+  local owner = redis.call('HGET', KEYS[1], 'owner') or ''
+  redis.call('HINCRBY', PREFIX .. 'usage:' .. owner, 'stored_bytes', string.len(ARGV[2]))
+end
 if ARGV[3] ~= '' then redis.call('HSET', KEYS[1], 'error', ARGV[3]) end
 redis.call('HINCRBY', KEYS[1], 'completions', 1)
 redis.call('RPUSH', KEYS[2], ARGV[5])
@@ -375,7 +391,7 @@ return 1
 """
 
 # KEYS: job, events. ARGV: now, canceled_event, canceling_event
-CANCEL_SCRIPT = _lua("""
+CANCEL_SCRIPT = _lua(allow_oom=True, body="""
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return 'missing' end
 if status == 'queued' then
@@ -393,7 +409,7 @@ return status
 """)
 
 # KEYS: job. ARGV: job_id. Deletes a finished job with everything it holds.
-DELETE_SCRIPT = _lua("""
+DELETE_SCRIPT = _lua(allow_oom=True, body="""
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return 'missing' end
 if status ~= 'succeeded' and status ~= 'failed' and status ~= 'canceled' then return status end
@@ -402,7 +418,7 @@ return 'deleted'
 """)
 
 # ARGV: at most this many. Deletes the finished jobs whose retention has passed; returns how many.
-SWEEP_SCRIPT = _lua("""
+SWEEP_SCRIPT = _lua(allow_oom=True, body="""
 local now = tonumber(redis.call('TIME')[1])
 local due = redis.call('ZRANGEBYSCORE', PREFIX .. 'expiry', '-inf', now, 'LIMIT', 0, tonumber(ARGV[1]))
 for _, job_id in ipairs(due) do delete_job(job_id) end

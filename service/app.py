@@ -97,7 +97,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.mount("/static", StaticFiles(directory=page.STATIC_DIR), name="static")
 
     # Innermost first: the fair share and the submit gate need the owner the guard decides.
-    app.add_middleware(FairShareMiddleware, per_owner=settings.max_requests_in_flight)
+    app.add_middleware(
+        FairShareMiddleware,
+        per_owner=settings.max_requests_in_flight,
+        waits_per_owner=settings.max_waits_in_flight,
+    )
     app.add_middleware(SubmitGateMiddleware, limits=SubmitLimits.from_settings(settings), settings=settings)
     app.add_middleware(AccessGuardMiddleware, keys=settings.api_key_list, allow_open=settings.allow_open)
     app.add_middleware(AccessLogMiddleware)

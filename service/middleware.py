@@ -7,6 +7,7 @@ import asyncio
 import hmac
 import json
 import logging
+import re
 import time
 import uuid
 
@@ -114,33 +115,58 @@ class FairShareMiddleware:
     their turn without costing anything.
 
     The event loop serves ready handlers in turn, so a key with 50 requests in flight would
-    otherwise make everyone else's request wait behind 50 of its own. A submit that asks to wait
-    for its job (`Prefer: wait`) is not counted while it waits: every such submit spends one of
-    the key's rate-limited tokens, and they are meant to be many and long; nor is a long poll
-    of one job (`GET /v1/jobs/{id}` with `Prefer: wait`) or its event stream, which hold no CPU
-    while they wait.
+    otherwise make everyone else's request wait behind 50 of its own. Waiting requests — a submit
+    or a job read with `Prefer: wait=N` (N > 0), a job's event stream — are many and long and idle
+    while they wait, so they are counted apart: at most `waits_per_owner` of one key at once, and
+    past that 429 (each holds a connection and polls the store).
     """
 
-    def __init__(self, app: ASGIApp, per_owner: int) -> None:
-        self.app, self.per_owner = app, per_owner
+    def __init__(self, app: ASGIApp, per_owner: int, waits_per_owner: int) -> None:
+        self.app, self.per_owner, self.waits_per_owner = app, per_owner, waits_per_owner
         self.slots: dict[str, asyncio.Semaphore] = {}  # one per configured key (and 'public')
+        self.waiting: dict[str, int] = {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         owner = scope.get("state", {}).get("owner")
-        if scope["type"] != "http" or owner is None or _waits(scope):
+        if scope["type"] != "http" or owner is None:
             await self.app(scope, receive, send)
+            return
+        if _waits(scope):
+            if self.waiting.get(owner, 0) >= self.waits_per_owner:
+                detail = (
+                    f"this key has {self.waits_per_owner} waiting requests (long polls, event streams) "
+                    "open on this API process, its limit: close some, or poll without waiting"
+                )
+                headers = [(b"retry-after", b"5")]
+                await send_problem(scope, send, 429, "too_many_waits", "Too many requests", detail, headers)
+                return
+            self.waiting[owner] = self.waiting.get(owner, 0) + 1
+            try:
+                await self.app(scope, receive, send)
+            finally:
+                self.waiting[owner] -= 1
             return
         slots = self.slots.setdefault(owner, asyncio.Semaphore(self.per_owner))
         async with slots:
             await self.app(scope, receive, send)
 
 
+JOB_PATH = re.compile(r"^/v1/jobs/[0-9a-f-]{36}$")
+STREAM_PATH = re.compile(r"^/v1/jobs/[0-9a-f-]{36}/events/stream$")
+PREFER_WAIT = re.compile(rb"(?:^|[;,\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
+
+
 def _waits(scope: Scope) -> bool:
-    if scope["method"] == "GET" and scope["path"].endswith("/events/stream"):
-        return True  # a live event stream: long, and idle between events
-    return scope["method"] in ("GET", "POST") and any(
-        name == b"prefer" and b"wait" in value.lower() for name, value in scope.get("headers", [])
-    )
+    """A request that waits: an event stream, or a submit or a job read with `Prefer: wait=N > 0`."""
+    method, path = scope["method"], scope["path"]
+    if method == "GET" and STREAM_PATH.match(path):
+        return True
+    if not ((method == "POST" and path == "/v1/jobs") or (method == "GET" and JOB_PATH.match(path))):
+        return False
+    for name, value in scope.get("headers", []):
+        if name == b"prefer" and (match := PREFER_WAIT.search(value)) and float(match.group(1)) > 0:
+            return True
+    return False
 
 
 class SubmitGateMiddleware:
@@ -193,11 +219,21 @@ def presented_key(headers: dict[bytes, bytes]) -> str | None:
     return headers.get(b"x-api-key", b"").decode("latin-1") or None
 
 
-def _host_name(host_header: str) -> str:
-    """`Host` without its port: 'example.org:8000' -> 'example.org', '[::1]:8000' -> '[::1]'."""
-    if host_header.startswith("["):
-        return host_header.split("]", 1)[0] + "]"
-    return host_header.rsplit(":", 1)[0] if host_header.count(":") == 1 else host_header
+HOST_HEADER = re.compile(r"^(?P<name>\[[0-9A-Fa-f:.]+\]|[^:\[\]]+)(?::[0-9]{1,5})?$")
+PROXY_HEADERS = (b"forwarded", b"x-forwarded-for", b"x-forwarded-host", b"x-real-ip")
+
+
+def _host_name(host_header: str) -> str | None:
+    """`Host` without its port ('example.org:8000' -> 'example.org', '[::1]:8000' -> '[::1]'); None
+    for anything that is no host."""
+    match = HOST_HEADER.match(host_header)
+    return match.group("name") if match else None
+
+
+def _loopback_origin(origin: str) -> bool:
+    scheme, _, rest = origin.partition("://")
+    name = _host_name(rest.split("/", 1)[0]) if scheme in ("http", "https") else None
+    return name is not None and is_loopback(name)
 
 
 class AccessGuardMiddleware:
@@ -244,11 +280,24 @@ class AccessGuardMiddleware:
 
     @staticmethod
     def _local(scope: Scope, headers: dict[bytes, bytes]) -> bool:
+        """Whether a keyless request comes from this machine itself: it arrived on a loopback
+        address, names a loopback host, was not forwarded by a proxy (which would expose the open
+        service to whoever reaches the proxy), and is no other site's page calling in."""
         server = scope.get("server")
         if server is not None and not is_loopback(str(server[0])):
             return False
+        if any(name in headers for name in PROXY_HEADERS):
+            return False
+        if headers.get(b"sec-fetch-site") == b"cross-site":
+            return False
+        origin = headers.get(b"origin", b"").decode("latin-1")
+        if origin and not _loopback_origin(origin):
+            return False
         host = headers.get(b"host", b"").decode("latin-1")
-        return not host or is_loopback(_host_name(host))
+        if not host:
+            return True
+        name = _host_name(host)
+        return name is not None and is_loopback(name)
 
 
 class AccessLogMiddleware:

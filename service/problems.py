@@ -78,8 +78,23 @@ def store_unavailable(what: str, error: Exception) -> ProblemError:
     )
 
 
+def storage_problem(settings: Settings) -> ProblemError:
+    """429 for a key whose jobs and forests hold its byte quota (no Retry-After: it frees up as
+    finished jobs expire or are deleted, and as forests are deleted)."""
+    return ProblemError(
+        429,
+        f"this key's jobs and forests hold {settings.max_stored_bytes} bytes, its storage quota: "
+        "DELETE finished jobs and forests no longer needed (finished jobs also expire after "
+        f"{settings.retention_days:g} days)",
+        code="storage_quota_exceeded",
+    )
+
+
 def quota_problem(error: QuotaExceededError, settings: Settings) -> ProblemError:
-    """429 with Retry-After for a submit past the key's rate or its cap on active jobs."""
+    """429 for a submit past the key's rate or its cap on active jobs (with Retry-After), or its
+    storage quota."""
+    if error.which == "storage":
+        return storage_problem(settings)
     if error.which == "rate":
         retry = max(1, math.ceil(error.retry_after_s or 1.0))
         return ProblemError(

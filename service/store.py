@@ -32,17 +32,22 @@ class SubmitLimits:
     rate_per_s: float
     burst: int
     retention_s: int
+    max_stored_bytes: int = 512 * 1024**2
 
     @classmethod
     def from_settings(cls, settings: Settings) -> SubmitLimits:
         return cls(
-            settings.max_active_jobs, settings.submit_rate, settings.submit_burst, settings.retention_s
+            settings.max_active_jobs,
+            settings.submit_rate,
+            settings.submit_burst,
+            settings.retention_s,
+            settings.max_stored_bytes,
         )
 
 
 class QuotaExceededError(Exception):
-    """A submit past the owner's rate ('rate', with the seconds until it may retry) or its cap on
-    queued and running jobs ('active')."""
+    """A submit past the owner's rate ('rate', with the seconds until it may retry), its cap on
+    queued and running jobs ('active') or on the bytes its jobs and forests hold ('storage')."""
 
     def __init__(self, which: str, retry_after_s: float | None) -> None:
         super().__init__(which)
@@ -123,6 +128,7 @@ class JobStore:
                 js.active_key(owner),
                 js.rate_key(owner),
                 *js.priority_queues(queue),
+                js.usage_key(owner),
             ],
             args=[
                 claim,
@@ -136,6 +142,7 @@ class JobStore:
                 repr(float(limits.rate_per_s)),
                 limits.burst,
                 *(active for active, _ in js.QUEUE_TIERS),
+                limits.max_stored_bytes,
                 *flat,
             ],
         )
@@ -146,6 +153,8 @@ class JobStore:
             raise QuotaExceededError("rate", float(_text(detail)))
         if outcome == "active":
             raise QuotaExceededError("active", None)
+        if outcome == "storage":
+            raise QuotaExceededError("storage", None)
         return js.decode_job(fields, input_json), None
 
     async def check_submit(self, owner: str, limits: SubmitLimits) -> None:
@@ -283,18 +292,25 @@ class ForestStore:
 
     # Write the forest unless its owner already keeps the cap's worth: one script, so concurrent
     # uploads of one key never pass the cap together.
-    # KEYS: forest, owner's forests. ARGV: cap, forest id, then the forest's field/value pairs.
+    # KEYS: forest, owner's forests, owner's usage. ARGV: cap, forest id, max stored bytes, the
+    # data's length, then the forest's field/value pairs. 0: past the count, -1: past the bytes.
     CREATE_SCRIPT = """
 if redis.call('SCARD', KEYS[2]) >= tonumber(ARGV[1]) then return 0 end
-redis.call('HSET', KEYS[1], unpack(ARGV, 3))
+local stored = tonumber(redis.call('HGET', KEYS[3], 'stored_bytes') or '0')
+if stored + tonumber(ARGV[4]) > tonumber(ARGV[3]) then return -1 end
+redis.call('HSET', KEYS[1], unpack(ARGV, 5))
 redis.call('SADD', KEYS[2], ARGV[2])
+redis.call('HINCRBY', KEYS[3], 'stored_bytes', tonumber(ARGV[4]))
 return 1
 """
-    # KEYS: forest, owner's forests. ARGV: owner, forest id. 0: missing or another owner's.
-    DELETE_SCRIPT = """
+    # KEYS: forest, owner's forests, owner's usage. ARGV: owner, forest id. 0: missing or another
+    # owner's. Allowed on a full store: it frees memory (the count goes down after the deletion).
+    DELETE_SCRIPT = """#!lua flags=allow-oom
 if redis.call('HGET', KEYS[1], 'owner') ~= ARGV[1] then return 0 end
-redis.call('DEL', KEYS[1])
+local bytes = redis.call('HSTRLEN', KEYS[1], 'data')
+redis.call('UNLINK', KEYS[1])
 redis.call('SREM', KEYS[2], ARGV[2])
+if bytes > 0 then redis.call('HINCRBY', KEYS[3], 'stored_bytes', -bytes) end
 return 1
 """
 
@@ -312,13 +328,15 @@ return 1
         data: bytes,
         *,
         max_forests: int,
+        max_stored_bytes: int = 512 * 1024**2,
         preset: str | None = None,
         name: str | None = None,
         grid_size: int | None = None,
         tree_count: int | None = None,
-    ) -> dict[str, str] | None:
-        """The forest's fields as stored; None, with nothing written, when the owner already keeps
-        `max_forests`."""
+    ) -> dict[str, str]:
+        """The forest's fields as stored. Nothing is written when the owner already keeps
+        `max_forests` (QuotaExceededError 'forests') or its jobs and forests would hold more than
+        `max_stored_bytes` ('storage')."""
         fields = {
             "id": forest_id,
             "owner": owner,
@@ -332,10 +350,12 @@ return 1
         }
         flat: list[str | bytes] = [item for pair in fields.items() for item in pair]
         created = await self._create(
-            keys=[js.forest_key(forest_id), js.forests_key(owner)],
-            args=[max_forests, forest_id, *flat, "data", data],
+            keys=[js.forest_key(forest_id), js.forests_key(owner), js.usage_key(owner)],
+            args=[max_forests, forest_id, max_stored_bytes, len(data), *flat, "data", data],
         )
-        return fields if created else None
+        if int(created) != 1:
+            raise QuotaExceededError("forests" if int(created) == 0 else "storage", None)
+        return fields
 
     async def get(self, forest_id: str, owner: str, with_data: bool = False) -> dict[str, object] | None:
         names = [
@@ -367,7 +387,7 @@ return 1
 
     async def delete(self, forest_id: str, owner: str) -> bool:
         """Delete the owner's forest, freeing its place in the quota; False: missing or another's."""
-        keys = [js.forest_key(forest_id), js.forests_key(owner)]
+        keys = [js.forest_key(forest_id), js.forests_key(owner), js.usage_key(owner)]
         return bool(await self._delete(keys=keys, args=[owner, forest_id]))
 
 

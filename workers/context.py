@@ -53,7 +53,15 @@ class TaskContext:
             log.warning("log event not recorded: %s", error)
 
     def forest(self, forest_id: str) -> ForestData:
-        return ForestData.from_record(self.store.forest(forest_id))
+        record = self.store.forest(forest_id)
+        # Checked at submit too; again here, so a job never reads another key's forest whatever
+        # reached the queue.
+        owner = record.get("owner", b"")
+        if (owner.decode() if isinstance(owner, bytes) else owner) != (
+            self.store.job_owner(self.job_id) or "public"
+        ):
+            raise ValueError(f"forest {forest_id!r} no longer exists")
+        return ForestData.from_record(record)
 
     def save_artifact(self, name: str, data: bytes, content_type: str) -> None:
         self.store.save_artifact(self.job_id, name, data, content_type)

@@ -60,12 +60,16 @@ class ClientCore:
     def retry_delay(self, attempt: int, retryable: bool, response: httpx.Response | None) -> float | None:
         """Seconds to wait before trying again, or None to stop (`response` None = network error).
 
-        A 429 is retried whatever the method: the service answers it before writing anything.
+        A 429 with `Retry-After` is retried whatever the method: the service answers it before
+        writing anything, and says when to come back. One without (a storage quota) is not: only
+        deleting something frees it.
         """
-        refused = response is not None and response.status_code == 429
+        refused = response is not None and response.status_code == 429 and "Retry-After" in response.headers
         if not (retryable or refused) or attempt >= self.max_retries:
             return None
         if response is not None and response.status_code not in RETRY_STATUSES:
+            return None
+        if response is not None and response.status_code == 429 and not refused:
             return None
         return self.backoff(attempt, response)
 

@@ -22,7 +22,8 @@ from schemas.forests import UUID_PATTERN, ForestCreate, ForestInfo
 from schemas.problems import FieldError
 from service.deps import ForestStoreDep, OwnerDep, SettingsDep
 from service.middleware import BodyTooLargeError
-from service.problems import ProblemError, problem_responses, validation_problem
+from service.problems import ProblemError, problem_responses, storage_problem, validation_problem
+from service.store import QuotaExceededError
 
 router = APIRouter(prefix="/v1/forests", tags=["forests"])
 
@@ -209,11 +210,21 @@ async def create_forest(
     else:
         raise ProblemError(415, f"send multipart/form-data (an image) or application/json, not {media}")
     forest_id = str(uuid.uuid4())
-    record = await forests.create(
-        forest_id, owner, kind, trees_total, data, max_forests=settings.max_forests, **extra
-    )
-    if record is None:  # the count above raced with other uploads of this key: the store decides
-        raise _quota_exceeded(settings.max_forests)
+    try:
+        record = await forests.create(
+            forest_id,
+            owner,
+            kind,
+            trees_total,
+            data,
+            max_forests=settings.max_forests,
+            max_stored_bytes=settings.max_stored_bytes,
+            **extra,
+        )
+    except QuotaExceededError as error:  # the count above raced with other uploads: the store decides
+        if error.which == "storage":
+            raise storage_problem(settings) from error
+        raise _quota_exceeded(settings.max_forests) from error
     response.headers["Location"] = f"/v1/forests/{forest_id}"
     return _info(record)
 

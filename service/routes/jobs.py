@@ -328,7 +328,10 @@ async def _owned(store: JobStore, job_id: str, owner: str) -> str:
 
 
 @router.get(
-    "/{job_id}", operation_id="jobs-get", response_model=Job, responses=problem_responses(401, 404, 422, 503)
+    "/{job_id}",
+    operation_id="jobs-get",
+    response_model=Job,
+    responses=problem_responses(401, 404, 422, 429, 503),
 )
 async def get_job(
     job_id: JobId,
@@ -414,7 +417,7 @@ STREAM_MAX_S = 600.0
                 }
             },
         },
-        **problem_responses(401, 404, 422, 503),
+        **problem_responses(401, 404, 422, 429, 503),
     },
 )
 async def job_events_stream(
@@ -428,8 +431,8 @@ async def job_events_stream(
 ) -> StreamingResponse:
     """The job's events as a server-sent event stream, live until the job finishes."""
     await _owned(store, job_id, owner)
-    if last_event_id is not None and last_event_id.isdigit():
-        after = max(after, int(last_event_id))
+    if last_event_id is not None and re.fullmatch(r"[0-9]{1,8}", last_event_id):
+        after = max(after, min(int(last_event_id), 10_000_000))
     return StreamingResponse(
         _event_stream(store, job_id, owner, after),
         media_type="text/event-stream",

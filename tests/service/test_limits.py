@@ -9,6 +9,7 @@ import socket
 import subprocess
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime
 
 import httpx
@@ -36,6 +37,8 @@ def limited(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
             "INTERPLAY_MAX_MODELS": "1",
             "INTERPLAY_MAX_ARTIFACT_BYTES": "1000",
             "INTERPLAY_RETENTION_DAYS": str(2 / 86400),  # 2 s
+            "INTERPLAY_MAX_WAITS_IN_FLIGHT": "2",
+            "INTERPLAY_MAX_STORED_BYTES": "400000",
             "INTERPLAY_PREDICTOR": "0",
         },
     ).start()
@@ -113,13 +116,15 @@ def test_model_and_artifact_quotas(limited: Stack) -> None:
 
 def test_a_full_store_answers_503_and_keeps_what_it_has(limited: Stack) -> None:
     redis = limited.redis_client()
+    finished = post_job(limited, {"type": "matrix.solve", "input": {"payoff": [[3.0]]}}, BOB).json()["id"]
+    wait_finished(limited, finished, BOB)
     redis.config_set("maxmemory", 1024)  # far below what it holds: full, with noeviction
     try:
-        body = {
-            "type": "matrix.solve",
-            "input": {"payoff": [[float(i + j) for i in range(300)] for j in range(300)]},
-        }
-        response = post_job(limited, body, BOB)
+        # reads go on, and so does what frees memory (deleting a finished job)
+        assert httpx.get(f"{limited.url}/v1/jobs", headers=BOB).status_code == 200
+        deleted = httpx.delete(f"{limited.url}/v1/jobs/{finished}", headers=BOB)
+        assert deleted.status_code == 204, deleted.text
+        response = post_job(limited, {"type": "matrix.solve", "input": {"payoff": [[5.0]]}}, BOB)
         assert response.status_code == 503, response.text
         assert response.headers["Retry-After"]
     finally:
@@ -146,9 +151,56 @@ def test_open_mode_answers_only_to_localhost(stack: Stack) -> None:
     port = stack.url.rsplit(":", 1)[1]
     for host in (f"127.0.0.1:{port}", f"localhost:{port}", "[::1]"):
         assert httpx.get(f"{stack.url}/v1/jobs", headers={"Host": host}).status_code == 200, host
-    for host in ("attacker.example", f"attacker.example:{port}", "10.0.0.5"):
+    for host in ("attacker.example", f"attacker.example:{port}", "10.0.0.5", "[::1]x", "127.0.0.1:x"):
         response = httpx.get(f"{stack.url}/v1/jobs", headers={"Host": host})
         assert response.status_code == 403 and response.json()["code"] == "host_not_allowed", host
+    # another site's page in the user's browser, or a proxy in front that would expose it
+    for headers in (
+        {"Origin": "https://attacker.example"},
+        {"Sec-Fetch-Site": "cross-site"},
+        {"X-Forwarded-For": "203.0.113.9"},
+        {"Forwarded": "for=203.0.113.9"},
+    ):
+        response = httpx.get(f"{stack.url}/v1/jobs", headers=headers)
+        assert response.status_code == 403, headers
+    same_origin = {"Origin": stack.url, "Sec-Fetch-Site": "same-origin"}
+    assert httpx.get(f"{stack.url}/v1/jobs", headers=same_origin).status_code == 200
+
+
+def test_a_keys_waiting_requests_are_capped(limited: Stack) -> None:
+    """Two long polls of a queued-behind job at once are the limit here; the third is 429."""
+    job = post_job(limited, {"type": "matrix.solve", "input": {"payoff": [[4.0]]}}, ALICE).json()
+    url = f"{limited.url}/v1/jobs/{job['id']}"
+    with ThreadPoolExecutor(4) as pool:
+        # a job that finished answers a wait at once: wait on the stream of a sleeping job instead
+        sleeper = post_job(
+            limited, {"type": "debug.sleep", "input": {"seconds": 4, "steps": 4}}, ALICE
+        ).json()
+        stream = f"{limited.url}/v1/jobs/{sleeper['id']}/events/stream"
+        held = [pool.submit(httpx.get, stream, headers=ALICE, timeout=30) for _ in range(2)]
+        time.sleep(1.0)
+        third = httpx.get(url, headers={**ALICE, "Prefer": "wait=5"})
+        assert third.status_code == 429 and third.json()["code"] == "too_many_waits", third.text
+        assert httpx.get(url, headers=ALICE).status_code == 200  # a plain read is no wait
+        assert all(future.result().status_code == 200 for future in held)
+
+
+def test_a_keys_stored_bytes_are_capped(limited: Stack) -> None:
+    """400 kB of inputs, outputs and forests for the key: a 240 kB input fits once."""
+    big = {
+        "type": "matrix.solve",
+        "input": {"payoff": [[float(i % 7) for i in range(300)] for _ in range(200)]},
+    }
+    first = post_job(limited, big, ALICE)
+    assert first.status_code == 202, first.text[:300]
+    refused = post_job(limited, big, ALICE)
+    assert refused.status_code == 429, refused.text[:300]
+    assert refused.json()["code"] == "storage_quota_exceeded"
+    assert "Retry-After" not in refused.headers
+    wait_finished(limited, first.json()["id"], ALICE)
+    assert httpx.delete(f"{limited.url}/v1/jobs/{first.json()['id']}", headers=ALICE).status_code == 204
+    again = post_job(limited, big, ALICE)
+    assert again.status_code == 202, again.text[:300]
 
 
 def test_a_flood_from_one_key_gets_429s_and_does_not_delay_another_keys_jobs(
