@@ -230,6 +230,20 @@ local function ended(job_key)
   local now = tonumber(redis.call('TIME')[1])
   redis.call('ZADD', PREFIX .. 'expiry', now + tonumber(fields[3] or '604800'), fields[1])
 end
+-- The owner's submit limits: its token bucket (refilled at `rate` a second up to `burst`, on
+-- Redis's clock) and its active jobs. Returns the refusal and its detail, or nil with the tokens
+-- left and the time (for the caller that then spends one).
+local function submit_limits(bucket_key, active_key, max_active, rate, burst)
+  local clock = redis.call('TIME')
+  local now = tonumber(clock[1]) + tonumber(clock[2]) / 1000000
+  local bucket = redis.call('HMGET', bucket_key, 'tokens', 'at')
+  local elapsed = math.max(0, now - (tonumber(bucket[2]) or now))
+  local tokens = math.min(burst, (tonumber(bucket[1]) or burst) + elapsed * rate)
+  if tokens < 1 then return 'rate', tostring((1 - tokens) / rate) end
+  local active = redis.call('SCARD', active_key)
+  if active >= max_active then return 'active', tostring(active) end
+  return nil, tokens, now, active
+end
 local function delete_job(job_id)
   local job_key = PREFIX .. 'job:' .. job_id
   local fields = redis.call('HMGET', job_key, 'owner', 'index_member')
@@ -278,14 +292,8 @@ if KEYS[5] ~= '' then
   if existing then return {'exists', existing} end
 end
 local rate, burst = tonumber(ARGV[9]), tonumber(ARGV[10])
-local clock = redis.call('TIME')
-local now = tonumber(clock[1]) + tonumber(clock[2]) / 1000000
-local bucket = redis.call('HMGET', KEYS[8], 'tokens', 'at')
-local elapsed = math.max(0, now - (tonumber(bucket[2]) or now))
-local tokens = math.min(burst, (tonumber(bucket[1]) or burst) + elapsed * rate)
-if tokens < 1 then return {'rate', tostring((1 - tokens) / rate)} end
-local active = redis.call('SCARD', KEYS[7])
-if active >= tonumber(ARGV[8]) then return {'active', tostring(active)} end
+local refused, tokens, now, active = submit_limits(KEYS[8], KEYS[7], tonumber(ARGV[8]), rate, burst)
+if refused then return {refused, tokens} end
 local stored = tonumber(redis.call('HGET', KEYS[12], 'stored_bytes') or '0')
 if stored + string.len(ARGV[6]) > tonumber(ARGV[14]) then return {'storage', tostring(stored)} end
 redis.call('HINCRBY', KEYS[12], 'stored_bytes', string.len(ARGV[6]))
@@ -309,18 +317,12 @@ return {'created', ''}
 # reads a request's body, so a flood past the limits costs one round trip per request, not a parse.
 # KEYS: active set, rate bucket. ARGV: max_active, rate_per_s, burst.
 # Returns {'rate', seconds until a token} | {'active', count} | {'ok', ''}.
-SUBMIT_PEEK_SCRIPT = """
-local rate, burst = tonumber(ARGV[2]), tonumber(ARGV[3])
-local clock = redis.call('TIME')
-local now = tonumber(clock[1]) + tonumber(clock[2]) / 1000000
-local bucket = redis.call('HMGET', KEYS[2], 'tokens', 'at')
-local elapsed = math.max(0, now - (tonumber(bucket[2]) or now))
-local tokens = math.min(burst, (tonumber(bucket[1]) or burst) + elapsed * rate)
-if tokens < 1 then return {'rate', tostring((1 - tokens) / rate)} end
-local active = redis.call('SCARD', KEYS[1])
-if active >= tonumber(ARGV[1]) then return {'active', tostring(active)} end
+SUBMIT_PEEK_SCRIPT = _lua("""
+local max_active, rate, burst = tonumber(ARGV[1]), tonumber(ARGV[2]), tonumber(ARGV[3])
+local refused, detail = submit_limits(KEYS[2], KEYS[1], max_active, rate, burst)
+if refused then return {refused, detail} end
 return {'ok', ''}
-"""
+""")
 
 # KEYS: job, events.
 # ARGV: now, worker, pid, max_attempts, exhausted_error_json, started_event, failed_event, canceled_event

@@ -170,7 +170,10 @@ class JobStore:
         if outcome == "active":
             raise QuotaExceededError("active", None)
 
-    async def get(self, job_id: str, owner: str) -> Job | None:
+    async def _read(
+        self, job_id: str, owner: str
+    ) -> tuple[dict[bytes, bytes], bytes | None, bytes | None] | None:
+        """The job's status hash, input and output, if it is `owner`'s."""
         async with self.redis.pipeline(transaction=False) as pipe:
             pipe.hgetall(js.job_key(job_id))
             pipe.get(js.input_key(job_id))
@@ -178,19 +181,20 @@ class JobStore:
             raw, input_json, output_json = await pipe.execute()
         if not raw or _text(raw.get(b"owner")) != owner:
             return None
-        return js.decode_job(raw, input_json, output_json)
+        return raw, input_json, output_json
+
+    async def get(self, job_id: str, owner: str) -> Job | None:
+        read = await self._read(job_id, owner)
+        return js.decode_job(*read) if read else None
 
     async def get_json(self, job_id: str, owner: str) -> bytes | None:
         """The job as the API serves it, its input and output spliced in as stored: a job of many
         MB is never parsed and re-serialised (what the stored JSON holds was validated at submit
         and at finish)."""
-        async with self.redis.pipeline(transaction=False) as pipe:
-            pipe.hgetall(js.job_key(job_id))
-            pipe.get(js.input_key(job_id))
-            pipe.get(js.output_key(job_id))
-            raw, input_json, output_json = await pipe.execute()
-        if not raw or _text(raw.get(b"owner")) != owner:
+        read = await self._read(job_id, owner)
+        if read is None:
             return None
+        raw, input_json, output_json = read
         head = js.decode_summary(raw).model_dump_json().encode()
         input_part = input_json or raw.get(b"input") or b"{}"
         output_part = output_json or raw.get(b"output") or b"null"
