@@ -21,6 +21,8 @@ from tests.stack import ROOT, Stack
 
 ALICE = {"X-API-Key": "alice-key"}
 BOB = {"X-API-Key": "bob-key"}
+CAROL = {"X-API-Key": "carol-key"}  # keys of their own: alice's bucket is spent by the rate test
+DAVE = {"X-API-Key": "dave-key"}
 SLEEP = {"type": "debug.sleep", "input": {"seconds": 30, "steps": 300}}
 
 
@@ -30,7 +32,7 @@ def limited(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         tmp_path_factory.mktemp("limited"),
         concurrency=3,  # alice's two active jobs hold two processes; bob's run on the third
         env={
-            "INTERPLAY_API_KEYS": "alice-key,bob-key",
+            "INTERPLAY_API_KEYS": "alice-key,bob-key,carol-key,dave-key",
             "INTERPLAY_MAX_ACTIVE_JOBS": "2",
             "INTERPLAY_SUBMIT_BURST": "8",
             "INTERPLAY_SUBMIT_RATE": "0.2",
@@ -168,20 +170,22 @@ def test_open_mode_answers_only_to_localhost(stack: Stack) -> None:
 
 
 def test_a_keys_waiting_requests_are_capped(limited: Stack) -> None:
-    """Two long polls of a queued-behind job at once are the limit here; the third is 429."""
-    job = post_job(limited, {"type": "matrix.solve", "input": {"payoff": [[4.0]]}}, ALICE).json()
+    """Two waiting requests at once are the limit here: a third is 429 while they hold."""
+    job = post_job(limited, {"type": "matrix.solve", "input": {"payoff": [[4.0]]}}, CAROL).json()
     url = f"{limited.url}/v1/jobs/{job['id']}"
-    with ThreadPoolExecutor(4) as pool:
-        # a job that finished answers a wait at once: wait on the stream of a sleeping job instead
-        sleeper = post_job(
-            limited, {"type": "debug.sleep", "input": {"seconds": 4, "steps": 4}}, ALICE
-        ).json()
-        stream = f"{limited.url}/v1/jobs/{sleeper['id']}/events/stream"
-        held = [pool.submit(httpx.get, stream, headers=ALICE, timeout=30) for _ in range(2)]
-        time.sleep(1.0)
-        third = httpx.get(url, headers={**ALICE, "Prefer": "wait=5"})
+    # a finished job answers a wait at once: hold the streams of a sleeping job instead
+    sleeper = post_job(limited, {"type": "debug.sleep", "input": {"seconds": 10, "steps": 10}}, CAROL).json()
+    stream = f"{limited.url}/v1/jobs/{sleeper['id']}/events/stream"
+    with ThreadPoolExecutor(2) as pool:
+        held = [pool.submit(httpx.get, stream, headers=CAROL, timeout=60) for _ in range(2)]
+        deadline = time.monotonic() + 8
+        while True:  # until both streams are open on the server
+            third = httpx.get(url, headers={**CAROL, "Prefer": "wait=1"})
+            if third.status_code == 429 or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
         assert third.status_code == 429 and third.json()["code"] == "too_many_waits", third.text
-        assert httpx.get(url, headers=ALICE).status_code == 200  # a plain read is no wait
+        assert httpx.get(url, headers=CAROL).status_code == 200  # a plain read is no wait
         assert all(future.result().status_code == 200 for future in held)
 
 
@@ -191,15 +195,15 @@ def test_a_keys_stored_bytes_are_capped(limited: Stack) -> None:
         "type": "matrix.solve",
         "input": {"payoff": [[float(i % 7) for i in range(300)] for _ in range(200)]},
     }
-    first = post_job(limited, big, ALICE)
+    first = post_job(limited, big, DAVE)
     assert first.status_code == 202, first.text[:300]
-    refused = post_job(limited, big, ALICE)
+    refused = post_job(limited, big, DAVE)
     assert refused.status_code == 429, refused.text[:300]
     assert refused.json()["code"] == "storage_quota_exceeded"
     assert "Retry-After" not in refused.headers
-    wait_finished(limited, first.json()["id"], ALICE)
-    assert httpx.delete(f"{limited.url}/v1/jobs/{first.json()['id']}", headers=ALICE).status_code == 204
-    again = post_job(limited, big, ALICE)
+    wait_finished(limited, first.json()["id"], DAVE)
+    assert httpx.delete(f"{limited.url}/v1/jobs/{first.json()['id']}", headers=DAVE).status_code == 204
+    again = post_job(limited, big, DAVE)
     assert again.status_code == 202, again.text[:300]
 
 
