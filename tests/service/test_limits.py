@@ -226,15 +226,18 @@ def test_a_flood_from_one_key_gets_429s_and_does_not_delay_another_keys_jobs(
     try:
         flood = {"X-API-Key": "flood-key"}
         calm = {"X-API-Key": "calm-key"}
-        sleepy = {"type": "debug.sleep", "input": {"seconds": 0.2, "steps": 2}}
+        sleepy = {"type": "debug.sleep", "input": {"seconds": 0.5, "steps": 2}}
         statuses: dict[int, int] = {}
+        started = time.monotonic()
         with httpx.Client(base_url=service.url, headers=flood, timeout=30) as http:
             for _ in range(400):
                 status = http.post("/v1/jobs", json=sleepy).status_code
                 statuses[status] = statuses.get(status, 0) + 1
-        assert statuses.get(429, 0) >= 200 and 150 <= statuses.get(202, 0) <= 200, statuses
+        refilled = 5 * (time.monotonic() - started)  # tokens the bucket gained meanwhile
+        accepted = statuses.get(202, 0)
+        assert 150 <= accepted <= 150 + refilled + 1 and accepted + statuses.get(429, 0) == 400, statuses
         backlog = service.redis_client().scard("ip:active:" + owner_of("flood-key"))
-        assert backlog > 100  # the flood's jobs wait: 2 processes, 0.2 s each
+        assert backlog > 100  # the flood's jobs wait: 2 processes, 0.5 s each
         waits = []
         for _ in range(3):
             job = post_job(service, {"type": "matrix.solve", "input": {"payoff": [[1.0]]}}, calm).json()
@@ -245,7 +248,7 @@ def test_a_flood_from_one_key_gets_429s_and_does_not_delay_another_keys_jobs(
                     datetime.fromisoformat(done["started_at"]) - datetime.fromisoformat(done["created_at"])
                 ).total_seconds()
             )
-        # FIFO would have put each behind > 100 sleeps of 0.2 s on 2 processes (> 10 s)
+        # FIFO would have put each behind > 100 sleeps of 0.5 s on 2 processes (> 25 s)
         assert max(waits) < 2.0, waits
         assert service.redis_client().scard("ip:active:" + owner_of("flood-key")) > 50  # still flooded
     finally:
