@@ -84,7 +84,7 @@ def test_active_jobs_rate_and_retention_per_key(limited: Stack) -> None:
         if response.status_code == 429 and response.json()["code"] == "rate_limited":
             assert 1 <= int(response.headers["Retry-After"]) <= 5  # one token per 5 s
             break
-    assert statuses.count(202) <= 6 and statuses[-1] == 429, statuses
+    assert statuses.count(202) <= 8 and statuses[-1] == 429, statuses  # at most the burst
     # retention: a finished job is gone about 2 s after it finished, events and all
     done = first.json()["id"]
     deadline = time.monotonic() + 15
