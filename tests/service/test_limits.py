@@ -9,7 +9,6 @@ import socket
 import subprocess
 import time
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime
 
 import httpx
@@ -171,22 +170,22 @@ def test_open_mode_answers_only_to_localhost(stack: Stack) -> None:
 
 def test_a_keys_waiting_requests_are_capped(limited: Stack) -> None:
     """Two waiting requests at once are the limit here: a third is 429 while they hold."""
-    job = post_job(limited, {"type": "matrix.solve", "input": {"payoff": [[4.0]]}}, CAROL).json()
-    url = f"{limited.url}/v1/jobs/{job['id']}"
-    # a finished job answers a wait at once: hold the streams of a sleeping job instead
+    # a sleeping job: its streams stay open while it runs (a finished job's would end at once)
     sleeper = post_job(limited, {"type": "debug.sleep", "input": {"seconds": 10, "steps": 10}}, CAROL).json()
-    stream = f"{limited.url}/v1/jobs/{sleeper['id']}/events/stream"
-    with ThreadPoolExecutor(2) as pool:
-        held = [pool.submit(httpx.get, stream, headers=CAROL, timeout=60) for _ in range(2)]
-        deadline = time.monotonic() + 8
-        while True:  # until both streams are open on the server
-            third = httpx.get(url, headers={**CAROL, "Prefer": "wait=1"})
-            if third.status_code == 429 or time.monotonic() > deadline:
-                break
-            time.sleep(0.2)
-        assert third.status_code == 429 and third.json()["code"] == "too_many_waits", third.text
+    url = f"{limited.url}/v1/jobs/{sleeper['id']}"
+    with (
+        httpx.stream("GET", f"{url}/events/stream", headers=CAROL, timeout=60) as first,
+        httpx.stream("GET", f"{url}/events/stream", headers=CAROL, timeout=60) as second,
+    ):
+        # both open on the server: each has sent its first event (the line iterators stay
+        # referenced: one dropped closes its stream)
+        lines = [stream.iter_lines() for stream in (first, second)]
+        assert first.status_code == second.status_code == 200
+        assert all(next(line).startswith("id: ") for line in lines)
+        third = httpx.get(url, headers={**CAROL, "Prefer": "wait=1"})
+        assert third.status_code == 429 and third.json()["code"] == "too_many_waits", third.text[:300]
         assert httpx.get(url, headers=CAROL).status_code == 200  # a plain read is no wait
-        assert all(future.result().status_code == 200 for future in held)
+    assert httpx.get(url, headers={**CAROL, "Prefer": "wait=1"}).status_code == 200  # room again
 
 
 def test_a_keys_stored_bytes_are_capped(limited: Stack) -> None:
