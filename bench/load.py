@@ -32,7 +32,11 @@ RPS = [[0, -1, 1], [1, 0, -1], [-1, 1, 0]]
 JOB = {"type": "matrix.solve", "input": {"payoff": RPS}}
 
 
-def start_service(port: int, data_dir: str, concurrency: int) -> subprocess.Popen[bytes]:
+def start_service(
+    port: int, data_dir: str, concurrency: int, env_overrides: dict[str, str] | None = None
+) -> subprocess.Popen[bytes]:
+    """`interplay serve` on `port`, returned once it printed that it is ready (`env_overrides`
+    last: e.g. a Redis of the caller's own, keys, limits)."""
     env = {
         **os.environ,
         "INTERPLAY_PORT": str(port),
@@ -45,6 +49,7 @@ def start_service(port: int, data_dir: str, concurrency: int) -> subprocess.Pope
         "INTERPLAY_MAX_ACTIVE_JOBS": "1000000",
     }
     env.pop("INTERPLAY_REDIS_URL", None)  # the embedded default
+    env.update(env_overrides or {})
     process = subprocess.Popen(
         [sys.executable, "-m", "cli", "serve"],
         env=env,

@@ -14,9 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -29,35 +27,20 @@ import redis
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from cli.embedded import EmbeddedRedis, free_port  # noqa: E402
+from core.config import Settings  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "bench"))
+from load import start_service  # noqa: E402
+
+LIMITS = {
+    "INTERPLAY_SUBMIT_BURST": "submit_burst",
+    "INTERPLAY_SUBMIT_RATE": "submit_rate",
+    "INTERPLAY_MAX_ACTIVE_JOBS": "max_active_jobs",
+}
 
 FLOOD_KEY, CALM_KEY = "flood-key", "calm-key"
 PROBE_PARTS = ("submit", "finished", "queued")
 JOB = {"type": "matrix.solve", "input": {"payoff": [[0, -1, 1], [1, 0, -1], [-1, 1, 0]]}}
-
-
-def start_api(redis_url: str, port: int, data_dir: str, concurrency: int) -> subprocess.Popen[bytes]:
-    env = {
-        **os.environ,
-        "INTERPLAY_REDIS_URL": redis_url,
-        "INTERPLAY_PORT": str(port),
-        "INTERPLAY_DATA_DIR": data_dir,
-        "INTERPLAY_API_KEYS": f"{FLOOD_KEY},{CALM_KEY}",
-        "INTERPLAY_LOG_LEVEL": "WARNING",
-        "INTERPLAY_WORKER_CONCURRENCY": str(concurrency),
-        "INTERPLAY_PREDICTOR": "0",
-    }
-    process = subprocess.Popen(
-        [sys.executable, "-m", "cli", "serve"],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-    )
-    assert process.stdout is not None
-    for line in process.stdout:
-        if b"ready at" in line:
-            return process
-    raise RuntimeError("the service did not start")
 
 
 async def probe(http: httpx.AsyncClient, count: int) -> tuple[list[float], list[float], list[float]]:
@@ -159,7 +142,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as data_dir:
         server = EmbeddedRedis(Path(data_dir), maxmemory=args.maxmemory).start()
         port = free_port()
-        api = start_api(server.url, port, data_dir, args.concurrency)
+        overrides = {
+            "INTERPLAY_REDIS_URL": server.url,
+            "INTERPLAY_API_KEYS": f"{FLOOD_KEY},{CALM_KEY}",
+            "INTERPLAY_PREDICTOR": "0",
+            # the drill measures the default limits, which load.py lifts
+            **{name: str(Settings.model_fields[field].default) for name, field in LIMITS.items()},
+        }
+        api = start_service(port, data_dir, args.concurrency, overrides)
         try:
             result = asyncio.run(drill(port, redis.Redis.from_url(server.url), args))
         finally:

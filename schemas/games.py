@@ -21,6 +21,16 @@ BoundedFloat = Annotated[float, Field(ge=-MAX_PAYOFF, le=MAX_PAYOFF, allow_inf_n
 MAX_GAME_SECONDS = 600
 """matrix.solve's and continuous.solve's soft time limit (schemas/job_types.py; a test checks they
 agree): a longer wall-clock budget could never be spent"""
+GameSeconds = Annotated[
+    FiniteFloat | None,
+    Field(
+        gt=0,
+        le=MAX_GAME_SECONDS,
+        description="Wall-clock budget (at most the job type's time limit, and clamped to what the "
+        "deployment leaves it); a run stopped by it still returns its strategy.",
+    ),
+]
+"""the wall-clock budget of the matrix and continuous games"""
 
 
 def _whole_number_as_int(value: Any) -> Any:
@@ -93,13 +103,7 @@ class MatrixSolveInput(StrictInput):
     target_gap: FiniteFloat | None = Field(
         default=None, gt=0, description="Fictitious play: stop early once the duality gap is this small."
     )
-    max_seconds: FiniteFloat | None = Field(
-        default=None,
-        gt=0,
-        le=MAX_GAME_SECONDS,
-        description="Wall-clock budget (at most the job type's time limit, and clamped to what the "
-        "deployment leaves it); a run stopped by it still returns its strategy.",
-    )
+    max_seconds: GameSeconds = None
 
     @field_validator("payoff")
     @classmethod
@@ -201,13 +205,7 @@ class ContinuousSolveInput(StrictInput):
         le=2_000_000,
         description="The iteration budget (DeepFP: games; at most 200,000, about 1 ms each).",
     )
-    max_seconds: FiniteFloat | None = Field(
-        default=None,
-        gt=0,
-        le=MAX_GAME_SECONDS,
-        description="Wall-clock budget (at most the job type's time limit, and clamped to what the "
-        "deployment leaves it); a run stopped by it still returns its strategy.",
-    )
+    max_seconds: GameSeconds = None
     initial: tuple[BoundedFloat, BoundedFloat] | None = Field(
         default=None, description="Both players' first actions (default: the middle of each range)."
     )

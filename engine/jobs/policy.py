@@ -181,26 +181,22 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     )
 
 
+def _series(curve: list[dict[str, float]], metric: str) -> list[tuple[float, float]]:
+    return [(point["iteration"], point[metric]) for point in curve if metric in point]
+
+
 def _training_picture(curve: list[dict[str, float]], title: str) -> Picture:
     return plot_curves(
         [
             Panel(
                 "exact ε_D of the policy on the episode's forests (the exact trainer)",
                 "ε_D",
-                [
-                    (point["iteration"], point["exploitability"])
-                    for point in curve
-                    if "exploitability" in point
-                ],
+                _series(curve, "exploitability"),
             ),
             Panel(
                 "the defender's mean reward in its gradient step's games",
                 "E[r_D]",
-                [
-                    (point["iteration"], point["reward_defender"])
-                    for point in curve
-                    if "reward_defender" in point
-                ],
+                _series(curve, "reward_defender"),
             ),
         ],
         x_label="episodes",
