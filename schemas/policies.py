@@ -19,6 +19,9 @@ MAX_TRAINING_FORESTS = 500
 MAX_UPLOADED_FORESTS = 100
 MAX_POLICY_MEMORY_GAMES = 500_000
 """forests × memory: the thesis's E for many states; at m = n = 16, 256 MB of stored actions"""
+MAX_DESCENT_GUARD_SAMPLES = 8192
+"""'descent': forests per episode × batch × m, the guards each step scores against its 2,304 stops
+(at the cap, ~19M distances and their gradients, ~0.5 GB)"""
 MAX_TRAINING_SECONDS = 2400
 MAX_VALIDATION_FORESTS = 20
 GENERATED_TEST_SEEDS = 4
@@ -68,10 +71,12 @@ class PolicyForests(StrictInput):
 
 
 class PolicyTrainingParams(StrictInput):
-    trainer: Literal["exact", "optgradfp"] = Field(
-        default="exact",
-        description="'exact': fictitious play against the exact attacker best response (DeepFP's oracle) per "
-        "forest; 'optgradfp': the thesis's, an attacker CNN trained alongside.",
+    trainer: Literal["descent", "exact", "optgradfp"] = Field(
+        default="descent",
+        description="'descent': exploitability descent, pathwise gradients of a soft maximum over attacker "
+        "stops of the policy's exact-form exploitability (soft capture); 'exact': fictitious play against "
+        "the exact attacker best response (DeepFP's oracle) per forest; 'optgradfp': the thesis's, an "
+        "attacker CNN trained alongside.",
     )
     episodes: Integer = Field(default=2000, ge=1, le=50_000, description="ep_max (β = 9 / ep_max).")
     forests_per_episode: Integer = Field(default=8, ge=1, le=32, description="Training forests per episode.")
@@ -82,10 +87,16 @@ class PolicyTrainingParams(StrictInput):
         default=64,
         ge=2,
         le=500,
-        description="n_b: stored games per forest per step (2 at least: the baseline).",
+        description="n_b: stored games per forest per step (2 at least: the baseline); 'descent': policy "
+        "samples per forest per step.",
     )
     memory: Integer = Field(default=200, ge=1, le=5000, description="E per forest: opponent actions kept.")
-    learning_rate: FiniteFloat = Field(default=5e-4, gt=0, le=1, description="α.")
+    learning_rate: FiniteFloat | None = Field(
+        default=None,
+        gt=0,
+        le=1,
+        description="α; null: the trainer's own (descent 2e-4, exact and optgradfp 5e-4).",
+    )
     response_samples: Integer = Field(
         default=100, ge=10, le=1000, description="'exact': policy samples each exact best response answers."
     )
@@ -95,6 +106,23 @@ class PolicyTrainingParams(StrictInput):
         le=5,
         description="The deviation heads' starting raw value (deviations start at about it + 0.1 in logit "
         "space; 1.7 is close to uniform over radius and angle).",
+    )
+    temperature: FiniteFloat = Field(
+        default=0.02,
+        ge=0.001,
+        le=1,
+        description="'descent': the soft maximum's temperature over stops, in units of the densest stop's "
+        "trees.",
+    )
+    softness: FiniteFloat = Field(
+        default=0.15, ge=0.01, le=2, description="'descent': the soft capture's width, in units of R_g."
+    )
+    pool: Integer = Field(
+        default=3,
+        ge=1,
+        le=9,
+        description="The CNN's average pooling before its dense layer: 1 is the thesis's net (24 MB at "
+        "m = 8), 3 has 9× fewer weights.",
     )
     max_seconds: FiniteFloat = Field(
         default=1800.0,
@@ -127,6 +155,13 @@ class PolicyTrainInput(StrictInput):
             raise ValueError(
                 f"training.memory × training forests is {total * self.training.memory:,}; at most "
                 f"{MAX_POLICY_MEMORY_GAMES:,} stored games"
+            )
+        training = self.training
+        guard_samples = min(training.forests_per_episode, total) * training.batch * self.guards
+        if training.trainer == "descent" and guard_samples > MAX_DESCENT_GUARD_SAMPLES:
+            raise ValueError(
+                f"training.forests_per_episode × training.batch × guards is {guard_samples:,}; the "
+                f"'descent' trainer scores at most {MAX_DESCENT_GUARD_SAMPLES:,} guards per step"
             )
         return self
 

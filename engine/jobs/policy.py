@@ -121,6 +121,9 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         learning_rate=settings.learning_rate,
         response_samples=settings.response_samples,
         initial_deviation=settings.initial_deviation,
+        temperature=settings.temperature,
+        softness=settings.softness,
+        pool=settings.pool,
         seed=params.params.seed,
     )
     trainer = ForestPolicyTrainer(games, config, should_stop=context.should_stop)
@@ -154,7 +157,8 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         "game": meta["game"],
         "parameters": parameters,
         "config": {
-            key: value for key, value in asdict(config).items() if key not in ("guards", "lumberjacks")
+            **{key: value for key, value in asdict(config).items() if key not in ("guards", "lumberjacks")},
+            "learning_rate": config.alpha,
         },
         "metrics": validation_metrics(validation),
         "epochs": trainer.episode,
@@ -186,8 +190,16 @@ def _series(curve: list[dict[str, float]], metric: str) -> list[tuple[float, flo
 
 
 def _training_picture(curve: list[dict[str, float]], title: str) -> Picture:
-    return plot_curves(
-        [
+    if any("grid_exploitability" in point for point in curve):  # the descent trainer
+        panels = [
+            Panel(
+                "n × the best grid stop's expected score (soft capture) on the episode's forests",
+                "ε_D (grid, soft)",
+                _series(curve, "grid_exploitability"),
+            )
+        ]
+    else:
+        panels = [
             Panel(
                 "exact ε_D of the policy on the episode's forests (the exact trainer)",
                 "ε_D",
@@ -198,7 +210,9 @@ def _training_picture(curve: list[dict[str, float]], title: str) -> Picture:
                 "E[r_D]",
                 _series(curve, "reward_defender"),
             ),
-        ],
+        ]
+    return plot_curves(
+        panels,
         x_label="episodes",
         title=title,
     )

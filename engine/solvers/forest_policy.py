@@ -9,7 +9,7 @@ and n_b stored games of (r − r̄_forest)·∇log π(a | forest), with learning
 Algorithm 1. The per-forest mean reward r̄ is subtracted as a baseline: rewards run from −r_pen to
 thousands of trees across forests, and without it one forest's scale would set every step's sign.
 
-Two trainers (`PolicyTrainingConfig.trainer`):
+Three trainers (`PolicyTrainingConfig.trainer`):
 - `"optgradfp"`, the thesis's: the attacker is a CNN too, trained by the same steps against the
   defender's stored actions (OptGradFP over forest states), each a plain step clipped to ±0.5.
 - `"exact"`: the attacker's memory holds exact best responses (`forest_exploitability`'s stop, all
@@ -18,6 +18,15 @@ Two trainers (`PolicyTrainingConfig.trainer`):
   Its per-episode response is also the defender's exact ε_D on those forests, a free training curve.
   Its steps are Adam's on the advantage scaled to unit deviation (rewards differ by 100× between
   forests), at the decayed rate.
+- `"descent"` (the default): exploitability descent (Lockhart et al. 2019, "Computing approximate
+  equilibria in sequential adversarial games by exploitability descent"), for this game's
+  separable best response. ε_D = n · max_p E[score(p)] (`forest_exploitability`), so each step
+  scores a jittered polar grid of stops p against `batch` reparameterised samples of the policy,
+  with the soft capture of `ForestGame.surrogate_reward` in place of the step at R_g, and descends
+  a soft maximum (logsumexp at `temperature`, in units of the forest's densest stop) of those
+  scores: pathwise gradients of the policy's own exploitability, with no memory and no
+  best-response search. m = n = 8, 200 forests: held-out ε_D 2031 after 225 s, against 2575 after
+  ~2400 s for `exact` (BENCHMARKS).
 
 Both start the CNNs' deviation heads wide (`ForestCNN.widen`): with the default initialisation a
 policy sits in a narrow spot of the disk, far from every catch, and learns nothing (patch forests,
@@ -34,20 +43,26 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
-from engine.games.forest import ForestGame
+from engine.games.forest import TWO_PI, ForestGame, path_distance_sq
 from engine.solvers.forest_exploitability import exploitability
 from engine.solvers.optgradfp import clipped_ascent
 from engine.solvers.policies import ForestCNN, forest_image, logit_normal_sample, seeded
 
-Trainer = Literal["exact", "optgradfp"]
+Trainer = Literal["descent", "exact", "optgradfp"]
 CHECKPOINT_FORMAT = 1
+DEFAULT_LEARNING_RATES: dict[str, float] = {"descent": 2e-4, "exact": 5e-4, "optgradfp": 5e-4}
+"""α when none is given: `descent`'s Adam steps move a CNN's outputs far at 1e-3 and strand it in
+saturated sigmoids (patch forests, m = 1: 0.96 of the start at 1e-3, 0.56 at 2e-4; BENCHMARKS)"""
+DESCENT_STOPS = (24, 96)
+"""`descent`: the radial × angular grid of attacker stops scored each step, shifted by a random
+fraction of a cell every step so no fixed gap between its stops can hide an escape"""
 
 
 @dataclass(frozen=True)
 class PolicyTrainingConfig:
     guards: int
     lumberjacks: int
-    trainer: Trainer = "exact"
+    trainer: Trainer = "descent"
     episodes: int = 2000
     forests_per_episode: int = 8
     samples: int = 25
@@ -56,21 +71,32 @@ class PolicyTrainingConfig:
     """n_b: stored games per forest in each gradient step"""
     memory: int = 200
     """E per forest: the opponent actions kept for each training forest"""
-    learning_rate: float = 1e-3
+    learning_rate: float | None = None
+    """α; None: the trainer's `DEFAULT_LEARNING_RATES` entry"""
     decay: float | None = None
-    """β of α/(1 + ep·β); None: 9 / episodes for `optgradfp`, as the thesis, and 0 for `exact` (Adam
-    adapts its own steps; decayed, short runs learnt nothing)"""
+    """β of α/(1 + ep·β); None: 9 / episodes for `optgradfp`, as the thesis, and 0 for `exact` and
+    `descent` (Adam adapts its own steps; decayed, short `exact` runs learnt nothing)"""
     clip: float = 0.5
     response_samples: int = 100
     """`exact`: samples of the defender's policy its best response answers"""
     initial_deviation: float = 1.0
     """the deviation heads' starting raw value (`ForestCNN.widen`): deviations ≈ 1.1 in logit space"""
+    temperature: float = 0.02
+    """`descent`: the soft maximum's temperature over stops, in units of the densest stop's chop"""
+    softness: float = 0.15
+    """`descent`: the soft capture's width, in units of R_g (`ForestGame.surrogate_reward`'s)"""
+    pool: int = 3
+    """`ForestCNN`'s pooling before its dense layer (1: the thesis's net)"""
     seed: int = 0
 
     def rate(self, episode: int) -> float:
         default = 9.0 / self.episodes if self.trainer == "optgradfp" else 0.0
         decay = default if self.decay is None else self.decay
-        return self.learning_rate / (1.0 + episode * decay)
+        return self.alpha / (1.0 + episode * decay)
+
+    @property
+    def alpha(self) -> float:
+        return DEFAULT_LEARNING_RATES[self.trainer] if self.learning_rate is None else self.learning_rate
 
 
 class ForestPolicyTrainer:
@@ -90,15 +116,19 @@ class ForestPolicyTrainer:
         self.games, self.config, self.should_stop = games, config, should_stop
         self.generator = torch.Generator().manual_seed(config.seed)
         self.images = torch.cat([forest_image(game.forest) for game in games])  # [F, 1, 120, 120]
-        self.defender = seeded(lambda: ForestCNN(config.guards), config.seed).widen(config.initial_deviation)
+        self.defender = seeded(lambda: ForestCNN(config.guards, config.pool), config.seed).widen(
+            config.initial_deviation
+        )
         self.attacker = (
-            seeded(lambda: ForestCNN(config.lumberjacks), config.seed + 1).widen(config.initial_deviation)
+            seeded(lambda: ForestCNN(config.lumberjacks, config.pool), config.seed + 1).widen(
+                config.initial_deviation
+            )
             if config.trainer == "optgradfp"
             else None
         )
         self.optimizer = (
-            torch.optim.Adam(self.defender.parameters(), lr=config.learning_rate)
-            if config.trainer == "exact"
+            torch.optim.Adam(self.defender.parameters(), lr=config.alpha)
+            if config.trainer != "optgradfp"
             else None
         )
         forests = len(games)
@@ -158,10 +188,48 @@ class ForestPolicyTrainer:
         clipped_ascent(net, (advantage.detach() * log_prob).mean(), self.config.clip, rate)
         return float(reward.mean())
 
+    def _descent_step(self, forests: Tensor, rate: float) -> float:
+        """One Adam step down the soft maximum of the stops' expected scores on `forests` [K] -> the
+        mean over forests of n × the grid's hard maximum (an estimate of ε_D under soft capture)."""
+        config, game = self.config, self.games[0]  # the constants are the same for every forest
+        mean, deviation = self.defender(self.images[forests])  # [K, m, 2]
+        noise = torch.randn(
+            forests.shape[0], config.batch, *mean.shape[1:], generator=self.generator, dtype=mean.dtype
+        )
+        unit = torch.sigmoid(mean.unsqueeze(1) + deviation.unsqueeze(1) * noise)  # [K, B, m, 2]
+        radius, angle = unit[..., 0], TWO_PI * unit[..., 1]
+        guard_x, guard_y = radius * torch.cos(angle), radius * torch.sin(angle)  # [K, B, m]
+        radial, angular = DESCENT_STOPS
+        jitter = torch.rand(radial + 1, generator=self.generator)
+        rho = (torch.arange(radial) + jitter[:radial]) / radial  # [R]
+        phi = TWO_PI * (torch.arange(angular) + jitter[radial]) / angular  # [A]
+        rho, phi = (grid.reshape(-1) for grid in torch.meshgrid(rho, phi, indexing="ij"))  # [G]
+        cos_phi, sin_phi = torch.cos(phi), torch.sin(phi)
+        stops = torch.stack((rho * cos_phi, rho * sin_phi), -1).double()  # [G, 2]
+        chop = torch.stack([self.games[forest].chop(stops) for forest in forests.tolist()]).float()  # [K, G]
+        distance_sq = path_distance_sq(guard_x[..., None], guard_y[..., None], rho, cos_phi, sin_phi)
+        distance = (distance_sq.clamp(min=0) + 1e-12).sqrt()  # [K, B, m, G]
+        escape_each = torch.sigmoid((distance - game.guard_radius) / (config.softness * game.guard_radius))
+        escape = escape_each.prod(2).mean(1)  # [K, G]: no guard on the path, over the policy's samples
+        score = chop * escape - game.ambush_penalty * (1 - escape)  # [K, G]
+        scale = chop.amax(1, keepdim=True).clamp(min=1.0)  # forests' trees differ by 100×
+        loss = (config.temperature * torch.logsumexp(score / scale / config.temperature, 1)).mean()
+        assert self.optimizer is not None
+        for group in self.optimizer.param_groups:
+            group["lr"] = rate
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        return float(config.lumberjacks * score.detach().amax(1).mean())
+
     def step(self) -> dict[str, float]:
         config, rate = self.config, self.config.rate(self.episode)
         forests = torch.randperm(len(self.games), generator=self.generator)[: config.forests_per_episode]
         metrics: dict[str, float] = {"learning_rate": rate}
+        if config.trainer == "descent":
+            metrics["grid_exploitability"] = self._descent_step(forests, rate)
+            self.episode += 1
+            return metrics
         with torch.no_grad():
             defender_actions = self.sample(forests, max(config.samples, config.response_samples))
         self._store(0, forests, defender_actions[:, : config.samples])
@@ -192,9 +260,9 @@ class ForestPolicyTrainer:
         return logit_normal_sample(mean, deviation, count, self.generator)[0]
 
 
-def policy_checkpoint(net: nn.Module, guards: int, meta: dict[str, Any]) -> bytes:
-    """A defender CNN as checkpoint bytes: its config (m, the image size), weights stored as float16
-    (the m = 8 net's 12M weights are 24 MB so), and JSON-like `meta`."""
+def policy_checkpoint(net: ForestCNN, guards: int, meta: dict[str, Any]) -> bytes:
+    """A defender CNN as checkpoint bytes: its config (m, the pooling), weights stored as float16
+    (the m = 8 net at pool 1 is 24 MB so, at pool 3 2.7 MB), and JSON-like `meta`."""
     buffer = io.BytesIO()
     weights = {key: value.detach().cpu().half() for key, value in net.state_dict().items()}
     torch.save(
@@ -202,6 +270,7 @@ def policy_checkpoint(net: nn.Module, guards: int, meta: dict[str, Any]) -> byte
             "format": CHECKPOINT_FORMAT,
             "kind": "forest_policy",
             "guards": guards,
+            "pool": net.pool,
             "state_dict": weights,
             "meta": meta,
         },
@@ -215,7 +284,7 @@ def load_policy(data: bytes) -> tuple[ForestCNN, dict[str, Any]]:
     payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     if payload.get("format") != CHECKPOINT_FORMAT or payload.get("kind") != "forest_policy":
         raise ValueError("not a forest policy checkpoint")
-    net = ForestCNN(int(payload["guards"]))
+    net = ForestCNN(int(payload["guards"]), int(payload.get("pool", 1)))  # pool 1 before it was stored
     net.load_state_dict({key: value.float() for key, value in payload["state_dict"].items()})
     net.eval()
     return net, payload["meta"]

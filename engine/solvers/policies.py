@@ -95,19 +95,28 @@ class FreeParameters(nn.Module):
 
 class ForestCNN(nn.Module):
     """Fig. 5.1: conv 64 8×8 /2 ReLU → conv 32 4×4 /2 ReLU → dense 64·k tanh → four heads of k units
-    (the radius' and angle's means, linear; their deviations, ReLU + 0.1)."""
+    (the radius' and angle's means, linear; their deviations, ReLU + 0.1).
 
-    def __init__(self, resources: int) -> None:
+    `pool` > 1 averages the second conv's 27 × 27 maps over pool × pool cells before the dense
+    layer: that layer is 23,328 × 64k weights at pool 1 (24 MB as float16 for k = 8, nearly all of
+    the net and of its step time) and 2,592 × 64k at pool 3 (2.7 MB). Pool 1 is the thesis's net."""
+
+    def __init__(self, resources: int, pool: int = 1) -> None:
         super().__init__()
-        self.resources = resources
-        self.features = nn.Sequential(
+        if pool < 1:
+            raise ValueError("pool must be at least 1")
+        self.resources, self.pool = resources, pool
+        convolutions: list[nn.Module] = [
             nn.Conv2d(1, 64, 8, stride=2),
             nn.ReLU(),
             nn.Conv2d(64, 32, 4, stride=2),
             nn.ReLU(),
-            nn.Flatten(),
-        )
+        ]
         side = ((IMAGE_SIZE - 8) // 2 + 1 - 4) // 2 + 1  # 27
+        if pool > 1:
+            convolutions.append(nn.AvgPool2d(pool))
+            side //= pool
+        self.features = nn.Sequential(*convolutions, nn.Flatten())
         self.hidden = nn.Linear(32 * side * side, 64 * resources)
         self.heads = nn.Linear(64 * resources, 4 * resources)  # the four heads side by side
 

@@ -15,6 +15,7 @@ from engine.solvers.forest_exploitability import exploitability
 from engine.solvers.forest_policy import (
     ForestPolicyTrainer,
     PolicyTrainingConfig,
+    Trainer,
     load_policy,
     logit_normal_sample,
     policy_checkpoint,
@@ -54,12 +55,14 @@ def test_memories_keep_each_forests_last_games() -> None:
     assert trainer.defender_memory[0].abs().sum() == 0  # other forests untouched
 
 
-def test_checkpoints_rebuild_the_policy() -> None:
+@pytest.mark.parametrize("pool", [1, 3])
+def test_checkpoints_rebuild_the_policy(pool: int) -> None:
     torch.manual_seed(0)
-    net = ForestCNN(3)
+    net = ForestCNN(3, pool)
     image = forest_image(patch_forest(0.2, 0.3))
     loaded, meta = load_policy(policy_checkpoint(net, 3, {"guards": 3, "lumberjacks": 2}))
     assert meta == {"guards": 3, "lumberjacks": 2}
+    assert loaded.pool == pool and loaded.hidden.in_features == 32 * (27 // pool) ** 2
     with torch.no_grad():
         for before, after in zip(net(image), loaded(image), strict=True):
             assert torch.allclose(before, after, atol=2e-3)  # weights stored as float16
@@ -90,26 +93,38 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(threads)
 
 
-def test_training_over_patch_forests_lowers_their_exact_exploitability(one_thread: None) -> None:
+@pytest.mark.parametrize(
+    ("trainer", "pool", "episodes", "learning_rate"), [("exact", 1, 120, 2e-3), ("descent", 3, 400, None)]
+)
+def test_training_over_patch_forests_lowers_their_exact_exploitability(
+    one_thread: None, trainer: Trainer, pool: int, episodes: int, learning_rate: float | None
+) -> None:
     """A patch anywhere on a ring of radius 0.5: the policy must read the patch's angle off the
     image to stand on its paths. Measured on the 12 training forests: 0.63–0.68 of the untrained
-    policy's ε_D (a policy that learns nothing, e.g. from PyTorch's default heads, stays at ~1).
+    policy's ε_D for `exact` (a policy that learns nothing, e.g. from PyTorch's default heads, stays
+    at ~1), 0.70 for `descent` on the pooled net in 400 cheaper episodes (at α 1e-3: 0.96).
     Forests between the training angles are not asserted: at this budget that is seed-dependent
     (32 random patches, 150 episodes: 0.67 and 1.02 of the start for two seeds; BENCHMARKS)."""
     train = patch_ring(12, 0.0, seed=0)
     config = PolicyTrainingConfig(
-        guards=1, lumberjacks=1, episodes=120, forests_per_episode=4, learning_rate=2e-3
+        guards=1,
+        lumberjacks=1,
+        trainer=trainer,
+        episodes=episodes,
+        forests_per_episode=4,
+        learning_rate=learning_rate,
+        pool=pool,
     )
-    trainer = ForestPolicyTrainer(train, config)
+    training = ForestPolicyTrainer(train, config)
 
     def mean_epsilon() -> float:
         scores = [
-            exploitability(game, policy_strategy(trainer.defender, game, 1000, 0)).total for game in train
+            exploitability(game, policy_strategy(training.defender, game, 1000, 0)).total for game in train
         ]
         return sum(scores) / len(scores)
 
     before = mean_epsilon()
-    trainer.train()
+    training.train()
     after = mean_epsilon()
     assert after < 0.8 * before, (before, after)
 
@@ -128,4 +143,4 @@ def test_the_optgradfp_trainer_trains_both_networks_against_each_others_memories
         assert not torch.equal(net.heads.bias, before)
     # 4 episodes × 2 forests × n_s = 25 samples per player, spread over the 3 forests' memories
     assert int(trainer.stored[:, 0].sum()) == int(trainer.stored[:, 1].sum()) == 4 * 2 * 25
-    assert config.rate(4) == pytest.approx(config.learning_rate / (1 + 4 * 9 / 3))
+    assert config.rate(4) == pytest.approx(config.alpha / (1 + 4 * 9 / 3))

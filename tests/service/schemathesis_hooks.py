@@ -114,9 +114,10 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
             422,
             "validation_error",
             "/input",
-            "at least one training forest|stored games",
-            "policy.train needs a training forest, and forests × memory <= 500,000: JSON Schema cannot sum "
-            "a number with an array's length, nor multiply",
+            "at least one training forest|stored games|guards per step",
+            "policy.train needs a training forest, forests × memory <= 500,000 and, for 'descent', forests "
+            "per episode × batch × m <= 8192: JSON Schema cannot sum a number with an array's length, nor "
+            "multiply",
         ),
         Inexpressible(
             422,
