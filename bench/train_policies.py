@@ -35,17 +35,26 @@ SHIPPED: dict[str, dict[str, Any]] = {
         "guards": 1,
         "lumberjacks": 1,
         "forests": {"generated": 200, "validation": 10},
-        "training": {"episodes": 1500, "max_seconds": 2400},
+        "training": {"trainer": "descent", "episodes": 2000, "pool": 3, "max_seconds": 2400},
     },
     "forest-policy-m8": {
         "guards": 8,
         "lumberjacks": 8,
         "params": {"ambush_penalty": 10.0},
         "forests": {"generated": 200, "validation": 10},
-        "training": {"episodes": 2000, "max_seconds": 2400},
+        "training": {
+            "trainer": "descent",
+            "episodes": 2500,
+            "batch": 32,
+            "learning_rate": 1e-3,
+            "pool": 3,
+            "max_seconds": 2400,
+        },
     },
 }
-"""m = n = 1 at the service's default constants (r_pen 4); m = n = 8 at chapter 5's r_pen = 10"""
+"""m = n = 1 at the service's default constants (r_pen 4); m = n = 8 at chapter 5's r_pen = 10. Both
+are the pooled net trained by exploitability descent (BENCHMARKS "Amortised policies" compares
+the trainers and settings on the held-out forests)."""
 
 
 def main() -> None:

@@ -19,11 +19,13 @@ ROOT = Path(__file__).resolve().parents[2]
 MANIFEST = json.loads((ROOT / "models" / "policies.json").read_text())
 
 
-def test_the_m1_policy_is_shipped() -> None:
-    """m = n = 8 is not: its 24 MB checkpoint is over the repository's 5 MB limit per file (it is
-    `bench/train_policies.py forest-policy-m8`'s to regenerate; BENCHMARKS "Amortised policies")."""
+def test_the_m1_and_m8_policies_are_shipped_within_the_repositorys_file_limit() -> None:
+    """m = n = 8 fits since its net pools before the dense layer (`ForestCNN.pool`): 2.7 MB where
+    the thesis's net is 24 MB, over the repository's 5 MB per file."""
     shipped = {(entry["guards"], entry["lumberjacks"]) for entry in MANIFEST}
-    assert (1, 1) in shipped
+    assert {(1, 1), (8, 8)} <= shipped
+    for entry in MANIFEST:
+        assert (ROOT / "models" / f"{entry['name']}.pt").stat().st_size < 5_000_000, entry["name"]
 
 
 @pytest.mark.parametrize("entry", MANIFEST, ids=[entry["name"] for entry in MANIFEST])

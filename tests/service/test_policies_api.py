@@ -134,14 +134,28 @@ def test_a_policy_belongs_to_the_key_that_trained_it(keyed_stack: Stack) -> None
         assert error.value.status == 404
 
 
-def test_the_shipped_policy_answers_right_after_start(client: Client) -> None:
+@pytest.mark.parametrize(
+    ("name", "resources", "penalty"), [("forest-policy-m1", 1, 4.0), ("forest-policy-m8", 8, 10.0)]
+)
+def test_the_shipped_policies_answer_right_after_start(
+    client: Client, name: str, resources: int, penalty: float
+) -> None:
     shipped = {model.name: model for model in client.models.list() if model.kind == "forest_policy"}
-    assert "forest-policy-m1" in shipped and shipped["forest-policy-m1"].game == {
+    assert name in shipped and shipped[name].game == {
         "guard_radius": 0.1,
         "chop_radius": 0.04,
-        "ambush_penalty": 4.0,
+        "ambush_penalty": penalty,
     }
     forest = client.forests.upload(preset="F3")
-    solution = client.solve_forest(forest, algorithm="policy", model="forest-policy-m1", timeout=120)
-    assert solution.exploitability > 0 and np.asarray(solution.defender.samples).shape == (1000, 1, 2)
+    solution = client.solve_forest(
+        forest,
+        algorithm="policy",
+        model=name,
+        guards=resources,
+        lumberjacks=resources,
+        ambush_penalty=penalty,
+        timeout=120,
+    )
+    assert solution.exploitability > 0
+    assert np.asarray(solution.defender.samples).shape == (1000, resources, 2)
     assert solution.value == pytest.approx(-solution.exploitability)
