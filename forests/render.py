@@ -3,8 +3,8 @@ matplotlib): a stored forest (`GET /v1/forests/{id}/image.png`) and predicted tr
 (`POST /v1/predictions?plot=1`, `&format=svg`). The job artifacts are drawn on the workers by
 forests/plots.py.
 
-Trees green (darker = denser), guard samples blue, lumberjack samples red, the best-response
-lumberjack's stop and radial path highlighted in orange.
+Trees green (darker = denser), outside the disk grey; strategies are drawn on the forest by
+forests/plots.py.
 """
 
 from __future__ import annotations
@@ -17,27 +17,17 @@ from html import escape
 import numpy as np
 from PIL import Image, ImageDraw
 
-Polar = Sequence[float]
-
 
 def _to_pixel(x: float, y: float, size: int) -> tuple[float, float]:
     return (x + 1) * (size - 1) / 2, (1 - y) * (size - 1) / 2
 
 
-def _polar_pixel(point: Polar, size: int) -> tuple[float, float]:
-    rho, phi = point[0], point[1]
-    return _to_pixel(rho * math.cos(phi), rho * math.sin(phi), size)
-
-
 def render_forest(
     density: np.ndarray | None = None,
     trees: np.ndarray | None = None,
-    guards: Sequence[Polar] = (),
-    lumberjacks: Sequence[Polar] = (),
-    best_response: Sequence[Polar] = (),
     size: int = 480,
 ) -> bytes:
-    """A PNG of a forest (a density grid, row 0 at y = +1, or cartesian tree points) with overlays."""
+    """A PNG of a forest (a density grid, row 0 at y = +1, or cartesian tree points)."""
     canvas = Image.new("RGB", (size, size), "white")
     if density is not None:
         grid = np.asarray(density, dtype=np.float64)
@@ -56,17 +46,6 @@ def render_forest(
     ImageDraw.Draw(mask).ellipse((0, 0, size - 1, size - 1), fill=0)
     canvas.paste((235, 235, 235), mask=mask)
     draw.ellipse((0, 0, size - 1, size - 1), outline="black", width=2)
-    for point in guards:
-        px, py = _polar_pixel(point, size)
-        draw.ellipse((px - 2, py - 2, px + 2, py + 2), fill=(40, 80, 220))
-    for point in lumberjacks:
-        px, py = _polar_pixel(point, size)
-        draw.ellipse((px - 2, py - 2, px + 2, py + 2), fill=(220, 40, 40))
-    for point in best_response:
-        edge = _polar_pixel((1.0, point[1]), size)
-        stop = _polar_pixel(point, size)
-        draw.line((edge, stop), fill=(255, 140, 0), width=3)
-        draw.ellipse((stop[0] - 6, stop[1] - 6, stop[0] + 6, stop[1] + 6), outline=(255, 140, 0), width=3)
     buffer = io.BytesIO()
     canvas.save(buffer, format="PNG")
     return buffer.getvalue()
