@@ -23,24 +23,9 @@ from schemas.coverage import CoverageSolveInput
 from schemas.forests import ForestSolveInput
 from schemas.games import ContinuousSolveInput, MatrixSolveInput, SleepInput
 from schemas.trajectories import TrajectoryTrainInput
+from tests.engine.fixtures_engine import Counter, straight_walker_rows
 
 RPS = [[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]]
-
-
-class Counter:
-    """A stepper of `pause_s` steps that converges at `converge_at` (as tests/engine/test_loop.py's)."""
-
-    def __init__(self, converge_at: int | None = None, pause_s: float = 0.0) -> None:
-        self.count, self.converge_at, self.pause_s = 0, converge_at, pause_s
-
-    @property
-    def done(self) -> bool:
-        return self.converge_at is not None and self.count >= self.converge_at
-
-    def step(self) -> dict[str, float]:
-        time.sleep(self.pause_s)
-        self.count += 1
-        return {"count": float(self.count)}
 
 
 class Deadlined(NullContext):
@@ -152,19 +137,11 @@ def test_coverage_search_reports_the_clamped_budget() -> None:
 
 
 def test_trajectory_training_ends_with_the_best_model_so_far_at_the_deadline() -> None:
-    generator = np.random.default_rng(5)
-    lines = []
-    for agent in range(4):
-        start, velocity = generator.normal(size=2), generator.normal(scale=0.1, size=2)
-        lines += [
-            f"{frame} {agent} {start[0] + velocity[0] * frame} {start[1] + velocity[1] * frame}"
-            for frame in range(60)
-        ]
     params = TrajectoryTrainInput.model_validate(
         {
             "name": "mine",
             "dataset": "custom",
-            "data": {"rows": "\n".join(lines)},
+            "data": {"rows": straight_walker_rows(5)},
             "model": "vlstm",
             "training": {"max_epochs": 1000, "min_epochs": 1000, "batch_size": 1, "max_seconds": 3300},
         }

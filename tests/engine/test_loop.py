@@ -2,28 +2,10 @@
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 from engine.solvers.base import Budget, run
-
-
-class Counter:
-    def __init__(self, converge_at: int | None = None, pause_s: float = 0.0) -> None:
-        self.count, self.converge_at, self.pause_s = 0, converge_at, pause_s
-
-    @property
-    def done(self) -> bool:
-        return self.converge_at is not None and self.count >= self.converge_at
-
-    def step(self) -> dict[str, float]:
-        time.sleep(self.pause_s)
-        self.count += 1
-        return {"count": float(self.count)}
-
-    def strategy(self):
-        raise NotImplementedError
+from tests.engine.fixtures_engine import Counter
 
 
 def test_iteration_budget_is_exact() -> None:

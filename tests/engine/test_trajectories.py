@@ -16,6 +16,7 @@ from engine.trajectories.metrics import counted_steps, masked_mse
 from engine.trajectories.models import FQA, _split_edge_weight, _unit, build_model
 from engine.trajectories.predict import predict_scenes
 from engine.trajectories.train import TrainConfig, Trainer, augmented, causal_rmse, evaluate
+from tests.engine.fixtures_engine import straight_walker_rows
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "trajectories"
 
@@ -303,19 +304,11 @@ def test_trajectory_train_handler_fits_a_users_rows_and_registers_the_model():
     from engine.jobs import NullContext, train_trajectory
     from schemas.trajectories import TrajectoryTrainInput
 
-    generator = np.random.default_rng(5)
-    lines = []
-    for agent in range(4):
-        start, velocity = generator.normal(size=2), generator.normal(scale=0.1, size=2)
-        lines += [
-            f"{frame} {agent} {start[0] + velocity[0] * frame} {start[1] + velocity[1] * frame}"
-            for frame in range(60)
-        ]
     params = TrajectoryTrainInput.model_validate(
         {
             "name": "mine",
             "dataset": "custom",
-            "data": {"rows": "\n".join(lines)},
+            "data": {"rows": straight_walker_rows(5)},
             "model": "vlstm",
             "training": {"max_epochs": 2, "min_epochs": 0},
         }
