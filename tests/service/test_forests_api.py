@@ -473,7 +473,7 @@ def test_png_jpeg_and_a_phones_mpo_jpeg_are_accepted(stack: Stack) -> None:
 def test_an_oversize_chunked_multipart_upload_is_413(limited_stack: Stack) -> None:
     boundary = "interplay-test-boundary"
     head = (
-        f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"big.png\"\r\n"
+        f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="big.png"\r\n'
         "Content-Type: image/png\r\n\r\n"
     ).encode()
 
