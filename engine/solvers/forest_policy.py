@@ -132,9 +132,11 @@ class ForestPolicyTrainer:
             else None
         )
         forests = len(games)
-        # per forest, ring memories of each player's past actions (the opponent's, for the other)
-        self.defender_memory = torch.zeros(forests, config.memory, config.guards, 2, dtype=torch.float64)
-        self.attacker_memory = torch.zeros(forests, config.memory, config.lumberjacks, 2, dtype=torch.float64)
+        # per forest, ring memories of each player's past actions (the opponent's, for the other);
+        # descent keeps none
+        capacity = 0 if config.trainer == "descent" else config.memory
+        self.defender_memory = torch.zeros(forests, capacity, config.guards, 2, dtype=torch.float64)
+        self.attacker_memory = torch.zeros(forests, capacity, config.lumberjacks, 2, dtype=torch.float64)
         self.stored = torch.zeros(forests, 2, dtype=torch.long)  # per forest and player, games stored
         self.episode = 0
 

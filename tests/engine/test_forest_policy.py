@@ -46,7 +46,8 @@ def test_logit_normal_log_probabilities_are_the_normals_of_the_logits() -> None:
 
 def test_memories_keep_each_forests_last_games() -> None:
     games = [ForestGame(patch_forest(0.5, 0.0, seed=s), field_size=101) for s in range(3)]
-    trainer = ForestPolicyTrainer(games, PolicyTrainingConfig(guards=1, lumberjacks=1, memory=5))
+    config = PolicyTrainingConfig(guards=1, lumberjacks=1, trainer="exact", memory=5)
+    trainer = ForestPolicyTrainer(games, config)
     for start in (0, 4):  # 4 then 4 more games into forest 2's ring of 5
         actions = torch.arange(start, start + 4, dtype=torch.float64).reshape(1, 4, 1, 1).expand(1, 4, 1, 2)
         trainer._store(0, torch.tensor([2]), actions)
