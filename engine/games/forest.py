@@ -254,11 +254,15 @@ class ForestGame:
         network can train on it directly (`reward_model="surrogate"`) instead of a learned model.
         """
         distance_sq, chopped = self._geometry(u_defender, u_attacker)
-        distance = (distance_sq.clamp(min=0) + 1e-12).sqrt()
-        escape_each = torch.sigmoid((distance - self.guard_radius) / (softness * self.guard_radius))
-        escape = escape_each.prod(dim=1)  # [B, n]: no guard catches
+        escape = self.soft_escape(distance_sq, softness).prod(dim=1)  # [B, n]: no guard catches
         r_attacker = (chopped * escape - self.ambush_penalty * (1 - escape)).sum(-1)  # [B]
         return -r_attacker, r_attacker
+
+    def soft_escape(self, distance_sq: Tensor, softness: float = 0.1) -> Tensor:
+        """The differentiable stand-in for "not ambushed" at these squared guard-to-path distances:
+        sigmoid((distance - R_g) / (softness·R_g)), elementwise."""
+        distance = (distance_sq.clamp(min=0) + 1e-12).sqrt()
+        return torch.sigmoid((distance - self.guard_radius) / (softness * self.guard_radius))
 
     def reward(self, u_defender: Tensor, u_attacker: Tensor) -> tuple[Tensor, Tensor]:
         # Chunks keep the [B, m, n] intermediates in cache: ~2× the throughput of one huge batch.

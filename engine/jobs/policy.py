@@ -167,7 +167,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     }
     context.register_model(name, checkpoint, info)
     title = f"policy.train {name}: m = {params.guards}, n = {params.lumberjacks}, {config.trainer} trainer"
-    _training_picture(result.curve, title).save(context.save_artifact, "convergence")
+    _training_picture(result.curve, title, config.trainer).save(context.save_artifact, "convergence")
     return PolicyTrainOutput(
         model=name,
         guards=params.guards,
@@ -189,8 +189,8 @@ def _series(curve: list[dict[str, float]], metric: str) -> list[tuple[float, flo
     return [(point["iteration"], point[metric]) for point in curve if metric in point]
 
 
-def _training_picture(curve: list[dict[str, float]], title: str) -> Picture:
-    if any("grid_exploitability" in point for point in curve):  # the descent trainer
+def _training_picture(curve: list[dict[str, float]], title: str, trainer: str) -> Picture:
+    if trainer == "descent":
         panels = [
             Panel(
                 "n × the best grid stop's expected score (soft capture) on the episode's forests",

@@ -210,8 +210,7 @@ class ForestPolicyTrainer:
         stops = torch.stack((rho * cos_phi, rho * sin_phi), -1).double()  # [G, 2]
         chop = torch.stack([self.games[forest].chop(stops) for forest in forests.tolist()]).float()  # [K, G]
         distance_sq = path_distance_sq(guard_x[..., None], guard_y[..., None], rho, cos_phi, sin_phi)
-        distance = (distance_sq.clamp(min=0) + 1e-12).sqrt()  # [K, B, m, G]
-        escape_each = torch.sigmoid((distance - game.guard_radius) / (config.softness * game.guard_radius))
+        escape_each = game.soft_escape(distance_sq, config.softness)  # [K, B, m, G]
         escape = escape_each.prod(2).mean(1)  # [K, G]: no guard on the path, over the policy's samples
         score = chop * escape - game.ambush_penalty * (1 - escape)  # [K, G]
         scale = chop.amax(1, keepdim=True).clamp(min=1.0)  # forests' trees differ by 100×
