@@ -41,7 +41,7 @@ SHIPPED: dict[str, dict[str, Any]] = {
         "guards": 8,
         "lumberjacks": 8,
         "params": {"ambush_penalty": 10.0},
-        "forests": {"generated": 200, "validation": 10},
+        "forests": {"generated": 500, "validation": 10},
         "training": {
             "trainer": "descent",
             "episodes": 2500,
@@ -93,7 +93,7 @@ def main() -> None:
             f"wall {time.perf_counter() - started:.0f} s"
         )
         for point in output.convergence[:: max(1, len(output.convergence) // 12)]:
-            print("  ", {key: round(value, 2) for key, value in point.items()})
+            print("  ", {key: float(f"{value:.4g}") for key, value in point.items()})
         for row in output.validation:
             print(
                 f"   {row.forest}: policy {row.exploitability:.1f}, best ring {row.ring_exploitability:.1f}"

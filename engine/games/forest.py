@@ -255,8 +255,13 @@ class ForestGame:
         """
         distance_sq, chopped = self._geometry(u_defender, u_attacker)
         escape = self.soft_escape(distance_sq, softness).prod(dim=1)  # [B, n]: no guard catches
-        r_attacker = (chopped * escape - self.ambush_penalty * (1 - escape)).sum(-1)  # [B]
+        r_attacker = self.expected_chop(chopped, escape).sum(-1)  # [B]
         return -r_attacker, r_attacker
+
+    def expected_chop(self, chop: Tensor, escape: Tensor) -> Tensor:
+        """A lumberjack's expected reward at a stop worth `chop` that it leaves unambushed with
+        probability `escape`: chop·escape - r_pen·(1 - escape), elementwise."""
+        return chop * escape - self.ambush_penalty * (1 - escape)
 
     def soft_escape(self, distance_sq: Tensor, softness: float = 0.1) -> Tensor:
         """The differentiable stand-in for "not ambushed" at these squared guard-to-path distances:

@@ -163,7 +163,7 @@ class ForestAttackerOracle:
     def values(self) -> Tensor:
         """[C] one lumberjack's expected score at each grid stop against the observed belief."""
         catch = self._caught / max(self._weight, 1e-12)  # [C]
-        return self._chop * (1 - catch) - self.game.ambush_penalty * catch
+        return self.game.expected_chop(self._chop, 1 - catch)
 
     def respond(self, opponent_actions: Tensor, generator: torch.Generator) -> Tensor:
         """-> [n, 2] polar: every lumberjack at the best grid stop against `opponent_actions` [N, m, 2].

@@ -212,7 +212,7 @@ class ForestPolicyTrainer:
         distance_sq = path_distance_sq(guard_x[..., None], guard_y[..., None], rho, cos_phi, sin_phi)
         escape_each = game.soft_escape(distance_sq, config.softness)  # [K, B, m, G]
         escape = escape_each.prod(2).mean(1)  # [K, G]: no guard on the path, over the policy's samples
-        score = chop * escape - game.ambush_penalty * (1 - escape)  # [K, G]
+        score = game.expected_chop(chop, escape)  # [K, G]
         scale = chop.amax(1, keepdim=True).clamp(min=1.0)  # forests' trees differ by 100×
         loss = (config.temperature * torch.logsumexp(score / scale / config.temperature, 1)).mean()
         assert self.optimizer is not None

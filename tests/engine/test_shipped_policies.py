@@ -10,13 +10,28 @@ from pathlib import Path
 import pytest
 
 from engine.jobs.policy import forest_game, generated_forests
+from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_exploitability import exploitability
 from engine.solvers.forest_policy import load_policy, policy_strategy
+from forests.generated import KINDS as GENERATED_KINDS
 from schemas.forests import ForestParams
 from schemas.policies import GENERATED_TEST_SEEDS
 
 ROOT = Path(__file__).resolve().parents[2]
 MANIFEST = json.loads((ROOT / "models" / "policies.json").read_text())
+
+
+def recorded_held_out(entry: dict) -> dict[str, dict[str, float]]:
+    """{'kind:seed': metrics} of the held-out forests, which follow the training seeds."""
+    return {
+        key.split(":", 1)[1]: value
+        for key, value in entry["metrics"].items()
+        if key.startswith("validation:")
+    }
+
+
+def held_out_seeds(entry: dict) -> list[int]:
+    return [int(label.split(":")[1]) for label in recorded_held_out(entry)]
 
 
 def test_the_m1_and_m8_policies_are_shipped_within_the_repositorys_file_limit() -> None:
@@ -37,13 +52,9 @@ def test_a_shipped_policy_reproduces_its_recorded_held_out_scores(entry: dict) -
         entry["game"],
     )
     params = ForestParams(**entry["game"])
-    recorded = {
-        key.split(":", 1)[1]: value
-        for key, value in entry["metrics"].items()
-        if key.startswith("validation:")
-    }
+    recorded = recorded_held_out(entry)
     assert len(recorded) >= 10
-    seeds = [int(label.split(":")[1]) for label in recorded]
+    seeds = held_out_seeds(entry)
     assert min(seeds) > GENERATED_TEST_SEEDS  # never the test forests' seeds
     kinds = list(dict.fromkeys(label.split(":")[0] for label in recorded))
     held_out = dict(generated_forests(kinds, min(seeds), len(recorded)))
@@ -52,3 +63,28 @@ def test_a_shipped_policy_reproduces_its_recorded_held_out_scores(entry: dict) -
         game = forest_game(held_out[label], entry["guards"], entry["lumberjacks"], params)
         epsilon = exploitability(game, policy_strategy(net, game, params.samples, params.seed)).total
         assert epsilon == pytest.approx(recorded[label]["exploitability"], rel=1e-3), label
+
+
+UNSEEN_SEED = 3000
+"""Above every shipped recipe's training and held-out seeds (checked) and the test forests' (1–4)."""
+
+
+@pytest.mark.parametrize("entry", MANIFEST, ids=[entry["name"] for entry in MANIFEST])
+def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_never_saw(entry: dict) -> None:
+    """One forest of each generated kind, none of them trained on or looked at: the policy's exact ε_D
+    at most 10% above the best ring strategy's on each, and no higher on average (the ring needs a
+    search per forest; the policy answers at once). Measured: m = 1 0.84-1.05× (mean 0.98), m = 8
+    0.59-0.96× (mean 0.83). An untrained net of the same shape fails: 1.04-1.07× at m = 1 (mean
+    1.05), 1.21-1.41× at m = 8."""
+    net, _ = load_policy((ROOT / "models" / f"{entry['name']}.pt").read_bytes())
+    params = ForestParams(**entry["game"])
+    candidates = 20 if entry["guards"] == 1 else 5  # m = 8: ~2 s per candidate on 1000 samples
+    ratios = {}
+    for label, forest in generated_forests(GENERATED_KINDS, UNSEEN_SEED, len(GENERATED_KINDS)):
+        assert int(label.split(":")[1]) > max(held_out_seeds(entry)), label
+        game = forest_game(forest, entry["guards"], entry["lumberjacks"], params)
+        policy = exploitability(game, policy_strategy(net, game, params.samples, params.seed)).total
+        ring = best_ring(game, candidates=candidates, samples=params.samples, seed=params.seed)[0]
+        ratios[label] = policy / ring
+    assert max(ratios.values()) <= 1.1, ratios
+    assert sum(ratios.values()) / len(ratios) <= 1.0, ratios
