@@ -34,7 +34,7 @@ SHIPPED: dict[str, dict[str, Any]] = {
     "forest-policy-m1": {
         "guards": 1,
         "lumberjacks": 1,
-        "forests": {"generated": 200, "validation": 10},
+        "forests": {"generated": 500, "validation": 10},
         "training": {"trainer": "descent", "episodes": 2000, "pool": 3, "max_seconds": 2400},
     },
     "forest-policy-m8": {
@@ -53,8 +53,8 @@ SHIPPED: dict[str, dict[str, Any]] = {
     },
 }
 """m = n = 1 at the service's default constants (r_pen 4); m = n = 8 at chapter 5's r_pen = 10. Both
-are the pooled net trained by exploitability descent (BENCHMARKS "Amortised policies" compares
-the trainers and settings on the held-out forests)."""
+are the pooled net trained by exploitability descent over 500 generated forests (BENCHMARKS
+"Amortised policies" compares the trainers and settings on the held-out forests)."""
 
 
 def main() -> None:

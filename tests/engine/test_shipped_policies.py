@@ -73,7 +73,7 @@ UNSEEN_SEED = 3000
 def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_never_saw(entry: dict) -> None:
     """One forest of each generated kind, none of them trained on or looked at: the policy's exact ε_D
     at most 10% above the best ring strategy's on each, and no higher on average (the ring needs a
-    search per forest; the policy answers at once). Measured: m = 1 0.84-1.05× (mean 0.98), m = 8
+    search per forest; the policy answers at once). Measured: m = 1 0.81-1.05× (mean 0.98), m = 8
     0.59-0.96× (mean 0.83). An untrained net of the same shape fails: 1.04-1.07× at m = 1 (mean
     1.05), 1.21-1.41× at m = 8."""
     net, _ = load_policy((ROOT / "models" / f"{entry['name']}.pt").read_bytes())
