@@ -2,14 +2,15 @@
 separately and the best ring strategy, all on the same exact evaluator.
 
 Usage: python bench/policies.py [--model forest-policy-m8] [--forests G1,...,G10] [--penalty 10]
-       [--optgradfp FILE] [--json-out FILE]
+       [--optgradfp FILE] [--rings FILE] [--refine 50,200] [--json-out FILE]
 
 `--optgradfp` reads the per-forest OptGradFP rows `bench/optgradfp.py --algorithms optgradfp
 --json-out FILE` wrote for the same forests. The policy answers through the `forest.solve` handler
 (`algorithm: "policy"`); `model ms` is the fastest of five passes of the network and the sampling
 of 1000 placements on one thread. The best ring is `best_ring`'s (20 candidates on 2000 samples),
-or read from `--rings`. The G forests are seeds 1–4 of the generator's kinds; the shipped
-policies trained on seeds from 1000 up.
+or read from `--rings`. `--refine` answers again with each `refine.steps` (per-forest descent
+from the policy's answer; the seconds include the exact evaluation). The G forests are seeds 1–4
+of the generator's kinds; the shipped policies trained on seeds from 1000 up.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from engine.jobs.forest import build_forest_game, solve_forest
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_policy import load_policy, policy_strategy
 from forests.generated import GENERATED
-from schemas.forests import ForestParams, ForestSolveInput
+from schemas.forests import ForestParams, ForestSolveInput, PolicyRefineParams
 
 
 def main() -> None:
@@ -42,6 +43,9 @@ def main() -> None:
     parser.add_argument("--optgradfp", type=Path, help="bench/optgradfp.py's --json-out for these forests")
     parser.add_argument(
         "--rings", type=Path, help="JSON {forest: best ring ε_D} measured before (2000 samples)"
+    )
+    parser.add_argument(
+        "--refine", default="", help="comma-separated refine.steps to run beside the instant answer"
     )
     parser.add_argument("--json-out", type=Path)
     args = parser.parse_args()
@@ -69,6 +73,14 @@ def main() -> None:
             params=params,
         )
         output = solve_forest(request, context)
+        refined = {}
+        for steps in [int(steps) for steps in args.refine.split(",") if steps]:
+            started = time.perf_counter()
+            answer = solve_forest(
+                request.model_copy(update={"refine": PolicyRefineParams(steps=steps)}), context
+            )
+            refined[f"refined_{steps}_eps_d"] = round(answer.exploitability, 2)
+            refined[f"refined_{steps}_s"] = round(time.perf_counter() - started, 1)
         game = build_forest_game(
             context.forest(forest_ids[name]), resources, int(meta["lumberjacks"]), params
         )
@@ -89,6 +101,7 @@ def main() -> None:
             "optgradfp_eps_d": per_forest.get(name, {}).get("eps_d"),
             "optgradfp_obu": per_forest.get(name, {}).get("obu"),
             "optgradfp_s": per_forest.get(name, {}).get("wall_s"),
+            **refined,
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -104,6 +117,13 @@ def main() -> None:
             f"| {row['forest']} | {row['policy_eps_d']} | {row['policy_obu']} | {row['model_ms']} | "
             f"{row['optgradfp_eps_d']} | {row['optgradfp_obu']} | {row['optgradfp_s']} | "
             f"{row['ring_eps_d']} |"
+        )
+    for steps in [steps for steps in args.refine.split(",") if steps]:
+        refined_mean = sum(row[f"refined_{steps}_eps_d"] for row in rows) / len(rows)
+        wins = sum(row[f"refined_{steps}_eps_d"] < row["ring_eps_d"] for row in rows)
+        print(f"refine.steps {steps}: mean ε_D {refined_mean:.1f}, below the ring on {wins} of {len(rows)}")
+        print(
+            "  ", [(row["forest"], row[f"refined_{steps}_eps_d"], row[f"refined_{steps}_s"]) for row in rows]
         )
 
 

@@ -299,6 +299,33 @@ class PolicyGradientParams(StrictInput):
     )
 
 
+MAX_REFINE_STEPS = 2000
+"""per-forest descent steps after a policy's answer (~0.03 s each at m = 8 on one core)"""
+
+
+class PolicyRefineParams(StrictInput):
+    """`algorithm: "policy"` only: per-forest exploitability descent from the policy's answer. The
+    policy's network is copied and trained on this forest alone (the trainer `policy.train` calls
+    `descent`), so the answer keeps the policy's shape of strategy and only gets less exploitable.
+    `steps` 0 (the default): the policy answers at once, as trained."""
+
+    steps: Integer = Field(
+        default=0,
+        ge=0,
+        le=MAX_REFINE_STEPS,
+        description="Descent steps on this forest (0: none; 100-200 take a few seconds at m = 8).",
+    )
+    batch: Integer = Field(default=32, ge=2, le=256, description="Policy samples per step.")
+    learning_rate: FiniteFloat = Field(default=1e-3, gt=0, le=1, description="Adam's step size.")
+    max_seconds: FiniteFloat = Field(
+        default=300.0,
+        gt=0,
+        le=1800,
+        description="Wall-clock budget for the steps (clamped to the job's time limit less a reserve for "
+        "the evaluation); a refinement stopped by it answers with the policy so far.",
+    )
+
+
 class ForestSolveInput(StrictInput):
     model_config = ConfigDict(
         # _resources_per_algorithm, for the document (deepfp is the default).
@@ -337,7 +364,7 @@ class ForestSolveInput(StrictInput):
         "'optgradfp': policy gradients with fictitious play (chapter 5, any m, n <= 16), and its "
         "baselines 'optgrad' (no long memory), 'stackgradfp', 'stackgrad' and 'ca' (emulated best "
         "responses); 'policy': a trained defender policy (`model`, from `policy.train` or shipped) "
-        "answers at once, without solving.",
+        "answers at once, without solving (or, with `refine`, after descent steps on this forest).",
     )
     forest: ForestId
     guards: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
@@ -356,6 +383,10 @@ class ForestSolveInput(StrictInput):
         description="algorithm 'policy' only: a forest policy from GET /v1/models (kind 'forest_policy'), "
         "trained for these guards, lumberjacks and game constants.",
     )
+    refine: PolicyRefineParams = Field(
+        default_factory=PolicyRefineParams,
+        description="algorithm 'policy' only: descent steps on this forest from the policy's answer.",
+    )
 
     @field_validator("policy_gradient")
     @classmethod
@@ -369,6 +400,16 @@ class ForestSolveInput(StrictInput):
             raise ValueError(
                 f"policy_gradient is for {', '.join(POLICY_GRADIENT_ALGORITHMS)}, not {algorithm!r}"
             )
+        return settings
+
+    @field_validator("refine")
+    @classmethod
+    def _refine_with_policy_only(
+        cls, settings: PolicyRefineParams, info: ValidationInfo
+    ) -> PolicyRefineParams:
+        algorithm = info.data.get("algorithm", "deepfp")
+        if algorithm != "policy" and settings != PolicyRefineParams():  # as policy_gradient's
+            raise ValueError(f"refine is for algorithm 'policy' only, not {algorithm!r}")
         return settings
 
     @field_validator("model")
@@ -493,13 +534,16 @@ class ForestSolveOutput(BaseModel):
     convergence: list[dict[str, float]] = Field(
         default_factory=list,
         description="DeepFP: per evaluation, games, seconds, exploitability and expected rewards; the "
-        "double oracle and the policy-gradient solvers: their metrics at log-spaced iterations.",
+        "double oracle, the policy-gradient solvers and a refined policy: their metrics at log-spaced "
+        "iterations.",
     )
     timings: dict[str, float] = Field(
         default_factory=dict, description="DeepFP: seconds per part (oracle, networks, evaluation, ...)."
     )
     iterations: int | None = Field(
-        default=None, description="double_oracle: restricted games solved; optgradfp and baselines: episodes."
+        default=None,
+        description="double_oracle: restricted games solved; optgradfp and baselines: episodes; policy: "
+        "refinement steps (`refine`).",
     )
     opponent_best_response_utility: float | None = Field(
         default=None,

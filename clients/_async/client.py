@@ -92,15 +92,26 @@ class AsyncClient:
         double_oracle: dict[str, Any] | None = None,
         policy_gradient: dict[str, Any] | None = None,
         model: str | None = None,
+        refine: dict[str, Any] | None = None,
         **params: Any,
     ) -> AsyncForestSolution:
         """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...;
         `deepfp`: DeepFP's settings such as {"games": 40000, "max_seconds": 240};
         `double_oracle`: the double oracle's, such as {"tolerance": 0.01, "max_seconds": 60};
         `policy_gradient`: OptGradFP's and its baselines', such as {"episodes": 400, "policy": "cnn"};
-        `model` with algorithm "policy": a trained forest policy's name, which answers at once)."""
+        `model` with algorithm "policy": a trained forest policy's name, which answers at once;
+        `refine` with it: descent steps on this forest from its answer, such as {"steps": 200})."""
         request = solve_input(
-            forest, guards, lumberjacks, algorithm, deepfp, params, double_oracle, policy_gradient, model
+            forest,
+            guards,
+            lumberjacks,
+            algorithm,
+            deepfp,
+            params,
+            double_oracle,
+            policy_gradient,
+            model,
+            refine,
         )
         job = await self.jobs.create("forest.solve", request)
         finished = await self.jobs.wait(job.id, timeout=timeout)

@@ -44,6 +44,7 @@ def solve_input(
     double_oracle: dict[str, Any] | None = None,
     policy_gradient: dict[str, Any] | None = None,
     model: str | None = None,
+    refine: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """A `forest.solve` job's input; `forest` an id or the uploaded forest itself."""
     request: dict[str, Any] = {
@@ -61,4 +62,6 @@ def solve_input(
         request["policy_gradient"] = policy_gradient
     if model is not None:
         request["model"] = model
+    if refine is not None:
+        request["refine"] = refine
     return request

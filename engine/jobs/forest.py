@@ -35,7 +35,12 @@ from engine.solvers.forest_exploitability import (
 )
 from engine.solvers.forest_exploitability import exploitability as forest_exploitability
 from engine.solvers.forest_oracle import greedy_defender_response
-from engine.solvers.forest_policy import load_policy, policy_strategy
+from engine.solvers.forest_policy import (
+    ForestPolicyTrainer,
+    PolicyTrainingConfig,
+    load_policy,
+    policy_strategy,
+)
 from engine.solvers.forest_reweight import least_exploitable_mix
 from engine.solvers.optgradfp import FOREST_SETTINGS, PolicyGradientConfig, PolicyGradientFP
 from engine.solvers.policies import ForestCNN, FreeParameters, LogitNormalPolicy, forest_image
@@ -601,12 +606,74 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
     model_started = time.perf_counter()
     defender = policy_strategy(net, game, params.params.samples, params.params.seed)  # [S, m, 2]
     model_ms = 1000 * (time.perf_counter() - model_started)
-    context.progress(0.3, f"{params.model}: strategy in {model_ms:.0f} ms; evaluating it exactly", {})
+    refined: dict[str, Any] = {}
+    if params.refine.steps:
+        net, refined = refine_policy(net, game, params, context)
+        defender = policy_strategy(net, game, params.params.samples, params.params.seed)
+    context.progress(0.9, f"{params.model}: strategy in {model_ms:.0f} ms; evaluating it exactly", {})
     response = forest_exploitability(game, defender, should_stop=context.should_stop)
     attacker = torch.tensor([response.action], dtype=torch.float64)  # [1, n, 2]
     value = sample_value(game, defender, attacker)
     return forest_output(
-        params, context, data, game, defender, attacker, response, value, started, model_time_ms=model_ms
+        params,
+        context,
+        data,
+        game,
+        defender,
+        attacker,
+        response,
+        value,
+        started,
+        model_time_ms=model_ms,
+        **refined,
+    )
+
+
+def refine_policy(
+    net: ForestCNN, game: ForestGame, params: ForestSolveInput, context: JobContext
+) -> tuple[ForestCNN, dict[str, Any]]:
+    """`params.refine.steps` steps of exploitability descent on this forest alone, from a copy of the
+    policy's net -> (the refined net, forest_output's iterations, stop_reason and convergence). The
+    convergence picture is saved as the other iterative solvers' is."""
+    settings = params.refine
+    config = PolicyTrainingConfig(
+        guards=params.guards,
+        lumberjacks=params.lumberjacks,
+        trainer="descent",
+        episodes=settings.steps,
+        forests_per_episode=1,
+        batch=settings.batch,
+        learning_rate=settings.learning_rate,
+        pool=net.pool,
+        seed=params.params.seed,
+    )
+    trainer = ForestPolicyTrainer([game], config, should_stop=context.should_stop, defender=net)
+    report = scaled(
+        lambda fraction, message, metrics: context.progress(0.05 + fraction, message, metrics), 0.8
+    )
+    budget = Budget(max_iterations=settings.steps, max_seconds=settings.max_seconds)
+    result = run_with_context(trainer, budget, context, "refining", report=report)
+    plot_curves([descent_panel(result.curve, "this forest")], x_label="steps", title=_heading(params)).save(
+        context.save_artifact, "convergence"
+    )
+    refined = {
+        "iterations": result.iterations,
+        "stop_reason": result.stop_reason,
+        "convergence": result.curve,
+    }
+    return trainer.defender.eval(), refined
+
+
+def descent_panel(curve: list[dict[str, float]], forests: str) -> Panel:
+    """The `descent` trainer's curve: its grid estimate of ε_D per step."""
+    return Panel(
+        f"n × the best grid stop's expected score (soft capture) on {forests}",
+        "ε_D (grid, soft)",
+        [
+            (point["iteration"], point["grid_exploitability"])
+            for point in curve
+            if "grid_exploitability" in point
+        ],
     )
 
 

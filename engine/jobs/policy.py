@@ -10,7 +10,7 @@ from dataclasses import asdict
 
 from engine.games.forest import Forest
 from engine.jobs.context import JobCanceledError, JobContext, run_with_context, scaled
-from engine.jobs.forest import forest_from_data, forest_game
+from engine.jobs.forest import descent_panel, forest_from_data, forest_game
 from engine.solvers.base import Budget
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_exploitability import exploitability
@@ -191,13 +191,7 @@ def _series(curve: list[dict[str, float]], metric: str) -> list[tuple[float, flo
 
 def _training_picture(curve: list[dict[str, float]], title: str, trainer: str) -> Picture:
     if trainer == "descent":
-        panels = [
-            Panel(
-                "n × the best grid stop's expected score (soft capture) on the episode's forests",
-                "ε_D (grid, soft)",
-                _series(curve, "grid_exploitability"),
-            )
-        ]
+        panels = [descent_panel(curve, "the episode's forests")]
     else:
         panels = [
             Panel(

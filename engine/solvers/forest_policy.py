@@ -35,6 +35,7 @@ m = 1: ε_D 111 → 107 in 150 episodes; started wide, 111 → 35; BENCHMARKS).
 
 from __future__ import annotations
 
+import copy
 import io
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -108,7 +109,10 @@ class ForestPolicyTrainer:
         games: list[ForestGame],
         config: PolicyTrainingConfig,
         should_stop: Callable[[], bool] | None = None,
+        defender: ForestCNN | None = None,
     ) -> None:
+        """`defender`: a trained net to go on from (a copy is trained; `refine_policy`) instead of
+        a fresh one drawn from `config.seed`."""
         if not games:
             raise ValueError("at least one training forest is needed")
         if min(config.episodes, config.forests_per_episode, config.samples, config.batch, config.memory) < 1:
@@ -116,9 +120,12 @@ class ForestPolicyTrainer:
         self.games, self.config, self.should_stop = games, config, should_stop
         self.generator = torch.Generator().manual_seed(config.seed)
         self.images = torch.cat([forest_image(game.forest) for game in games])  # [F, 1, 120, 120]
-        self.defender = seeded(lambda: ForestCNN(config.guards, config.pool), config.seed).widen(
-            config.initial_deviation
-        )
+        if defender is not None:
+            self.defender = copy.deepcopy(defender).train()
+        else:
+            self.defender = seeded(lambda: ForestCNN(config.guards, config.pool), config.seed).widen(
+                config.initial_deviation
+            )
         self.attacker = (
             seeded(lambda: ForestCNN(config.lumberjacks, config.pool), config.seed + 1).widen(
                 config.initial_deviation

@@ -181,7 +181,9 @@ async function loadChoices() {
 }
 
 function togglePolicy() {
-  $("#policy-model-row").hidden = $("#forest-algorithm").value !== "policy";
+  const policy = $("#forest-algorithm").value === "policy";
+  $("#policy-model-row").hidden = !policy;
+  $("#policy-refine-row").hidden = !policy;
 }
 
 async function uploadForest(event) {
@@ -236,7 +238,11 @@ async function solveForest(event) {
     lumberjacks: Number(form.elements.lumberjacks.value),
     params,
   };
-  if (input.algorithm === "policy") input.model = form.elements.model.value;
+  if (input.algorithm === "policy") {
+    input.model = form.elements.model.value;
+    const steps = Number(form.elements.refine_steps.value);
+    if (steps) input.refine = { steps };
+  }
   const bar = $("#forest-progress");
   const text = $("#forest-progress-text");
   $(".progress", form).hidden = false;

@@ -9,12 +9,17 @@ from pathlib import Path
 
 import pytest
 
+from engine.jobs.context import NullContext
+from engine.jobs.forest import build_forest_game, solve_forest
 from engine.jobs.policy import forest_game, generated_forests
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_exploitability import exploitability
 from engine.solvers.forest_policy import load_policy, policy_strategy
 from forests.generated import KINDS as GENERATED_KINDS
-from schemas.forests import ForestParams
+from forests.generated import generated_density
+from forests.presets import PRESET_TREES
+from forests.records import ForestData
+from schemas.forests import ForestParams, ForestSolveInput
 from schemas.policies import GENERATED_TEST_SEEDS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -88,3 +93,25 @@ def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_ne
         ratios[label] = policy / ring
     assert max(ratios.values()) <= 1.1, ratios
     assert sum(ratios.values()) / len(ratios) <= 1.0, ratios
+
+
+def test_refining_a_policys_answer_on_its_forest_lowers_its_exploitability_below_the_ring() -> None:
+    """`refine.steps`: descent on this forest alone from the policy's answer, through the handler.
+    On the unseen clusters forest the m = 1 policy answers 191.9 (the ring 183.3); 50 steps take it
+    to 127.4 in about 2 s. The policy itself is untouched."""
+    forest_id = "00000000-0000-4000-8000-000000000001"
+    context = NullContext(
+        {forest_id: ForestData("preset", PRESET_TREES, density=generated_density("clusters", UNSEEN_SEED))}
+    )
+    request = {"forest": forest_id, "algorithm": "policy", "model": "forest-policy-m1"}
+    instant = solve_forest(ForestSolveInput.model_validate(request), context)
+    context.artifacts.clear()
+    refined = solve_forest(ForestSolveInput.model_validate({**request, "refine": {"steps": 50}}), context)
+    assert (refined.iterations, refined.stop_reason) == (50, "iterations")
+    assert len(refined.convergence) > 3 and "grid_exploitability" in refined.convergence[-1]
+    assert {"convergence.png", "strategy.png"} <= set(context.artifacts)
+    game = build_forest_game(context.forest(forest_id), 1, 1, ForestParams())
+    ring = best_ring(game, samples=1000)[0]
+    assert refined.exploitability < min(0.8 * instant.exploitability, ring)
+    again = solve_forest(ForestSolveInput.model_validate(request), context)
+    assert again.exploitability == instant.exploitability  # the shipped net was trained on a copy

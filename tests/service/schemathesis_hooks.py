@@ -84,10 +84,10 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "validation_error",
-            "/input/policy_gradient",
-            "policy_gradient is for",
-            "policy-gradient settings other than the defaults with another algorithm: JSON Schema cannot "
-            "compare an object with its defaults",
+            "/input/(policy_gradient|refine)",
+            "(policy_gradient|refine) is for",
+            "policy-gradient or refinement settings other than the defaults with another algorithm: JSON "
+            "Schema cannot compare an object with its defaults",
         ),
         Inexpressible(
             422,

@@ -84,6 +84,27 @@ def test_forest_preset_dlp_solve_shows_the_plot_and_the_apis_numbers(page, stack
     screenshots(page, "forest")
 
 
+def test_a_refined_policy_solve_sends_its_steps_and_shows_the_answer(page, stack: Stack) -> None:  # type: ignore[no-untyped-def]
+    page.click("#forest-upload button[type=submit]")
+    page.wait_for_selector("#forest-image:not([hidden])")
+    assert page.is_hidden("#policy-refine-row")
+    page.select_option("#forest-algorithm", "policy")
+    page.select_option("#forest-model", "forest-policy-m1")
+    page.fill("#forest-refine", "5000")  # over the cap: the API's 422 lands under the field
+    page.click("#forest-submit")
+    page.wait_for_function(
+        "document.querySelector('[data-for=\"/input/refine/steps\"]').textContent.includes('2000')"
+    )
+    page.fill("#forest-refine", "20")
+    page.click("#forest-submit")
+    page.wait_for_selector("#forest-result:not([hidden])", timeout=600_000)
+    jobs = httpx.get(f"{stack.url}/v1/jobs", params={"type": "forest.solve", "limit": 1}).json()["data"]
+    job = httpx.get(f"{stack.url}/v1/jobs/{jobs[0]['id']}").json()
+    assert job["input"]["refine"]["steps"] == 20 and job["output"]["iterations"] == 20
+    shown = page.inner_text("dd[data-key=exploitability]")
+    assert float(shown) == pytest.approx(job["output"]["exploitability"], rel=1e-4)
+
+
 def test_a_bad_upload_shows_the_apis_error(page, stack: Stack) -> None:  # type: ignore[no-untyped-def]
     trees = [[0.1, 0.1], [0.9, 0.9]]  # the second lies outside the unit disk
     expected = httpx.post(f"{stack.url}/v1/forests", json={"trees": trees}).json()["detail"]

@@ -61,6 +61,24 @@ def test_train_a_policy_then_answer_for_a_forest_with_it(
     assert picture.size[0] > 0
 
 
+def test_a_refined_policy_answer_reports_its_steps_and_convergence(stack: Stack, client: Client) -> None:
+    """`refine`: descent on this forest from the policy's answer, as a job with progress and the
+    convergence artifact the iterative solvers save; the registered policy stays as it was."""
+    forest = client.forests.upload(preset="F3")
+    shipped = {"algorithm": "policy", "model": "forest-policy-m1", "timeout": 120}
+    instant = client.solve_forest(forest, **shipped)
+    refined = client.solve_forest(forest, refine={"steps": 30}, **shipped)
+    assert (refined.iterations, refined.stop_reason) == (30, "iterations")
+    assert refined.exploitability < instant.exploitability
+    image = client.jobs.artifact(refined.job_id, "convergence.png")
+    assert Image.open(io.BytesIO(image)).size[0] > 0
+    assert any(
+        event.type == "progress" and "refining" in event.message
+        for event in client.jobs.events(refined.job_id)
+    )
+    assert client.solve_forest(forest, **shipped).exploitability == instant.exploitability
+
+
 def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client) -> None:
     client.train_policy(name="tiny-policy-2", timeout=300, **TINY)
     forest = client.forests.upload(preset="F2").id
@@ -75,6 +93,9 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
         ({"forest": forest, "algorithm": "dlp", "model": "tiny-policy-2"}, "/input/model", None),
         ({**policy, "policy_gradient": {"episodes": 10}}, "/input/policy_gradient", None),
         ({"forest": forest, "policy_gradient": {"episodes": 10}}, "/input/policy_gradient", None),
+        ({"forest": forest, "refine": {"steps": 10}}, "/input/refine", None),
+        ({**policy, "refine": {"steps": 2001}}, "/input/refine/steps", None),
+        ({**policy, "refine": {"batch": 1}}, "/input/refine/batch", None),
     ]
     for body, pointer, code in cases:
         problem = assert_problem(submit(stack, "forest.solve", body), 422, pointer)
