@@ -62,6 +62,7 @@ def main() -> None:
         per_forest = {row["forest"]: row for row in json.loads(args.optgradfp.read_text())}
     params = ForestParams(ambush_penalty=args.penalty)
     known_rings = json.loads(args.rings.read_text()) if args.rings else {}
+    refine_steps = [int(steps) for steps in args.refine.split(",") if steps]
     rows = []
     for name in names:
         request = ForestSolveInput(
@@ -74,7 +75,7 @@ def main() -> None:
         )
         output = solve_forest(request, context)
         refined = {}
-        for steps in [int(steps) for steps in args.refine.split(",") if steps]:
+        for steps in refine_steps:
             started = time.perf_counter()
             answer = solve_forest(
                 request.model_copy(update={"refine": PolicyRefineParams(steps=steps)}), context
@@ -118,7 +119,7 @@ def main() -> None:
             f"{row['optgradfp_eps_d']} | {row['optgradfp_obu']} | {row['optgradfp_s']} | "
             f"{row['ring_eps_d']} |"
         )
-    for steps in [steps for steps in args.refine.split(",") if steps]:
+    for steps in refine_steps:
         refined_mean = sum(row[f"refined_{steps}_eps_d"] for row in rows) / len(rows)
         wins = sum(row[f"refined_{steps}_eps_d"] < row["ring_eps_d"] for row in rows)
         print(f"refine.steps {steps}: mean ε_D {refined_mean:.1f}, below the ring on {wins} of {len(rows)}")

@@ -13,6 +13,7 @@ from pydantic import (
     FiniteFloat,
     ValidationInfo,
     field_validator,
+    model_validator,
 )
 
 from schemas.games import Integer, OptionalInteger, StrictInput, when, when_given
@@ -316,7 +317,13 @@ class PolicyRefineParams(StrictInput):
         description="Descent steps on this forest (0: none; 100-200 take a few seconds at m = 8).",
     )
     batch: Integer = Field(default=32, ge=2, le=256, description="Policy samples per step.")
-    learning_rate: FiniteFloat = Field(default=1e-3, gt=0, le=1, description="Adam's step size.")
+    learning_rate: FiniteFloat = Field(
+        default=1e-3,
+        gt=0,
+        le=1,
+        description="Adam's step size (1e-3: chosen on held-out forests at m = 8; descent's temperature and "
+        "softness are the trainer's defaults).",
+    )
     max_seconds: FiniteFloat = Field(
         default=300.0,
         gt=0,
@@ -324,6 +331,15 @@ class PolicyRefineParams(StrictInput):
         description="Wall-clock budget for the steps (clamped to the job's time limit less a reserve for "
         "the evaluation); a refinement stopped by it answers with the policy so far.",
     )
+
+    @model_validator(mode="after")
+    def _settings_need_steps(self) -> PolicyRefineParams:
+        changed = [
+            name for name, field in type(self).model_fields.items() if getattr(self, name) != field.default
+        ]
+        if self.steps == 0 and changed:
+            raise ValueError("refine settings need steps >= 1: with steps 0 the policy answers as trained")
+        return self
 
 
 class ForestSolveInput(StrictInput):
@@ -552,7 +568,9 @@ class ForestSolveOutput(BaseModel):
         "reported as the thesis's chapter 5 does.",
     )
     model_time_ms: float | None = Field(
-        default=None, description="policy: milliseconds of the policy network's forward pass and sampling."
+        default=None,
+        description="policy: milliseconds of the policy network's forward pass and sampling (after the "
+        "refinement, which it does not count).",
     )
     support: MixSupport | None = Field(
         default=None,

@@ -603,14 +603,14 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
         )
     data = context.forest(params.forest)
     game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
-    model_started = time.perf_counter()
-    defender = policy_strategy(net, game, params.params.samples, params.params.seed)  # [S, m, 2]
-    model_ms = 1000 * (time.perf_counter() - model_started)
     refined: dict[str, Any] = {}
     if params.refine.steps:
         net, refined = refine_policy(net, game, params, context)
-        defender = policy_strategy(net, game, params.params.samples, params.params.seed)
-    context.progress(0.9, f"{params.model}: strategy in {model_ms:.0f} ms; evaluating it exactly", {})
+    model_started = time.perf_counter()
+    defender = policy_strategy(net, game, params.params.samples, params.params.seed)  # [S, m, 2]
+    model_ms = 1000 * (time.perf_counter() - model_started)
+    done = f"refined in {refined['iterations']} steps, " if refined else ""
+    context.progress(0.9, f"{params.model}: {done}strategy in {model_ms:.0f} ms; evaluating it exactly", {})
     response = forest_exploitability(game, defender, should_stop=context.should_stop)
     attacker = torch.tensor([response.action], dtype=torch.float64)  # [1, n, 2]
     value = sample_value(game, defender, attacker)

@@ -145,3 +145,19 @@ def test_the_optgradfp_trainer_trains_both_networks_against_each_others_memories
     # 4 episodes × 2 forests × n_s = 25 samples per player, spread over the 3 forests' memories
     assert int(trainer.stored[:, 0].sum()) == int(trainer.stored[:, 1].sum()) == 4 * 2 * 25
     assert config.rate(4) == pytest.approx(config.alpha / (1 + 4 * 9 / 3))
+
+
+def test_a_trainer_started_from_a_net_trains_a_copy_of_it() -> None:
+    """`ForestPolicyTrainer(defender=net)` (forest.solve's `refine`) goes on from `net`'s weights
+    and leaves `net` itself as it was."""
+    games = [ForestGame(patch_forest(0.5, 0.0), field_size=101)]
+    net = ForestCNN(1, pool=3).widen(1.0)  # wide, as a trained policy starts: its samples get caught
+    before = {key: value.clone() for key, value in net.state_dict().items()}
+    config = PolicyTrainingConfig(
+        guards=1, lumberjacks=1, episodes=3, forests_per_episode=1, learning_rate=1e-2
+    )
+    trainer = ForestPolicyTrainer(games, config, defender=net)
+    assert all(torch.equal(value, trainer.defender.state_dict()[key]) for key, value in before.items())
+    trainer.train()
+    assert all(torch.equal(value, net.state_dict()[key]) for key, value in before.items())
+    assert not all(torch.equal(value, trainer.defender.state_dict()[key]) for key, value in before.items())

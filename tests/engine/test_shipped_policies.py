@@ -98,7 +98,7 @@ def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_ne
 def test_refining_a_policys_answer_on_its_forest_lowers_its_exploitability_below_the_ring() -> None:
     """`refine.steps`: descent on this forest alone from the policy's answer, through the handler.
     On the unseen clusters forest the m = 1 policy answers 191.9 (the ring 183.3); 50 steps take it
-    to 127.4 in about 2 s. The policy itself is untouched."""
+    to 127.4 in about 2 s."""
     forest_id = "00000000-0000-4000-8000-000000000001"
     context = NullContext(
         {forest_id: ForestData("preset", PRESET_TREES, density=generated_density("clusters", UNSEEN_SEED))}
@@ -113,5 +113,3 @@ def test_refining_a_policys_answer_on_its_forest_lowers_its_exploitability_below
     game = build_forest_game(context.forest(forest_id), 1, 1, ForestParams())
     ring = best_ring(game, samples=1000)[0]
     assert refined.exploitability < min(0.8 * instant.exploitability, ring)
-    again = solve_forest(ForestSolveInput.model_validate(request), context)
-    assert again.exploitability == instant.exploitability  # the shipped net was trained on a copy

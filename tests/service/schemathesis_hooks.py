@@ -85,9 +85,9 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
             422,
             "validation_error",
             "/input/(policy_gradient|refine)",
-            "(policy_gradient|refine) is for",
-            "policy-gradient or refinement settings other than the defaults with another algorithm: JSON "
-            "Schema cannot compare an object with its defaults",
+            "(policy_gradient|refine) is for|refine settings need steps",
+            "policy-gradient or refinement settings other than the defaults with another algorithm (or "
+            "refinement settings with steps 0): JSON Schema cannot compare an object with its defaults",
         ),
         Inexpressible(
             422,

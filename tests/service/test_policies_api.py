@@ -63,7 +63,7 @@ def test_train_a_policy_then_answer_for_a_forest_with_it(
 
 def test_a_refined_policy_answer_reports_its_steps_and_convergence(stack: Stack, client: Client) -> None:
     """`refine`: descent on this forest from the policy's answer, as a job with progress and the
-    convergence artifact the iterative solvers save; the registered policy stays as it was."""
+    convergence artifact the iterative solvers save."""
     forest = client.forests.upload(preset="F3")
     shipped = {"algorithm": "policy", "model": "forest-policy-m1", "timeout": 120}
     instant = client.solve_forest(forest, **shipped)
@@ -76,7 +76,9 @@ def test_a_refined_policy_answer_reports_its_steps_and_convergence(stack: Stack,
         event.type == "progress" and "refining" in event.message
         for event in client.jobs.events(refined.job_id)
     )
-    assert client.solve_forest(forest, **shipped).exploitability == instant.exploitability
+    assert (
+        client.solve_forest(forest, **shipped).exploitability == instant.exploitability
+    )  # the same answer again
 
 
 def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client) -> None:
@@ -96,6 +98,7 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
         ({"forest": forest, "refine": {"steps": 10}}, "/input/refine", None),
         ({**policy, "refine": {"steps": 2001}}, "/input/refine/steps", None),
         ({**policy, "refine": {"batch": 1}}, "/input/refine/batch", None),
+        ({**policy, "refine": {"batch": 64}}, "/input/refine", None),  # settings without steps
     ]
     for body, pointer, code in cases:
         problem = assert_problem(submit(stack, "forest.solve", body), 422, pointer)
