@@ -404,28 +404,16 @@ class ForestSolveInput(StrictInput):
         description="algorithm 'policy' only: descent steps on this forest from the policy's answer.",
     )
 
-    @field_validator("policy_gradient")
+    @field_validator("policy_gradient", "refine")
     @classmethod
-    def _policy_gradient_settings_for_their_algorithms(
-        cls, settings: PolicyGradientParams, info: ValidationInfo
-    ) -> PolicyGradientParams:
+    def _settings_for_their_algorithms(cls, settings: StrictInput, info: ValidationInfo) -> StrictInput:
         algorithm = info.data.get("algorithm", "deepfp")
+        owners = POLICY_GRADIENT_ALGORITHMS if info.field_name == "policy_gradient" else ("policy",)
         # settings other than the defaults were meant for another solver (the stored input spells the
         # defaults out, so only changed settings can be told apart)
-        if algorithm not in POLICY_GRADIENT_ALGORITHMS and settings != PolicyGradientParams():
-            raise ValueError(
-                f"policy_gradient is for {', '.join(POLICY_GRADIENT_ALGORITHMS)}, not {algorithm!r}"
-            )
-        return settings
-
-    @field_validator("refine")
-    @classmethod
-    def _refine_with_policy_only(
-        cls, settings: PolicyRefineParams, info: ValidationInfo
-    ) -> PolicyRefineParams:
-        algorithm = info.data.get("algorithm", "deepfp")
-        if algorithm != "policy" and settings != PolicyRefineParams():  # as policy_gradient's
-            raise ValueError(f"refine is for algorithm 'policy' only, not {algorithm!r}")
+        if algorithm not in owners and settings != type(settings)():
+            names = ", ".join(owners) if len(owners) > 1 else f"algorithm {owners[0]!r} only"
+            raise ValueError(f"{info.field_name} is for {names}, not {algorithm!r}")
         return settings
 
     @field_validator("model")
