@@ -334,10 +334,7 @@ class PolicyRefineParams(StrictInput):
 
     @model_validator(mode="after")
     def _settings_need_steps(self) -> PolicyRefineParams:
-        changed = [
-            name for name, field in type(self).model_fields.items() if getattr(self, name) != field.default
-        ]
-        if self.steps == 0 and changed:
+        if self.steps == 0 and self != type(self).model_construct():  # the defaults, unvalidated
             raise ValueError("refine settings need steps >= 1: with steps 0 the policy answers as trained")
         return self
 

@@ -25,8 +25,9 @@ Three trainers (`PolicyTrainingConfig.trainer`):
   with the soft capture of `ForestGame.surrogate_reward` in place of the step at R_g, and descends
   a soft maximum (logsumexp at `temperature`, in units of the forest's densest stop) of those
   scores: pathwise gradients of the policy's own exploitability, with no memory and no
-  best-response search. m = n = 8, 200 forests: held-out ε_D 2049 after 699 s, against 2575 after
-  ~2400 s for `exact` (BENCHMARKS).
+  best-response search (BENCHMARKS "Amortised policies" compares the trainers). Its samples are
+  drawn here, differentiably in float32, not by `logit_normal_sample`, which detaches them for the
+  score-function trainers.
 
 Both start the CNNs' deviation heads wide (`ForestCNN.widen`): with the default initialisation a
 policy sits in a narrow spot of the disk, far from every catch, and learns nothing (patch forests,
