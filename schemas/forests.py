@@ -557,6 +557,16 @@ class ForestSolveOutput(BaseModel):
         description="policy: milliseconds of the policy network's forward pass and sampling (after the "
         "refinement, which it does not count).",
     )
+    unrefined_exploitability: float | None = Field(
+        default=None,
+        description="policy with `refine`: ε_D of the policy's own answer before refinement (the same exact "
+        "evaluator and samples).",
+    )
+    refinement_kept: bool | None = Field(
+        default=None,
+        description="policy with `refine`: whether the answer is the refined strategy. False when refinement "
+        "did not lower ε_D below `unrefined_exploitability`; the answer is then the policy's own.",
+    )
     support: MixSupport | None = Field(
         default=None,
         description="double_oracle: the certified mixes as points with probabilities (the samples "

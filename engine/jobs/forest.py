@@ -590,7 +590,11 @@ def _policy_gradient_picture(curve: list[dict[str, float]], title: str) -> Pictu
 def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
     """A trained defender policy (`policy.train`, or shipped) answers for this forest at once: one
     CNN pass, then the exact evaluator. The attacker's side is its exact best response (all n
-    lumberjacks at the best stop), so `value` is -ε_D."""
+    lumberjacks at the best stop), so `value` is -ε_D.
+
+    With `refine`, the policy's own answer is scored exactly first, and kept if the refined one is
+    not lower: descent follows a soft, sampled estimate of ε_D, so its last step can end above its
+    start (G7 and G8 at 500 steps, BENCHMARKS), and a refined answer must never be the worse one."""
     started = time.monotonic()
     assert params.model is not None  # the schema requires it for 'policy'
     checkpoint = context.model_checkpoint(params.model)
@@ -604,14 +608,30 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
     data = context.forest(params.forest)
     game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
     refined: dict[str, Any] = {}
+    unrefined: tuple[torch.Tensor, ForestBestResponse] | None = None
     if params.refine.steps:
+        own = policy_strategy(net, game, params.params.samples, params.params.seed)
+        context.progress(0.02, f"{params.model}: scoring its own answer exactly before refining it", {})
+        unrefined = own, forest_exploitability(game, own, should_stop=context.should_stop)
         net, refined = refine_policy(net, game, params, context)
+        refined["unrefined_exploitability"] = unrefined[1].total
     model_started = time.perf_counter()
     defender = policy_strategy(net, game, params.params.samples, params.params.seed)  # [S, m, 2]
     model_ms = 1000 * (time.perf_counter() - model_started)
     done = f"refined in {refined['iterations']} steps, " if refined else ""
     context.progress(0.9, f"{params.model}: {done}strategy in {model_ms:.0f} ms; evaluating it exactly", {})
     response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    if unrefined is not None and unrefined[1].total <= response.total:
+        context.progress(
+            0.92,
+            f"refined ε_D {number(response.total)} is not below the policy's own "
+            f"{number(unrefined[1].total)}: answering with the policy's own strategy",
+            {},
+        )
+        defender, response = unrefined
+        refined["refinement_kept"] = False
+    elif unrefined is not None:
+        refined["refinement_kept"] = True
     attacker = torch.tensor([response.action], dtype=torch.float64)  # [1, n, 2]
     value = sample_value(game, defender, attacker)
     return forest_output(

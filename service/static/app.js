@@ -282,6 +282,10 @@ async function showForestResult(job) {
     ["m, n", `${output.guards}, ${output.lumberjacks}`, "mn"],
     ["wall time (s)", output.wall_time_s, "wall"],
   ];
+  if (output.unrefined_exploitability !== null && output.unrefined_exploitability !== undefined) {
+    const kept = output.refinement_kept ? "refined answer kept" : "not lowered: the policy's own answer";
+    rows.splice(1, 0, [`ε_D before refining (${kept})`, output.unrefined_exploitability, "unrefined"]);
+  }
   $("#forest-numbers").innerHTML = "";
   for (const [label, value, key] of rows) {
     const term = document.createElement("dt");

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from engine.jobs.context import NullContext
-from engine.jobs.forest import build_forest_game, solve_forest
+from engine.jobs.forest import build_forest_game, refine_policy, solve_forest
 from engine.jobs.policy import forest_game, generated_forests
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_exploitability import exploitability
@@ -113,3 +113,27 @@ def test_refining_a_policys_answer_on_its_forest_lowers_its_exploitability_below
     game = build_forest_game(context.forest(forest_id), 1, 1, ForestParams())
     ring = best_ring(game, samples=1000)[0]
     assert refined.exploitability < min(0.8 * instant.exploitability, ring)
+    assert refined.unrefined_exploitability == instant.exploitability and refined.refinement_kept
+
+
+def test_a_refinement_that_ends_worse_answers_with_the_policys_own_strategy() -> None:
+    """Descent follows a soft, sampled estimate of ε_D, so it can end above its start; Adam at
+    α = 1 on the m = 1 policy does (its exact ε_D rises above the instant 191.9 on the unseen
+    clusters forest). The handler then answers with the policy's own samples, and says so."""
+    forest_id = "00000000-0000-4000-8000-000000000001"
+    context = NullContext(
+        {forest_id: ForestData("preset", PRESET_TREES, density=generated_density("clusters", UNSEEN_SEED))}
+    )
+    request = {"forest": forest_id, "algorithm": "policy", "model": "forest-policy-m1"}
+    instant = solve_forest(ForestSolveInput.model_validate(request), context)
+    harsh = ForestSolveInput.model_validate({**request, "refine": {"steps": 20, "learning_rate": 1.0}})
+    game = build_forest_game(context.forest(forest_id), 1, 1, ForestParams())
+    checkpoint = context.model_checkpoint("forest-policy-m1")
+    assert checkpoint is not None
+    overshot, _ = refine_policy(load_policy(checkpoint)[0], game, harsh, context)
+    worse = exploitability(game, policy_strategy(overshot, game, 1000, 0)).total
+    assert worse > instant.exploitability  # the premise: this refinement alone would answer worse
+    answer = solve_forest(harsh, context)
+    assert answer.refinement_kept is False and answer.iterations == 20
+    assert answer.exploitability == answer.unrefined_exploitability == instant.exploitability
+    assert answer.defender.samples == instant.defender.samples

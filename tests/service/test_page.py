@@ -103,6 +103,8 @@ def test_a_refined_policy_solve_sends_its_steps_and_shows_the_answer(page, stack
     assert job["input"]["refine"]["steps"] == 20 and job["output"]["iterations"] == 20
     shown = page.inner_text("dd[data-key=exploitability]")
     assert float(shown) == pytest.approx(job["output"]["exploitability"], rel=1e-4)
+    before = page.inner_text("dd[data-key=unrefined]")
+    assert float(before) == pytest.approx(job["output"]["unrefined_exploitability"], rel=1e-4)
 
 
 def test_a_bad_upload_shows_the_apis_error(page, stack: Stack) -> None:  # type: ignore[no-untyped-def]

@@ -70,6 +70,8 @@ def test_a_refined_policy_answer_reports_its_steps_and_convergence(stack: Stack,
     refined = client.solve_forest(forest, refine={"steps": 30}, **shipped)
     assert (refined.iterations, refined.stop_reason) == (30, "iterations")
     assert refined.exploitability < instant.exploitability
+    assert refined.unrefined_exploitability == instant.exploitability and refined.refinement_kept
+    assert instant.unrefined_exploitability is None and instant.refinement_kept is None
     image = client.jobs.artifact(refined.job_id, "convergence.png")
     assert Image.open(io.BytesIO(image)).size[0] > 0
     assert any(
