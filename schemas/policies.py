@@ -145,6 +145,12 @@ class PolicyTrainInput(StrictInput):
     )
     forests: PolicyForests = Field(default_factory=PolicyForests)
     training: PolicyTrainingParams = Field(default_factory=PolicyTrainingParams)
+    init_model: Annotated[str, Field(pattern=MODEL_NAME_PATTERN)] | None = Field(
+        default=None,
+        description="Start from this forest policy's weights instead of a fresh net (fine-tuning, e.g. a "
+        "shipped policy on your own forests). It must be for the same guards, lumberjacks and game "
+        "constants; its net's pool replaces training.pool, and initial_deviation does not apply.",
+    )
 
     @model_validator(mode="after")
     def _bounded(self) -> PolicyTrainInput:

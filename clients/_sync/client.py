@@ -126,15 +126,22 @@ class Client:
         name: str | None = None,
         forests: dict[str, Any] | None = None,
         training: dict[str, Any] | None = None,
+        init_model: str | None = None,
         timeout: float | None = None,
         **params: Any,
     ) -> dict[str, Any]:
         """Train a defender policy over many forests as a `policy.train` job and wait; it is then
         usable as `solve_forest(..., algorithm="policy", model=name)`. `forests`: such as
         {"generated": 200, "uploaded": [forest_id]}; `training`: such as {"episodes": 2000,
-        "max_seconds": 1800}; `params`: the game's constants (guard_radius, ambush_penalty, ...)."""
+        "max_seconds": 1800}; `init_model`: a policy to go on training (e.g. "forest-policy-m1" on
+        your own forests); `params`: the game's constants (guard_radius, ambush_penalty, ...)."""
         request: dict[str, Any] = {"guards": guards, "lumberjacks": lumberjacks, "params": params}
-        for field, value in (("name", name), ("forests", forests), ("training", training)):
+        for field, value in (
+            ("name", name),
+            ("forests", forests),
+            ("training", training),
+            ("init_model", init_model),
+        ):
             if value is not None:
                 request[field] = value
         return self.solve("policy.train", request, timeout=timeout)

@@ -92,8 +92,33 @@ def validation_metrics(rows: list[PolicyValidation]) -> dict[str, dict[str, floa
     return metrics
 
 
+def start_policy(params: PolicyTrainInput, context: JobContext) -> ForestCNN | None:
+    """`init_model`'s net to go on training, checked against the request's game (the API checks
+    the same at submit, so this fires only for a model deleted or replaced since)."""
+    if params.init_model is None:
+        return None
+    checkpoint = context.model_checkpoint(params.init_model)
+    if checkpoint is None:
+        raise ValueError(f"init_model: no model {params.init_model!r}; GET /v1/models lists them")
+    net, meta = load_policy(checkpoint)
+    if (meta["guards"], meta["lumberjacks"]) != (params.guards, params.lumberjacks):
+        raise ValueError(
+            f"init_model {params.init_model!r} was trained for guards = {meta['guards']}, "
+            f"lumberjacks = {meta['lumberjacks']}"
+        )
+    asked_constants = game_constants(params)
+    for constant, trained in meta.get("game", {}).items():
+        asked = asked_constants.get(constant, trained)
+        if abs(asked - trained) > 1e-9 * max(1.0, abs(trained)):
+            raise ValueError(
+                f"init_model {params.init_model!r} was trained for params.{constant} = {trained:g}"
+            )
+    return net
+
+
 def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOutput:
     sources = params.forests
+    start = start_policy(params, context)
     total = sources.generated + len(sources.uploaded)
     forests = [forest for _, forest in generated_forests(sources.kinds, sources.seed, sources.generated)]
     forests += [forest_from_data(context.forest(forest_id)) for forest_id in sources.uploaded]
@@ -123,10 +148,10 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         initial_deviation=settings.initial_deviation,
         temperature=settings.temperature,
         softness=settings.softness,
-        pool=settings.pool,
+        pool=settings.pool if start is None else start.pool,
         seed=params.params.seed,
     )
-    trainer = ForestPolicyTrainer(games, config, should_stop=context.should_stop)
+    trainer = ForestPolicyTrainer(games, config, should_stop=context.should_stop, defender=start)
     started = time.monotonic()
     report = scaled(
         lambda fraction, message, metrics: context.progress(0.05 + fraction, message, metrics), 0.85
@@ -151,7 +176,8 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         "name": name,
         "kind": "forest_policy",
         "dataset": f"{sources.generated} generated ({', '.join(sources.kinds)}) "
-        f"+ {len(sources.uploaded)} uploaded forests",
+        f"+ {len(sources.uploaded)} uploaded forests"
+        + (f", from {params.init_model}" if params.init_model else ""),
         "guards": params.guards,
         "lumberjacks": params.lumberjacks,
         "game": meta["game"],

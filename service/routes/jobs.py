@@ -243,6 +243,8 @@ async def _check_model_names(validated: object, store: JobStore, owner: str, max
         required.append(("model", validated.model, False))
     elif isinstance(validated, ForestSolveInput) and validated.model is not None:
         required.append(("model", validated.model, True))
+    elif isinstance(validated, PolicyTrainInput) and validated.init_model is not None:
+        required.append(("init_model", validated.init_model, True))
     for field, model_name, policy in required:
         info = await find_model(store.redis, model_name, owner)
         if info is None:
@@ -252,12 +254,13 @@ async def _check_model_names(validated: object, store: JobStore, owner: str, max
         if (info.kind == "forest_policy") != policy:
             wanted = "a forest policy (kind 'forest_policy')" if policy else "a trajectory model"
             raise _model_problem(field, f"{model_name!r} is a {info.kind} model, not {wanted}", "model_kind")
-        if policy and isinstance(validated, ForestSolveInput):
+        if policy:
+            assert isinstance(validated, ForestSolveInput | PolicyTrainInput)
             _check_policy_fits(validated, info)
 
 
-def _check_policy_fits(validated: ForestSolveInput, info: ModelInfo) -> None:
-    """A forest policy answers only the game it was trained for."""
+def _check_policy_fits(validated: ForestSolveInput | PolicyTrainInput, info: ModelInfo) -> None:
+    """A forest policy answers, and goes on training for, only the game it was trained for."""
     for field in ("guards", "lumberjacks"):
         trained = getattr(info, field)
         if trained != getattr(validated, field):

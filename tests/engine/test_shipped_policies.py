@@ -8,19 +8,21 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from engine.jobs.context import NullContext
 from engine.jobs.forest import build_forest_game, refine_policy, solve_forest
-from engine.jobs.policy import forest_game, generated_forests
+from engine.jobs.policy import forest_game, generated_forests, train_policy
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_exploitability import exploitability
 from engine.solvers.forest_policy import load_policy, policy_strategy
+from engine.solvers.policies import ForestCNN, forest_image, seeded
 from forests.generated import KINDS as GENERATED_KINDS
 from forests.generated import generated_density
 from forests.presets import PRESET_TREES
 from forests.records import ForestData
 from schemas.forests import ForestParams, ForestSolveInput
-from schemas.policies import GENERATED_TEST_SEEDS
+from schemas.policies import GENERATED_TEST_SEEDS, PolicyTrainInput
 
 ROOT = Path(__file__).resolve().parents[2]
 MANIFEST = json.loads((ROOT / "models" / "policies.json").read_text())
@@ -137,3 +139,36 @@ def test_a_refinement_that_ends_worse_answers_with_the_policys_own_strategy() ->
     assert answer.refinement_kept is False and answer.iterations == 20
     assert answer.exploitability == answer.unrefined_exploitability == instant.exploitability
     assert answer.defender.samples == instant.defender.samples
+
+
+def test_policy_training_goes_on_from_a_registered_policy() -> None:
+    """`init_model`: `policy.train` starts from the policy's weights, not a fresh net. At α = 1e-9
+    one episode leaves them where they were (up to the float16 they are stored as), so the
+    registered policy answers as the shipped one does, where a fresh net answers otherwise."""
+    context = NullContext()
+    tuning = {
+        "name": "m1-tuned",
+        "init_model": "forest-policy-m1",
+        "forests": {"generated": 2, "validation": 1},
+        "training": {"episodes": 1, "forests_per_episode": 1, "learning_rate": 1e-9, "pool": 1},
+    }
+    output = train_policy(PolicyTrainInput.model_validate(tuning), context)
+    assert output.episodes == 1 and "from forest-policy-m1" in context.models["m1-tuned"][1]["dataset"]
+    shipped_checkpoint = context.model_checkpoint("forest-policy-m1")
+    assert shipped_checkpoint is not None
+    shipped, tuned = load_policy(shipped_checkpoint)[0], load_policy(context.models["m1-tuned"][0])[0]
+    assert tuned.pool == shipped.pool == 3  # the start's net, whatever training.pool says
+    image = forest_image(next(generated_forests(GENERATED_KINDS, UNSEEN_SEED, 1))[1])
+    fresh = seeded(lambda: ForestCNN(1, shipped.pool), 0).widen(1.0)
+    with torch.no_grad():
+        start_mean, tuned_mean, fresh_mean = (net(image)[0] for net in (shipped, tuned, fresh))
+    assert torch.allclose(tuned_mean, start_mean, atol=1e-2)
+    assert (fresh_mean - start_mean).abs().max() > 0.1
+    for wrong, message in (
+        ({"guards": 2}, "guards = 1"),
+        ({"params": {"ambush_penalty": 10}}, "ambush_penalty"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            train_policy(PolicyTrainInput.model_validate({**tuning, **wrong}), context)
+    with pytest.raises(ValueError, match="not a forest policy"):
+        train_policy(PolicyTrainInput.model_validate({**tuning, "init_model": "fqa-eth-ucy"}), context)

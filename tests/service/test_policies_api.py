@@ -114,6 +114,22 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
         },
     )
     assert_problem(predict, 422, "/model")
+    for body, pointer, code in [
+        ({"init_model": "no-such-policy"}, "/input/init_model", "model_not_found"),
+        ({"init_model": "fqa-eth-ucy"}, "/input/init_model", "model_kind"),
+        ({"init_model": "forest-policy-m8"}, "/input/guards", "policy_mismatch"),
+        (
+            {"init_model": "tiny-policy-2", "params": {"guard_radius": 0.2}},
+            "/input/params/guard_radius",
+            "policy_mismatch",
+        ),
+    ]:
+        problem = assert_problem(submit(stack, "policy.train", {**TINY, **body}), 422, pointer)
+        assert problem["code"] == code, problem
+    tuned = client.train_policy(name="tiny-policy-3", init_model="tiny-policy-2", timeout=300, **TINY)
+    assert tuned["episodes"] == 3
+    tuned_info = {model.name: model for model in client.models.list()}["tiny-policy-3"]
+    assert tuned_info.dataset is not None and tuned_info.dataset.endswith("from tiny-policy-2")
     reserved = assert_problem(submit(stack, "policy.train", {"name": "fqa-eth-ucy"}), 422, "/input/name")
     assert reserved["code"] == "model_name_reserved"
     too_big = {"forests": {"generated": 500}, "training": {"memory": 5000}}  # 2.5M stored games
