@@ -597,14 +597,7 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
     start (G7 and G8 at 500 steps, BENCHMARKS), and a refined answer must never be the worse one."""
     started = time.monotonic()
     assert params.model is not None  # the schema requires it for 'policy'
-    checkpoint = context.model_checkpoint(params.model)
-    if checkpoint is None:
-        raise ValueError(f"no model {params.model!r}; GET /v1/models lists them")
-    net, meta = load_policy(checkpoint)
-    if (meta["guards"], meta["lumberjacks"]) != (params.guards, params.lumberjacks):
-        raise ValueError(
-            f"{params.model!r} was trained for guards = {meta['guards']}, lumberjacks = {meta['lumberjacks']}"
-        )
+    net = registered_policy(context, params.model, params.guards, params.lumberjacks, params.params, "model")
     data = context.forest(params.forest)
     game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
     refined: dict[str, Any] = {}
@@ -647,6 +640,39 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
         model_time_ms=model_ms,
         **refined,
     )
+
+
+def game_constants(params: ForestParams) -> dict[str, float]:
+    """The constants a forest policy is trained for and answers only for (its `game` in the registry)."""
+    return {
+        "guard_radius": params.guard_radius,
+        "chop_radius": params.chop_radius,
+        "ambush_penalty": params.ambush_penalty,
+    }
+
+
+def registered_policy(
+    context: JobContext, name: str, guards: int, lumberjacks: int, params: ForestParams, field: str
+) -> ForestCNN:
+    """The forest policy registered as `name` (`field` of the request), checked against the game it
+    is asked to play. The API checks the same at submit, so this fires only for a model deleted or
+    replaced since, or for library use."""
+    checkpoint = context.model_checkpoint(name)
+    if checkpoint is None:
+        raise ValueError(f"{field}: no model {name!r}; GET /v1/models lists them")
+    net, meta = load_policy(checkpoint)
+    if (meta["guards"], meta["lumberjacks"]) != (guards, lumberjacks):
+        raise ValueError(
+            f"{field} {name!r} was trained for guards = {meta['guards']}, lumberjacks = {meta['lumberjacks']}"
+        )
+    asked_constants = game_constants(params)
+    for constant, trained in meta.get("game", {}).items():
+        asked = asked_constants.get(constant, trained)
+        if abs(asked - trained) > 1e-9 * max(1.0, abs(trained)):
+            raise ValueError(
+                f"{field} {name!r} was trained for params.{constant} = {trained:g}, not {asked:g}"
+            )
+    return net
 
 
 def refine_policy(

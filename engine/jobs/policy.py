@@ -10,7 +10,7 @@ from dataclasses import asdict
 
 from engine.games.forest import Forest
 from engine.jobs.context import JobCanceledError, JobContext, run_with_context, scaled
-from engine.jobs.forest import descent_panel, forest_from_data, forest_game
+from engine.jobs.forest import descent_panel, forest_from_data, forest_game, game_constants, registered_policy
 from engine.solvers.base import Budget
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_exploitability import exploitability
@@ -44,15 +44,6 @@ def generated_forests(kinds: Sequence[str], seed: int, count: int) -> Iterator[t
             f"{kind}:{seed + index}",
             Forest.from_density(generated_density(kind, seed + index), PRESET_TREES),
         )
-
-
-def game_constants(params: PolicyTrainInput) -> dict[str, float]:
-    constants = params.params
-    return {
-        "guard_radius": constants.guard_radius,
-        "chop_radius": constants.chop_radius,
-        "ambush_penalty": constants.ambush_penalty,
-    }
 
 
 def held_out_scores(
@@ -92,33 +83,13 @@ def validation_metrics(rows: list[PolicyValidation]) -> dict[str, dict[str, floa
     return metrics
 
 
-def start_policy(params: PolicyTrainInput, context: JobContext) -> ForestCNN | None:
-    """`init_model`'s net to go on training, checked against the request's game (the API checks
-    the same at submit, so this fires only for a model deleted or replaced since)."""
-    if params.init_model is None:
-        return None
-    checkpoint = context.model_checkpoint(params.init_model)
-    if checkpoint is None:
-        raise ValueError(f"init_model: no model {params.init_model!r}; GET /v1/models lists them")
-    net, meta = load_policy(checkpoint)
-    if (meta["guards"], meta["lumberjacks"]) != (params.guards, params.lumberjacks):
-        raise ValueError(
-            f"init_model {params.init_model!r} was trained for guards = {meta['guards']}, "
-            f"lumberjacks = {meta['lumberjacks']}"
-        )
-    asked_constants = game_constants(params)
-    for constant, trained in meta.get("game", {}).items():
-        asked = asked_constants.get(constant, trained)
-        if abs(asked - trained) > 1e-9 * max(1.0, abs(trained)):
-            raise ValueError(
-                f"init_model {params.init_model!r} was trained for params.{constant} = {trained:g}"
-            )
-    return net
-
-
 def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOutput:
     sources = params.forests
-    start = start_policy(params, context)
+    start = None  # init_model's net: go on training it
+    if params.init_model is not None:
+        start = registered_policy(
+            context, params.init_model, params.guards, params.lumberjacks, params.params, "init_model"
+        )
     total = sources.generated + len(sources.uploaded)
     forests = [forest for _, forest in generated_forests(sources.kinds, sources.seed, sources.generated)]
     forests += [forest_from_data(context.forest(forest_id)) for forest_id in sources.uploaded]
@@ -164,7 +135,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         report,
     )
     train_seconds = time.monotonic() - started
-    meta = {"guards": params.guards, "lumberjacks": params.lumberjacks, "game": game_constants(params)}
+    meta = {"guards": params.guards, "lumberjacks": params.lumberjacks, "game": game_constants(params.params)}
     checkpoint = policy_checkpoint(trainer.defender, params.guards, meta)
     served = load_policy(checkpoint)[0]  # scored as stored (float16 weights), so as it will answer
     validation = held_out_scores(served, params, context)
