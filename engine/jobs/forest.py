@@ -603,7 +603,9 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
     refined: dict[str, Any] = {}
     unrefined: tuple[torch.Tensor, ForestBestResponse] | None = None
     if params.refine.steps:
+        own_started = time.perf_counter()
         own = policy_strategy(net, game, params.params.samples, params.params.seed)
+        own_ms = 1000 * (time.perf_counter() - own_started)
         context.progress(0.02, f"{params.model}: scoring its own answer exactly before refining it", {})
         unrefined = own, forest_exploitability(game, own, should_stop=context.should_stop)
         net, refined = refine_policy(net, game, params, context)
@@ -622,6 +624,7 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
             {},
         )
         defender, response = unrefined
+        model_ms = own_ms  # the answer is the policy's own pass
         refined["refinement_kept"] = False
     elif unrefined is not None:
         refined["refinement_kept"] = True
@@ -710,16 +713,17 @@ def refine_policy(
     return trainer.defender.eval(), refined
 
 
+def curve_series(curve: list[dict[str, float]], metric: str) -> list[tuple[float, float]]:
+    """(iteration, metric) for the points of a `run()` curve that carry `metric`."""
+    return [(point["iteration"], point[metric]) for point in curve if metric in point]
+
+
 def descent_panel(curve: list[dict[str, float]], forests: str) -> Panel:
     """The `descent` trainer's curve: its grid estimate of ε_D per step."""
     return Panel(
         f"n × the best grid stop's expected score (soft capture) on {forests}",
         "ε_D (grid, soft)",
-        [
-            (point["iteration"], point["grid_exploitability"])
-            for point in curve
-            if "grid_exploitability" in point
-        ],
+        curve_series(curve, "grid_exploitability"),
     )
 
 

@@ -10,7 +10,14 @@ from dataclasses import asdict
 
 from engine.games.forest import Forest
 from engine.jobs.context import JobCanceledError, JobContext, run_with_context, scaled
-from engine.jobs.forest import descent_panel, forest_from_data, forest_game, game_constants, registered_policy
+from engine.jobs.forest import (
+    curve_series,
+    descent_panel,
+    forest_from_data,
+    forest_game,
+    game_constants,
+    registered_policy,
+)
 from engine.solvers.base import Budget
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_exploitability import exploitability
@@ -182,10 +189,6 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     )
 
 
-def _series(curve: list[dict[str, float]], metric: str) -> list[tuple[float, float]]:
-    return [(point["iteration"], point[metric]) for point in curve if metric in point]
-
-
 def _training_picture(curve: list[dict[str, float]], title: str, trainer: str) -> Picture:
     if trainer == "descent":
         panels = [descent_panel(curve, "the episode's forests")]
@@ -194,12 +197,12 @@ def _training_picture(curve: list[dict[str, float]], title: str, trainer: str) -
             Panel(
                 "exact ε_D of the policy on the episode's forests (the exact trainer)",
                 "ε_D",
-                _series(curve, "exploitability"),
+                curve_series(curve, "exploitability"),
             ),
             Panel(
                 "the defender's mean reward in its gradient step's games",
                 "E[r_D]",
-                _series(curve, "reward_defender"),
+                curve_series(curve, "reward_defender"),
             ),
         ]
     return plot_curves(
