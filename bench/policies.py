@@ -2,14 +2,16 @@
 separately and the best ring strategy, all on the same exact evaluator.
 
 Usage: python bench/policies.py [--model forest-policy-m8] [--forests G1,...,G10] [--penalty 10]
-       [--optgradfp FILE] [--rings FILE] [--refine 50,200] [--json-out FILE]
+       [--optgradfp FILE] [--rings FILE] [--symmetries 8,1] [--refine 50,200] [--json-out FILE]
 
 `--optgradfp` reads the per-forest OptGradFP rows `bench/optgradfp.py --algorithms optgradfp
 --json-out FILE` wrote for the same forests. The policy answers through the `forest.solve` handler
-(`algorithm: "policy"`); `model ms` is the fastest of five passes of the network and the sampling
-of 1000 placements on one thread. The best ring is `best_ring`'s (20 candidates on 2000 samples),
-or read from `--rings`. `--refine` answers again with each `refine.steps` (per-forest descent
-from the policy's answer; the seconds include the exact evaluation). The G forests are seeds 1–4
+(`algorithm: "policy"`), once per `--symmetries` count (the first is the one refined; the
+forest.solve default is 8); `model ms` is the fastest of five passes of the network over that many
+views of the forest and the sampling of 1000 placements, on one thread. The best ring is
+`best_ring`'s (20 candidates on 2000 samples), or read from `--rings`. `--refine` answers again
+with each `refine.steps` (per-forest descent from the policy's answer; the seconds include the
+exact evaluation). The G forests are seeds 1–4
 of the generator's kinds; the shipped policies trained on seeds from 1000 up.
 """
 
@@ -30,7 +32,7 @@ from engine.jobs.forest import build_forest_game, solve_forest
 from engine.solvers.forest_baselines import best_ring
 from engine.solvers.forest_policy import load_policy, policy_strategy
 from forests.generated import GENERATED
-from schemas.forests import ForestParams, ForestSolveInput, PolicyRefineParams
+from schemas.forests import POLICY_SYMMETRIES, ForestParams, ForestSolveInput, PolicyRefineParams
 
 
 def main() -> None:
@@ -46,6 +48,9 @@ def main() -> None:
     )
     parser.add_argument(
         "--refine", default="", help="comma-separated refine.steps to run beside the instant answer"
+    )
+    parser.add_argument(
+        "--symmetries", default=str(POLICY_SYMMETRIES), help="comma-separated views to answer with"
     )
     parser.add_argument("--json-out", type=Path)
     args = parser.parse_args()
@@ -63,6 +68,7 @@ def main() -> None:
     params = ForestParams(ambush_penalty=args.penalty)
     known_rings = json.loads(args.rings.read_text()) if args.rings else {}
     refine_steps = [int(steps) for steps in args.refine.split(",") if steps]
+    view_counts = [int(count) for count in args.symmetries.split(",")]
     rows = []
     for name in names:
         request = ForestSolveInput(
@@ -72,8 +78,13 @@ def main() -> None:
             guards=resources,
             lumberjacks=int(meta["lumberjacks"]),
             params=params,
+            symmetries=view_counts[0],
         )
-        output = solve_forest(request, context)
+        answers = {
+            count: solve_forest(request.model_copy(update={"symmetries": count}), context)
+            for count in view_counts
+        }
+        output = answers[view_counts[0]]
         refined = {}
         for steps in refine_steps:
             started = time.perf_counter()
@@ -85,18 +96,23 @@ def main() -> None:
         game = build_forest_game(
             context.forest(forest_ids[name]), resources, int(meta["lumberjacks"]), params
         )
-        passes = []
-        for _ in range(5):
-            started = time.perf_counter()
-            policy_strategy(net, game, 1000, 0)
-            passes.append(1000 * (time.perf_counter() - started))
+        model_ms = {}
+        for count in view_counts:
+            passes = []
+            for _ in range(5):
+                started = time.perf_counter()
+                policy_strategy(net, game, 1000, 0, count)
+                passes.append(1000 * (time.perf_counter() - started))
+            model_ms[count] = min(passes)
         ring_started = time.perf_counter()
         ring = known_rings[name] if name in known_rings else best_ring(game)[0]
         row = {
             "forest": name,
             "policy_eps_d": round(output.exploitability, 2),
             "policy_obu": round(output.opponent_best_response_utility or float("nan"), 2),
-            "model_ms": round(min(passes), 2),
+            "model_ms": round(model_ms[view_counts[0]], 2),
+            **{f"views_{count}_eps_d": round(answers[count].exploitability, 2) for count in view_counts},
+            **{f"views_{count}_ms": round(model_ms[count], 2) for count in view_counts},
             "ring_eps_d": round(ring, 2),
             "ring_s": round(time.perf_counter() - ring_started, 1),
             "optgradfp_eps_d": per_forest.get(name, {}).get("eps_d"),
@@ -118,6 +134,15 @@ def main() -> None:
             f"| {row['forest']} | {row['policy_eps_d']} | {row['policy_obu']} | {row['model_ms']} | "
             f"{row['optgradfp_eps_d']} | {row['optgradfp_obu']} | {row['optgradfp_s']} | "
             f"{row['ring_eps_d']} |"
+        )
+    for count in view_counts:
+        mean = sum(row[f"views_{count}_eps_d"] for row in rows) / len(rows)
+        wins = sum(row[f"views_{count}_eps_d"] < row["ring_eps_d"] for row in rows)
+        ratio = sum(row[f"views_{count}_eps_d"] / row["ring_eps_d"] for row in rows) / len(rows)
+        slowest = max(row[f"views_{count}_ms"] for row in rows)
+        print(
+            f"symmetries {count}: mean ε_D {mean:.1f} ({ratio:.3f} of the ring on average), below the "
+            f"ring on {wins} of {len(rows)}; model ms at most {slowest:.1f}"
         )
     for steps in refine_steps:
         refined_mean = sum(row[f"refined_{steps}_eps_d"] for row in rows) / len(rows)

@@ -300,6 +300,12 @@ class PolicyGradientParams(StrictInput):
     )
 
 
+Symmetries = Literal[1, 2, 4, 8]
+POLICY_SYMMETRIES: Symmetries = 8
+"""views of the forest a policy answers for by default (`ForestSolveInput.symmetries`): all eight, the
+least exploitable of 1, 4 and 8 on the held-out and the test forests at m = 1 and 8, within the 20 ms
+of model time (BENCHMARKS "Amortised policies")"""
+
 MAX_REFINE_STEPS = 2000
 """per-forest descent steps after a policy's answer (~0.03 s each at m = 8 on one core)"""
 
@@ -400,6 +406,14 @@ class ForestSolveInput(StrictInput):
         default_factory=PolicyRefineParams,
         description="algorithm 'policy' only: descent steps on this forest from the policy's answer.",
     )
+    symmetries: Symmetries = Field(
+        default=POLICY_SYMMETRIES,
+        description="algorithm 'policy' only: the policy answers for this many of the square's symmetric "
+        "views of the forest (1: as it lies; 2: and its half turn; 4: its quarter turns; 8: and their "
+        "mirror images) in one batch, and its strategy is their equal mixture, turned back. The mixture's "
+        "ε_D is at most the views' mean, and lower where the net's answers differ between views "
+        "(BENCHMARKS). A refined answer is the refined net's for the forest as it lies.",
+    )
 
     @field_validator("policy_gradient", "refine")
     @classmethod
@@ -412,6 +426,14 @@ class ForestSolveInput(StrictInput):
             names = ", ".join(owners) if len(owners) > 1 else f"algorithm {owners[0]!r} only"
             raise ValueError(f"{info.field_name} is for {names}, not {algorithm!r}")
         return settings
+
+    @field_validator("symmetries")
+    @classmethod
+    def _symmetries_with_policy_only(cls, symmetries: int, info: ValidationInfo) -> int:
+        algorithm = info.data.get("algorithm", "deepfp")
+        if algorithm != "policy" and symmetries != POLICY_SYMMETRIES:
+            raise ValueError(f"symmetries is for algorithm 'policy' only, not {algorithm!r}")
+        return symmetries
 
     @field_validator("model")
     @classmethod

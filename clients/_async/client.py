@@ -93,6 +93,7 @@ class AsyncClient:
         policy_gradient: dict[str, Any] | None = None,
         model: str | None = None,
         refine: dict[str, Any] | None = None,
+        symmetries: int | None = None,
         **params: Any,
     ) -> AsyncForestSolution:
         """Solve the forest game on an uploaded forest (`params`: guard_radius, chop_radius, ...;
@@ -100,7 +101,9 @@ class AsyncClient:
         `double_oracle`: the double oracle's, such as {"tolerance": 0.01, "max_seconds": 60};
         `policy_gradient`: OptGradFP's and its baselines', such as {"episodes": 400, "policy": "cnn"};
         `model` with algorithm "policy": a trained forest policy's name, which answers at once;
-        `refine` with it: descent steps on this forest from its answer, such as {"steps": 200})."""
+        `refine` with it: descent steps on this forest from its answer, such as {"steps": 200};
+        `symmetries` with it: how many symmetric views of the forest it answers for, 1, 2, 4 or 8,
+        the default)."""
         request = solve_input(
             forest,
             guards,
@@ -112,6 +115,7 @@ class AsyncClient:
             policy_gradient,
             model,
             refine,
+            symmetries,
         )
         job = await self.jobs.create("forest.solve", request)
         finished = await self.jobs.wait(job.id, timeout=timeout)

@@ -45,6 +45,7 @@ def solve_input(
     policy_gradient: dict[str, Any] | None = None,
     model: str | None = None,
     refine: dict[str, Any] | None = None,
+    symmetries: int | None = None,
 ) -> dict[str, Any]:
     """A `forest.solve` job's input; `forest` an id or the uploaded forest itself."""
     request: dict[str, Any] = {
@@ -64,4 +65,6 @@ def solve_input(
         request["model"] = model
     if refine is not None:
         request["refine"] = refine
+    if symmetries is not None:
+        request["symmetries"] = symmetries
     return request

@@ -589,8 +589,9 @@ def _policy_gradient_picture(curve: list[dict[str, float]], title: str) -> Pictu
 
 def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> ForestSolveOutput:
     """A trained defender policy (`policy.train`, or shipped) answers for this forest at once: one
-    CNN pass, then the exact evaluator. The attacker's side is its exact best response (all n
-    lumberjacks at the best stop), so `value` is -ε_D.
+    batched CNN pass over `symmetries` views of the forest (`policy_strategy`), then the exact
+    evaluator. The attacker's side is its exact best response (all n lumberjacks at the best
+    stop), so `value` is -ε_D.
 
     With `refine`, the policy's own answer is scored exactly first, and kept if the refined one is
     not lower: descent follows a soft, sampled estimate of ε_D, so its last step can end above its
@@ -602,16 +603,18 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
     game = build_forest_game(data, params.guards, params.lumberjacks, params.params)
     refined: dict[str, Any] = {}
     unrefined: tuple[torch.Tensor, ForestBestResponse] | None = None
+    symmetries, samples, seed = params.symmetries, params.params.samples, params.params.seed
     if params.refine.steps:
         own_started = time.perf_counter()
-        own = policy_strategy(net, game, params.params.samples, params.params.seed)
+        own = policy_strategy(net, game, samples, seed, symmetries)
         own_ms = 1000 * (time.perf_counter() - own_started)
         context.progress(0.02, f"{params.model}: scoring its own answer exactly before refining it", {})
         unrefined = own, forest_exploitability(game, own, should_stop=context.should_stop)
         net, refined = refine_policy(net, game, params, context)
         refined["unrefined_exploitability"] = unrefined[1].total
+        symmetries = 1  # the refined net learnt this forest as it lies, not its other views
     model_started = time.perf_counter()
-    defender = policy_strategy(net, game, params.params.samples, params.params.seed)  # [S, m, 2]
+    defender = policy_strategy(net, game, samples, seed, symmetries)  # [S, m, 2]
     model_ms = 1000 * (time.perf_counter() - model_started)
     done = f"refined in {refined['iterations']} steps, " if refined else ""
     context.progress(0.9, f"{params.model}: {done}strategy in {model_ms:.0f} ms; evaluating it exactly", {})

@@ -32,6 +32,7 @@ from engine.solvers.policies import ForestCNN
 from forests.generated import generated_density
 from forests.plots import Panel, Picture, plot_curves
 from forests.presets import PRESET_TREES
+from schemas.forests import POLICY_SYMMETRIES
 from schemas.policies import PolicyTrainInput, PolicyTrainOutput, PolicyValidation
 
 TRAINING_FIELD_SIZE = 201
@@ -57,13 +58,14 @@ def held_out_scores(
     net: ForestCNN, params: PolicyTrainInput, context: JobContext, rings: dict[str, float] | None = None
 ) -> list[PolicyValidation]:
     """The policy's exact ε_D beside the best ring's on the held-out forests: the `validation`
-    generated forests that follow the training seeds (`rings`: the ring's scores already known)."""
+    generated forests that follow the training seeds (`rings`: the ring's scores already known). The
+    policy answers as `forest.solve` does by default, for `POLICY_SYMMETRIES` views of each forest."""
     sources, rows = params.forests, []
     held_out = generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation)
     for index, (label, forest) in enumerate(held_out):
         context.progress(0.9 + 0.09 * index / max(sources.validation, 1), f"scoring on held-out {label}", {})
         game = forest_game(forest, params.guards, params.lumberjacks, params.params)
-        strategy = policy_strategy(net, game, params.params.samples, params.params.seed)
+        strategy = policy_strategy(net, game, params.params.samples, params.params.seed, POLICY_SYMMETRIES)
         epsilon = exploitability(game, strategy, should_stop=context.should_stop).total
         known = (rings or {}).get(label)
         ring = (

@@ -299,8 +299,46 @@ def load_policy(data: bytes) -> tuple[ForestCNN, dict[str, Any]]:
     return net, payload["meta"]
 
 
+SYMMETRIES = (1, 2, 4, 8)
+"""how many of the square's symmetries a policy's answer mixes (`symmetric_views`): 1 the net's own
+output; 2 with the half turn; 4 the quarter turns; 8 those and their mirror images"""
+
+
+def symmetric_views(image: Tensor, count: int) -> tuple[Tensor, list[tuple[int, bool]]]:
+    """The forest image [1, 1, H, W] seen under `count` of the square's symmetries -> ([count, 1, H,
+    W], each view's (quarter turns k, mirrored)): view = rotate_k(mirror(image)), the mirror taking y
+    to -y and each quarter turn counter-clockwise. The game is the same in every view (its disk, its
+    constants), so a strategy for a view, turned back, is one for the forest; the pixel grid is
+    symmetric, so every view is an exact permutation of the image's pixels."""
+    if count not in SYMMETRIES:
+        raise ValueError(f"symmetries must be one of {SYMMETRIES}")
+    turns = {1: (0,), 2: (0, 2)}.get(count, (0, 1, 2, 3))
+    keys = [(k, mirrored) for mirrored in ((False, True) if count == 8 else (False,)) for k in turns]
+    views = []
+    for k, mirrored in keys:
+        view = torch.flip(image, dims=(2,)) if mirrored else image  # rows run from y = +1 down
+        views.append(torch.rot90(view, k, dims=(2, 3)))  # row -> column: counter-clockwise in the plane
+    return torch.cat(views), keys
+
+
 @torch.no_grad()
-def policy_strategy(net: ForestCNN, game: ForestGame, samples: int, seed: int) -> Tensor:
-    """The policy's mixed strategy for `game`'s forest: `samples` guard placements [S, m, 2]."""
-    mean, deviation = net(forest_image(game.forest))
-    return logit_normal_sample(mean, deviation, samples, torch.Generator().manual_seed(seed))[0][0]
+def policy_strategy(net: ForestCNN, game: ForestGame, samples: int, seed: int, symmetries: int = 1) -> Tensor:
+    """The policy's mixed strategy for `game`'s forest: `samples` guard placements [S, m, 2].
+
+    `symmetries` > 1: the net answers for each of that many symmetric views of the forest in one
+    batch, each answer is turned back into the forest's frame, and the strategy is their equal
+    mixture (the views take turns, so each holds S / count samples, ±1). The attacker best-responds
+    to the mixture, so its ε_D is at most the mean of the views' (a maximum of averages is at most
+    the average of maxima), and lower where the net's answers differ between views: the net is not
+    equivariant (on one held-out forest its eight views' ε_D differ by 1.7×; BENCHMARKS)."""
+    views, keys = symmetric_views(forest_image(game.forest), symmetries)
+    mean, deviation = net(views)  # [K, m, 2] each
+    per_view = -(-samples // symmetries)
+    polar = logit_normal_sample(mean, deviation, per_view, torch.Generator().manual_seed(seed))[0]
+    turned_back = []
+    for view, (k, mirrored) in enumerate(keys):
+        angle = polar[view, ..., 1] - k * (TWO_PI / 4)  # [per_view, m]
+        angle = -angle if mirrored else angle
+        turned_back.append(torch.stack((polar[view, ..., 0], torch.remainder(angle, TWO_PI)), -1))
+    mixture = torch.stack(turned_back, 1)  # [per_view, K, m, 2]: the views take turns
+    return mixture.reshape(-1, *mixture.shape[2:])[:samples]

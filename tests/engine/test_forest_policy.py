@@ -20,8 +20,9 @@ from engine.solvers.forest_policy import (
     logit_normal_sample,
     policy_checkpoint,
     policy_strategy,
+    symmetric_views,
 )
-from engine.solvers.policies import ForestCNN, forest_image
+from engine.solvers.policies import IMAGE_SIZE, ForestCNN, forest_image, seeded
 
 
 def patch_forest(x: float, y: float, trees: int = 400, spread: float = 0.05, seed: int = 0) -> Forest:
@@ -161,3 +162,77 @@ def test_a_trainer_started_from_a_net_trains_a_copy_of_it() -> None:
     trainer.train()
     assert all(torch.equal(value, net.state_dict()[key]) for key, value in before.items())
     assert not all(torch.equal(value, trainer.defender.state_dict()[key]) for key, value in before.items())
+
+
+def turned(points: torch.Tensor, quarter_turns: int, mirrored: bool) -> torch.Tensor:
+    """Cartesian points [T, 2] mirrored (y -> -y) if asked, then turned counter-clockwise."""
+    x, y = points[:, 0], -points[:, 1] if mirrored else points[:, 1]
+    angle = quarter_turns * math.pi / 2
+    return torch.stack(
+        (math.cos(angle) * x - math.sin(angle) * y, math.sin(angle) * x + math.cos(angle) * y), -1
+    )
+
+
+@pytest.mark.parametrize("count", [2, 4, 8])
+def test_each_symmetric_view_is_the_image_of_the_forest_turned_and_mirrored(count: int) -> None:
+    """`symmetric_views` permutes the image's pixels; each view is the image of the trees moved by its
+    symmetry, so the net sees the forest it is meant to (trees at pixel centres, where no rounding
+    can move one into a neighbouring pixel)."""
+    centres = -1 + (torch.tensor([17, 30, 64, 90, 101]) + 0.5) * 2 / IMAGE_SIZE
+    points = torch.stack((centres, centres.roll(2) * 0.6), -1).double()  # [5, 2], in the disk
+    forest = Forest(points, torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0], dtype=torch.float64))
+    views, keys = symmetric_views(forest_image(forest), count)
+    assert views.shape == (count, 1, IMAGE_SIZE, IMAGE_SIZE) and len(set(keys)) == count
+    for view, (quarter_turns, mirrored) in zip(views, keys, strict=True):
+        moved = Forest(turned(forest.points, quarter_turns, mirrored), forest.weights)
+        assert torch.equal(view[None], forest_image(moved)), (quarter_turns, mirrored)
+    with pytest.raises(ValueError, match="symmetries"):
+        symmetric_views(forest_image(forest), 3)
+
+
+class BrightestPixelGuard(torch.nn.Module):
+    """An equivariant policy by construction: its one guard stands on the image's brightest pixel
+    (logits of radius and angle / 2π), with a negligible deviation."""
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        flat = images.reshape(images.shape[0], -1).argmax(1)
+        row, column = flat // IMAGE_SIZE, flat % IMAGE_SIZE
+        x = -1 + (column.double() + 0.5) * 2 / IMAGE_SIZE
+        y = 1 - (row.double() + 0.5) * 2 / IMAGE_SIZE
+        radius, angle = torch.hypot(x, y), torch.remainder(torch.atan2(y, x), 2 * math.pi)
+        mean = torch.stack((torch.logit(radius), torch.logit(angle / (2 * math.pi))), -1)[
+            :, None
+        ]  # [B, 1, 2]
+        return mean.float(), torch.full_like(mean, 1e-4).float()
+
+
+@pytest.mark.parametrize("count", [1, 2, 4, 8])
+def test_every_view_of_an_equivariant_policy_turns_back_to_the_same_answer(count: int) -> None:
+    """Each view's answer is turned back into the forest's frame: a policy that follows the trees
+    answers on the trees from every view. Turned the wrong way, the quarter-turn views would put the
+    guard a half turn away, and the mirrored ones at the mirror image."""
+    forest = patch_forest(0.3, 0.45, spread=0.02)
+    game = ForestGame(forest, field_size=101)
+    strategy = policy_strategy(BrightestPixelGuard(), game, 64, seed=0, symmetries=count)  # [64, 1, 2]
+    assert strategy.shape == (64, 1, 2)
+    guard = torch.stack(
+        (strategy[:, 0, 0] * torch.cos(strategy[:, 0, 1]), strategy[:, 0, 0] * torch.sin(strategy[:, 0, 1])),
+        -1,
+    )
+    assert float((guard - torch.tensor([0.3, 0.45], dtype=torch.float64)).norm(dim=1).max()) < 0.08
+    views = guard.reshape(-1, count, 2)  # the views take turns
+    assert float(views.std(0).max()) < 0.02  # each view's guard in one spot: the brightest pixel's
+
+
+def test_a_mixture_of_views_is_no_more_exploitable_than_its_views_on_average() -> None:
+    """The answer for 8 views is the union of the views' answers (they take turns), each a strategy
+    for the forest; the attacker best-responds to the union, so its ε_D is at most their mean (a
+    maximum of averages is at most the average of maxima), here for an untrained m = 2 net, whose
+    views differ."""
+    game = ForestGame(patch_forest(-0.2, 0.4, spread=0.2), guards=2, lumberjacks=2, field_size=101)
+    net = seeded(lambda: ForestCNN(2, pool=3), 3).widen(1.0)
+    strategy = policy_strategy(net, game, 400, seed=0, symmetries=8)
+    each = [exploitability(game, strategy[view::8]).total for view in range(8)]
+    mixed = exploitability(game, strategy).total
+    assert max(each) - min(each) > 0.05 * max(each)  # the premise: the views' answers differ
+    assert mixed <= sum(each) / len(each) * (1 + 1e-3)

@@ -21,7 +21,7 @@ from forests.generated import KINDS as GENERATED_KINDS
 from forests.generated import generated_density
 from forests.presets import PRESET_TREES
 from forests.records import ForestData
-from schemas.forests import ForestParams, ForestSolveInput
+from schemas.forests import POLICY_SYMMETRIES, ForestParams, ForestSolveInput
 from schemas.policies import GENERATED_TEST_SEEDS, PolicyTrainInput
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -68,7 +68,9 @@ def test_a_shipped_policy_reproduces_its_recorded_held_out_scores(entry: dict) -
     assert set(held_out) == set(recorded)
     for label in list(recorded)[:3]:  # three of them: the exact search at m = 8 takes seconds each
         game = forest_game(held_out[label], entry["guards"], entry["lumberjacks"], params)
-        epsilon = exploitability(game, policy_strategy(net, game, params.samples, params.seed)).total
+        epsilon = exploitability(
+            game, policy_strategy(net, game, params.samples, params.seed, POLICY_SYMMETRIES)
+        ).total
         assert epsilon == pytest.approx(recorded[label]["exploitability"], rel=1e-3), label
 
 
@@ -80,9 +82,10 @@ UNSEEN_SEED = 3000
 def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_never_saw(entry: dict) -> None:
     """One forest of each generated kind, none of them trained on or looked at: the policy's exact ε_D
     at most 10% above the best ring strategy's on each, and no higher on average (the ring needs a
-    search per forest; the policy answers at once). Measured: m = 1 0.81-1.05× (mean 0.98), m = 8
-    0.59-0.96× (mean 0.83). An untrained net of the same shape fails: 1.04-1.07× at m = 1 (mean
-    1.05), 1.21-1.41× at m = 8."""
+    search per forest; the policy answers at once), as `forest.solve` answers by default (eight views).
+    Measured: m = 1 0.75-1.02× (mean 0.91; one view 0.81-1.05×, mean 0.98), m = 8 0.66-0.91× (mean
+    0.79; one view 0.59-0.96×, mean 0.83). An untrained net of the same shape (seed 0, widened) fails
+    in eight views too: 1.03-1.04× at m = 1 (mean 1.03), 1.07-1.14× at m = 8 (mean 1.10)."""
     net, _ = load_policy((ROOT / "models" / f"{entry['name']}.pt").read_bytes())
     params = ForestParams(**entry["game"])
     candidates = 20 if entry["guards"] == 1 else 5  # m = 8: ~2 s per candidate on 1000 samples
@@ -90,7 +93,9 @@ def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_ne
     for label, forest in generated_forests(GENERATED_KINDS, UNSEEN_SEED, len(GENERATED_KINDS)):
         assert int(label.split(":")[1]) > max(held_out_seeds(entry)), label
         game = forest_game(forest, entry["guards"], entry["lumberjacks"], params)
-        policy = exploitability(game, policy_strategy(net, game, params.samples, params.seed)).total
+        policy = exploitability(
+            game, policy_strategy(net, game, params.samples, params.seed, POLICY_SYMMETRIES)
+        ).total
         ring = best_ring(game, candidates=candidates, samples=params.samples, seed=params.seed)[0]
         ratios[label] = policy / ring
     assert max(ratios.values()) <= 1.1, ratios

@@ -81,6 +81,9 @@ def test_a_refined_policy_answer_reports_its_steps_and_convergence(stack: Stack,
     assert (
         client.solve_forest(forest, **shipped).exploitability == instant.exploitability
     )  # the same answer again
+    one_view = client.solve_forest(forest, symmetries=1, **shipped)
+    assert one_view.exploitability != instant.exploitability  # the default mixes 8 views
+    assert one_view.defender.samples != instant.defender.samples
 
 
 def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client) -> None:
@@ -101,6 +104,8 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
         ({**policy, "refine": {"steps": 2001}}, "/input/refine/steps", None),
         ({**policy, "refine": {"batch": 1}}, "/input/refine/batch", None),
         ({**policy, "refine": {"batch": 64}}, "/input/refine", None),  # settings without steps
+        ({**policy, "symmetries": 3}, "/input/symmetries", None),
+        ({"forest": forest, "symmetries": 4}, "/input/symmetries", None),
     ]
     for body, pointer, code in cases:
         problem = assert_problem(submit(stack, "forest.solve", body), 422, pointer)
