@@ -174,7 +174,10 @@ class PolicyTrainInput(StrictInput):
 
 class PolicyValidation(BaseModel):
     forest: str = Field(description="The held-out forest: 'kind:seed'.")
-    exploitability: float = Field(description="ε_D of the trained policy (exact evaluator).")
+    exploitability: float = Field(
+        description="ε_D of the trained policy's answer as forest.solve gives it by default (its `symmetries`: "
+        "eight views mixed), on the exact evaluator."
+    )
     ring_exploitability: float = Field(description="ε_D of the best of 20 ring strategies.")
 
 
