@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, Field, FiniteFloat, field_validator, model_validator
 
-from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams
+from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams, Symmetries
 from schemas.games import Integer, StrictInput
 from schemas.trajectories import MODEL_NAME_PATTERN
 
@@ -124,6 +124,13 @@ class PolicyTrainingParams(StrictInput):
         description="The CNN's average pooling before its dense layer: 1 is the thesis's net (24 MB at "
         "m = 8), 3 has 9× fewer weights.",
     )
+    symmetries: Symmetries = Field(
+        default=1,
+        description="'descent': train the equal mixture of the net's answers for this many symmetric views "
+        "of each forest, the strategy forest.solve answers with (its `symmetries`, 8 by default); `batch` "
+        "is split between the views and must be a multiple of this. 1: the net's answer for the forest as "
+        "drawn.",
+    )
     max_seconds: FiniteFloat = Field(
         default=1800.0,
         gt=0,
@@ -132,6 +139,17 @@ class PolicyTrainingParams(StrictInput):
         "job's limit, 3500 s, leaves the rest for preparing the forests and scoring the held-out ones; "
         "a deployment's lower limit clamps it).",
     )
+
+    @model_validator(mode="after")
+    def _views_share_the_batch(self) -> PolicyTrainingParams:
+        if self.symmetries > 1 and self.trainer != "descent":
+            raise ValueError("symmetries > 1 is for the 'descent' trainer only")
+        if self.batch % self.symmetries:
+            raise ValueError(
+                f"batch ({self.batch}) must be a multiple of symmetries ({self.symmetries}): the views "
+                "share each forest's samples"
+            )
+        return self
 
 
 class PolicyTrainInput(StrictInput):
@@ -175,8 +193,8 @@ class PolicyTrainInput(StrictInput):
 class PolicyValidation(BaseModel):
     forest: str = Field(description="The held-out forest: 'kind:seed'.")
     exploitability: float = Field(
-        description="ε_D of the trained policy's answer as forest.solve gives it by default (its `symmetries`: "
-        "eight views mixed), on the exact evaluator."
+        description="ε_D of the trained policy's answer as forest.solve gives it by default (its "
+        "`symmetries`: eight views mixed), on the exact evaluator."
     )
     ring_exploitability: float = Field(description="ε_D of the best of 20 ring strategies.")
 

@@ -129,6 +129,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         temperature=settings.temperature,
         softness=settings.softness,
         pool=settings.pool if start is None else start.pool,
+        symmetries=settings.symmetries,
         seed=params.params.seed,
     )
     trainer = ForestPolicyTrainer(games, config, should_stop=context.should_stop, defender=start)

@@ -60,6 +60,11 @@ DESCENT_STOPS = (24, 96)
 fraction of a cell every step so no fixed gap between its stops can hide an escape"""
 
 
+SYMMETRIES = (1, 2, 4, 8)
+"""how many of the square's symmetries a policy's answer mixes (`symmetric_views`): 1 the net's own
+output; 2 with the half turn; 4 the quarter turns; 8 those and their mirror images"""
+
+
 @dataclass(frozen=True)
 class PolicyTrainingConfig:
     guards: int
@@ -89,6 +94,10 @@ class PolicyTrainingConfig:
     """`descent`: the soft capture's width, in units of R_g (`ForestGame.surrogate_reward`'s)"""
     pool: int = 3
     """`ForestCNN`'s pooling before its dense layer (1: the thesis's net)"""
+    symmetries: int = 1
+    """`descent`: train the equal mixture of the net's answers for this many symmetric views of each
+    forest (`symmetric_views`), the strategy `policy_strategy` serves with as many; `batch` is split
+    between them"""
     seed: int = 0
 
     def rate(self, episode: int) -> float:
@@ -118,6 +127,10 @@ class ForestPolicyTrainer:
             raise ValueError("at least one training forest is needed")
         if min(config.episodes, config.forests_per_episode, config.samples, config.batch, config.memory) < 1:
             raise ValueError("episodes, forests_per_episode, samples, batch and memory must be at least 1")
+        if config.symmetries not in SYMMETRIES or config.batch % config.symmetries:
+            raise ValueError(f"symmetries must be one of {SYMMETRIES} and divide batch")
+        if config.symmetries > 1 and config.trainer != "descent":
+            raise ValueError("symmetries > 1 is for the descent trainer only")
         self.games, self.config, self.should_stop = games, config, should_stop
         self.generator = torch.Generator().manual_seed(config.seed)
         self.images = torch.cat([forest_image(game.forest) for game in games])  # [F, 1, 120, 120]
@@ -202,12 +215,21 @@ class ForestPolicyTrainer:
         """One Adam step down the soft maximum of the stops' expected scores on `forests` [K] -> the
         mean over forests of n × the grid's hard maximum (an estimate of ε_D under soft capture)."""
         config, game = self.config, self.games[0]  # the constants are the same for every forest
-        mean, deviation = self.defender(self.images[forests])  # [K, m, 2]
-        noise = torch.randn(
-            forests.shape[0], config.batch, *mean.shape[1:], generator=self.generator, dtype=mean.dtype
+        count, views = forests.shape[0], config.symmetries
+        images = self.images[forests]  # [K, 1, H, W]
+        if views > 1:  # the net answers for each forest's views; the policy is their mixture
+            images = torch.cat([symmetric_views(images[row : row + 1], views)[0] for row in range(count)])
+        keys = symmetric_views(images[:1], views)[1]
+        mean, deviation = self.defender(images)  # [K·V, m, 2]
+        mean, deviation = mean.unflatten(0, (count, views)), deviation.unflatten(0, (count, views))
+        noise = torch.randn(  # the views take turns in the batch, as in `policy_strategy`
+            count, config.batch // views, views, *mean.shape[2:], generator=self.generator, dtype=mean.dtype
         )
-        unit = torch.sigmoid(mean.unsqueeze(1) + deviation.unsqueeze(1) * noise)  # [K, B, m, 2]
-        radius, angle = unit[..., 0], TWO_PI * unit[..., 1]
+        unit = torch.sigmoid(mean.unsqueeze(1) + deviation.unsqueeze(1) * noise)  # [K, B / V, V, m, 2]
+        turns = torch.tensor([[quarter_turns] for quarter_turns, _ in keys], dtype=mean.dtype)  # [V, 1]
+        mirror = torch.tensor([[-1.0 if mirrored else 1.0] for _, mirrored in keys], dtype=mean.dtype)
+        radius = unit[..., 0].flatten(1, 2)  # [K, B, m]
+        angle = (mirror * (TWO_PI * unit[..., 1] - turns * (TWO_PI / 4))).flatten(1, 2)  # turned back
         guard_x, guard_y = radius * torch.cos(angle), radius * torch.sin(angle)  # [K, B, m]
         radial, angular = DESCENT_STOPS
         jitter = torch.rand(radial + 1, generator=self.generator)
@@ -297,11 +319,6 @@ def load_policy(data: bytes) -> tuple[ForestCNN, dict[str, Any]]:
     net.load_state_dict({key: value.float() for key, value in payload["state_dict"].items()})
     net.eval()
     return net, payload["meta"]
-
-
-SYMMETRIES = (1, 2, 4, 8)
-"""how many of the square's symmetries a policy's answer mixes (`symmetric_views`): 1 the net's own
-output; 2 with the half turn; 4 the quarter turns; 8 those and their mirror images"""
 
 
 def symmetric_views(image: Tensor, count: int) -> tuple[Tensor, list[tuple[int, bool]]]:

@@ -131,6 +131,43 @@ def test_training_over_patch_forests_lowers_their_exact_exploitability(
     assert after < 0.8 * before, (before, after)
 
 
+def test_descent_on_the_symmetric_views_lowers_the_served_mixtures_exploitability(one_thread: None) -> None:
+    """`symmetries` 8: descent on the mixture of the net's answers for each forest's eight views, the
+    strategy forest.solve serves. From a net trained on the forests as drawn (400 episodes: 0.70 of
+    the untrained ε_D in one view, 0.71 in eight), 100 episodes on the views take the eight-view
+    mixture to 0.41 of where it started, where 100 more episodes as drawn take it to 0.56. From an
+    untrained net the views are slow (400 episodes: 0.94): every view answers alike in its own
+    frame, so the mixture starts spread evenly over eight directions and the shared output biases'
+    gradients cancel between the views."""
+    train = patch_ring(12, 0.0, seed=0)
+
+    def served_epsilon(net: ForestCNN) -> float:
+        scores = [exploitability(game, policy_strategy(net, game, 1000, 0, 8)).total for game in train]
+        return sum(scores) / len(scores)
+
+    first = ForestPolicyTrainer(
+        train, PolicyTrainingConfig(guards=1, lumberjacks=1, episodes=400, forests_per_episode=4, pool=3)
+    )
+    first.train()
+    start = served_epsilon(first.defender)
+    onwards = {
+        views: ForestPolicyTrainer(
+            train,
+            PolicyTrainingConfig(
+                guards=1, lumberjacks=1, episodes=100, forests_per_episode=4, pool=3, symmetries=views
+            ),
+            defender=first.defender,
+        )
+        for views in (1, 8)
+    }
+    for trainer in onwards.values():
+        trainer.train()
+    as_drawn, on_views = (served_epsilon(onwards[views].defender) / start for views in (1, 8))
+    assert on_views < 0.6 and on_views < as_drawn, (as_drawn, on_views)
+    with pytest.raises(ValueError, match="divide batch"):  # the views share each forest's samples
+        ForestPolicyTrainer(train, PolicyTrainingConfig(guards=1, lumberjacks=1, batch=60, symmetries=8))
+
+
 def test_the_optgradfp_trainer_trains_both_networks_against_each_others_memories() -> None:
     config = PolicyTrainingConfig(
         guards=2, lumberjacks=1, trainer="optgradfp", episodes=3, forests_per_episode=2

@@ -137,6 +137,8 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
     assert tuned_info.dataset is not None and tuned_info.dataset.endswith("from tiny-policy-2")
     reserved = assert_problem(submit(stack, "policy.train", {"name": "fqa-eth-ucy"}), 422, "/input/name")
     assert reserved["code"] == "model_name_reserved"
+    for training in ({"symmetries": 8, "batch": 60}, {"symmetries": 8, "trainer": "exact"}):
+        assert_problem(submit(stack, "policy.train", {**TINY, "training": training}), 422, "/input/training")
     too_big = {"forests": {"generated": 500}, "training": {"memory": 5000}}  # 2.5M stored games
     assert_problem(submit(stack, "policy.train", too_big), 422, "/input")
     missing = {"forests": {"generated": 0, "uploaded": ["00000000-0000-4000-8000-000000000000"]}}
