@@ -1,6 +1,7 @@
 """Train the shipped forest policies through the `policy.train` handler and write `models/`.
 
 Usage: python bench/train_policies.py NAME [NAME ...] [--threads N] [--out DIR] [--training JSON]
+                                      [--base-from CHECKPOINT]
        python bench/train_policies.py NAME [NAME ...] --rescore [--out DIR]
 
 Each name is one of `SHIPPED` below; the checkpoint goes to `<out>/<name>.pt` (default `models/`)
@@ -35,7 +36,15 @@ SHIPPED: dict[str, dict[str, Any]] = {
         "guards": 1,
         "lumberjacks": 1,
         "forests": {"generated": 500, "validation": 10},
-        "training": {"trainer": "descent", "episodes": 2000, "pool": 3, "max_seconds": 2400},
+        # 2895: where the shipped run's 2400 s budget stopped it (beside another training); set so
+        # that the recipe reproduces it on any machine
+        "training": {"trainer": "descent", "episodes": 2895, "pool": 3, "symmetries": 8, "max_seconds": 2400},
+        "base": {
+            "guards": 1,
+            "lumberjacks": 1,
+            "forests": {"generated": 500, "validation": 10},
+            "training": {"trainer": "descent", "episodes": 2000, "pool": 3, "max_seconds": 2400},
+        },
     },
     "forest-policy-m8": {
         "guards": 8,
@@ -44,17 +53,34 @@ SHIPPED: dict[str, dict[str, Any]] = {
         "forests": {"generated": 500, "validation": 10},
         "training": {
             "trainer": "descent",
-            "episodes": 2500,
+            "episodes": 3000,
             "batch": 32,
             "learning_rate": 1e-3,
             "pool": 3,
+            "symmetries": 8,
             "max_seconds": 2400,
+        },
+        "base": {
+            "guards": 8,
+            "lumberjacks": 8,
+            "params": {"ambush_penalty": 10.0},
+            "forests": {"generated": 500, "validation": 10},
+            "training": {
+                "trainer": "descent",
+                "episodes": 2500,
+                "batch": 32,
+                "learning_rate": 1e-3,
+                "pool": 3,
+                "max_seconds": 2400,
+            },
         },
     },
 }
 """m = n = 1 at the service's default constants (r_pen 4); m = n = 8 at chapter 5's r_pen = 10. Both
 are the pooled net trained by exploitability descent over 500 generated forests (BENCHMARKS
-"Amortised policies" compares the trainers and settings on the held-out forests)."""
+"Amortised policies" compares the trainers and settings on the held-out forests). A recipe with a
+`base` goes on from the policy its `base` trains (`init_model`): m = 8's first learns each forest as
+drawn, then the mixture of its eight symmetric views that `forest.solve` serves."""
 
 
 def main() -> None:
@@ -66,12 +92,17 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "models")
     parser.add_argument("--training", type=json.loads, default={}, help="overrides of the training block")
     parser.add_argument("--rescore", action="store_true", help="score the policies in --out again")
+    parser.add_argument(
+        "--base-from",
+        type=Path,
+        help="a checkpoint of the recipe's base, trained before (its first stage), instead of training it",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     manifest_path = args.out / "policies.json"
     for name in args.names:
-        recipe = SHIPPED[name]
+        recipe = {key: value for key, value in SHIPPED[name].items() if key != "base"}
         request = PolicyTrainInput.model_validate(
             {**recipe, "name": name, "training": {**recipe["training"], **args.training}}
         )
@@ -80,6 +111,17 @@ def main() -> None:
             continue
         context = NullContext()
         started = time.perf_counter()
+        if "base" in SHIPPED[name]:
+            request = request.model_copy(update={"init_model": f"{name}-base"})
+            if args.base_from:
+                context.register_model(f"{name}-base", args.base_from.read_bytes(), {})
+            else:
+                base = PolicyTrainInput.model_validate({**SHIPPED[name]["base"], "name": f"{name}-base"})
+                base_output = train_policy(base, context)
+                print(
+                    f"{name}-base: {base_output.episodes} episodes in {base_output.train_seconds:.0f} s; "
+                    f"held out {base_output.validation_exploitability:.1f}"
+                )
         output = train_policy(request, context)
         checkpoint, info = context.models[name]
         (args.out / f"{name}.pt").write_bytes(checkpoint)
