@@ -31,20 +31,12 @@ from engine.jobs.policy import held_out_scores, train_policy, validation_metrics
 from engine.solvers.forest_policy import load_policy  # noqa: E402
 from schemas.policies import PolicyTrainInput  # noqa: E402
 
-SHIPPED: dict[str, dict[str, Any]] = {
+BASES: dict[str, dict[str, Any]] = {
     "forest-policy-m1": {
         "guards": 1,
         "lumberjacks": 1,
         "forests": {"generated": 500, "validation": 10},
-        # 2895: where the shipped run's 2400 s budget stopped it (beside another training); set so
-        # that the recipe reproduces it on any machine
-        "training": {"trainer": "descent", "episodes": 2895, "pool": 3, "symmetries": 8, "max_seconds": 2400},
-        "base": {
-            "guards": 1,
-            "lumberjacks": 1,
-            "forests": {"generated": 500, "validation": 10},
-            "training": {"trainer": "descent", "episodes": 2000, "pool": 3, "max_seconds": 2400},
-        },
+        "training": {"trainer": "descent", "episodes": 2000, "pool": 3, "max_seconds": 2400},
     },
     "forest-policy-m8": {
         "guards": 8,
@@ -53,34 +45,33 @@ SHIPPED: dict[str, dict[str, Any]] = {
         "forests": {"generated": 500, "validation": 10},
         "training": {
             "trainer": "descent",
-            "episodes": 3000,
+            "episodes": 2500,
             "batch": 32,
             "learning_rate": 1e-3,
             "pool": 3,
-            "symmetries": 8,
             "max_seconds": 2400,
         },
-        "base": {
-            "guards": 8,
-            "lumberjacks": 8,
-            "params": {"ambush_penalty": 10.0},
-            "forests": {"generated": 500, "validation": 10},
-            "training": {
-                "trainer": "descent",
-                "episodes": 2500,
-                "batch": 32,
-                "learning_rate": 1e-3,
-                "pool": 3,
-                "max_seconds": 2400,
-            },
-        },
     },
+}
+"""each policy's first stage: descent on the forests as drawn"""
+
+SECOND_STAGE_EPISODES = {"forest-policy-m1": 2895, "forest-policy-m8": 3000}
+"""episodes on the eight views from the base; m = 1's 2895 is where the shipped run's 2400 s
+budget stopped it (beside another training), so that the recipe reproduces it on any machine"""
+
+SHIPPED: dict[str, dict[str, Any]] = {
+    name: {
+        **base,
+        "training": {**base["training"], "episodes": SECOND_STAGE_EPISODES[name], "symmetries": 8},
+        "base": base,
+    }
+    for name, base in BASES.items()
 }
 """m = n = 1 at the service's default constants (r_pen 4); m = n = 8 at chapter 5's r_pen = 10. Both
 are the pooled net trained by exploitability descent over 500 generated forests (BENCHMARKS
 "Amortised policies" compares the trainers and settings on the held-out forests). A recipe with a
-`base` goes on from the policy its `base` trains (`init_model`): m = 8's first learns each forest as
-drawn, then the mixture of its eight symmetric views that `forest.solve` serves."""
+`base` goes on from the policy its `base` trains (`init_model`): each first learns the forests as
+drawn, then the mixture of each forest's eight symmetric views that `forest.solve` serves."""
 
 
 def main() -> None:
