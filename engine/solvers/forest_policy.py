@@ -219,17 +219,14 @@ class ForestPolicyTrainer:
         images = self.images[forests]  # [K, 1, H, W]
         if views > 1:  # the net answers for each forest's views; the policy is their mixture
             images = torch.cat([symmetric_views(images[row : row + 1], views)[0] for row in range(count)])
-        keys = symmetric_views(images[:1], views)[1]
         mean, deviation = self.defender(images)  # [K·V, m, 2]
         mean, deviation = mean.unflatten(0, (count, views)), deviation.unflatten(0, (count, views))
         noise = torch.randn(  # the views take turns in the batch, as in `policy_strategy`
             count, config.batch // views, views, *mean.shape[2:], generator=self.generator, dtype=mean.dtype
         )
         unit = torch.sigmoid(mean.unsqueeze(1) + deviation.unsqueeze(1) * noise)  # [K, B / V, V, m, 2]
-        turns = torch.tensor([[quarter_turns] for quarter_turns, _ in keys], dtype=mean.dtype)  # [V, 1]
-        mirror = torch.tensor([[-1.0 if mirrored else 1.0] for _, mirrored in keys], dtype=mean.dtype)
         radius = unit[..., 0].flatten(1, 2)  # [K, B, m]
-        angle = (mirror * (TWO_PI * unit[..., 1] - turns * (TWO_PI / 4))).flatten(1, 2)  # turned back
+        angle = turned_back(TWO_PI * unit[..., 1], view_keys(views)).flatten(1, 2)
         guard_x, guard_y = radius * torch.cos(angle), radius * torch.sin(angle)  # [K, B, m]
         radial, angular = DESCENT_STOPS
         jitter = torch.rand(radial + 1, generator=self.generator)
@@ -321,16 +318,29 @@ def load_policy(data: bytes) -> tuple[ForestCNN, dict[str, Any]]:
     return net, payload["meta"]
 
 
+def view_keys(count: int) -> list[tuple[int, bool]]:
+    """(quarter turns k, mirrored) of each of `count` symmetric views, in `symmetric_views`' order."""
+    if count not in SYMMETRIES:
+        raise ValueError(f"symmetries must be one of {SYMMETRIES}")
+    turns = {1: (0,), 2: (0, 2)}.get(count, (0, 1, 2, 3))
+    return [(k, mirrored) for mirrored in ((False, True) if count == 8 else (False,)) for k in turns]
+
+
+def turned_back(angle: Tensor, keys: list[tuple[int, bool]]) -> Tensor:
+    """Angles [..., V, m] in each view's frame (V = len(keys)) -> the same in the forest's frame
+    (unwrapped): the view's quarter turns undone, then its mirror."""
+    turns = torch.tensor([[k] for k, _ in keys], dtype=angle.dtype)  # [V, 1]
+    mirror = torch.tensor([[-1.0 if mirrored else 1.0] for _, mirrored in keys], dtype=angle.dtype)
+    return mirror * (angle - turns * (TWO_PI / 4))
+
+
 def symmetric_views(image: Tensor, count: int) -> tuple[Tensor, list[tuple[int, bool]]]:
     """The forest image [1, 1, H, W] seen under `count` of the square's symmetries -> ([count, 1, H,
     W], each view's (quarter turns k, mirrored)): view = rotate_k(mirror(image)), the mirror taking y
     to -y and each quarter turn counter-clockwise. The game is the same in every view (its disk, its
     constants), so a strategy for a view, turned back, is one for the forest; the pixel grid is
     symmetric, so every view is an exact permutation of the image's pixels."""
-    if count not in SYMMETRIES:
-        raise ValueError(f"symmetries must be one of {SYMMETRIES}")
-    turns = {1: (0,), 2: (0, 2)}.get(count, (0, 1, 2, 3))
-    keys = [(k, mirrored) for mirrored in ((False, True) if count == 8 else (False,)) for k in turns]
+    keys = view_keys(count)
     views = []
     for k, mirrored in keys:
         view = torch.flip(image, dims=(2,)) if mirrored else image  # rows run from y = +1 down
@@ -352,10 +362,7 @@ def policy_strategy(net: ForestCNN, game: ForestGame, samples: int, seed: int, s
     mean, deviation = net(views)  # [K, m, 2] each
     per_view = -(-samples // symmetries)
     polar = logit_normal_sample(mean, deviation, per_view, torch.Generator().manual_seed(seed))[0]
-    turned_back = []
-    for view, (k, mirrored) in enumerate(keys):
-        angle = polar[view, ..., 1] - k * (TWO_PI / 4)  # [per_view, m]
-        angle = -angle if mirrored else angle
-        turned_back.append(torch.stack((polar[view, ..., 0], torch.remainder(angle, TWO_PI)), -1))
-    mixture = torch.stack(turned_back, 1)  # [per_view, K, m, 2]: the views take turns
+    polar = polar.transpose(0, 1)  # [per_view, K, m, 2]: the views take turns
+    angle = torch.remainder(turned_back(polar[..., 1], keys), TWO_PI)
+    mixture = torch.stack((polar[..., 0], angle), -1)
     return mixture.reshape(-1, *mixture.shape[2:])[:samples]
