@@ -408,11 +408,13 @@ class ForestSolveInput(StrictInput):
     )
     symmetries: Symmetries = Field(
         default=POLICY_SYMMETRIES,
+        validate_default=True,  # the default's 8 views split refine.batch too
         description="algorithm 'policy' only: the policy answers for this many of the square's symmetric "
         "views of the forest (1: as it lies; 2: and its half turn; 4: its quarter turns; 8: and their "
         "mirror images) in one batch, and its strategy is their equal mixture, turned back. The mixture's "
         "ε_D is at most the views' mean, and lower where the net's answers differ between views "
-        "(BENCHMARKS). A refined answer is the refined net's for the forest as it lies.",
+        "(BENCHMARKS). With `refine` the net is refined on the same views' mixture (`refine.batch` "
+        "split between them, so a multiple of this) and answers with it.",
     )
 
     @field_validator("policy_gradient", "refine")
@@ -433,6 +435,12 @@ class ForestSolveInput(StrictInput):
         algorithm = info.data.get("algorithm", "deepfp")
         if algorithm != "policy" and symmetries != POLICY_SYMMETRIES:
             raise ValueError(f"symmetries is for algorithm 'policy' only, not {algorithm!r}")
+        refine = info.data.get("refine")
+        if refine is not None and refine.steps and refine.batch % symmetries:
+            raise ValueError(
+                f"refine.batch ({refine.batch}) must be a multiple of symmetries ({symmetries}): "
+                "refinement splits its batch between the views"
+            )
         return symmetries
 
     @field_validator("model")
@@ -583,6 +591,11 @@ class ForestSolveOutput(BaseModel):
         default=None,
         description="policy with `refine`: ε_D of the policy's own answer before refinement (the same exact "
         "evaluator and samples).",
+    )
+    refined_exploitability: float | None = Field(
+        default=None,
+        description="policy with `refine`: ε_D of the refined net's strategy, the answer when "
+        "`refinement_kept` (the same exact evaluator and samples).",
     )
     refinement_kept: bool | None = Field(
         default=None,

@@ -612,13 +612,14 @@ def solve_forest_policy(params: ForestSolveInput, context: JobContext) -> Forest
         unrefined = own, forest_exploitability(game, own, should_stop=context.should_stop)
         net, refined = refine_policy(net, game, params, context)
         refined["unrefined_exploitability"] = unrefined[1].total
-        symmetries = 1  # the refined net learnt this forest as it lies, not its other views
     model_started = time.perf_counter()
     defender = policy_strategy(net, game, samples, seed, symmetries)  # [S, m, 2]
     model_ms = 1000 * (time.perf_counter() - model_started)
     done = f"refined in {refined['iterations']} steps, " if refined else ""
     context.progress(0.9, f"{params.model}: {done}strategy in {model_ms:.0f} ms; evaluating it exactly", {})
     response = forest_exploitability(game, defender, should_stop=context.should_stop)
+    if unrefined is not None:
+        refined["refined_exploitability"] = response.total
     if unrefined is not None and unrefined[1].total <= response.total:
         context.progress(
             0.92,
@@ -686,7 +687,10 @@ def refine_policy(
 ) -> tuple[ForestCNN, dict[str, Any]]:
     """`params.refine.steps` steps of exploitability descent on this forest alone, from a copy of the
     policy's net -> (the refined net, forest_output's iterations, stop_reason and convergence). The
-    convergence picture is saved as the other iterative solvers' is."""
+    descent runs on the mixture of the net's answers for `params.symmetries` views of the forest, the
+    strategy it then answers with: at m = 8 on held-out forests, 50 steps on eight views reach 0.77×
+    the ε_D of 50 steps on the forest as it lies, 0.91× that of 100 (BENCHMARKS). The convergence
+    picture is saved as the other iterative solvers' is."""
     settings = params.refine
     config = PolicyTrainingConfig(
         guards=params.guards,
@@ -697,6 +701,7 @@ def refine_policy(
         batch=settings.batch,
         learning_rate=settings.learning_rate,
         pool=net.pool,
+        symmetries=params.symmetries,
         seed=params.params.seed,
     )
     trainer = ForestPolicyTrainer([game], config, should_stop=context.should_stop, defender=net)

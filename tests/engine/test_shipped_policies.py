@@ -106,8 +106,7 @@ def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_ne
 def test_refining_a_policys_answer_on_its_forest_lowers_its_exploitability_below_the_ring() -> None:
     """`refine.steps`: descent on this forest alone from the policy's answer, through the handler.
     On the unseen clusters forest the m = 1 policy answers 132.5 in eight views (the ring 183.3; the
-    policy before it was trained on the views, 191.9); 50 steps take it to 127.4 in about 2 s, as
-    they did from that policy (not looked into)."""
+    policy before it was trained on the views, 191.9); 50 steps on the views take it to 119.3."""
     forest_id = "00000000-0000-4000-8000-000000000001"
     context = NullContext(
         {forest_id: ForestData("preset", PRESET_TREES, density=generated_density("clusters", UNSEEN_SEED))}
@@ -140,12 +139,47 @@ def test_a_refinement_that_ends_worse_answers_with_the_policys_own_strategy() ->
     checkpoint = context.model_checkpoint("forest-policy-m1")
     assert checkpoint is not None
     overshot, _ = refine_policy(load_policy(checkpoint)[0], game, harsh, context)
-    worse = exploitability(game, policy_strategy(overshot, game, 1000, 0)).total
+    worse = exploitability(game, policy_strategy(overshot, game, 1000, 0, POLICY_SYMMETRIES)).total
     assert worse > instant.exploitability  # the premise: this refinement alone would answer worse
     answer = solve_forest(harsh, context)
     assert answer.refinement_kept is False and answer.iterations == 20
     assert answer.exploitability == answer.unrefined_exploitability == instant.exploitability
+    assert answer.refined_exploitability == pytest.approx(worse)
     assert answer.defender.samples == instant.defender.samples
+
+
+def test_a_refinement_trains_and_answers_in_the_policys_views() -> None:
+    """The refined net is descended on, and answers with, the mixture of its answers for the same
+    `symmetries` views the policy answers in. A step of α = 1e-9 moves nothing, so the refined
+    strategy scores as the policy's own in those views (on this forest m = 1 answers 127.4 as it
+    lies, 132.5 in eight views), and the descent's own estimate at its start is the one for those
+    views (118.9 and 124.5), not the same number for both."""
+    forest_id = "00000000-0000-4000-8000-000000000001"
+    context = NullContext(
+        {forest_id: ForestData("preset", PRESET_TREES, density=generated_density("clusters", UNSEEN_SEED))}
+    )
+    still = {"steps": 1, "learning_rate": 1e-9, "batch": 32}
+    answers = {
+        views: solve_forest(
+            ForestSolveInput.model_validate(
+                {
+                    "forest": forest_id,
+                    "algorithm": "policy",
+                    "model": "forest-policy-m1",
+                    "symmetries": views,
+                    "refine": still,
+                }
+            ),
+            context,
+        )
+        for views in (1, 8)
+    }
+    for answer in answers.values():
+        assert answer.refined_exploitability == pytest.approx(answer.unrefined_exploitability, rel=1e-3)
+    own = {views: answer.unrefined_exploitability for views, answer in answers.items()}
+    start = {views: answer.convergence[0]["grid_exploitability"] for views, answer in answers.items()}
+    assert abs(own[8] - own[1]) > 2.0 and abs(start[8] - start[1]) > 2.0
+    assert (start[8] > start[1]) == (own[8] > own[1])
 
 
 def test_policy_training_goes_on_from_a_registered_policy() -> None:

@@ -71,6 +71,7 @@ def test_a_refined_policy_answer_reports_its_steps_and_convergence(stack: Stack,
     assert (refined.iterations, refined.stop_reason) == (30, "iterations")
     assert refined.exploitability < instant.exploitability
     assert refined.unrefined_exploitability == instant.exploitability and refined.refinement_kept
+    assert refined.refined_exploitability == refined.exploitability
     assert instant.unrefined_exploitability is None and instant.refinement_kept is None
     image = client.jobs.artifact(refined.job_id, "convergence.png")
     assert Image.open(io.BytesIO(image)).size[0] > 0
@@ -105,6 +106,7 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
         ({**policy, "refine": {"batch": 1}}, "/input/refine/batch", None),
         ({**policy, "refine": {"batch": 64}}, "/input/refine", None),  # settings without steps
         ({**policy, "symmetries": 3}, "/input/symmetries", None),
+        ({**policy, "refine": {"steps": 10, "batch": 20}}, "/input/symmetries", None),  # 20 over 8 views
         ({"forest": forest, "symmetries": 4}, "/input/symmetries", None),
     ]
     for body, pointer, code in cases:
