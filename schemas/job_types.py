@@ -53,8 +53,8 @@ class JobTypeSpec:
     max_input_bytes: int = 20 * MIB
     """a request body for this type larger than this is 413 before it is parsed (the service's body
     limit, INTERPLAY_MAX_BODY_BYTES, caps every type; types whose inputs are small say so here)"""
-    forest_field: str | None = None
-    """input field (a dotted path) holding a forest id or a list of them, checked to exist (and be the
+    forest_fields: tuple[str, ...] = ()
+    """input fields (dotted paths) holding a forest id or a list of them, checked to exist (and be the
     caller's) at submit time; a field that may also hold an inline forest (coverage jobs) is checked
     only where it holds ids (strings)"""
 
@@ -90,7 +90,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             ForestSolveOutput,
             soft_time_limit_s=900,
             time_limit_s=930,
-            forest_field="forest",
+            forest_fields=("forest",),
             max_input_bytes=MIB,
         ),
         JobTypeSpec(
@@ -100,7 +100,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             ForestEvaluateOutput,
             soft_time_limit_s=600,
             time_limit_s=630,
-            forest_field="forest",
+            forest_fields=("forest",),
         ),
         JobTypeSpec(
             "coverage.solve",
@@ -110,7 +110,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             CoverageSolveOutput,
             soft_time_limit_s=900,
             time_limit_s=930,
-            forest_field="forest",
+            forest_fields=("forest",),
         ),
         JobTypeSpec(
             "coverage.evaluate",
@@ -120,7 +120,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             CoverageEvaluateOutput,
             soft_time_limit_s=600,
             time_limit_s=630,
-            forest_field="forest",
+            forest_fields=("forest",),
         ),
         JobTypeSpec(
             "policy.train",
@@ -130,7 +130,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             PolicyTrainOutput,
             soft_time_limit_s=3500,
             time_limit_s=3600,
-            forest_field="forests.uploaded",
+            forest_fields=("forests.uploaded", "forests.validation_uploaded"),
             max_input_bytes=MIB,
         ),
         JobTypeSpec(

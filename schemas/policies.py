@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field, FiniteFloat, field_validator, model_validator
+from pydantic import BaseModel, Field, FiniteFloat, ValidationInfo, field_validator, model_validator
 
 from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams, Symmetries
 from schemas.games import Integer, StrictInput
@@ -61,6 +61,13 @@ class PolicyForests(StrictInput):
         description="Held-out generated forests on which the trained policy is scored (exact ε_D) beside the "
         "best ring strategy.",
     )
+    validation_uploaded: list[ForestId] = Field(
+        default_factory=list,
+        max_length=MAX_VALIDATION_FORESTS,
+        description="Your uploaded forests to score the trained policy on as well, never trained on: "
+        "held-out forests like your own, where the generated ones are the generator's families.",
+        json_schema_extra={"uniqueItems": True},
+    )
 
     @field_validator("kinds")
     @classmethod
@@ -68,6 +75,16 @@ class PolicyForests(StrictInput):
         if len(set(kinds)) != len(kinds):
             raise ValueError("kinds must be distinct")
         return kinds
+
+    @field_validator("validation_uploaded")
+    @classmethod
+    def _held_out(cls, forests: list[str], info: ValidationInfo) -> list[str]:
+        if len(set(forests)) != len(forests):
+            raise ValueError("validation_uploaded must be distinct")
+        trained_on = sorted(set(info.data.get("uploaded", ())) & set(forests))
+        if trained_on:
+            raise ValueError(f"{trained_on[0]} is in uploaded too: a forest trained on is not held out")
+        return forests
 
 
 class PolicyTrainingParams(StrictInput):
@@ -191,7 +208,7 @@ class PolicyTrainInput(StrictInput):
 
 
 class PolicyValidation(BaseModel):
-    forest: str = Field(description="The held-out forest: 'kind:seed'.")
+    forest: str = Field(description="The held-out forest: 'kind:seed' (generated) or 'uploaded:ID'.")
     exploitability: float = Field(
         description="ε_D of the trained policy's answer as forest.solve gives it by default (its "
         "`symmetries`: eight views mixed), on the exact evaluator."

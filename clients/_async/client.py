@@ -136,9 +136,10 @@ class AsyncClient:
     ) -> dict[str, Any]:
         """Train a defender policy over many forests as a `policy.train` job and wait; it is then
         usable as `solve_forest(..., algorithm="policy", model=name)`. `forests`: such as
-        {"generated": 200, "uploaded": [forest_id]}; `training`: such as {"episodes": 2000,
-        "max_seconds": 1800}; `init_model`: a policy to go on training (e.g. "forest-policy-m1" on
-        your own forests); `params`: the game's constants (guard_radius, ambush_penalty, ...)."""
+        {"generated": 200, "uploaded": [forest_id], "validation_uploaded": [held_out_id]};
+        `training`: such as {"episodes": 2000, "max_seconds": 1800}; `init_model`: a policy to go
+        on training (e.g. "forest-policy-m1" on your own forests); `params`: the game's constants
+        (guard_radius, ambush_penalty, ...)."""
         request: dict[str, Any] = {"guards": guards, "lumberjacks": lumberjacks, "params": params}
         for field, value in (
             ("name", name),

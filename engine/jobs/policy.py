@@ -4,6 +4,7 @@ where `forest.solve` with `algorithm: "policy"` finds it."""
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict
@@ -58,12 +59,20 @@ def held_out_scores(
     net: ForestCNN, params: PolicyTrainInput, context: JobContext, rings: dict[str, float] | None = None
 ) -> list[PolicyValidation]:
     """The policy's exact ε_D beside the best ring's on the held-out forests: the `validation`
-    generated forests that follow the training seeds (`rings`: the ring's scores already known). The
-    policy answers as `forest.solve` does by default, for `POLICY_SYMMETRIES` views of each forest."""
+    generated forests that follow the training seeds, then the `validation_uploaded` ones
+    (`rings`: the ring's scores already known). The policy answers as `forest.solve` does by
+    default, for `POLICY_SYMMETRIES` views of each forest."""
     sources, rows = params.forests, []
-    held_out = generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation)
+    held_out = itertools.chain(
+        generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation),
+        (
+            (f"uploaded:{forest_id}", forest_from_data(context.forest(forest_id)))
+            for forest_id in sources.validation_uploaded
+        ),
+    )
+    count = sources.validation + len(sources.validation_uploaded)
     for index, (label, forest) in enumerate(held_out):
-        context.progress(0.9 + 0.09 * index / max(sources.validation, 1), f"scoring on held-out {label}", {})
+        context.progress(0.9 + 0.09 * index / max(count, 1), f"scoring on held-out {label}", {})
         game = forest_game(forest, params.guards, params.lumberjacks, params.params)
         strategy = policy_strategy(net, game, params.params.samples, params.params.seed, POLICY_SYMMETRIES)
         epsilon = exploitability(game, strategy, should_stop=context.should_stop).total

@@ -189,15 +189,18 @@ async def create_job(
 async def _check_forests(validated: BaseModel, spec: JobTypeSpec, forests: ForestStore, owner: str) -> None:
     """The forest ids the input names must exist and be the caller's (else the job would fail on a
     worker); coverage jobs may carry their forest inline instead, which is not an id."""
-    if spec.forest_field is None:
-        return
-    value: object = validated
-    for part in spec.forest_field.split("."):
-        value = getattr(value, part)
-    pointer = "/input/" + spec.forest_field.replace(".", "/")
-    named = [(pointer, value)] if isinstance(value, str) else []
-    if isinstance(value, list):
-        named = [(f"{pointer}/{index}", item) for index, item in enumerate(value) if isinstance(item, str)]
+    named: list[tuple[str, str]] = []  # (pointer, forest id)
+    for field in spec.forest_fields:
+        value: object = validated
+        for part in field.split("."):
+            value = getattr(value, part)
+        pointer = "/input/" + field.replace(".", "/")
+        if isinstance(value, str):
+            named.append((pointer, value))
+        elif isinstance(value, list):
+            named += [
+                (f"{pointer}/{index}", item) for index, item in enumerate(value) if isinstance(item, str)
+            ]
     for where, forest_id in named:
         if not await forests.exists(forest_id, owner):
             message = f"no forest {forest_id!r}: upload one with POST /v1/forests"

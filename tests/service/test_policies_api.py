@@ -29,13 +29,16 @@ def submit(stack: Stack, job_type: str, input_: dict, key: str | None = None) ->
 def test_train_a_policy_then_answer_for_a_forest_with_it(
     stack: Stack, client: Client, tmp_path: Path
 ) -> None:
-    job = client.jobs.create("policy.train", {"name": "tiny-policy", **TINY})
+    forest = client.forests.upload(preset="F1")
+    held_out = {**TINY["forests"], "validation_uploaded": [forest.id]}  # one's own forest, held out
+    job = client.jobs.create("policy.train", {"name": "tiny-policy", **TINY, "forests": held_out})
     trained = client.jobs.wait(job.id, timeout=300).output or {}
     assert trained["model"] == "tiny-policy" and trained["episodes"] == 3 and trained["forests"] == 4
     assert Image.open(io.BytesIO(client.jobs.artifact(job.id, "convergence.png"))).size[0] == 960
     assert any(event.type == "progress" for event in client.jobs.events(job.id))
-    (row,) = trained["validation"]
-    assert row["forest"] == "clusters:1004" and row["exploitability"] > 0 and row["ring_exploitability"] > 0
+    generated_row, uploaded_row = trained["validation"]
+    assert generated_row["forest"] == "clusters:1004" and uploaded_row["forest"] == f"uploaded:{forest.id}"
+    assert all(row["exploitability"] > 0 and row["ring_exploitability"] > 0 for row in trained["validation"])
     listed = {model.name: model for model in client.models.list()}
     info = listed["tiny-policy"]
     assert info.kind == "forest_policy" and info.source == "trained"
@@ -44,11 +47,12 @@ def test_train_a_policy_then_answer_for_a_forest_with_it(
         "chop_radius": 0.04,
         "ambush_penalty": 4.0,
     }
-    forest = client.forests.upload(preset="F1")
     solution = client.solve_forest(forest, algorithm="policy", model="tiny-policy", timeout=120)
     assert (
         solution.algorithm == "policy" and solution.model_time_ms is not None and solution.model_time_ms > 0
     )
+    # the held-out score is the answer forest.solve gives for that forest, on the same evaluator
+    assert uploaded_row["exploitability"] == pytest.approx(solution.exploitability, rel=1e-9)
     samples = np.asarray(solution.defender.samples)
     assert samples.shape == (1000, 1, 2)
     # the answer's ε_D is the exact evaluator's on the policy's samples: forest.evaluate agrees
@@ -145,6 +149,11 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
     assert_problem(submit(stack, "policy.train", too_big), 422, "/input")
     missing = {"forests": {"generated": 0, "uploaded": ["00000000-0000-4000-8000-000000000000"]}}
     assert_problem(submit(stack, "policy.train", missing), 422, "/input/forests/uploaded/0")
+    unknown = {"forests": {"generated": 2, "validation_uploaded": ["00000000-0000-4000-8000-000000000000"]}}
+    assert_problem(submit(stack, "policy.train", unknown), 422, "/input/forests/validation_uploaded/0")
+    mine = client.forests.upload(preset="F2").id
+    trained_on = {"forests": {"generated": 0, "uploaded": [mine], "validation_uploaded": [mine]}}
+    assert_problem(submit(stack, "policy.train", trained_on), 422, "/input/forests/validation_uploaded")
     with pytest.raises(APIError) as error:
         client.train_policy(guards=17)
     assert error.value.status == 422
