@@ -307,7 +307,8 @@ least exploitable of 1, 4 and 8 on the held-out and the test forests at m = 1 an
 of model time (BENCHMARKS "Amortised policies")"""
 
 MAX_REFINE_STEPS = 2000
-"""per-forest descent steps after a policy's answer (~0.03 s each at m = 8 on one core)"""
+"""per-forest descent steps after a policy's answer (~0.03 s each at m = 8 on one core in one view,
+0.06-0.08 s in eight)"""
 
 
 class PolicyRefineParams(StrictInput):
@@ -320,7 +321,8 @@ class PolicyRefineParams(StrictInput):
         default=0,
         ge=0,
         le=MAX_REFINE_STEPS,
-        description="Descent steps on this forest (0: none; 100-200 take a few seconds at m = 8).",
+        description="Descent steps on this forest (0: none; 50 take 3-4 s at m = 8 in eight views, 200 "
+        "12-16 s).",
     )
     batch: Integer = Field(default=32, ge=2, le=256, description="Policy samples per step.")
     learning_rate: FiniteFloat = Field(
