@@ -364,12 +364,12 @@ class ForestSolveInput(StrictInput):
                     },
                 ),
                 when("algorithm", "double_oracle", {"properties": {"guards": {"const": 1}}}),
-                # _model_with_policy_only
+                # _model_with_policy_only and _symmetries_with_policy_only
                 when(
                     "algorithm",
                     "policy",
                     {"required": ["model"], "properties": {"model": {"type": "string"}}},
-                    {"properties": {"model": {"type": "null"}}},
+                    {"properties": {"model": {"type": "null"}, "symmetries": {"const": POLICY_SYMMETRIES}}},
                 ),
             ]
         }

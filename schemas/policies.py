@@ -4,9 +4,17 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, get_args
 
-from pydantic import BaseModel, Field, FiniteFloat, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams, Symmetries
 from schemas.games import Integer, StrictInput
@@ -87,9 +95,50 @@ class PolicyForests(StrictInput):
         return forests
 
 
+TRAINER_SETTINGS: dict[str, tuple[str, ...]] = {
+    "samples": ("exact", "optgradfp"),
+    "memory": ("exact", "optgradfp"),
+    "response_samples": ("exact",),
+    "temperature": ("descent",),
+    "softness": ("descent",),
+}
+"""`training` settings only some trainers read; given to another trainer they are a 422, not ignored"""
+
+
+PolicyTrainer = Literal["descent", "exact", "optgradfp"]
+TRAINERS: tuple[str, ...] = get_args(PolicyTrainer)
+DEFAULT_TRAINER: PolicyTrainer = "descent"
+
+
+def _trainer_rules() -> list[dict[str, Any]]:
+    """JSON Schema for `_settings_for_their_trainers` and `_views_share_the_batch`'s first rule: a
+    setting keeps its default unless the trainer (absent: descent) reads it."""
+
+    def trainer_in(trainers: list[str]) -> dict[str, Any]:
+        return {"required": ["trainer"], "properties": {"trainer": {"enum": trainers}}}
+
+    def keeps(setting: str, value: object) -> dict[str, Any]:
+        return {"properties": {setting: {"const": value}}}
+
+    rules = [{"if": trainer_in(["exact", "optgradfp"]), "then": keeps("symmetries", 1)}]
+    for setting, owners in TRAINER_SETTINGS.items():
+        default = PolicyTrainingParams.model_fields[setting].default
+        if DEFAULT_TRAINER in owners:  # so an absent trainer reads it
+            rules.append(
+                {"if": trainer_in([t for t in TRAINERS if t not in owners]), "then": keeps(setting, default)}
+            )
+        else:
+            rules.append({"if": trainer_in(list(owners)), "else": keeps(setting, default)})
+    return rules
+
+
 class PolicyTrainingParams(StrictInput):
-    trainer: Literal["descent", "exact", "optgradfp"] = Field(
-        default="descent",
+    model_config = ConfigDict(
+        json_schema_extra=lambda schema: schema.setdefault("allOf", []).extend(_trainer_rules())
+    )
+
+    trainer: PolicyTrainer = Field(
+        default=DEFAULT_TRAINER,
         description="'descent': exploitability descent, pathwise gradients of a soft maximum over attacker "
         "stops of the policy's exact-form exploitability (soft capture); 'exact': fictitious play against "
         "the exact attacker best response (DeepFP's oracle) per forest; 'optgradfp': the thesis's, an "
@@ -156,6 +205,18 @@ class PolicyTrainingParams(StrictInput):
         "job's limit, 3500 s, leaves the rest for preparing the forests and scoring the held-out ones; "
         "a deployment's lower limit clamps it).",
     )
+
+    @model_validator(mode="after")
+    def _settings_for_their_trainers(self) -> PolicyTrainingParams:
+        for setting, trainers in TRAINER_SETTINGS.items():
+            default = type(self).model_fields[setting].default
+            if self.trainer not in trainers and getattr(self, setting) != default:
+                owners = " and ".join(f"'{trainer}'" for trainer in trainers)
+                raise ValueError(
+                    f"{setting} is for the {owners} trainer{'s' if len(trainers) > 1 else ''} only, "
+                    f"not {self.trainer!r}, which does not read it"
+                )
+        return self
 
     @model_validator(mode="after")
     def _views_share_the_batch(self) -> PolicyTrainingParams:

@@ -77,7 +77,7 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "forest_not_found",
-            r"/input/forests?(/uploaded/\d+)?",
+            r"/input/forests?(/(validation_)?uploaded/\d+)?",
             "no forest",
             "a forest id must name a forest the caller uploaded: state, not shape",
         ),
@@ -88,6 +88,29 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
             "(policy_gradient|refine) is for|refine settings need steps",
             "policy-gradient or refinement settings other than the defaults with another algorithm (or "
             "refinement settings with steps 0): JSON Schema cannot compare an object with its defaults",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/symmetries",
+            r"refine\.batch \(\d+\) must be a multiple of symmetries",
+            "a refinement splits refine.batch between the symmetries views: JSON Schema cannot relate one "
+            "number to another",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/training",
+            r"batch \(\d+\) must be a multiple of symmetries",
+            "policy.train splits training.batch between training.symmetries views: JSON Schema cannot "
+            "relate one number to another",
+        ),
+        Inexpressible(
+            422,
+            "validation_error",
+            "/input/forests/validation_uploaded",
+            "is in uploaded too",
+            "a held-out forest may not also be a training forest: JSON Schema cannot compare two arrays",
         ),
         Inexpressible(
             422,

@@ -145,8 +145,18 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
     assert reserved["code"] == "model_name_reserved"
     for training in ({"symmetries": 8, "batch": 60}, {"symmetries": 8, "trainer": "exact"}):
         assert_problem(submit(stack, "policy.train", {**TINY, "training": training}), 422, "/input/training")
-    too_big = {"forests": {"generated": 500}, "training": {"memory": 5000}}  # 2.5M stored games
-    assert_problem(submit(stack, "policy.train", too_big), 422, "/input")
+    too_big = {"forests": {"generated": 500}, "training": {"trainer": "exact", "memory": 5000}}  # 2.5M games
+    problem = assert_problem(submit(stack, "policy.train", too_big), 422, "/input")
+    assert "stored games" in problem["errors"][0]["message"], problem
+    for training, setting in (
+        ({"memory": 300}, "memory"),  # descent keeps no memory
+        ({"trainer": "optgradfp", "response_samples": 50}, "response_samples"),
+        ({"trainer": "exact", "softness": 0.3}, "softness"),
+    ):
+        problem = assert_problem(
+            submit(stack, "policy.train", {**TINY, "training": training}), 422, "/input/training"
+        )
+        assert problem["errors"][0]["message"].find(f"{setting} is for the") >= 0, problem
     missing = {"forests": {"generated": 0, "uploaded": ["00000000-0000-4000-8000-000000000000"]}}
     assert_problem(submit(stack, "policy.train", missing), 422, "/input/forests/uploaded/0")
     unknown = {"forests": {"generated": 2, "validation_uploaded": ["00000000-0000-4000-8000-000000000000"]}}

@@ -1,0 +1,60 @@
+"""The forest-policy inputs' JSON Schema states the cross-field rules it can, and agrees with the
+validators on them: settings only another trainer reads, views for the descent trainer only, and
+`symmetries` for `algorithm: "policy"` only."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jsonschema
+import pytest
+from pydantic import BaseModel, ValidationError
+
+from schemas.forests import ForestSolveInput
+from schemas.policies import PolicyTrainInput
+
+FOREST = "00000000-0000-4000-8000-000000000001"
+
+
+def verdicts(model: type[BaseModel], document: dict[str, Any]) -> tuple[bool, bool]:
+    """(the document's JSON Schema accepts it, the model's validators accept it)"""
+    try:
+        model.model_validate(document)
+        accepted = True
+    except ValidationError:
+        accepted = False
+    return jsonschema.Draft202012Validator(model.model_json_schema()).is_valid(document), accepted
+
+
+@pytest.mark.parametrize(
+    ("training", "valid"),
+    [
+        ({}, True),
+        ({"memory": 300}, False),  # descent, the default trainer, keeps no memory
+        ({"trainer": "descent", "samples": 10}, False),
+        ({"trainer": "exact", "memory": 300, "samples": 10, "response_samples": 50}, True),
+        ({"trainer": "optgradfp", "memory": 300}, True),
+        ({"trainer": "optgradfp", "response_samples": 50}, False),  # the exact trainer's only
+        ({"temperature": 0.1, "softness": 0.3}, True),
+        ({"trainer": "exact", "temperature": 0.1}, False),
+        ({"trainer": "optgradfp", "softness": 0.3}, False),
+        ({"trainer": "exact", "memory": 200}, True),  # a default given is not a setting changed
+        ({"symmetries": 2, "batch": 64}, True),
+        ({"trainer": "exact", "symmetries": 2, "batch": 64}, False),
+    ],
+)
+def test_policy_training_settings_belong_to_their_trainers(training: dict[str, Any], valid: bool) -> None:
+    assert verdicts(PolicyTrainInput, {"training": training}) == (valid, valid)
+
+
+@pytest.mark.parametrize(
+    ("request_", "valid"),
+    [
+        ({"algorithm": "policy", "model": "m", "symmetries": 4}, True),
+        ({"algorithm": "dlp", "symmetries": 4}, False),
+        ({"symmetries": 8}, True),  # the default, spelt out
+        ({"symmetries": 1}, False),  # deepfp, the default algorithm
+    ],
+)
+def test_symmetries_belong_to_the_policy_algorithm(request_: dict[str, Any], valid: bool) -> None:
+    assert verdicts(ForestSolveInput, {"forest": FOREST, **request_}) == (valid, valid)
