@@ -73,7 +73,8 @@ class PolicyForests(StrictInput):
         default_factory=list,
         max_length=MAX_VALIDATION_FORESTS,
         description="Your uploaded forests to score the trained policy on as well, never trained on: "
-        "held-out forests like your own, where the generated ones are the generator's families.",
+        "held-out forests like your own, where the generated ones are the generator's families. With "
+        f"`validation`, at most {MAX_VALIDATION_FORESTS} held-out forests.",
         json_schema_extra={"uniqueItems": True},
     )
 
@@ -92,6 +93,12 @@ class PolicyForests(StrictInput):
         trained_on = sorted(set(info.data.get("uploaded", ())) & set(forests))
         if trained_on:
             raise ValueError(f"{trained_on[0]} is in uploaded too: a forest trained on is not held out")
+        generated = info.data.get("validation", 0)
+        if generated + len(forests) > MAX_VALIDATION_FORESTS:
+            raise ValueError(
+                f"validation ({generated}) + validation_uploaded ({len(forests)}) held-out forests: at most "
+                f"{MAX_VALIDATION_FORESTS} (each costs the policy's and 20 ring strategies' exact scores)"
+            )
         return forests
 
 

@@ -58,3 +58,15 @@ def test_policy_training_settings_belong_to_their_trainers(training: dict[str, A
 )
 def test_symmetries_belong_to_the_policy_algorithm(request_: dict[str, Any], valid: bool) -> None:
     assert verdicts(ForestSolveInput, {"forest": FOREST, **request_}) == (valid, valid)
+
+
+def test_held_out_uploaded_forests_are_not_trained_on_and_share_the_cap() -> None:
+    ids = [f"00000000-0000-4000-8000-{index:012d}" for index in range(21)]
+    PolicyTrainInput.model_validate({"forests": {"validation": 5, "validation_uploaded": ids[:15]}})
+    for forests, message in (
+        ({"validation": 6, "validation_uploaded": ids[:15]}, "at most 20"),
+        ({"uploaded": ids[:2], "validation_uploaded": ids[1:3]}, "is in uploaded too"),
+        ({"validation_uploaded": [ids[0], ids[0]]}, "must be distinct"),
+    ):
+        with pytest.raises(ValidationError, match=message):
+            PolicyTrainInput.model_validate({"forests": forests})

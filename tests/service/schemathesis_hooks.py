@@ -109,8 +109,10 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
             422,
             "validation_error",
             "/input/forests/validation_uploaded",
-            "is in uploaded too",
-            "a held-out forest may not also be a training forest: JSON Schema cannot compare two arrays",
+            "is in uploaded too|held-out forests: at most",
+            "a held-out forest may not also be a training forest, and validation + validation_uploaded "
+            "held-out forests are capped together: JSON Schema cannot compare two arrays, nor add a "
+            "number to an array's length",
         ),
         Inexpressible(
             422,
