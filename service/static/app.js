@@ -285,6 +285,9 @@ async function showForestResult(job) {
   if (output.unrefined_exploitability !== null && output.unrefined_exploitability !== undefined) {
     const kept = output.refinement_kept ? "refined answer kept" : "not lowered: the policy's own answer";
     rows.splice(1, 0, [`ε_D before refining (${kept})`, output.unrefined_exploitability, "unrefined"]);
+    if (!output.refinement_kept) {
+      rows.splice(2, 0, ["ε_D of the refined strategy (not kept)", output.refined_exploitability, "refined"]);
+    }
   }
   $("#forest-numbers").innerHTML = "";
   for (const [label, value, key] of rows) {

@@ -105,6 +105,11 @@ def test_a_refined_policy_solve_sends_its_steps_and_shows_the_answer(page, stack
     assert float(shown) == pytest.approx(job["output"]["exploitability"], rel=1e-4)
     before = page.inner_text("dd[data-key=unrefined]")
     assert float(before) == pytest.approx(job["output"]["unrefined_exploitability"], rel=1e-4)
+    if job["output"]["refinement_kept"]:  # the answer is the refined strategy: no second row for it
+        assert page.query_selector("dd[data-key=refined]") is None
+    else:
+        refined = page.inner_text("dd[data-key=refined]")
+        assert float(refined) == pytest.approx(job["output"]["refined_exploitability"], rel=1e-4)
 
 
 def test_a_bad_upload_shows_the_apis_error(page, stack: Stack) -> None:  # type: ignore[no-untyped-def]
