@@ -4,7 +4,6 @@ where `forest.solve` with `algorithm: "policy"` finds it."""
 
 from __future__ import annotations
 
-import itertools
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict
@@ -55,22 +54,32 @@ def generated_forests(kinds: Sequence[str], seed: int, count: int) -> Iterator[t
         )
 
 
+def held_out_forests(params: PolicyTrainInput, context: JobContext) -> list[tuple[str, Forest]]:
+    """The held-out forests, labelled: the `validation` generated forests that follow the training
+    seeds, then the `validation_uploaded` ones. `train_policy` reads them before training, so a
+    forest deleted during the run cannot cost the trained policy."""
+    sources = params.forests
+    generated = generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation)
+    uploaded = [
+        (f"uploaded:{forest_id}", forest_from_data(context.forest(forest_id)))
+        for forest_id in sources.validation_uploaded
+    ]
+    return [*generated, *uploaded]
+
+
 def held_out_scores(
-    net: ForestCNN, params: PolicyTrainInput, context: JobContext, rings: dict[str, float] | None = None
+    net: ForestCNN,
+    params: PolicyTrainInput,
+    context: JobContext,
+    rings: dict[str, float] | None = None,
+    held_out: list[tuple[str, Forest]] | None = None,
 ) -> list[PolicyValidation]:
-    """The policy's exact ε_D beside the best ring's on the held-out forests: the `validation`
-    generated forests that follow the training seeds, then the `validation_uploaded` ones
-    (`rings`: the ring's scores already known). The policy answers as `forest.solve` does by
-    default, for `POLICY_SYMMETRIES` views of each forest."""
-    sources, rows = params.forests, []
-    held_out = itertools.chain(
-        generated_forests(sources.kinds, sources.seed + sources.generated, sources.validation),
-        (
-            (f"uploaded:{forest_id}", forest_from_data(context.forest(forest_id)))
-            for forest_id in sources.validation_uploaded
-        ),
-    )
-    count = sources.validation + len(sources.validation_uploaded)
+    """The policy's exact ε_D beside the best ring's on the held-out forests (`held_out`, else
+    `held_out_forests`; `rings`: the ring's scores already known). The policy answers as
+    `forest.solve` does by default, for `POLICY_SYMMETRIES` views of each forest."""
+    rows: list[PolicyValidation] = []
+    held_out = held_out_forests(params, context) if held_out is None else held_out
+    count = len(held_out)
     for index, (label, forest) in enumerate(held_out):
         context.progress(0.9 + 0.09 * index / max(count, 1), f"scoring on held-out {label}", {})
         game = forest_game(forest, params.guards, params.lumberjacks, params.params)
@@ -111,6 +120,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     total = sources.generated + len(sources.uploaded)
     forests = [forest for _, forest in generated_forests(sources.kinds, sources.seed, sources.generated)]
     forests += [forest_from_data(context.forest(forest_id)) for forest_id in sources.uploaded]
+    held_out = held_out_forests(params, context)
     games = []
     for index, forest in enumerate(forests):
         games.append(
@@ -157,7 +167,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     meta = {"guards": params.guards, "lumberjacks": params.lumberjacks, "game": game_constants(params.params)}
     checkpoint = policy_checkpoint(trainer.defender, params.guards, meta)
     served = load_policy(checkpoint)[0]  # scored as stored (float16 weights), so as it will answer
-    validation = held_out_scores(served, params, context)
+    validation = held_out_scores(served, params, context, held_out=held_out)
     name = params.name or f"forest-policy-m{params.guards}-n{params.lumberjacks}-{context.job_id[:8]}"
     policy_epsilon = _mean([row.exploitability for row in validation])
     ring_epsilon = _mean([row.ring_exploitability for row in validation])

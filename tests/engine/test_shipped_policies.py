@@ -213,3 +213,37 @@ def test_policy_training_goes_on_from_a_registered_policy() -> None:
             train_policy(PolicyTrainInput.model_validate({**tuning, **wrong}), context)
     with pytest.raises(ValueError, match="not a forest policy"):
         train_policy(PolicyTrainInput.model_validate({**tuning, "init_model": "fqa-eth-ucy"}), context)
+
+
+class DeletesAForestWhileTraining(NullContext):
+    """A context whose user deletes a held-out forest once training has started."""
+
+    def __init__(self, forests: dict[str, ForestData], doomed: str) -> None:
+        super().__init__(forests)
+        self.doomed = doomed
+
+    def progress(self, fraction: float, message: str, metrics: dict[str, float]) -> None:
+        if "episode" in message:
+            self.forests.pop(self.doomed, None)
+
+
+def test_a_held_out_uploaded_forest_deleted_during_training_costs_nothing() -> None:
+    """`validation_uploaded` forests are read before training, as the training forests are, so the
+    policy is still scored on that forest and registered; read after training, the job would fail."""
+    forest_id = "00000000-0000-4000-8000-000000000002"
+    data = ForestData("preset", PRESET_TREES, density=generated_density("strips", UNSEEN_SEED))
+    context = DeletesAForestWhileTraining({forest_id: data}, forest_id)
+    request = {
+        "name": "held-out-mine",
+        "forests": {"generated": 2, "validation": 0, "validation_uploaded": [forest_id]},
+        "training": {"episodes": 2, "forests_per_episode": 1},
+    }
+    output = train_policy(PolicyTrainInput.model_validate(request), context)
+    assert forest_id not in context.forests  # the premise: it went during the run
+    (row,) = output.validation
+    assert (
+        row.forest == f"uploaded:{forest_id}" and row.exploitability > 0 and "held-out-mine" in context.models
+    )
+    assert context.models["held-out-mine"][1]["metrics"][f"validation:uploaded:{forest_id}"][
+        "exploitability"
+    ] == (row.exploitability)
