@@ -126,7 +126,7 @@ def test_refining_a_policys_answer_on_its_forest_lowers_its_exploitability_below
 
 def test_a_refinement_that_ends_worse_answers_with_the_policys_own_strategy() -> None:
     """Descent follows a soft, sampled estimate of ε_D, so it can end above its start; Adam at
-    α = 1 on the m = 1 policy does (its exact ε_D rises above the instant 191.9 on the unseen
+    α = 1 on the m = 1 policy does (its exact ε_D rises above the instant 132.5 on the unseen
     clusters forest). The handler then answers with the policy's own samples, and says so."""
     forest_id = "00000000-0000-4000-8000-000000000001"
     context = NullContext(
