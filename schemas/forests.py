@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import (
     BaseModel,
@@ -306,6 +307,26 @@ POLICY_SYMMETRIES: Symmetries = 8
 least exploitable of 1, 4 and 8 on the held-out and the test forests at m = 1 and 8, within the 20 ms
 of model time (BENCHMARKS "Amortised policies")"""
 
+
+def views_rules(field: str, default: int, batch_of: Callable[[int], dict[str, Any]]) -> list[dict[str, Any]]:
+    """JSON Schema for "the batch is a multiple of `field`", a `Symmetries` (absent: `default`), one
+    rule per view count: `batch_of(views)` is the schema that holds the batch to `multipleOf` views."""
+    counts = get_args(Symmetries)
+    rules: list[dict[str, Any]] = []
+    for views in counts[1:]:  # 1 divides every batch
+        if views == default:  # an absent field counts too
+            others = {"required": [field], "properties": {field: {"enum": [v for v in counts if v != views]}}}
+            rules.append({"if": others, "else": batch_of(views)})
+        else:
+            rules.append(
+                {
+                    "if": {"required": [field], "properties": {field: {"const": views}}},
+                    "then": batch_of(views),
+                }
+            )
+    return rules
+
+
 MAX_REFINE_STEPS = 2000
 """per-forest descent steps after a policy's answer (~0.03 s each at m = 8 on one core in one view,
 0.06-0.08 s in eight)"""
@@ -324,7 +345,13 @@ class PolicyRefineParams(StrictInput):
         description="Descent steps on this forest (0: none; 50 take 3-4 s at m = 8 in eight views, 200 "
         "12-16 s).",
     )
-    batch: Integer = Field(default=32, ge=2, le=256, description="Policy samples per step.")
+    batch: Integer = Field(
+        default=32,
+        ge=2,
+        le=256,
+        description="Policy samples per step, split between the request's `symmetries` views: a "
+        "multiple of them.",
+    )
     learning_rate: FiniteFloat = Field(
         default=1e-3,
         gt=0,
@@ -370,6 +397,15 @@ class ForestSolveInput(StrictInput):
                     "policy",
                     {"required": ["model"], "properties": {"model": {"type": "string"}}},
                     {"properties": {"model": {"type": "null"}, "symmetries": {"const": POLICY_SYMMETRIES}}},
+                ),
+                # _symmetries_with_policy_only's refine.batch (with steps 0 refine keeps its defaults,
+                # whose batch every view count divides)
+                *views_rules(
+                    "symmetries",
+                    POLICY_SYMMETRIES,
+                    lambda views: {
+                        "properties": {"refine": {"properties": {"batch": {"multipleOf": views}}}}
+                    },
                 ),
             ]
         }
@@ -441,7 +477,7 @@ class ForestSolveInput(StrictInput):
         if refine is not None and refine.steps and refine.batch % symmetries:
             raise ValueError(
                 f"refine.batch ({refine.batch}) must be a multiple of symmetries ({symmetries}): "
-                "refinement splits its batch between the views"
+                "refinement splits its batch between the views; change refine.batch or symmetries"
             )
         return symmetries
 

@@ -16,7 +16,7 @@ from pydantic import (
     model_validator,
 )
 
-from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams, Symmetries
+from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams, Symmetries, views_rules
 from schemas.games import Integer, StrictInput
 from schemas.trajectories import MODEL_NAME_PATTERN
 
@@ -36,9 +36,32 @@ GENERATED_TEST_SEEDS = 4
 """the fixed test forests G1–G10 are seeds 1–4 of the kinds (forests.generated.GENERATED)"""
 
 
+def _held_out_cap() -> list[dict[str, Any]]:
+    """JSON Schema for `_held_out`'s cap on validation + len(validation_uploaded): one rule per
+    `validation` count (absent: its default)."""
+
+    def at_most(count: int) -> dict[str, Any]:
+        return {"properties": {"validation_uploaded": {"maxItems": MAX_VALIDATION_FORESTS - count}}}
+
+    default = PolicyForests.model_fields["validation"].default
+    rules = [{"if": {"required": ["validation"]}, "else": at_most(default)}]
+    rules += [
+        {
+            "if": {"required": ["validation"], "properties": {"validation": {"const": count}}},
+            "then": at_most(count),
+        }
+        for count in range(1, MAX_VALIDATION_FORESTS + 1)
+    ]
+    return rules
+
+
 class PolicyForests(StrictInput):
     """The forests a policy trains on: generated ones, drawn from forest families like the presets,
     and/or uploaded ones."""
+
+    model_config = ConfigDict(
+        json_schema_extra=lambda schema: schema.setdefault("allOf", []).extend(_held_out_cap())
+    )
 
     generated: Integer = Field(
         default=200, ge=0, le=MAX_TRAINING_FORESTS, description="Generated training forests."
@@ -118,8 +141,9 @@ DEFAULT_TRAINER: PolicyTrainer = "descent"
 
 
 def _trainer_rules() -> list[dict[str, Any]]:
-    """JSON Schema for `_settings_for_their_trainers` and `_views_share_the_batch`'s first rule: a
-    setting keeps its default unless the trainer (absent: descent) reads it."""
+    """JSON Schema for `_settings_for_their_trainers` and `_views_share_the_batch`: a setting keeps
+    its default unless the trainer (absent: descent) reads it; views for descent only, splitting
+    its batch."""
 
     def trainer_in(trainers: list[str]) -> dict[str, Any]:
         return {"required": ["trainer"], "properties": {"trainer": {"enum": trainers}}}
@@ -128,6 +152,7 @@ def _trainer_rules() -> list[dict[str, Any]]:
         return {"properties": {setting: {"const": value}}}
 
     rules = [{"if": trainer_in(["exact", "optgradfp"]), "then": keeps("symmetries", 1)}]
+    rules += views_rules("symmetries", 1, lambda views: {"properties": {"batch": {"multipleOf": views}}})
     for setting, owners in TRAINER_SETTINGS.items():
         default = PolicyTrainingParams.model_fields[setting].default
         if DEFAULT_TRAINER in owners:  # so an absent trainer reads it

@@ -41,6 +41,9 @@ def verdicts(model: type[BaseModel], document: dict[str, Any]) -> tuple[bool, bo
         ({"trainer": "exact", "memory": 200}, True),  # a default given is not a setting changed
         ({"symmetries": 2, "batch": 64}, True),
         ({"trainer": "exact", "symmetries": 2, "batch": 64}, False),
+        ({"symmetries": 8, "batch": 60}, False),  # the views split the batch
+        ({"symmetries": 4, "batch": 60}, True),
+        ({"batch": 7}, True),  # one view, the default
     ],
 )
 def test_policy_training_settings_belong_to_their_trainers(training: dict[str, Any], valid: bool) -> None:
@@ -54,10 +57,27 @@ def test_policy_training_settings_belong_to_their_trainers(training: dict[str, A
         ({"algorithm": "dlp", "symmetries": 4}, False),
         ({"symmetries": 8}, True),  # the default, spelt out
         ({"symmetries": 1}, False),  # deepfp, the default algorithm
+        ({"algorithm": "policy", "model": "m", "refine": {"steps": 5, "batch": 20}}, False),  # 8 views
+        ({"algorithm": "policy", "model": "m", "symmetries": 4, "refine": {"steps": 5, "batch": 20}}, True),
+        ({"algorithm": "policy", "model": "m", "symmetries": 8, "refine": {"steps": 5, "batch": 36}}, False),
+        ({"algorithm": "policy", "model": "m", "symmetries": 2, "refine": {"steps": 5, "batch": 6}}, True),
     ],
 )
 def test_symmetries_belong_to_the_policy_algorithm(request_: dict[str, Any], valid: bool) -> None:
     assert verdicts(ForestSolveInput, {"forest": FOREST, **request_}) == (valid, valid)
+
+
+@pytest.mark.parametrize(
+    ("validation", "uploaded", "valid"),
+    [(None, 10, True), (None, 11, False), (5, 15, True), (6, 15, False), (0, 20, True), (20, 1, False)],
+)
+def test_the_held_out_cap_is_in_the_document(validation: int | None, uploaded: int, valid: bool) -> None:
+    forests: dict[str, Any] = {
+        "validation_uploaded": [f"00000000-0000-4000-8000-{i:012d}" for i in range(uploaded)]
+    }
+    if validation is not None:
+        forests["validation"] = validation
+    assert verdicts(PolicyTrainInput, {"forests": forests}) == (valid, valid)
 
 
 def test_held_out_uploaded_forests_are_not_trained_on_and_share_the_cap() -> None:

@@ -92,27 +92,9 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "validation_error",
-            "/input/symmetries",
-            r"refine\.batch \(\d+\) must be a multiple of symmetries",
-            "a refinement splits refine.batch between the symmetries views: JSON Schema cannot relate one "
-            "number to another",
-        ),
-        Inexpressible(
-            422,
-            "validation_error",
-            "/input/training",
-            r"batch \(\d+\) must be a multiple of symmetries",
-            "policy.train splits training.batch between training.symmetries views: JSON Schema cannot "
-            "relate one number to another",
-        ),
-        Inexpressible(
-            422,
-            "validation_error",
             "/input/forests/validation_uploaded",
-            "is in uploaded too|held-out forests: at most",
-            "a held-out forest may not also be a training forest, and validation + validation_uploaded "
-            "held-out forests are capped together: JSON Schema cannot compare two arrays, nor add a "
-            "number to an array's length",
+            "is in uploaded too",
+            "a held-out forest may not also be a training forest: JSON Schema cannot compare two arrays",
         ),
         Inexpressible(
             422,
