@@ -216,10 +216,8 @@ class ForestPolicyTrainer:
         mean over forests of n × the grid's hard maximum (an estimate of ε_D under soft capture)."""
         config, game = self.config, self.games[0]  # the constants are the same for every forest
         count, views = forests.shape[0], config.symmetries
-        images = self.images[forests]  # [K, 1, H, W]
-        if views > 1:  # the net answers for each forest's views; the policy is their mixture
-            images = torch.cat([symmetric_views(images[row : row + 1], views)[0] for row in range(count)])
-        mean, deviation = self.defender(images)  # [K·V, m, 2]
+        images = symmetric_views(self.images[forests], views)[0]  # [K·V, 1, H, W]: the net answers
+        mean, deviation = self.defender(images)  # [K·V, m, 2] for each view; the policy is their mixture
         mean, deviation = mean.unflatten(0, (count, views)), deviation.unflatten(0, (count, views))
         noise = torch.randn(  # the views take turns in the batch, as in `policy_strategy`
             count, config.batch // views, views, *mean.shape[2:], generator=self.generator, dtype=mean.dtype
@@ -335,8 +333,9 @@ def turned_back(angle: Tensor, keys: list[tuple[int, bool]]) -> Tensor:
 
 
 def symmetric_views(image: Tensor, count: int) -> tuple[Tensor, list[tuple[int, bool]]]:
-    """The forest image [1, 1, H, W] seen under `count` of the square's symmetries -> ([count, 1, H,
-    W], each view's (quarter turns k, mirrored)): view = rotate_k(mirror(image)), the mirror taking y
+    """Forest images [K, 1, H, W] seen under `count` of the square's symmetries -> ([K·count, 1, H,
+    W], each forest's views in turn; each view's (quarter turns k, mirrored)): view =
+    rotate_k(mirror(image)), the mirror taking y
     to -y and each quarter turn counter-clockwise. The game is the same in every view (its disk, its
     constants), so a strategy for a view, turned back, is one for the forest; the pixel grid is
     symmetric, so every view is an exact permutation of the image's pixels."""
@@ -345,7 +344,7 @@ def symmetric_views(image: Tensor, count: int) -> tuple[Tensor, list[tuple[int, 
     for k, mirrored in keys:
         view = torch.flip(image, dims=(2,)) if mirrored else image  # rows run from y = +1 down
         views.append(torch.rot90(view, k, dims=(2, 3)))  # row -> column: counter-clockwise in the plane
-    return torch.cat(views), keys
+    return torch.stack(views, 1).flatten(0, 1), keys
 
 
 @torch.no_grad()

@@ -223,6 +223,9 @@ def test_each_symmetric_view_is_the_image_of_the_forest_turned_and_mirrored(coun
     for view, (quarter_turns, mirrored) in zip(views, keys, strict=True):
         moved = Forest(turned(forest.points, quarter_turns, mirrored), forest.weights)
         assert torch.equal(view[None], forest_image(moved)), (quarter_turns, mirrored)
+    other = Forest(points.flip(0) * 0.9, forest.weights)  # a batch: each forest's views in turn
+    batch, _ = symmetric_views(torch.cat([forest_image(forest), forest_image(other)]), count)
+    assert torch.equal(batch, torch.cat([views, symmetric_views(forest_image(other), count)[0]]))
     with pytest.raises(ValueError, match="symmetries"):
         symmetric_views(forest_image(forest), 3)
 
