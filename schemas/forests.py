@@ -318,12 +318,7 @@ def views_rules(field: str, default: int, batch_of: Callable[[int], dict[str, An
             others = {"required": [field], "properties": {field: {"enum": [v for v in counts if v != views]}}}
             rules.append({"if": others, "else": batch_of(views)})
         else:
-            rules.append(
-                {
-                    "if": {"required": [field], "properties": {field: {"const": views}}},
-                    "then": batch_of(views),
-                }
-            )
+            rules.append(when(field, views, batch_of(views)))
     return rules
 
 

@@ -52,7 +52,7 @@ class StrictInput(BaseModel):
 
 
 def when(
-    field: str, value: str, then: dict[str, Any], otherwise: dict[str, Any] | None = None
+    field: str, value: str | int, then: dict[str, Any], otherwise: dict[str, Any] | None = None
 ) -> dict[str, Any]:
     """JSON Schema for `if field == value then ... else ...` (an absent field takes the `else`),
     to state in the document the rules that a model's validators check across fields."""

@@ -17,7 +17,7 @@ from pydantic import (
 )
 
 from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams, Symmetries, views_rules
-from schemas.games import Integer, StrictInput
+from schemas.games import Integer, StrictInput, when
 from schemas.trajectories import MODEL_NAME_PATTERN
 
 ForestKind = Literal["clusters", "polygons", "ring", "strips"]
@@ -45,13 +45,7 @@ def _held_out_cap() -> list[dict[str, Any]]:
 
     default = PolicyForests.model_fields["validation"].default
     rules = [{"if": {"required": ["validation"]}, "else": at_most(default)}]
-    rules += [
-        {
-            "if": {"required": ["validation"], "properties": {"validation": {"const": count}}},
-            "then": at_most(count),
-        }
-        for count in range(1, MAX_VALIDATION_FORESTS + 1)
-    ]
+    rules += [when("validation", count, at_most(count)) for count in range(1, MAX_VALIDATION_FORESTS + 1)]
     return rules
 
 
@@ -126,6 +120,7 @@ class PolicyForests(StrictInput):
 
 
 TRAINER_SETTINGS: dict[str, tuple[str, ...]] = {
+    "symmetries": ("descent",),
     "samples": ("exact", "optgradfp"),
     "memory": ("exact", "optgradfp"),
     "response_samples": ("exact",),
@@ -142,8 +137,7 @@ DEFAULT_TRAINER: PolicyTrainer = "descent"
 
 def _trainer_rules() -> list[dict[str, Any]]:
     """JSON Schema for `_settings_for_their_trainers` and `_views_share_the_batch`: a setting keeps
-    its default unless the trainer (absent: descent) reads it; views for descent only, splitting
-    its batch."""
+    its default unless the trainer (absent: descent) reads it; the views split the batch."""
 
     def trainer_in(trainers: list[str]) -> dict[str, Any]:
         return {"required": ["trainer"], "properties": {"trainer": {"enum": trainers}}}
@@ -151,8 +145,7 @@ def _trainer_rules() -> list[dict[str, Any]]:
     def keeps(setting: str, value: object) -> dict[str, Any]:
         return {"properties": {setting: {"const": value}}}
 
-    rules = [{"if": trainer_in(["exact", "optgradfp"]), "then": keeps("symmetries", 1)}]
-    rules += views_rules("symmetries", 1, lambda views: {"properties": {"batch": {"multipleOf": views}}})
+    rules = views_rules("symmetries", 1, lambda views: {"properties": {"batch": {"multipleOf": views}}})
     for setting, owners in TRAINER_SETTINGS.items():
         default = PolicyTrainingParams.model_fields[setting].default
         if DEFAULT_TRAINER in owners:  # so an absent trainer reads it
@@ -252,8 +245,6 @@ class PolicyTrainingParams(StrictInput):
 
     @model_validator(mode="after")
     def _views_share_the_batch(self) -> PolicyTrainingParams:
-        if self.symmetries > 1 and self.trainer != "descent":
-            raise ValueError("symmetries > 1 is for the 'descent' trainer only")
         if self.batch % self.symmetries:
             raise ValueError(
                 f"batch ({self.batch}) must be a multiple of symmetries ({self.symmetries}): the views "
