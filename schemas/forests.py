@@ -337,8 +337,8 @@ class PolicyRefineParams(StrictInput):
         default=0,
         ge=0,
         le=MAX_REFINE_STEPS,
-        description="Descent steps on this forest (0: none; 50 take 3-4 s at m = 8 in eight views, 200 "
-        "12-16 s).",
+        description="Descent steps on this forest (0: none; at m = 8 in eight views a step took "
+        "0.06-0.08 s on one core, 50 steps 2.9-4.0 s).",
     )
     batch: Integer = Field(
         default=32,
