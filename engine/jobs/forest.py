@@ -688,8 +688,9 @@ def refine_policy(
     """`params.refine.steps` steps of exploitability descent on this forest alone, from a copy of the
     policy's net -> (the refined net, forest_output's iterations, stop_reason and convergence). The
     descent runs on the mixture of the net's answers for `params.symmetries` views of the forest, the
-    strategy it then answers with: at m = 8 on held-out forests, 50 steps on eight views reach 0.77×
-    the ε_D of 50 steps on the forest as it lies, 0.91× that of 100 (BENCHMARKS). The convergence
+    strategy it then answers with, so the refined net learns what it will serve (BENCHMARKS: at m = 8,
+    50 steps on eight views reach 0.77× the one-view ε_D on the held-out forests they were chosen on,
+    0.99× on twelve never used). The convergence
     picture is saved as the other iterative solvers' is."""
     settings = params.refine
     config = PolicyTrainingConfig(
