@@ -17,7 +17,7 @@ from pydantic import (
 )
 
 from schemas.forests import MAX_DEEPFP_RESOURCES, ForestId, ForestParams, Symmetries, views_rules
-from schemas.games import Integer, StrictInput, when
+from schemas.games import Integer, StrictInput, when, when_given
 from schemas.trajectories import MODEL_NAME_PATTERN
 
 ForestKind = Literal["clusters", "polygons", "ring", "strips"]
@@ -253,7 +253,23 @@ class PolicyTrainingParams(StrictInput):
         return self
 
 
+FRESH_NET_SETTINGS = ("initial_deviation",)
+"""`training` settings that shape a fresh net only: with `init_model` they are a 422, not ignored
+(its `pool` the API checks at submit against the start's net, which it must match)"""
+
+
+def _fresh_net_rules() -> list[dict[str, Any]]:
+    """JSON Schema for `_fresh_net_settings`: with `init_model` given, they keep their defaults."""
+    defaults = PolicyTrainingParams.model_fields
+    kept = {setting: {"const": defaults[setting].default} for setting in FRESH_NET_SETTINGS}
+    return [when_given("init_model", "string", {"properties": {"training": {"properties": kept}}}, {})]
+
+
 class PolicyTrainInput(StrictInput):
+    model_config = ConfigDict(
+        json_schema_extra=lambda schema: schema.setdefault("allOf", []).extend(_fresh_net_rules())
+    )
+
     name: Annotated[str, Field(pattern=MODEL_NAME_PATTERN)] | None = Field(
         default=None, description="Register the policy under this name (default: derived from the job id)."
     )
@@ -268,8 +284,23 @@ class PolicyTrainInput(StrictInput):
         default=None,
         description="Start from this forest policy's weights instead of a fresh net (fine-tuning, e.g. a "
         "shipped policy on your own forests). It must be for the same guards, lumberjacks and game "
-        "constants; its net's pool replaces training.pool, and initial_deviation does not apply.",
+        "constants. Its net brings its pooling and deviations: training.pool, if given, must be its pool, "
+        "and training.initial_deviation may not be given.",
     )
+
+    @field_validator("init_model")
+    @classmethod
+    def _fresh_net_settings(cls, init_model: str | None, info: ValidationInfo) -> str | None:
+        training = info.data.get("training")
+        if init_model is None or training is None:
+            return init_model
+        for setting in FRESH_NET_SETTINGS:
+            if getattr(training, setting) != PolicyTrainingParams.model_fields[setting].default:
+                raise ValueError(
+                    f"training.{setting} shapes a fresh net; init_model {init_model!r} starts from its own "
+                    "weights, so leave it out"
+                )
+        return init_model
 
     @model_validator(mode="after")
     def _bounded(self) -> PolicyTrainInput:

@@ -102,11 +102,12 @@ class NullContext:
         pass
 
 
-def scaled(report: ProgressReport, share: float) -> ProgressReport:
-    """`report` with fractions mapped into [0, share]: the loop's part of a job that has more to do."""
+def scaled(report: ProgressReport, share: float, start: float = 0.0) -> ProgressReport:
+    """`report` with fractions mapped into [start, start + share]: one part of a job that has more
+    to do."""
 
     def scaled_report(fraction: float, message: str, metrics: dict[str, float]) -> None:
-        report(fraction * share, message, metrics)
+        report(start + fraction * share, message, metrics)
 
     return scaled_report
 

@@ -9,7 +9,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import asdict
 
 from engine.games.forest import Forest
-from engine.jobs.context import JobCanceledError, JobContext, run_with_context, scaled
+from engine.jobs.context import JobCanceledError, JobContext, ProgressReport, run_with_context, scaled
 from engine.jobs.forest import (
     curve_series,
     descent_panel,
@@ -67,21 +67,44 @@ def held_out_forests(params: PolicyTrainInput, context: JobContext) -> list[tupl
     return [*generated, *uploaded]
 
 
+def ring_scores(
+    held_out: list[tuple[str, Forest]],
+    params: PolicyTrainInput,
+    context: JobContext,
+    report: ProgressReport | None = None,
+) -> dict[str, float]:
+    """label -> ε_D of the best of 20 ring strategies on each held-out forest. The ring does not
+    depend on the policy, so `train_policy` scores it before training: the ring search is most of
+    the held-out cost (26-34 s per forest at m = 8, against about a second for the policy's own
+    score), and after the loop only the deadline's reserve is left (engine.jobs.context)."""
+    report = report or context.progress
+    rings: dict[str, float] = {}
+    for index, (label, forest) in enumerate(held_out):
+        if context.should_stop():
+            raise JobCanceledError("canceled while scoring the ring baselines of the held-out forests")
+        report(index / len(held_out), f"best ring on held-out {label}", {})
+        game = forest_game(forest, params.guards, params.lumberjacks, params.params)
+        rings[label] = best_ring(game, samples=RING_SAMPLES, seed=params.params.seed)[0]
+    return rings
+
+
 def held_out_scores(
     net: ForestCNN,
     params: PolicyTrainInput,
     context: JobContext,
     rings: dict[str, float] | None = None,
     held_out: list[tuple[str, Forest]] | None = None,
+    report: ProgressReport | None = None,
 ) -> list[PolicyValidation]:
     """The policy's exact ε_D beside the best ring's on the held-out forests (`held_out`, else
-    `held_out_forests`; `rings`: the ring's scores already known). The policy answers as
-    `forest.solve` does by default, for `POLICY_SYMMETRIES` views of each forest."""
+    `held_out_forests`; `rings`: the ring's scores already known, the rest are searched here). The
+    policy answers as `forest.solve` does by default, for `POLICY_SYMMETRIES` views of each forest."""
+    report = report or context.progress
     rows: list[PolicyValidation] = []
     held_out = held_out_forests(params, context) if held_out is None else held_out
     count = len(held_out)
     for index, (label, forest) in enumerate(held_out):
-        context.progress(0.9 + 0.09 * index / max(count, 1), f"scoring on held-out {label}", {})
+        report(index / max(count, 1), f"scoring the policy on held-out {label}", {})
         game = forest_game(forest, params.guards, params.lumberjacks, params.params)
         strategy = policy_strategy(net, game, params.params.samples, params.params.seed, POLICY_SYMMETRIES)
         epsilon = exploitability(game, strategy, should_stop=context.should_stop).total
@@ -121,6 +144,9 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     forests = [forest for _, forest in generated_forests(sources.kinds, sources.seed, sources.generated)]
     forests += [forest_from_data(context.forest(forest_id)) for forest_id in sources.uploaded]
     held_out = held_out_forests(params, context)
+    # progress: the training forests to 0.05, the held-out rings to 0.15, training to 0.95
+    ring_share = 0.1 if held_out else 0.0
+    train_from = 0.05 + ring_share
     games = []
     for index, forest in enumerate(forests):
         games.append(
@@ -132,6 +158,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
             context.progress(
                 0.05 * (index + 1) / total, f"prepared {index + 1} of {total} training forests", {}
             )
+    rings = ring_scores(held_out, params, context, scaled(context.progress, ring_share, 0.05))
     settings = params.training
     config = PolicyTrainingConfig(
         guards=params.guards,
@@ -153,9 +180,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     )
     trainer = ForestPolicyTrainer(games, config, should_stop=context.should_stop, defender=start)
     started = time.monotonic()
-    report = scaled(
-        lambda fraction, message, metrics: context.progress(0.05 + fraction, message, metrics), 0.85
-    )
+    report = scaled(context.progress, 0.95 - train_from, train_from)
     result = run_with_context(
         trainer,
         Budget(max_iterations=config.episodes, max_seconds=settings.max_seconds),
@@ -167,7 +192,9 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     meta = {"guards": params.guards, "lumberjacks": params.lumberjacks, "game": game_constants(params.params)}
     checkpoint = policy_checkpoint(trainer.defender, params.guards, meta)
     served = load_policy(checkpoint)[0]  # scored as stored (float16 weights), so as it will answer
-    validation = held_out_scores(served, params, context, held_out=held_out)
+    validation = held_out_scores(
+        served, params, context, rings, held_out, scaled(context.progress, 0.04, 0.95)
+    )
     name = params.name or f"forest-policy-m{params.guards}-n{params.lumberjacks}-{context.job_id[:8]}"
     policy_epsilon = _mean([row.exploitability for row in validation])
     ring_epsilon = _mean([row.ring_exploitability for row in validation])

@@ -276,6 +276,15 @@ def _check_policy_fits(validated: ForestSolveInput | PolicyTrainInput, info: Mod
         if asked is not None and abs(asked - trained_value) > 1e-9 * max(1.0, abs(trained_value)):
             message = f"{info.name!r} was trained for params.{constant} = {trained_value:g}, not {asked:g}"
             raise _model_problem(f"params/{constant}", message, "policy_mismatch")
+    if isinstance(validated, PolicyTrainInput) and "pool" in validated.training.model_fields_set:
+        # init_model's net brings its pooling; a pool asked for that it lacks would be ignored
+        trained_pool = info.config.get("pool")
+        if trained_pool is not None and validated.training.pool != trained_pool:
+            message = (
+                f"{info.name!r}'s net pools by {trained_pool}, and training goes on with its net: "
+                f"leave training.pool out or set it to {trained_pool}"
+            )
+            raise _model_problem("training/pool", message, "policy_mismatch")
 
 
 async def _respond(store: JobStore, job: Job, owner: str, wait_s: float) -> Response:

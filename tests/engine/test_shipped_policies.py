@@ -191,14 +191,14 @@ def test_policy_training_goes_on_from_a_registered_policy() -> None:
         "name": "m1-tuned",
         "init_model": "forest-policy-m1",
         "forests": {"generated": 2, "validation": 1},
-        "training": {"episodes": 1, "forests_per_episode": 1, "learning_rate": 1e-9, "pool": 1},
+        "training": {"episodes": 1, "forests_per_episode": 1, "learning_rate": 1e-9},
     }
     output = train_policy(PolicyTrainInput.model_validate(tuning), context)
     assert output.episodes == 1 and "from forest-policy-m1" in context.models["m1-tuned"][1]["dataset"]
     shipped_checkpoint = context.model_checkpoint("forest-policy-m1")
     assert shipped_checkpoint is not None
     shipped, tuned = load_policy(shipped_checkpoint)[0], load_policy(context.models["m1-tuned"][0])[0]
-    assert tuned.pool == shipped.pool == 3  # the start's net, whatever training.pool says
+    assert tuned.pool == shipped.pool == 3  # the start's net, not a fresh one's default
     image = forest_image(next(generated_forests(GENERATED_KINDS, UNSEEN_SEED, 1))[1])
     fresh = seeded(lambda: ForestCNN(1, shipped.pool), 0).widen(1.0)
     with torch.no_grad():
@@ -221,15 +221,20 @@ class DeletesAForestWhileTraining(NullContext):
     def __init__(self, forests: dict[str, ForestData], doomed: str) -> None:
         super().__init__(forests)
         self.doomed = doomed
+        self.messages: list[tuple[float, str]] = []
 
     def progress(self, fraction: float, message: str, metrics: dict[str, float]) -> None:
+        self.messages.append((fraction, message))
         if "episode" in message:
             self.forests.pop(self.doomed, None)
 
 
-def test_a_held_out_uploaded_forest_deleted_during_training_costs_nothing() -> None:
+def test_held_out_forests_are_read_and_their_rings_searched_before_training() -> None:
     """`validation_uploaded` forests are read before training, as the training forests are, so the
-    policy is still scored on that forest and registered; read after training, the job would fail."""
+    policy is still scored on one deleted during training and registered; read after training, the
+    job would fail. The ring search, most of the held-out cost and independent of the policy, runs
+    before training too: a run that trains up to its job's deadline has only the policy's own exact
+    scores left for the reserve after it (engine.jobs.context), not 20 rings per forest."""
     forest_id = "00000000-0000-4000-8000-000000000002"
     data = ForestData("preset", PRESET_TREES, density=generated_density("strips", UNSEEN_SEED))
     context = DeletesAForestWhileTraining({forest_id: data}, forest_id)
@@ -247,3 +252,10 @@ def test_a_held_out_uploaded_forest_deleted_during_training_costs_nothing() -> N
     assert context.models["held-out-mine"][1]["metrics"][f"validation:uploaded:{forest_id}"][
         "exploitability"
     ] == (row.exploitability)
+    messages = [message for _, message in context.messages]
+    rings = [index for index, message in enumerate(messages) if message.startswith("best ring")]
+    episodes = [index for index, message in enumerate(messages) if message.startswith("episode")]
+    assert len(rings) == 1 and episodes and rings[0] < episodes[0]
+    assert [message[:18] for message in messages[episodes[-1] + 1 :]] == ["scoring the policy"]
+    fractions = [fraction for fraction, _ in context.messages]
+    assert fractions == sorted(fractions) and fractions[0] >= 0 and fractions[-1] < 1

@@ -1,6 +1,6 @@
 """The forest-policy inputs' JSON Schema states the cross-field rules it can, and agrees with the
 validators on them: settings only another trainer reads, views for the descent trainer only, and
-`symmetries` for `algorithm: "policy"` only."""
+`symmetries` for `algorithm: "policy"` only, and no fresh net's settings with `init_model`."""
 
 from __future__ import annotations
 
@@ -48,6 +48,20 @@ def verdicts(model: type[BaseModel], document: dict[str, Any]) -> tuple[bool, bo
 )
 def test_policy_training_settings_belong_to_their_trainers(training: dict[str, Any], valid: bool) -> None:
     assert verdicts(PolicyTrainInput, {"training": training}) == (valid, valid)
+
+
+@pytest.mark.parametrize(
+    ("request_", "valid"),
+    [
+        ({"init_model": "m", "training": {"initial_deviation": 1.7}}, False),  # a fresh net's only
+        ({"init_model": "m", "training": {"initial_deviation": 1.0}}, True),  # the default, spelt out
+        ({"init_model": "m", "training": {"pool": 1}}, True),  # checked at submit, against m's net
+        ({"training": {"initial_deviation": 1.7}}, True),
+        ({"init_model": None, "training": {"initial_deviation": 1.7}}, True),
+    ],
+)
+def test_a_start_from_a_policy_takes_no_fresh_net_settings(request_: dict[str, Any], valid: bool) -> None:
+    assert verdicts(PolicyTrainInput, request_) == (valid, valid)
 
 
 @pytest.mark.parametrize(

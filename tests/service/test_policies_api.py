@@ -134,9 +134,17 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
             "/input/params/guard_radius",
             "policy_mismatch",
         ),
+        (
+            {"init_model": "tiny-policy-2", "training": {**TINY["training"], "pool": 1}},
+            "/input/training/pool",
+            "policy_mismatch",
+        ),
     ]:
         problem = assert_problem(submit(stack, "policy.train", {**TINY, **body}), 422, pointer)
         assert problem["code"] == code, problem
+    fresh_net_only = {**TINY["training"], "initial_deviation": 1.7}
+    body = {**TINY, "init_model": "tiny-policy-2", "training": fresh_net_only}
+    assert_problem(submit(stack, "policy.train", body), 422, "/input/init_model")
     tuned = client.train_policy(name="tiny-policy-3", init_model="tiny-policy-2", timeout=300, **TINY)
     assert tuned["episodes"] == 3
     tuned_info = {model.name: model for model in client.models.list()}["tiny-policy-3"]
