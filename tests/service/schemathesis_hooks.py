@@ -106,9 +106,10 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "policy_mismatch",
-            r"/input/(guards|lumberjacks|params/\w+)",
-            "was trained for",
-            "a forest policy answers only the m, n and constants it was trained for: registry state",
+            r"/input/(guards|lumberjacks|params/\w+|training/pool)",
+            "was trained for|pools by",
+            "a forest policy answers only the m, n and constants it was trained for, and goes on training "
+            "with its own net's pooling: registry state",
         ),
         Inexpressible(
             422,
