@@ -95,21 +95,29 @@ def test_a_refined_policy_solve_sends_its_steps_and_shows_the_answer(page, stack
     page.wait_for_function(
         "document.querySelector('[data-for=\"/input/refine/steps\"]').textContent.includes('2000')"
     )
-    page.fill("#forest-refine", "20")
-    page.click("#forest-submit")
-    page.wait_for_selector("#forest-result:not([hidden])", timeout=600_000)
-    jobs = httpx.get(f"{stack.url}/v1/jobs", params={"type": "forest.solve", "limit": 1}).json()["data"]
-    job = httpx.get(f"{stack.url}/v1/jobs/{jobs[0]['id']}").json()
-    assert job["input"]["refine"]["steps"] == 20 and job["output"]["iterations"] == 20
-    shown = page.inner_text("dd[data-key=exploitability]")
-    assert float(shown) == pytest.approx(job["output"]["exploitability"], rel=1e-4)
-    before = page.inner_text("dd[data-key=unrefined]")
-    assert float(before) == pytest.approx(job["output"]["unrefined_exploitability"], rel=1e-4)
-    if job["output"]["refinement_kept"]:  # the answer is the refined strategy: no second row for it
-        assert page.query_selector("dd[data-key=refined]") is None
-    else:
-        refined = page.inner_text("dd[data-key=refined]")
-        assert float(refined) == pytest.approx(job["output"]["refined_exploitability"], rel=1e-4)
+    # On F1 (the preset the page uploads first) 20 steps lower the m = 1 policy's ε_D and 2 raise
+    # it (130.5 -> 128.9 and 143.2, measured): the page shows both outcomes.
+    for steps, kept in ((20, True), (2, False)):
+        page.fill("#forest-refine", str(steps))
+        page.click("#forest-submit")
+        page.wait_for_selector("#forest-result:not([hidden])", timeout=600_000)
+        jobs = httpx.get(f"{stack.url}/v1/jobs", params={"type": "forest.solve", "limit": 1}).json()["data"]
+        job = httpx.get(f"{stack.url}/v1/jobs/{jobs[0]['id']}").json()
+        output = job["output"]
+        assert job["input"]["refine"]["steps"] == steps and output["iterations"] == steps
+        assert output["refinement_kept"] is kept, output  # the premise
+        shown = page.inner_text("dd[data-key=exploitability]")
+        assert float(shown) == pytest.approx(output["exploitability"], rel=1e-4)
+        before = page.inner_text("dd[data-key=unrefined]")
+        assert float(before) == pytest.approx(output["unrefined_exploitability"], rel=1e-4)
+        if kept:  # the answer is the refined strategy: no second row for it
+            assert page.query_selector("dd[data-key=refined]") is None
+            assert float(shown) < float(before)
+        else:  # the policy's own answer, and the refined strategy's worse ε_D beside it
+            refined = page.inner_text("dd[data-key=refined]")
+            assert float(refined) == pytest.approx(output["refined_exploitability"], rel=1e-4)
+            assert float(shown) == pytest.approx(float(before), rel=1e-4) and float(refined) > float(before)
+            assert "not kept" in page.inner_text("#forest-result")
 
 
 def test_a_bad_upload_shows_the_apis_error(page, stack: Stack) -> None:  # type: ignore[no-untyped-def]
