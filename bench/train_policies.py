@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from engine.jobs import NullContext  # noqa: E402
 from engine.jobs.policy import held_out_scores, train_policy, validation_metrics  # noqa: E402
 from engine.solvers.forest_policy import load_policy  # noqa: E402
-from schemas.policies import PolicyTrainInput  # noqa: E402
+from schemas.policies import FRESH_NET_SETTINGS, PolicyTrainInput  # noqa: E402
 
 BASES: dict[str, dict[str, Any]] = {
     "forest-policy-m1": {
@@ -81,7 +81,13 @@ def main() -> None:
     parser.add_argument("names", nargs="+", choices=sorted(SHIPPED))
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=ROOT / "models")
-    parser.add_argument("--training", type=json.loads, default={}, help="overrides of the training block")
+    parser.add_argument(
+        "--training",
+        type=json.loads,
+        default={},
+        help="overrides of the training block (of both stages of a two-stage recipe, but for a fresh "
+        "net's settings, FRESH_NET_SETTINGS, which go to its base only)",
+    )
     parser.add_argument("--rescore", action="store_true", help="score the policies in --out again")
     parser.add_argument(
         "--base-from",
@@ -94,20 +100,38 @@ def main() -> None:
     manifest_path = args.out / "policies.json"
     for name in args.names:
         recipe = {key: value for key, value in SHIPPED[name].items() if key != "base"}
+        two_stage = "base" in SHIPPED[name]
+        # a second stage starts from its base's net: a fresh net's settings are the base's to take
+        overrides = {
+            key: value
+            for key, value in args.training.items()
+            if not (two_stage and key in FRESH_NET_SETTINGS)
+        }
         request = PolicyTrainInput.model_validate(
-            {**recipe, "name": name, "training": {**recipe["training"], **args.training}}
+            {
+                **recipe,
+                "name": name,
+                "training": {**recipe["training"], **overrides},
+                **({"init_model": f"{name}-base"} if two_stage else {}),
+            }
         )
         if args.rescore:
             rescore(name, request, manifest_path)
             continue
         context = NullContext()
         started = time.perf_counter()
-        if "base" in SHIPPED[name]:
-            request = request.model_copy(update={"init_model": f"{name}-base"})
+        if two_stage:
             if args.base_from:
                 context.register_model(f"{name}-base", args.base_from.read_bytes(), {})
             else:
-                base = PolicyTrainInput.model_validate({**SHIPPED[name]["base"], "name": f"{name}-base"})
+                base_recipe = SHIPPED[name]["base"]
+                base = PolicyTrainInput.model_validate(
+                    {
+                        **base_recipe,
+                        "name": f"{name}-base",
+                        "training": {**base_recipe["training"], **args.training},
+                    }
+                )
                 base_output = train_policy(base, context)
                 print(
                     f"{name}-base: {base_output.episodes} episodes in {base_output.train_seconds:.0f} s; "

@@ -285,7 +285,7 @@ class PolicyTrainInput(StrictInput):
         description="Start from this forest policy's weights instead of a fresh net (fine-tuning, e.g. a "
         "shipped policy on your own forests). It must be for the same guards, lumberjacks and game "
         "constants. Its net brings its pooling and deviations: training.pool, if given, must be its pool, "
-        "and training.initial_deviation may not be given.",
+        "and training.initial_deviation must keep its default.",
     )
 
     @field_validator("init_model")

@@ -8,7 +8,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict
 
-from engine.games.forest import Forest
+from engine.games.forest import Forest, ForestGame
 from engine.jobs.context import JobCanceledError, JobContext, ProgressReport, run_with_context, scaled
 from engine.jobs.forest import (
     curve_series,
@@ -67,24 +67,34 @@ def held_out_forests(params: PolicyTrainInput, context: JobContext) -> list[tupl
     return [*generated, *uploaded]
 
 
+HeldOut = list[tuple[str, ForestGame]]
+"""the held-out forests' games on the evaluator's own grid, labelled as `held_out_forests`"""
+
+
+def held_out_games(params: PolicyTrainInput, context: JobContext) -> HeldOut:
+    return [
+        (label, forest_game(forest, params.guards, params.lumberjacks, params.params))
+        for label, forest in held_out_forests(params, context)
+    ]
+
+
 def ring_scores(
-    held_out: list[tuple[str, Forest]],
-    params: PolicyTrainInput,
-    context: JobContext,
-    report: ProgressReport | None = None,
+    held_out: HeldOut, params: PolicyTrainInput, context: JobContext, report: ProgressReport | None = None
 ) -> dict[str, float]:
     """label -> ε_D of the best of 20 ring strategies on each held-out forest. The ring does not
     depend on the policy, so `train_policy` scores it before training: the ring search is most of
-    the held-out cost (26-34 s per forest at m = 8, against about a second for the policy's own
-    score), and after the loop only the deadline's reserve is left (engine.jobs.context)."""
+    the held-out cost (30-40 s per forest at m = 8, 56 s at m = n = 16, against a second or two for
+    the policy's own score), and after the training loop only the deadline's reserve is left
+    (engine.jobs.context)."""
     report = report or context.progress
     rings: dict[str, float] = {}
-    for index, (label, forest) in enumerate(held_out):
+    for index, (label, game) in enumerate(held_out):
         if context.should_stop():
             raise JobCanceledError("canceled while scoring the ring baselines of the held-out forests")
         report(index / len(held_out), f"best ring on held-out {label}", {})
-        game = forest_game(forest, params.guards, params.lumberjacks, params.params)
-        rings[label] = best_ring(game, samples=RING_SAMPLES, seed=params.params.seed)[0]
+        rings[label] = best_ring(
+            game, samples=RING_SAMPLES, seed=params.params.seed, should_stop=context.should_stop
+        )[0]
     return rings
 
 
@@ -93,26 +103,23 @@ def held_out_scores(
     params: PolicyTrainInput,
     context: JobContext,
     rings: dict[str, float] | None = None,
-    held_out: list[tuple[str, Forest]] | None = None,
+    held_out: HeldOut | None = None,
     report: ProgressReport | None = None,
 ) -> list[PolicyValidation]:
     """The policy's exact ε_D beside the best ring's on the held-out forests (`held_out`, else
-    `held_out_forests`; `rings`: the ring's scores already known, the rest are searched here). The
+    `held_out_games`; `rings`: the ring's scores already known, the rest are searched here). The
     policy answers as `forest.solve` does by default, for `POLICY_SYMMETRIES` views of each forest."""
     report = report or context.progress
+    held_out = held_out_games(params, context) if held_out is None else held_out
+    missing = [(label, game) for label, game in held_out if label not in (rings or {})]
+    rings = {**(rings or {}), **ring_scores(missing, params, context, scaled(report, 0.5))}
+    share = 0.5 if missing else 0.0
     rows: list[PolicyValidation] = []
-    held_out = held_out_forests(params, context) if held_out is None else held_out
-    count = len(held_out)
-    for index, (label, forest) in enumerate(held_out):
-        report(index / max(count, 1), f"scoring the policy on held-out {label}", {})
-        game = forest_game(forest, params.guards, params.lumberjacks, params.params)
+    for index, (label, game) in enumerate(held_out):
+        report(share + (1 - share) * index / len(held_out), f"scoring the policy on held-out {label}", {})
         strategy = policy_strategy(net, game, params.params.samples, params.params.seed, POLICY_SYMMETRIES)
         epsilon = exploitability(game, strategy, should_stop=context.should_stop).total
-        known = (rings or {}).get(label)
-        ring = (
-            known if known is not None else best_ring(game, samples=RING_SAMPLES, seed=params.params.seed)[0]
-        )
-        rows.append(PolicyValidation(forest=label, exploitability=epsilon, ring_exploitability=ring))
+        rows.append(PolicyValidation(forest=label, exploitability=epsilon, ring_exploitability=rings[label]))
     return rows
 
 
@@ -143,7 +150,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
     total = sources.generated + len(sources.uploaded)
     forests = [forest for _, forest in generated_forests(sources.kinds, sources.seed, sources.generated)]
     forests += [forest_from_data(context.forest(forest_id)) for forest_id in sources.uploaded]
-    held_out = held_out_forests(params, context)
+    held_out = held_out_games(params, context)
     # progress: the training forests to 0.05, the held-out rings to 0.15, training to 0.95
     ring_share = 0.1 if held_out else 0.0
     train_from = 0.05 + ring_share
@@ -158,7 +165,6 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
             context.progress(
                 0.05 * (index + 1) / total, f"prepared {index + 1} of {total} training forests", {}
             )
-    rings = ring_scores(held_out, params, context, scaled(context.progress, ring_share, 0.05))
     settings = params.training
     config = PolicyTrainingConfig(
         guards=params.guards,
@@ -179,6 +185,7 @@ def train_policy(params: PolicyTrainInput, context: JobContext) -> PolicyTrainOu
         seed=params.params.seed,
     )
     trainer = ForestPolicyTrainer(games, config, should_stop=context.should_stop, defender=start)
+    rings = ring_scores(held_out, params, context, scaled(context.progress, ring_share, 0.05))
     started = time.monotonic()
     report = scaled(context.progress, 0.95 - train_from, train_from)
     result = run_with_context(

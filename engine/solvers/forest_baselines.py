@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 from engine.games.forest import TWO_PI, ForestGame
-from engine.solvers.forest_exploitability import exploitability
+from engine.solvers.forest_exploitability import StopCheck, exploitability
 
 RADIUS_GRID = torch.arange(1, 21, dtype=torch.float64) * 0.05
 
@@ -24,9 +24,10 @@ def ring_strategy(radii: Tensor, samples: int, generator: torch.Generator) -> Te
 
 
 def best_ring(
-    game: ForestGame, candidates: int = 20, samples: int = 2000, seed: int = 0
+    game: ForestGame, candidates: int = 20, samples: int = 2000, seed: int = 0, should_stop: StopCheck = None
 ) -> tuple[float, Tensor]:
-    """(ε_D, radii [m]) of the best of `candidates` random ring strategies, on `samples` samples."""
+    """(ε_D, radii [m]) of the best of `candidates` random ring strategies, on `samples` samples
+    (`should_stop`: the exact evaluator's cancellation check)."""
     generator = torch.Generator().manual_seed(seed)
     if game.guards == 1:
         radii_sets = RADIUS_GRID.reshape(-1, 1)
@@ -36,7 +37,8 @@ def best_ring(
         ]
     best_epsilon, best_radii = float("inf"), radii_sets[0]
     for radii in radii_sets:
-        epsilon = exploitability(game, ring_strategy(radii, samples, generator)).total
+        strategy = ring_strategy(radii, samples, generator)
+        epsilon = exploitability(game, strategy, should_stop=should_stop).total
         if epsilon < best_epsilon:
             best_epsilon, best_radii = epsilon, radii
     return best_epsilon, best_radii

@@ -144,8 +144,11 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
         assert problem["code"] == code, problem
     fresh_net_only = {**TINY["training"], "initial_deviation": 1.7}
     body = {**TINY, "init_model": "tiny-policy-2", "training": fresh_net_only}
-    assert_problem(submit(stack, "policy.train", body), 422, "/input/init_model")
-    tuned = client.train_policy(name="tiny-policy-3", init_model="tiny-policy-2", timeout=300, **TINY)
+    problem = assert_problem(submit(stack, "policy.train", body), 422, "/input/init_model")
+    assert problem["code"] == "validation_error", problem
+    assert "initial_deviation" in problem["errors"][0]["message"], problem
+    same_pool = {**TINY, "training": {**TINY["training"], "pool": 3}}  # tiny-policy-2's, so accepted
+    tuned = client.train_policy(name="tiny-policy-3", init_model="tiny-policy-2", timeout=300, **same_pool)
     assert tuned["episodes"] == 3
     tuned_info = {model.name: model for model in client.models.list()}["tiny-policy-3"]
     assert tuned_info.dataset is not None and tuned_info.dataset.endswith("from tiny-policy-2")
