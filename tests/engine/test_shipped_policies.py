@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from engine.jobs.context import NullContext
+from engine.jobs.context import JobCanceledError, NullContext
 from engine.jobs.forest import build_forest_game, refine_policy, solve_forest
 from engine.jobs.policy import forest_game, generated_forests, train_policy
 from engine.solvers.forest_baselines import best_ring
@@ -259,3 +259,33 @@ def test_held_out_forests_are_read_and_their_rings_searched_before_training() ->
     assert [message[:18] for message in messages[episodes[-1] + 1 :]] == ["scoring the policy"]
     fractions = [fraction for fraction, _ in context.messages]
     assert fractions == sorted(fractions) and fractions[0] >= 0 and fractions[-1] < 1
+
+
+class CancelsDuringTheRings(NullContext):
+    """A context whose user cancels the job once the first ring search has begun."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.canceled = False
+        self.messages: list[str] = []
+
+    def progress(self, fraction: float, message: str, metrics: dict[str, float]) -> None:
+        self.messages.append(message)
+        self.canceled = self.canceled or message.startswith("best ring")
+
+    def should_stop(self) -> bool:
+        return self.canceled
+
+
+def test_canceling_during_the_held_out_rings_ends_the_job_before_training() -> None:
+    """The ring search checks the job's cancellation inside each forest's exact searches, so a
+    cancel during it ends the job there: no episode, no model."""
+    context = CancelsDuringTheRings()
+    request = {"name": "never", "forests": {"generated": 2, "validation": 3}, "training": {"episodes": 5}}
+    with pytest.raises(JobCanceledError, match="during a best-response search"):  # within the forest's
+        train_policy(PolicyTrainInput.model_validate(request), context)
+    assert [message for message in context.messages if message.startswith("best ring")] == [
+        context.messages[-1]
+    ]  # in the first forest's search, not after 20 rings
+    assert not any(message.startswith("episode") for message in context.messages) and not context.models
+
