@@ -231,11 +231,14 @@ class PolicyTrainingParams(StrictInput):
         "a deployment's lower limit clamps it).",
     )
 
+    def changed(self, setting: str) -> bool:
+        """Whether `setting` differs from its default (a default spelt out is no change)."""
+        return bool(getattr(self, setting) != type(self).model_fields[setting].default)
+
     @model_validator(mode="after")
     def _settings_for_their_trainers(self) -> PolicyTrainingParams:
         for setting, trainers in TRAINER_SETTINGS.items():
-            default = type(self).model_fields[setting].default
-            if self.trainer not in trainers and getattr(self, setting) != default:
+            if self.trainer not in trainers and self.changed(setting):
                 owners = " and ".join(f"'{trainer}'" for trainer in trainers)
                 raise ValueError(
                     f"{setting} is for the {owners} trainer{'s' if len(trainers) > 1 else ''} only, "
@@ -295,7 +298,7 @@ class PolicyTrainInput(StrictInput):
         if init_model is None or training is None:
             return init_model
         for setting in FRESH_NET_SETTINGS:
-            if getattr(training, setting) != PolicyTrainingParams.model_fields[setting].default:
+            if training.changed(setting):
                 raise ValueError(
                     f"training.{setting} shapes a fresh net; init_model {init_model!r} starts from its own "
                     "weights, so leave it out"

@@ -83,8 +83,8 @@ def ring_scores(
 ) -> dict[str, float]:
     """label -> ε_D of the best of 20 ring strategies on each held-out forest. The ring does not
     depend on the policy, so `train_policy` scores it before training: the ring search is most of
-    the held-out cost (30-40 s per forest at m = 8, 56 s at m = n = 16, against a second or two for
-    the policy's own score), and after the training loop only the deadline's reserve is left
+    the held-out cost (30-40 s per forest at m = 8, 56 s at m = n = 16, against 1.5-2.4 s for the
+    policy's own score at m = 8), and after the training loop only the deadline's reserve is left
     (engine.jobs.context)."""
     report = report or context.progress
     rings: dict[str, float] = {}
@@ -111,8 +111,9 @@ def held_out_scores(
     policy answers as `forest.solve` does by default, for `POLICY_SYMMETRIES` views of each forest."""
     report = report or context.progress
     held_out = held_out_games(params, context) if held_out is None else held_out
-    missing = [(label, game) for label, game in held_out if label not in (rings or {})]
-    rings = {**(rings or {}), **ring_scores(missing, params, context, scaled(report, 0.5))}
+    known = rings or {}
+    missing = [(label, game) for label, game in held_out if label not in known]
+    rings = {**known, **ring_scores(missing, params, context, scaled(report, 0.5))}
     share = 0.5 if missing else 0.0
     rows: list[PolicyValidation] = []
     for index, (label, game) in enumerate(held_out):
