@@ -30,7 +30,9 @@ from engine.solvers.forest_deepfp import forest_deepfp_solver
 from engine.solvers.forest_exploitability import exploitability
 
 DEFAULTS: dict[str, object] = {"reward_model": "surrogate", "exact_fraction": 0.25}
-"""the service's DeepFP defaults (see README); `--exact-fraction` overrides the second"""
+"""issue 4's DeepFP: the sampled Algorithm 3 guard oracle, a quarter of the lumberjacks exact
+(`--exact-fraction` overrides it). The service's defaults since issue 15 (the guard tally, every
+lumberjack exact, reweighting) run through the handler in `bench/forest_certified.py`."""
 
 THESIS = {"F1": (88.57, 95.60), "F2": (16.90, 16.38), "F3": (88.72, 72.95), "F4": (30.72, 23.97)}
 """Table 6.1: (DeepFP, DLP) exploitability, m = n = 1"""
