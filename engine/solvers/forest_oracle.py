@@ -26,6 +26,8 @@ Changes from the thesis, for speed and determinism (the oracle runs once per gam
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import shapely
 import torch
@@ -130,8 +132,9 @@ class ForestAttackerOracle:
     By separability (SPEC §2, `forest_exploitability`) every lumberjack's best response is the one
     stop p maximising chop(p)·(1 - P_catch(p)) - r_pen·P_catch(p). The oracle holds, for each stop
     of a fixed polar grid, how many stored guard placements catch it; `observe` adds or removes
-    one placement ([m, 2], O(grid · m)), so a response is an argmax over the grid, exact against
-    every stored game rather than a sample. The grid's stop is returned for all n lumberjacks.
+    one placement ([m, 2]), testing only the stops each guard can reach (`_window`), so a response
+    is an argmax over the grid, exact against every stored game rather than a sample. The grid's
+    stop is returned for all n lumberjacks.
 
     The grid is twice as fine as the evaluator's, whose search refines its best cells: on the
     evaluator's grid, fictitious play left the defender's mix with gaps between grid stops, which
@@ -139,25 +142,53 @@ class ForestAttackerOracle:
     """
 
     def __init__(self, game: ForestGame, radial: int = 201, angular: int = 720) -> None:
-        self.game = game
-        self.stops = polar_grid(radial, angular)  # [C, 2]
+        self.game, self.radial, self.angular = game, radial, angular
+        self.stops = polar_grid(radial, angular)  # [C, 2], radius-major: stop i·angular + j
         self._rho = self.stops[:, 0]
         self._cos, self._sin = torch.cos(self.stops[:, 1]), torch.sin(self.stops[:, 1])
         self._chop = game.chop(polar_to_cartesian(self.stops)).to(torch.float64)  # [C]
         self._caught = torch.zeros(self.stops.shape[0], dtype=torch.float64)  # [C] weighted catch counts
         self._weight = 0.0
 
+    def _window(self, radius: float, angle: float) -> tuple[int, Tensor]:
+        """The only grid stops a guard at polar (radius, angle) can catch: (the first `rows` radii,
+        these angular `columns`).
+
+        A path at angle φ from radius ρ keeps at least radius·|sin Δ| from the guard (Δ = φ - angle,
+        and at least `radius` once |Δ| > π/2) and at least ρ - radius, so a catch needs
+        |Δ| <= asin(R / radius) and ρ <= radius + R (R: the catch distance with `ambushes`'
+        tolerance); one row and one column of margin on each side absorb any rounding."""
+        if radius < 0:  # the same point as (-radius, angle + π)
+            radius, angle = -radius, angle + math.pi
+        reach = math.sqrt(self.game.guard_radius**2 + 1e-12)
+        rows = min(self.radial, int((radius + reach) * (self.radial - 1)) + 2)
+        step = TWO_PI / self.angular
+        half = math.ceil(math.asin(min(1.0, reach / radius)) / step) + 1 if radius > reach else self.angular
+        if 2 * half + 1 >= self.angular:
+            return rows, torch.arange(self.angular)
+        centre = round((angle % TWO_PI) / step)
+        return rows, torch.arange(centre - half, centre + half + 1) % self.angular
+
     def _catches(self, guards: Tensor) -> Tensor:
-        """[m, 2] polar guards -> [C] whether any of them ambushes a lumberjack stopping at each grid stop."""
-        guard_xy = polar_to_cartesian(guards.double()).unsqueeze(-1)  # [m, 2, 1]
-        distance_sq = path_distance_sq(
-            guard_xy[:, 0], guard_xy[:, 1], self._rho, self._cos, self._sin
-        )  # [m, C]
-        return self.game.ambushes(distance_sq).any(0)
+        """[m, 2] polar guards -> [rows, angular]: whether any of them ambushes a lumberjack stopping
+        at each grid stop of the first `rows` radii (beyond them no guard reaches).
+
+        Only each guard's window of stops is tested, a few percent of the grid away from the centre;
+        inside it the test is the game's own, element for element, so the answer is the whole grid's."""
+        guards = guards.double()
+        windows = [self._window(radius, angle) for radius, angle in guards.tolist()]
+        caught = torch.zeros(max(rows for rows, _ in windows), self.angular, dtype=torch.bool)
+        rho = self._rho.view(self.radial, self.angular)[:, :1]  # [radial, 1]
+        cos, sin = self._cos[: self.angular], self._sin[: self.angular]  # [angular]
+        for (rows, columns), (x, y) in zip(windows, polar_to_cartesian(guards), strict=True):
+            distance_sq = path_distance_sq(x, y, rho[:rows], cos[columns], sin[columns])  # [rows, w]
+            caught[:rows, columns] |= self.game.ambushes(distance_sq)
+        return caught
 
     def observe(self, u_defender: Tensor, weight: float) -> None:
         """Add (weight 1) or remove (weight -1) one stored guard placement [m, 2] from the tally."""
-        self._caught += weight * self._catches(u_defender).to(torch.float64)
+        caught = self._catches(u_defender)  # [rows, angular]
+        self._caught.view(self.radial, self.angular)[: caught.shape[0]] += weight * caught.to(torch.float64)
         self._weight += weight
 
     def values(self) -> Tensor:

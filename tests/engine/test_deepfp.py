@@ -217,6 +217,28 @@ def test_the_attacker_oracle_tallies_the_belief_exactly() -> None:
     assert torch.allclose(fresh.values(), stop_values(game, other, fresh.stops), atol=1e-9)
 
 
+@pytest.mark.parametrize("grid", [(201, 720), (21, 72)])
+def test_the_attacker_oracle_tests_only_stops_a_guard_reaches_and_misses_none(grid: tuple[int, int]) -> None:
+    """Each guard's window of stops holds every stop of the grid it catches: guards in the centre
+    (within R_g, every angle), at R_g exactly, by the rim, across angle 0 = 2π, outside [0, 2π)."""
+    game = uniform_game(guards=1)
+    oracle = ForestAttackerOracle(game, *grid)
+    generator = torch.Generator().manual_seed(1)
+    awkward = [(0.0, 0.0), (0.05, 3.0), (0.1, 1.0), (0.1 + 1e-9, 6.28), (0.3, 0.0), (0.3, TWO_PI - 1e-4),
+               (0.55, -0.2), (0.7, 7.0), (1.0, 2.0), (0.999, 4.4)]  # fmt: skip
+    drawn = torch.rand(200, 2, generator=generator, dtype=torch.float64) * torch.tensor([1.0, TWO_PI])
+    guards = torch.cat((torch.tensor(awkward, dtype=torch.float64), drawn))  # [G, 2]
+
+    def catches(guards: torch.Tensor) -> torch.Tensor:  # [C]: the window's rows, none beyond them
+        near = oracle._catches(guards).reshape(-1)
+        return torch.cat((near, torch.zeros(oracle.stops.shape[0] - near.shape[0], dtype=torch.bool)))
+
+    for guard in guards:
+        assert torch.equal(catches(guard[None]), caught(game, guard[None], oracle.stops))
+    pair = guards[3:5]  # two guards: the union
+    assert torch.equal(catches(pair), caught(game, pair, oracle.stops))
+
+
 def test_the_guard_tally_answers_the_whole_belief_exactly() -> None:
     game = ForestGame(preset_forest("F3"), guards=1, lumberjacks=2)
     generator = torch.Generator().manual_seed(0)
