@@ -150,20 +150,24 @@ class ForestAttackerOracle:
         self._caught = torch.zeros(self.stops.shape[0], dtype=torch.float64)  # [C] weighted catch counts
         self._weight = 0.0
 
-    def _window(self, radius: float, angle: float) -> tuple[int, Tensor]:
-        """The only grid stops a guard at polar (radius, angle) can catch: (the first `rows` radii,
-        these angular `columns`).
+    def _window(self, x: float, y: float) -> tuple[int, Tensor]:
+        """The only grid stops a guard at (x, y) can catch: (the first `rows` radii, these angular
+        `columns`).
 
-        A path at angle φ from radius ρ keeps at least radius·|sin Δ| from the guard (Δ = φ - angle,
-        and at least `radius` once |Δ| > π/2) and at least ρ - radius, so a catch needs
-        |Δ| <= asin(R / radius) and ρ <= radius + R (R: the catch distance with `ambushes`'
-        tolerance); one row and one column of margin on each side absorb any rounding."""
-        if radius < 0:  # the same point as (-radius, angle + π)
-            radius, angle = -radius, angle + math.pi
+        A path at angle φ from radius ρ keeps at least r·|sin Δ| from a guard at radius r (Δ = φ - the
+        guard's angle, and at least r once |Δ| > π/2) and at least ρ - r, so a catch needs
+        |Δ| <= asin(R / r) and ρ <= r + R (R: the catch distance with `ambushes`' tolerance). One
+        row and one column of margin absorb rounding; a guard within a hair of R of the centre gets
+        every column, since the game's x² + y² may round it inside R."""
+        radius, angle = math.hypot(x, y), math.atan2(y, x)
+        if not math.isfinite(radius):  # catches nothing, as the game's test on it
+            return 0, torch.arange(0)
         reach = math.sqrt(self.game.guard_radius**2 + 1e-12)
         rows = min(self.radial, int((radius + reach) * (self.radial - 1)) + 2)
         step = TWO_PI / self.angular
-        half = math.ceil(math.asin(min(1.0, reach / radius)) / step) + 1 if radius > reach else self.angular
+        if radius <= reach * (1 + 1e-9):
+            return rows, torch.arange(self.angular)
+        half = math.ceil(math.asin(reach / radius) / step) + 1
         if 2 * half + 1 >= self.angular:
             return rows, torch.arange(self.angular)
         centre = round((angle % TWO_PI) / step)
@@ -175,12 +179,12 @@ class ForestAttackerOracle:
 
         Only each guard's window of stops is tested, a few percent of the grid away from the centre;
         inside it the test is the game's own, element for element, so the answer is the whole grid's."""
-        guards = guards.double()
-        windows = [self._window(radius, angle) for radius, angle in guards.tolist()]
+        guard_xy = polar_to_cartesian(guards.double())  # [m, 2]
+        windows = [self._window(x, y) for x, y in guard_xy.tolist()]
         caught = torch.zeros(max(rows for rows, _ in windows), self.angular, dtype=torch.bool)
         rho = self._rho.view(self.radial, self.angular)[:, :1]  # [radial, 1]
         cos, sin = self._cos[: self.angular], self._sin[: self.angular]  # [angular]
-        for (rows, columns), (x, y) in zip(windows, polar_to_cartesian(guards), strict=True):
+        for (rows, columns), (x, y) in zip(windows, guard_xy, strict=True):
             distance_sq = path_distance_sq(x, y, rho[:rows], cos[columns], sin[columns])  # [rows, w]
             caught[:rows, columns] |= self.game.ambushes(distance_sq)
         return caught

@@ -220,12 +220,16 @@ def test_the_attacker_oracle_tallies_the_belief_exactly() -> None:
 @pytest.mark.parametrize("grid", [(201, 720), (21, 72)])
 def test_the_attacker_oracle_tests_only_stops_a_guard_reaches_and_misses_none(grid: tuple[int, int]) -> None:
     """Each guard's window of stops holds every stop of the grid it catches: guards in the centre
-    (within R_g, every angle), at R_g exactly, by the rim, across angle 0 = 2π, outside [0, 2π)."""
+    (within R_g, every angle), at R_g and a hair beyond it (the game's x² + y² may round such a
+    guard inside), by the rim, across angle 0 = 2π, outside [0, 2π), at negative radii."""
     game = uniform_game(guards=1)
     oracle = ForestAttackerOracle(game, *grid)
     generator = torch.Generator().manual_seed(1)
+    reach = math.sqrt(0.1**2 + 1e-12)
+    hairs = [math.nextafter(reach, 1.0), reach + 5e-13, 0.1 + 1e-12]
     awkward = [(0.0, 0.0), (0.05, 3.0), (0.1, 1.0), (0.1 + 1e-9, 6.28), (0.3, 0.0), (0.3, TWO_PI - 1e-4),
-               (0.55, -0.2), (0.7, 7.0), (1.0, 2.0), (0.999, 4.4)]  # fmt: skip
+               (0.55, -0.2), (0.7, 7.0), (1.0, 2.0), (0.999, 4.4), (-0.3, 1.0), (-0.05, 2.0),
+               (0.4, 1e15), *[(hair, 0.0785 + 0.31 * k) for hair in hairs for k in range(20)]]  # fmt: skip
     drawn = torch.rand(200, 2, generator=generator, dtype=torch.float64) * torch.tensor([1.0, TWO_PI])
     guards = torch.cat((torch.tensor(awkward, dtype=torch.float64), drawn))  # [G, 2]
 
