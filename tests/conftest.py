@@ -4,9 +4,20 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+import torch
 
 from clients import Client
 from tests.stack import Stack
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """One torch thread in every pytest process (each xdist worker too), for the whole run.
+
+    Most of the engine's work is many small ops: a second thread only waits on a shared core, and
+    beside one busy process a DeepFP test took 838 s at two threads against 48 s alone. Seeded
+    training is also reproducible only with the float sums in one order.
+    """
+    torch.set_num_threads(1)
 
 SUITE_LIMITS = {
     "INTERPLAY_SUBMIT_BURST": "100000",

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -21,15 +20,6 @@ from engine.solvers.coverage_exploitability import exploitability
 from tests.engine.coverage_fixtures import SHAPE, random_drones, two_clusters
 
 PARAMS = CoverageParams()
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread() -> Iterator[None]:
-    """These are hundreds of small tensor ops: a second thread only contends on a shared VM."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 # --- an independent reference: numpy, closed forms written out again ------------------------------

@@ -5,7 +5,6 @@ forests lowers the exact exploitability on forests it never saw."""
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 
 import pytest
 import torch
@@ -85,21 +84,11 @@ def patch_ring(count: int, offset: float, seed: int) -> list[ForestGame]:
     ]
 
 
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    """Training is chaotic: float sums in another order (two threads) end elsewhere. Pinned, the
-    seeded run is the same every time."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.mark.parametrize(
     ("trainer", "pool", "episodes", "learning_rate"), [("exact", 1, 120, 2e-3), ("descent", 3, 400, None)]
 )
 def test_training_over_patch_forests_lowers_their_exact_exploitability(
-    one_thread: None, trainer: Trainer, pool: int, episodes: int, learning_rate: float | None
+    trainer: Trainer, pool: int, episodes: int, learning_rate: float | None
 ) -> None:
     """A patch anywhere on a ring of radius 0.5: the policy must read the patch's angle off the
     image to stand on its paths. Measured on the 12 training forests: 0.63–0.68 of the untrained
@@ -131,7 +120,7 @@ def test_training_over_patch_forests_lowers_their_exact_exploitability(
     assert after < 0.8 * before, (before, after)
 
 
-def test_descent_on_the_symmetric_views_lowers_the_served_mixtures_exploitability(one_thread: None) -> None:
+def test_descent_on_the_symmetric_views_lowers_the_served_mixtures_exploitability() -> None:
     """`symmetries` 8: descent on the mixture of the net's answers for each forest's eight views, the
     strategy forest.solve serves. From a net trained on the forests as drawn (400 episodes: 0.70 of
     the untrained ε_D in one view, 0.71 in eight), 100 episodes on the views take the eight-view

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from engine.trajectories.checkpoints import load_checkpoint
 from engine.trajectories.data import DATA_ROOT, load_dataset
@@ -29,14 +28,6 @@ HORIZON = 12
 
 
 SHIPPED = sorted(MANIFEST)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread() -> object:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @cache
