@@ -21,7 +21,7 @@ COPY cli cli
 COPY service service
 COPY workers workers
 COPY engine engine
-COPY forests forests
+COPY media media
 # The project alone, then `pip check`: a lock that misses a dependency fails the build here.
 RUN pip install --no-deps . && pip check
 # The shipped models: trajectory predictors and forest policies (read by the registry, predictors, workers).

@@ -37,8 +37,7 @@ from engine.coverage.field import CoverageForest, Grid
 from engine.coverage.forests import FOREST_NAMES, coverage_forest, coverage_forest_family
 from engine.coverage.game import SurveillanceGame, clamp_drones, sample_drones
 from engine.coverage.rewards import CoverageParams, surveillance_reward
-from engine.solvers.base import Budget, run
-from engine.solvers.coverage_search import (
+from engine.coverage.search import (
     SURVEILLANCE_ALGORITHMS,
     GeneticSearch,
     GradientAscent,
@@ -47,6 +46,7 @@ from engine.solvers.coverage_search import (
     learned_reward,
     service_config,
 )
+from engine.solvers.base import Budget, run
 
 cpu = time.process_time
 """seconds of CPU this process used: with one torch thread, the time on one quiet core"""

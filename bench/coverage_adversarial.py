@@ -26,13 +26,13 @@ from typing import Any
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from engine.coverage.deepfp import CoverageDeepFP, CoverageDeepFPConfig, coverage_deepfp_solver
+from engine.coverage.exploitability import exploitability
 from engine.coverage.field import CoverageForest
 from engine.coverage.forests import coverage_forest
 from engine.coverage.game import AdversarialCoverageGame
-from engine.games.base import Player
+from engine.game import Player
 from engine.solvers.base import Budget, run
-from engine.solvers.coverage_deepfp import CoverageDeepFP, CoverageDeepFPConfig, coverage_deepfp_solver
-from engine.solvers.coverage_exploitability import exploitability
 
 THESIS_72 = {
     "diff+brnet": (209.78, 399.95, 559.36),

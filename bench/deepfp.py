@@ -20,14 +20,14 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.games.forest import ForestGame
-from engine.games.forest_presets import preset_forest
+from engine.forest.baselines import best_ring
+from engine.forest.deepfp import forest_deepfp_solver
+from engine.forest.dlp import DLPConfig, DLPSolver
+from engine.forest.exploitability import exploitability
+from engine.forest.game import ForestGame
+from engine.forest.presets import preset_forest
 from engine.solvers.base import Budget, run
 from engine.solvers.deepfp import DeepFPConfig
-from engine.solvers.dlp import DLPConfig, DLPSolver
-from engine.solvers.forest_baselines import best_ring
-from engine.solvers.forest_deepfp import forest_deepfp_solver
-from engine.solvers.forest_exploitability import exploitability
 
 DEFAULTS: dict[str, object] = {"reward_model": "surrogate", "exact_fraction": 0.25}
 """issue 4's DeepFP: the sampled Algorithm 3 guard oracle, a quarter of the lumberjacks exact
@@ -72,7 +72,7 @@ def dlp(forest: str, samples: int) -> tuple[float, float]:
 
 
 def ring_baseline(forest: str, resources: int, samples: int, candidates: int = 20, seed: int = 0) -> float:
-    """Best ε_D over `candidates` ring strategies (`engine.solvers.forest_baselines`)."""
+    """Best ε_D over `candidates` ring strategies (`engine.forest.baselines`)."""
     game = ForestGame(preset_forest(forest), resources, resources)
     return best_ring(game, candidates, samples, seed)[0]
 

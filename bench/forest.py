@@ -18,11 +18,11 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.games.base import Player
-from engine.games.forest import ForestGame
-from engine.games.forest_presets import preset_forest
-from engine.solvers.dlp import DLPSolver
-from engine.solvers.forest_exploitability import defender_best_response, exploitability
+from engine.forest.dlp import DLPSolver
+from engine.forest.exploitability import defender_best_response, exploitability
+from engine.forest.game import ForestGame
+from engine.forest.presets import preset_forest
+from engine.game import Player
 
 THESIS_DLP = {"F1": 95.60, "F2": 16.38, "F3": 72.95, "F4": 23.97}
 

@@ -23,13 +23,13 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.games.forest_presets import GENERATED, PRESETS
+from engine.forest.baselines import best_ring
+from engine.forest.jobs.solve import build_forest_game, solve_forest
+from engine.forest.presets import GENERATED, PRESETS
 from engine.jobs.context import NullContext
-from engine.jobs.forest import build_forest_game, solve_forest
-from engine.solvers.forest_baselines import best_ring
-from forests.generated import named_density
-from forests.presets import PRESET_TREES, preset_density
-from forests.records import ForestData
+from media.generated import named_density
+from media.presets import PRESET_TREES, preset_density
+from media.records import ForestData
 from schemas.forests import ForestParams, ForestSolveInput
 
 

@@ -21,8 +21,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.forest_certified import forest_data
+from engine.forest.jobs.solve import solve_forest
 from engine.jobs.context import NullContext
-from engine.jobs.forest import solve_forest
 from schemas.forests import POLICY_GRADIENT_ALGORITHMS, ForestSolveInput
 
 

@@ -27,11 +27,11 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.forest_certified import forest_data
+from engine.forest.amortised import load_policy, policy_strategy
+from engine.forest.baselines import best_ring
+from engine.forest.jobs.solve import build_forest_game, solve_forest
 from engine.jobs.context import NullContext
-from engine.jobs.forest import build_forest_game, solve_forest
-from engine.solvers.forest_baselines import best_ring
-from engine.solvers.forest_policy import load_policy, policy_strategy
-from forests.generated import GENERATED
+from media.generated import GENERATED
 from schemas.forests import POLICY_SYMMETRIES, ForestParams, ForestSolveInput, PolicyRefineParams
 
 

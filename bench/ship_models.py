@@ -27,11 +27,11 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from engine.jobs import NullContext, train_trajectory  # noqa: E402
-from engine.jobs.trajectory import split_metrics  # noqa: E402
+from engine.jobs import NullContext  # noqa: E402
 from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint  # noqa: E402
 from engine.trajectories.data import load_dataset  # noqa: E402
 from engine.trajectories.device import resolve_device, use_device  # noqa: E402
+from engine.trajectories.jobs import split_metrics, train_trajectory  # noqa: E402
 from engine.trajectories.train import causal_rmse, evaluate  # noqa: E402
 from schemas.trajectories import TrajectoryTrainInput  # noqa: E402
 

@@ -26,9 +26,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from engine.forest.amortised import load_policy  # noqa: E402
+from engine.forest.jobs.train import held_out_scores, train_policy, validation_metrics  # noqa: E402
 from engine.jobs import NullContext  # noqa: E402
-from engine.jobs.policy import held_out_scores, train_policy, validation_metrics  # noqa: E402
-from engine.solvers.forest_policy import load_policy  # noqa: E402
 from schemas.policies import FRESH_NET_SETTINGS, PolicyTrainInput  # noqa: E402
 
 BASES: dict[str, dict[str, Any]] = {

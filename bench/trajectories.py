@@ -19,7 +19,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.jobs import NullContext, evaluate_trajectory, train_trajectory
+from engine.jobs import NullContext
+from engine.trajectories.jobs import evaluate_trajectory, train_trajectory
 from schemas.trajectories import TrajectoryEvaluateInput, TrajectoryTrainInput
 
 THESIS = {  # Table 4.1 / 4.2 RMSE: ETH-UCY, Collisions, NGsim, Charges

@@ -76,7 +76,7 @@ class CoverageGameParams(StrictInput):
 
 class CoverageBudget(StrictInput):
     """How long a solve may run. Unset counts are the service's defaults for the algorithm
-    (engine/solvers/coverage_search.py SERVICE_OVERRIDES, CoverageDeepFPConfig.service)."""
+    (engine/coverage/search.py SERVICE_OVERRIDES, CoverageDeepFPConfig.service)."""
 
     iterations: OptionalInteger = Field(
         default=None,

@@ -1,5 +1,5 @@
 """`policy.train`: amortised defender policies for the forest game, trained over many forests
-(dissertation §5.6.5.5; engine/solvers/forest_policy.py), answered by `forest.solve` with
+(dissertation §5.6.5.5; engine/forest/amortised.py), answered by `forest.solve` with
 `algorithm: "policy"`."""
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from schemas.trajectories import MODEL_NAME_PATTERN
 
 ForestKind = Literal["clusters", "polygons", "ring", "strips"]
 FOREST_KINDS: tuple[ForestKind, ...] = ("clusters", "polygons", "ring", "strips")
-"""forests.generated's families"""
+"""media.generated's families"""
 MAX_TRAINING_FORESTS = 500
 MAX_UPLOADED_FORESTS = 100
 MAX_POLICY_MEMORY_GAMES = 500_000
@@ -33,7 +33,7 @@ MAX_DESCENT_GUARD_SAMPLES = 8192
 MAX_TRAINING_SECONDS = 2400
 MAX_VALIDATION_FORESTS = 20
 GENERATED_TEST_SEEDS = 4
-"""the fixed test forests G1–G10 are seeds 1–4 of the kinds (forests.generated.GENERATED)"""
+"""the fixed test forests G1–G10 are seeds 1–4 of the kinds (media.generated.GENERATED)"""
 
 
 def _held_out_cap() -> list[dict[str, Any]]:

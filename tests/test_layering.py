@@ -10,8 +10,13 @@ does); imports under `if TYPE_CHECKING:` are type-only and never run. The rules:
   end (no torch, engine or workers), core shared infrastructure, schemas and clients installable
   with httpx and pydantic alone.
 
-Not seen: imports by name at run time, i.e. engine/jobs/__init__.py's importlib loop over its family
-modules and Celery's `include=["workers.tasks"]` in workers/app.py.
+- inside the engine, one folder per game family (`FAMILIES`): the game-generic parts
+  (`engine.game`, `engine.solvers`, `engine.jobs`) import no family, and a family imports no other
+  family except as `FAMILY_USES` lists (so a new crossing is a decision); `media` (torch-free data and
+  pictures) imports no torch and nothing of the engine, service or workers.
+
+Not seen: imports by name at run time, i.e. engine/registry.py's `FAMILIES`, which it imports with
+importlib, and Celery's `include=["workers.tasks"]` in workers/app.py.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import pytest
 from tests.stack import run_python
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("schemas", "clients", "core", "cli", "service", "workers", "engine", "forests")
+PACKAGES = ("schemas", "clients", "core", "cli", "service", "workers", "engine", "media")
 
 
 @dataclass(frozen=True)
@@ -201,6 +206,7 @@ FORBIDDEN: dict[str, frozenset[str]] = {
     ),
     "service": frozenset({"torch", "engine", "workers", "cli", "matplotlib"}),
     "core": frozenset({"fastapi", "starlette", "uvicorn", "torch", "engine", "service", "workers", "cli"}),
+    "media": frozenset({"fastapi", "starlette", "uvicorn", "torch", "engine", "service", "workers", "cli"}),
 }
 # package -> all it may import besides the standard library: what installs with the base package.
 ONLY: dict[str, frozenset[str]] = {
@@ -312,6 +318,50 @@ def test_a_package_imports_only_what_its_layer_allows(package: str) -> None:
     assert layering_violations(project_imports(), package) == []
 
 
+# --- (d) the engine's game families ---------------------------------------------------------------
+
+FAMILIES = ("engine.classic", "engine.forest", "engine.coverage", "engine.trajectories")
+GENERIC = ("engine.game", "engine.solvers", "engine.jobs", "engine.registry")
+FAMILY_USES: dict[str, frozenset[str]] = {}
+"""family -> the other families it may import (none today: what they share is in the generic parts,
+`media` or `schemas`)"""
+
+
+def _family(module: str) -> str | None:
+    return next((f for f in (*FAMILIES, *GENERIC) if module == f or module.startswith(f + ".")), None)
+
+
+def family_violations(imports: Iterable[Import]) -> list[str]:
+    """Imports (lazy included, type-only not) across the engine's folders that the rules above forbid."""
+    found = []
+    for i in imports:
+        source, target = _family(i.importer), _family(i.target)
+        if i.type_only or source is None or target is None or source == target:
+            continue
+        if source == "engine.registry" and target != "engine.jobs":
+            continue  # the registry names every family's jobs module
+        if target in FAMILIES and (source in GENERIC or target not in FAMILY_USES.get(source, ())):
+            found.append(str(i))
+    return found
+
+
+def test_the_engines_generic_parts_import_no_family_and_families_not_each_other() -> None:
+    assert family_violations(project_imports()) == []
+
+
+def test_the_family_rule_can_fail() -> None:
+    bad = [
+        Import("engine.solvers.lp", "engine.classic.matrix", "engine/solvers/lp.py:1", False, False),
+        Import("engine.forest.jobs.solve", "engine.coverage.field", "engine/forest/jobs/solve.py:3", True, False),
+        Import("engine.forest.game", "engine.solvers.base", "engine/forest/game.py:2", False, False),
+        Import("engine.solvers.lp", "engine.classic.matrix", "engine/solvers/lp.py:4", False, True),
+    ]
+    assert family_violations(bad) == [
+        "engine/solvers/lp.py:1 (import engine.classic.matrix)",
+        "engine/forest/jobs/solve.py:3 (lazy import engine.coverage.field)",
+    ]
+
+
 # --- the client without the server ------------------------------------------------------------------
 
 # The server's third-party packages and the project's server-side ones: none may be needed.
@@ -333,7 +383,7 @@ HIDDEN = [
     "workers",
     "core",
     "cli",
-    "forests",
+    "media",
 ]
 
 _PROBE = """

@@ -8,7 +8,7 @@ from typing import Any
 
 import redis
 
-from forests.records import ForestData
+from media.records import ForestData
 from schemas.jobs import EVENT_LEVELS
 from workers.store import WorkerStore
 

@@ -16,8 +16,9 @@ from pydantic import ValidationError
 
 from core.config import get_settings
 from core.logs import job_context
-from engine.jobs import HANDLERS, JobCanceledError
+from engine.jobs import JobCanceledError
 from engine.jobs.context import loop_deadline
+from engine.registry import HANDLERS
 from schemas.job_types import JOB_TYPES, time_limits
 from schemas.problems import Problem
 from workers.app import app

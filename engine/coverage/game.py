@@ -14,7 +14,7 @@ from engine.coverage.rewards import (
     adversarial_rewards,
     surveillance_reward,
 )
-from engine.games.base import GameInfo, Player
+from engine.game import GameInfo, Player
 
 
 def sample_drones(count: int, drones: int, generator: torch.Generator) -> Tensor:

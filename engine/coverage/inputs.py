@@ -1,5 +1,5 @@
 """`CoverageForest`s from what jobs are given: a wire forest (`schemas.coverage_forest.CoverageForestInput`,
-validated at submit) or a stored forest (`forests.records.ForestData`: its disc and its trees).
+validated at submit) or a stored forest (`media.records.ForestData`: its disc and its trees).
 
 Geographic forests are projected into [-1, 1]² by the same `Projection` the schema checked samples
 with; their density raster covers the boundary's lon/lat box, so it is resampled onto the grid's
@@ -16,7 +16,7 @@ import torch
 from shapely.geometry.base import BaseGeometry
 
 from engine.coverage.field import CoverageForest, Grid, disc_forest_geometry
-from forests.records import ForestData
+from media.records import ForestData
 from schemas.coverage_forest import CoverageForestInput
 from schemas.geometry import Projection
 

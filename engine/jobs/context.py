@@ -18,7 +18,7 @@ from dataclasses import replace
 from typing import Any, Protocol
 
 from engine.solvers.base import Budget, CanceledError, RunResult, Stepper, run
-from forests.records import ForestData
+from media.records import ForestData
 
 JobCanceledError = CanceledError
 """Raised by a handler (or an evaluator it calls) when the job was canceled."""

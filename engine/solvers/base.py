@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal, Protocol, runtime_checkable
 
-from engine.games.base import MixedStrategy
+from engine.game import MixedStrategy
 
 StopReason = Literal["converged", "iterations", "time", "canceled"]
 

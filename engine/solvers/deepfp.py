@@ -29,7 +29,7 @@ from typing import Literal, Protocol
 import torch
 from torch import Tensor
 
-from engine.games.base import ExactBestResponseGame, Game, MixedStrategy, Player
+from engine.game import ExactBestResponseGame, Game, MixedStrategy, Player
 from engine.solvers.deepfp_nets import ActionCodec, BestResponseNet, GameModelNet
 
 

@@ -14,8 +14,6 @@ from typing import Protocol
 import torch
 from torch import Tensor, nn
 
-from engine.games.forest import TWO_PI
-
 
 class ActionCodec(Protocol):
     """Maps between a best-response network's raw output and a player's actions."""
@@ -69,7 +67,7 @@ class PolarCodec:
 
     def decode(self, raw: Tensor) -> Tensor:
         radius = torch.sigmoid(raw[:, : self.resources])  # [B, k]
-        angle = torch.remainder(math.pi * raw[:, self.resources :], TWO_PI)  # [B, k]
+        angle = torch.remainder(math.pi * raw[:, self.resources :], math.tau)  # [B, k]
         return torch.stack((radius, angle), dim=-1)  # [B, k, 2]
 
     def features(self, actions: Tensor) -> Tensor:

@@ -12,15 +12,13 @@ import math
 
 import torch
 
-from engine.games.base import MixedStrategy, Player
-from engine.games.continuous import ScalarActionGame
-from engine.games.matrix import MatrixGame
+from engine.game import MixedStrategy, PayoffMatrixGame, Player, ScalarGame
 
 
 class MatrixFictitiousPlay:
     """Fictitious play on a zero-sum matrix game; metrics carry the exact duality gap."""
 
-    def __init__(self, game: MatrixGame, target_gap: float | None = None) -> None:
+    def __init__(self, game: PayoffMatrixGame, target_gap: float | None = None) -> None:
         self.game = game
         self.target_gap = target_gap
         rows, cols = game.shape
@@ -71,7 +69,7 @@ class ContinuousFictitiousPlay:
 
     def __init__(
         self,
-        game: ScalarActionGame,
+        game: ScalarGame,
         initial: tuple[float, float] | None = None,
         target: tuple[float, float] | None = None,
     ) -> None:

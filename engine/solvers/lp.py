@@ -12,8 +12,7 @@ import numpy as np
 import torch
 from scipy.optimize import linprog
 
-from engine.games.base import MixedStrategy, Player
-from engine.games.matrix import MatrixGame
+from engine.game import MixedStrategy, PayoffMatrixGame, Player
 
 
 def solve_zero_sum(payoff: np.ndarray, method: str = "highs") -> tuple[np.ndarray, np.ndarray, float]:
@@ -47,7 +46,7 @@ def solve_zero_sum(payoff: np.ndarray, method: str = "highs") -> tuple[np.ndarra
 class MatrixLPSolver:
     """Solves a matrix game exactly in one `step()`."""
 
-    def __init__(self, game: MatrixGame) -> None:
+    def __init__(self, game: PayoffMatrixGame) -> None:
         self.game = game
         self._solution: tuple[np.ndarray, np.ndarray, float] | None = None
 

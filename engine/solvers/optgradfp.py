@@ -30,7 +30,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-from engine.games.base import Game, MixedStrategy, Player
+from engine.game import Game, MixedStrategy, Player
 from engine.solvers.exploitability import opponent_best_response_utility
 from engine.solvers.policies import Policy, SoftmaxPolicy, seeded
 
@@ -73,31 +73,6 @@ class PolicyGradientConfig:
         decay = 9.0 / self.episodes if self.decay is None else self.decay
         return self.learning_rate / (1.0 + episode * decay)
 
-
-_FOREST = PolicyGradientConfig(best_response_steps=10)
-FOREST_SETTINGS: dict[str, PolicyGradientConfig] = {
-    "optgradfp": replace(_FOREST, samples=25, batch=250, learning_rate=5e-4),
-    "optgrad": replace(_FOREST, samples=50, batch=50, memory=50, learning_rate=5e-4),
-    "stackgradfp": replace(
-        _FOREST, samples=25, batch=250, learning_rate=1e-5, attacker_update="best_response"
-    ),
-    "stackgrad": replace(
-        _FOREST, samples=50, batch=50, memory=50, learning_rate=5e-6, attacker_update="best_response"
-    ),
-    "ca": replace(
-        _FOREST,
-        samples=50,
-        batch=50,
-        memory=50,
-        learning_rate=5e-6,
-        defender_update="best_response",
-        attacker_update="best_response",
-    ),
-}
-"""Table 5.1 (one forest state, ep_max 400, β = 9/ep_max; E = 10,000 is every episode's 400·25).
-Ours: OptGrad's row (the thesis gives only
-E = n_s = n_b; the rest is OptGradFP's with CA's sampling) and 10 soft steps per emulated best
-response (the thesis does not say; each costs a CNN step)."""
 
 _MATRIX = PolicyGradientConfig(episodes=1000, samples=50, batch=500, learning_rate=0.1)
 MATRIX_SETTINGS: dict[str, PolicyGradientConfig] = {

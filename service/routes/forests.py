@@ -14,10 +14,10 @@ from pydantic import ValidationError
 from starlette.applications import Starlette
 from starlette.datastructures import UploadFile
 
-from forests.images import GRID, ForestImageError, density_from_image
-from forests.presets import PRESET_TREES
-from forests.records import ForestData
-from forests.render import render_forest
+from media.images import GRID, ForestImageError, density_from_image
+from media.presets import PRESET_TREES
+from media.records import ForestData
+from media.render import render_forest
 from schemas.forests import UUID_PATTERN, ForestCreate, ForestInfo
 from schemas.problems import FieldError
 from service.deps import ForestStoreDep, OwnerDep, SettingsDep

@@ -141,7 +141,7 @@ def _content(body: PredictionRequest, reply: dict, predicted: np.ndarray) -> dic
 
 
 def _plot(body: PredictionRequest, predicted: np.ndarray, unit: str, format: str) -> Response:
-    from forests.render import render_trajectories, trajectories_svg
+    from media.render import render_trajectories, trajectories_svg
 
     first = body.all_scenes()[0]
     observed = [agent.positions for agent in first.agents]

@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from engine.games.base import MixedStrategy, Player
-from engine.games.continuous import ConcaveConvexGame, CournotGame
-from engine.jobs import NullContext, solve_continuous
+from engine.classic.continuous import ConcaveConvexGame, CournotGame
+from engine.classic.jobs import solve_continuous
+from engine.game import MixedStrategy, Player
+from engine.jobs import NullContext
 from schemas.games import ContinuousSolveInput
 
 

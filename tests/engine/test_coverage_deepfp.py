@@ -10,13 +10,13 @@ import pytest
 import shapely
 import torch
 
+from engine.coverage.deepfp import CoverageDeepFP, CoverageDeepFPConfig, coverage_deepfp_solver
+from engine.coverage.exploitability import exploitability
 from engine.coverage.field import CoverageForest, Grid
 from engine.coverage.game import AdversarialCoverageGame
 from engine.coverage.rewards import CoverageParams
-from engine.games.base import Player
+from engine.game import Player
 from engine.solvers.base import Budget, CanceledError, Solver, run
-from engine.solvers.coverage_deepfp import CoverageDeepFP, CoverageDeepFPConfig, coverage_deepfp_solver
-from engine.solvers.coverage_exploitability import exploitability
 from tests.engine.coverage_fixtures import SHAPE, random_drones, two_clusters
 
 PARAMS = CoverageParams()

@@ -15,10 +15,10 @@ import pytest
 from PIL import Image
 
 from engine.coverage import rewards
+from engine.coverage.jobs import evaluate_coverage, repeat_to, solve_coverage
 from engine.coverage.rewards import CoverageParams
 from engine.jobs.context import JobCanceledError, NullContext
-from engine.jobs.coverage import evaluate_coverage, repeat_to, solve_coverage
-from forests.records import ForestData
+from media.records import ForestData
 from schemas import coverage
 from schemas.coverage import CoverageEvaluateInput, CoverageGameParams, CoverageSolveInput
 

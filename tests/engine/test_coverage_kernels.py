@@ -25,7 +25,7 @@ from engine.coverage.rewards import (
     sensing_quality,
     surveillance_reward,
 )
-from engine.games.base import Player
+from engine.game import Player
 from tests.engine.coverage_fixtures import SHAPE, random_drones, two_clusters
 
 PARAMS = CoverageParams()

@@ -15,10 +15,9 @@ import torch
 from engine.coverage.field import CoverageForest, Grid, disc_forest_geometry
 from engine.coverage.forests import DEFAULT_TREES, FOREST_NAMES, coverage_forest, coverage_forest_family
 from engine.coverage.game import SurveillanceGame, sample_drones
+from engine.coverage.models import SurveillanceGraphNet, SurveillanceMLP
 from engine.coverage.rewards import CoverageParams
-from engine.solvers.base import Budget, run
-from engine.solvers.coverage_models import SurveillanceGraphNet, SurveillanceMLP
-from engine.solvers.coverage_search import (
+from engine.coverage.search import (
     SERVICE_OVERRIDES,
     SURVEILLANCE_ALGORITHMS,
     GeneticSearch,
@@ -27,6 +26,7 @@ from engine.solvers.coverage_search import (
     mutate,
     service_config,
 )
+from engine.solvers.base import Budget, run
 
 COARSE = Grid(40)
 PARAMS = CoverageParams()

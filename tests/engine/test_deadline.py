@@ -11,14 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
+from engine.classic.jobs import solve_continuous, solve_matrix
+from engine.coverage.jobs import solve_coverage
+from engine.forest.jobs.solve import solve_forest
 from engine.jobs.context import NullContext, clamped_seconds, loop_deadline, run_with_context
-from engine.jobs.coverage import solve_coverage
 from engine.jobs.debug import sleep
-from engine.jobs.forest import solve_forest
-from engine.jobs.games import solve_continuous, solve_matrix
-from engine.jobs.trajectory import train_trajectory
 from engine.solvers.base import Budget, run
-from forests.records import ForestData
+from engine.trajectories.jobs import train_trajectory
+from media.records import ForestData
 from schemas.coverage import CoverageSolveInput
 from schemas.forests import ForestSolveInput
 from schemas.games import ContinuousSolveInput, MatrixSolveInput, SleepInput

@@ -8,28 +8,28 @@ from typing import TypeVar
 import pytest
 import torch
 
-from engine.games.base import Player
-from engine.games.continuous import ConcaveConvexGame, CournotGame
-from engine.games.forest import TWO_PI, Forest, ForestGame, path_distance_sq, polar_to_cartesian
-from engine.games.forest_presets import generated_forest, preset_forest
-from engine.jobs import continuous_deepfp_solver
-from engine.jobs.forest import deepfp_exact_fraction
-from engine.solvers.base import Budget, run
-from engine.solvers.deepfp import BeliefMemory, DeepFPConfig, DeepFPSolver, ExactOracle
-from engine.solvers.deepfp_nets import ScalarCodec
-from engine.solvers.dlp import DLPConfig, DLPSolver
-from engine.solvers.forest_baselines import best_ring
-from engine.solvers.forest_deepfp import forest_deepfp_solver
-from engine.solvers.forest_double_oracle import DoubleOracleConfig, ForestDoubleOracle
-from engine.solvers.forest_exploitability import (
+from engine.classic.continuous import ConcaveConvexGame, CournotGame
+from engine.classic.jobs import continuous_deepfp_solver
+from engine.forest.baselines import best_ring
+from engine.forest.deepfp import forest_deepfp_solver
+from engine.forest.dlp import DLPConfig, DLPSolver
+from engine.forest.double_oracle import DoubleOracleConfig, ForestDoubleOracle
+from engine.forest.exploitability import (
     exploitability,
     frequencies,
     guard_values,
     polar_grid,
     stop_values,
 )
-from engine.solvers.forest_oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
-from engine.solvers.forest_reweight import least_exploitable_mix
+from engine.forest.game import TWO_PI, Forest, ForestGame, path_distance_sq, polar_to_cartesian
+from engine.forest.jobs.solve import deepfp_exact_fraction
+from engine.forest.oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
+from engine.forest.presets import generated_forest, preset_forest
+from engine.forest.reweight import least_exploitable_mix
+from engine.game import Player
+from engine.solvers.base import Budget, run
+from engine.solvers.deepfp import BeliefMemory, DeepFPConfig, DeepFPSolver, ExactOracle
+from engine.solvers.deepfp_nets import ScalarCodec
 from engine.solvers.lp import solve_zero_sum
 from schemas.forests import DeepFPParams
 

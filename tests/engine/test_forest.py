@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from engine.games import forest as forest_module
-from engine.games.base import Game, Player
-from engine.games.forest import Forest, ForestGame
-from engine.games.forest_presets import GENERATED, PRESETS, generated_forest, preset_density, preset_forest
-from forests.generated import generated_density, named_density
+from engine.forest import game as forest_module
+from engine.forest.game import Forest, ForestGame
+from engine.forest.presets import GENERATED, PRESETS, generated_forest, preset_density, preset_forest
+from engine.game import Game, Player
+from media.generated import generated_density, named_density
 
 THREE_TREES = Forest.from_trees([[0.3, 0.0], [0.32, 0.0], [0.5, 0.0]])
 

@@ -9,14 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from engine.games.forest import Forest, ForestGame
-from engine.solvers.base import Budget, CanceledError, run
-from engine.solvers.forest_double_oracle import (
+from engine.forest.double_oracle import (
     DoubleOracleConfig,
     ForestDoubleOracle,
     mix_samples,
 )
-from engine.solvers.forest_exploitability import (
+from engine.forest.exploitability import (
     defender_best_response,
     exploitability,
     guard_values,
@@ -25,6 +23,8 @@ from engine.solvers.forest_exploitability import (
     polar_grid,
     separated_maxima,
 )
+from engine.forest.game import Forest, ForestGame
+from engine.solvers.base import Budget, CanceledError, run
 from engine.solvers.lp import GrowingZeroSumLP, solve_zero_sum
 
 CLUMP_TREES = 50

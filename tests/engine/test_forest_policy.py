@@ -1,4 +1,4 @@
-"""Amortised forest policies (engine/solvers/forest_policy.py): the logit-normal sampler against
+"""Amortised forest policies (engine/forest/amortised.py): the logit-normal sampler against
 torch's own densities, the per-forest memories, checkpoints, and that training over a family of
 forests lowers the exact exploitability on forests it never saw."""
 
@@ -9,9 +9,7 @@ import math
 import pytest
 import torch
 
-from engine.games.forest import Forest, ForestGame
-from engine.solvers.forest_exploitability import exploitability
-from engine.solvers.forest_policy import (
+from engine.forest.amortised import (
     ForestPolicyTrainer,
     PolicyTrainingConfig,
     Trainer,
@@ -21,7 +19,10 @@ from engine.solvers.forest_policy import (
     policy_strategy,
     symmetric_views,
 )
-from engine.solvers.policies import IMAGE_SIZE, ForestCNN, forest_image, seeded
+from engine.forest.cnn import IMAGE_SIZE, ForestCNN, forest_image
+from engine.forest.exploitability import exploitability
+from engine.forest.game import Forest, ForestGame
+from engine.solvers.policies import seeded
 
 
 def patch_forest(x: float, y: float, trees: int = 400, spread: float = 0.05, seed: int = 0) -> Forest:

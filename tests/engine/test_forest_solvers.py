@@ -8,11 +8,8 @@ import pytest
 import torch
 from torch import Tensor
 
-from engine.games.base import MixedStrategy, Player, expected_rewards
-from engine.games.forest import TWO_PI, ForestGame
-from engine.games.forest_presets import PRESETS, preset_forest
-from engine.solvers.dlp import DLPConfig, DLPSolver
-from engine.solvers.forest_exploitability import (
+from engine.forest.dlp import DLPConfig, DLPSolver
+from engine.forest.exploitability import (
     GuardScores,
     StopScores,
     defender_best_response,
@@ -23,6 +20,9 @@ from engine.solvers.forest_exploitability import (
     search_grid,
     stop_values,
 )
+from engine.forest.game import TWO_PI, ForestGame
+from engine.forest.presets import PRESETS, preset_forest
+from engine.game import MixedStrategy, Player, expected_rewards
 
 
 @pytest.fixture(scope="module")
@@ -146,10 +146,11 @@ def test_dlp_refuses_more_than_one_resource() -> None:
 
 
 def test_evaluation_accepts_cartesian_samples_and_can_be_canceled() -> None:
-    from engine.jobs import NullContext, evaluate_forest
+    from engine.forest.jobs import evaluate_forest
+    from engine.jobs import NullContext
     from engine.solvers.base import CanceledError
-    from forests.presets import preset_density
-    from forests.records import ForestData
+    from media.presets import preset_density
+    from media.records import ForestData
     from schemas.forests import ForestEvaluateInput
 
     forest_id = "00000000-0000-4000-8000-000000000009"

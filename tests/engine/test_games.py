@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from engine.games.base import Game, Player
-from engine.games.continuous import ConcaveConvexGame, CournotGame
-from engine.games.matrix import ROCK_PAPER_SCISSORS, MatrixGame
+from engine.classic.continuous import ConcaveConvexGame, CournotGame
+from engine.classic.matrix import ROCK_PAPER_SCISSORS, MatrixGame
+from engine.game import Game, Player
 
 GAMES = [
     MatrixGame(ROCK_PAPER_SCISSORS),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import inspect
 import typing
 
-from engine.jobs import HANDLERS
+from engine.registry import HANDLERS
 from schemas.job_types import JOB_TYPES
 
 

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from engine.games.base import Player
-from engine.games.matrix import ROCK_PAPER_SCISSORS, MatrixGame
-from engine.jobs import NullContext, solve_matrix
+from engine.classic.jobs import solve_matrix
+from engine.classic.matrix import ROCK_PAPER_SCISSORS, MatrixGame
+from engine.game import Player
+from engine.jobs import NullContext
 from engine.solvers.exploitability import evaluate, exploitability
 from engine.solvers.lp import solve_zero_sum
 from schemas.games import MatrixSolveInput

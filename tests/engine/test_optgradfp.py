@@ -8,21 +8,16 @@ from dataclasses import replace
 import pytest
 import torch
 
-from engine.games.base import MixedStrategy, Player
-from engine.games.forest import ForestGame
-from engine.games.forest_presets import preset_forest
-from engine.games.matrix import ROCK_PAPER_SCISSORS, MatrixGame
+from engine.classic.matrix import ROCK_PAPER_SCISSORS, MatrixGame
+from engine.forest.cnn import IMAGE_SIZE, ForestCNN, FreeParameters, LogitNormalPolicy, forest_image
+from engine.forest.exploitability import exploitability
+from engine.forest.game import ForestGame
+from engine.forest.optgradfp import FOREST_SETTINGS
+from engine.forest.presets import preset_forest
+from engine.game import MixedStrategy, Player
 from engine.solvers.exploitability import opponent_best_response_utility
-from engine.solvers.forest_exploitability import exploitability
-from engine.solvers.optgradfp import FOREST_SETTINGS, MATRIX_SETTINGS, PolicyGradientConfig, PolicyGradientFP
-from engine.solvers.policies import (
-    IMAGE_SIZE,
-    ForestCNN,
-    FreeParameters,
-    LogitNormalPolicy,
-    SoftmaxPolicy,
-    forest_image,
-)
+from engine.solvers.optgradfp import MATRIX_SETTINGS, PolicyGradientConfig, PolicyGradientFP
+from engine.solvers.policies import SoftmaxPolicy
 
 
 def softmax_solver(game: MatrixGame, config: PolicyGradientConfig) -> PolicyGradientFP:

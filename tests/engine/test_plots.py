@@ -1,4 +1,4 @@
-"""The job artifacts' figures (forests/plots.py): each a PNG Pillow reads at the size clients expect
+"""The job artifacts' figures (media/plots.py): each a PNG Pillow reads at the size clients expect
 and an SVG whose text (legend, colour bars, the title's numbers) stays searchable text; the same
 input gives the same bytes; the handlers save both; the API process never loads matplotlib."""
 
@@ -15,12 +15,12 @@ import pytest
 from PIL import Image
 
 from clients import Client
+from engine.coverage.jobs import solve_coverage
+from engine.forest.jobs.solve import evaluate_forest, solve_forest
 from engine.jobs.context import NullContext
-from engine.jobs.coverage import solve_coverage
-from engine.jobs.forest import evaluate_forest, solve_forest
-from forests import plots
-from forests.presets import PRESET_TREES, preset_density
-from forests.records import ForestData
+from media import plots
+from media.presets import PRESET_TREES, preset_density
+from media.records import ForestData
 from schemas.coverage import CoverageSolveInput
 from schemas.forests import ForestEvaluateInput, ForestSolveInput
 from tests.stack import Stack, run_python
@@ -204,12 +204,12 @@ def test_the_api_never_imports_matplotlib() -> None:
         str(i)
         for i in project_imports()
         if i.importer.split(".")[0] == "service"
-        and (i.target.split(".")[0] == "matplotlib" or i.target == "forests.plots")
+        and (i.target.split(".")[0] == "matplotlib" or i.target == "media.plots")
     ]
     assert found == []
     probe = (
         "import sys, service.app; "
-        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib' or m == 'forests.plots'))"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib' or m == 'media.plots'))"
     )
     result = run_python(
         ["-c", probe], env={"INTERPLAY_REDIS_URL": "redis://127.0.0.1:1/0", "PATH": "/usr/bin"}

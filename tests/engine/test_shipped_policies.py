@@ -10,17 +10,18 @@ from pathlib import Path
 import pytest
 import torch
 
+from engine.forest.amortised import load_policy, policy_strategy
+from engine.forest.baselines import best_ring
+from engine.forest.cnn import ForestCNN, forest_image
+from engine.forest.exploitability import exploitability
+from engine.forest.jobs.solve import build_forest_game, refine_policy, solve_forest
+from engine.forest.jobs.train import forest_game, generated_forests, train_policy
 from engine.jobs.context import JobCanceledError, NullContext
-from engine.jobs.forest import build_forest_game, refine_policy, solve_forest
-from engine.jobs.policy import forest_game, generated_forests, train_policy
-from engine.solvers.forest_baselines import best_ring
-from engine.solvers.forest_exploitability import exploitability
-from engine.solvers.forest_policy import load_policy, policy_strategy
-from engine.solvers.policies import ForestCNN, forest_image, seeded
-from forests.generated import KINDS as GENERATED_KINDS
-from forests.generated import generated_density
-from forests.presets import PRESET_TREES
-from forests.records import ForestData
+from engine.solvers.policies import seeded
+from media.generated import KINDS as GENERATED_KINDS
+from media.generated import generated_density
+from media.presets import PRESET_TREES
+from media.records import ForestData
 from schemas.forests import POLICY_SYMMETRIES, ForestParams, ForestSolveInput
 from schemas.policies import GENERATED_TEST_SEEDS, PolicyTrainInput
 

@@ -13,7 +13,9 @@ from engine.trajectories.batch import chunks, collate
 from engine.trajectories.checkpoints import FORMAT_VERSION, checkpoint_bytes, load_checkpoint
 from engine.trajectories.data import Scene, TrajectoryDataset, load_dataset, parse_rows, rows_dataset
 from engine.trajectories.metrics import counted_steps, masked_mse
-from engine.trajectories.models import FQA, _split_edge_weight, _unit, build_model
+from engine.trajectories.models import FQA, build_model
+from engine.trajectories.models.base import _unit
+from engine.trajectories.models.fqa import _split_edge_weight
 from engine.trajectories.predict import predict_scenes
 from engine.trajectories.train import TrainConfig, Trainer, augmented, causal_rmse, evaluate
 from tests.engine.fixtures_engine import straight_walker_rows
@@ -301,7 +303,8 @@ def test_chunks_respect_the_pair_budget_and_keep_every_scene():
 
 
 def test_trajectory_train_handler_fits_a_users_rows_and_registers_the_model():
-    from engine.jobs import NullContext, train_trajectory
+    from engine.jobs import NullContext
+    from engine.trajectories.jobs import train_trajectory
     from schemas.trajectories import TrajectoryTrainInput
 
     params = TrajectoryTrainInput.model_validate(
@@ -355,7 +358,8 @@ def test_every_ablation_trains_a_step_and_inert_is_constant_velocity(options):
 
 
 def test_fine_tuning_starts_from_the_registered_weights_and_never_registers_worse():
-    from engine.jobs import NullContext, train_trajectory
+    from engine.jobs import NullContext
+    from engine.trajectories.jobs import train_trajectory
     from schemas.trajectories import TrajectoryTrainInput
 
     lines = [
@@ -493,7 +497,8 @@ def test_four_rotations_make_any_weights_equivariant_to_quarter_turns_and_a_stan
 
 def test_a_model_served_with_rotations_fine_tunes_on_one_rollout_and_keeps_its_rotations(monkeypatch):
     """Training once per rollout (not K): the forward passes during training see rotations 1."""
-    from engine.jobs import NullContext, train_trajectory
+    from engine.jobs import NullContext
+    from engine.trajectories.jobs import train_trajectory
     from schemas.trajectories import TrajectoryTrainInput
 
     context = NullContext()
@@ -594,7 +599,7 @@ def test_augmentation_mirrors_half_the_scenes_scales_within_range_and_keeps_abse
 
 
 def test_a_training_seed_fixes_the_initial_weights_whatever_the_process_drew_before():
-    from engine.jobs.trajectory import training_setup
+    from engine.trajectories.jobs import training_setup
     from schemas.trajectories import TrajectoryTrainInput
 
     def initial(seed: int) -> list[torch.Tensor]:

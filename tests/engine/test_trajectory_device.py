@@ -104,8 +104,9 @@ def saved_weights(model: TrajectoryModel) -> dict[str, torch.Tensor]:
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_on_cuda_predictions_and_a_training_step_match_the_cpu_within_1e_4():
-    from engine.jobs import NullContext, train_trajectory
+    from engine.jobs import NullContext
     from engine.trajectories.device import current_device, use_device
+    from engine.trajectories.jobs import train_trajectory
     from schemas.trajectories import TrajectoryTrainInput
 
     cuda = resolve_device("cuda")

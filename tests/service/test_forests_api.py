@@ -246,7 +246,7 @@ def test_images_with_alpha_16_bit_or_no_trees_in_the_disk(stack: Stack) -> None:
 
 
 def test_density_from_images_keeps_alpha_and_16_bit_ranges() -> None:
-    from forests.images import density_from_image
+    from media.images import density_from_image
 
     gradient = Image.fromarray(np.tile(np.linspace(0, 65535, 200), (200, 1)).astype(np.uint16))
     buffer = io.BytesIO()

@@ -12,7 +12,7 @@ from tests.stack import Stack
 # A real worker whose handler table lacks debug.sleep: the task is still registered (JOB_TYPES
 # has the type), as when the API runs a newer version than the workers.
 TRIMMED_WORKER = (
-    "import engine.jobs; del engine.jobs.HANDLERS['debug.sleep']; "
+    "import engine.registry; del engine.registry.HANDLERS['debug.sleep']; "
     "from cli.main import main; raise SystemExit(main(['worker', '--concurrency', '1', '--no-predictor']))"
 )
 

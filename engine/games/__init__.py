@@ -1,1 +1,0 @@
-"""Games behind one interface (`engine.games.base.Game`) and a registry to build them by name."""
