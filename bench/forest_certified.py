@@ -24,7 +24,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from engine.forest.baselines import best_ring
-from engine.forest.jobs.solve import build_forest_game, solve_forest
+from engine.forest.jobs.shared import build_forest_game
+from engine.forest.jobs.solve import solve_forest
 from engine.forest.presets import GENERATED, PRESETS
 from engine.jobs.context import NullContext
 from media.generated import named_density

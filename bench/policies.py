@@ -29,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.forest_certified import forest_data
 from engine.forest.amortised import load_policy, policy_strategy
 from engine.forest.baselines import best_ring
-from engine.forest.jobs.solve import build_forest_game, solve_forest
+from engine.forest.jobs.shared import build_forest_game
+from engine.forest.jobs.solve import solve_forest
 from engine.jobs.context import NullContext
 from media.generated import GENERATED
 from schemas.forests import POLICY_SYMMETRIES, ForestParams, ForestSolveInput, PolicyRefineParams

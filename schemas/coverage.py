@@ -29,7 +29,7 @@ from schemas.coverage_forest import (
     coordinate_problem,
     invalid,
 )
-from schemas.games import Integer, OptionalInteger, StrictInput, when
+from schemas.games import ByAlgorithm, Integer, OptionalInteger, StrictInput, when
 
 MAX_DRONES = 16
 MAX_LUMBERJACKS = 16
@@ -100,127 +100,89 @@ class CoverageBudget(StrictInput):
     )
 
 
-NOT_ADVERSARIAL: dict[str, Any] = {
-    "not": {"required": ["mode"], "properties": {"mode": {"const": "adversarial"}}}
-}
-GENETIC: dict[str, Any] = {
-    "allOf": [
-        NOT_ADVERSARIAL,
-        {
-            "anyOf": [
-                {"not": {"required": ["algorithm"]}},
-                {"properties": {"algorithm": {"enum": [None, *GENETIC_ALGORITHMS]}}},
-            ]
-        },
-    ]
-}
-"""JSON Schema: a solve by gen or agen (agen-diff is the surveillance default)"""
-
-
-class CoverageSolveInput(StrictInput):
-    model_config = ConfigDict(
-        # _consistent, for the document: each mode's algorithms and fields; gen / agen's K.
-        json_schema_extra={
-            "allOf": [
-                when(
-                    "mode",
-                    "adversarial",
-                    {"properties": {"algorithm": {"enum": [*ADVERSARIAL_ALGORITHMS, None]}}},
-                    {
-                        "properties": {
-                            "algorithm": {"enum": [*SURVEILLANCE_ALGORITHMS, None]},
-                            **{
-                                name: {"type": "null"}
-                                for name in ("lumberjacks", "best_response", "reward_model", "method")
-                            },
-                        }
-                    },
-                ),
-                {"if": GENETIC, "then": {"properties": {"population": {"multipleOf": 3}}}},
-            ]
-        }
-    )
+class CoverageSolveCommon(StrictInput):
+    """What every `coverage.solve` algorithm takes: the forest, m drones, the game's constants, the
+    budget, the discretisation and the seed."""
 
     forest: CoverageForestField
-    mode: Literal["surveillance", "adversarial"] = Field(
-        default="surveillance",
-        description="'surveillance': m drones maximise the trees they see (one player); 'adversarial': "
-        "drones against n lumberjacks (zero-sum).",
-    )
     drones: Integer = Field(default=1, ge=1, le=MAX_DRONES, description="m")
-    lumberjacks: OptionalInteger = Field(
-        default=None, ge=1, le=MAX_LUMBERJACKS, description="n (adversarial only; default 1)."
-    )
-    algorithm: Literal[(*SURVEILLANCE_ALGORITHMS, *ADVERSARIAL_ALGORITHMS)] | None = Field(  # type: ignore[valid-type]
-        default=None,
-        description="surveillance: gen, ga-diff, agen-diff (default), ga-nn, ga-gnn, agen-nn, agen-gnn "
-        "(search, then gradients from the framework or a learned nn / gnn reward model); adversarial: "
-        "deepfp (the default).",
-    )
-    best_response: Literal["pop", "brnet"] | None = Field(
-        default=None,
-        description="deepfp: 'pop' (K deterministic best responses per player, default) or 'brnet' "
-        "(DeepFP's best-response network).",
-    )
-    population: OptionalInteger = Field(
-        default=None,
-        ge=1,
-        le=48,
-        description="K: gen / agen's population (a multiple of 3, default 6), ga's restarts (6), deepfp "
-        "pop's best responses per player (4); unused by brnet.",
-    )
-    reward_model: Literal["diff", "nn"] | None = Field(
-        default=None,
-        description="deepfp: what best responses climb: 'diff' (the framework, default) or 'nn' (a learned "
-        "reward model).",
-    )
-    method: Literal["grid", "gradient", "both"] | None = Field(
-        default=None,
-        description="adversarial: how the final ε_D is found: 'grid' (dense grid + refinement, default), "
-        "'gradient' (the thesis's 30 gradient-ascent restarts) or 'both' (the larger).",
-    )
     params: CoverageGameParams = Field(default_factory=CoverageGameParams)
     budget: CoverageBudget = Field(default_factory=CoverageBudget)
     bins: Integer = Field(
         default=DEFAULT_BINS, ge=MIN_BINS, le=MAX_BINS, description="Bins per side of the discretisation."
     )
+    seed: Integer = Field(default=0, ge=0, le=2**31 - 1)
+
+
+class GeneticSurveillance(CoverageSolveCommon):
+    """Areal surveillance (one player: m drones maximise the trees they see) by Algorithm 4's genetic
+    search: 'gen' alone, or 'agen-diff' (the default), 'agen-nn', 'agen-gnn' with gradient steps from
+    the framework or a learned nn / gnn reward model."""
+
+    mode: Literal["surveillance"] = "surveillance"
+    algorithm: Literal["agen-diff", "gen", "agen-nn", "agen-gnn"] = "agen-diff"
+    population: OptionalInteger = Field(
+        default=None, ge=1, le=48, multiple_of=3, description="K: the population (a multiple of 3; 6)."
+    )
+
+
+class GradientSurveillance(CoverageSolveCommon):
+    """Areal surveillance by gradient ascent from random restarts: 'ga-diff' (the framework's
+    gradients), 'ga-nn', 'ga-gnn' (a learned reward model's)."""
+
+    mode: Literal["surveillance"] = "surveillance"
+    algorithm: Literal["ga-diff", "ga-nn", "ga-gnn"]
+    population: OptionalInteger = Field(default=None, ge=1, le=48, description="The restarts (default 6).")
+
+
+class AdversarialDeepFP(CoverageSolveCommon):
+    """Adversarial coverage: m drones against n lumberjacks (zero-sum), by DeepFP (§7.2.6)."""
+
+    mode: Literal["adversarial"]
+    algorithm: Literal["deepfp"] = "deepfp"
+    lumberjacks: Integer = Field(default=1, ge=1, le=MAX_LUMBERJACKS, description="n")
+    best_response: Literal["pop", "brnet"] = Field(
+        default="pop",
+        description="'pop' (K deterministic best responses per player) or 'brnet' (DeepFP's best-response "
+        "network).",
+    )
+    population: OptionalInteger = Field(
+        default=None, ge=1, le=48, description="K: pop's best responses per player (4); unused by brnet."
+    )
+    reward_model: Literal["diff", "nn"] = Field(
+        default="diff",
+        description="What best responses climb: 'diff' (the framework) or 'nn' (a learned reward model).",
+    )
+    method: Literal["grid", "gradient", "both"] = Field(
+        default="grid",
+        description="How the final ε_D is found: 'grid' (dense grid + refinement), 'gradient' (the "
+        "thesis's 30 gradient-ascent restarts) or 'both' (the larger).",
+    )
     samples: Integer = Field(
         default=1000,
         ge=1,
         le=MAX_SAMPLES,
-        description="adversarial: samples of each mixed strategy returned (the beliefs, evenly thinned or "
-        "each entry repeated equally).",
+        description="Samples of each mixed strategy returned (the beliefs, evenly thinned or each entry "
+        "repeated equally).",
     )
-    seed: Integer = Field(default=0, ge=0, le=2**31 - 1)
 
     @model_validator(mode="after")
-    def _consistent(self) -> CoverageSolveInput:
-        if self.mode == "surveillance":
-            for name in ("lumberjacks", "best_response", "reward_model", "method"):
-                if getattr(self, name) is not None:
-                    raise invalid((name,), f"{name} is for mode 'adversarial' only", getattr(self, name))
-            self.algorithm = self.algorithm or "agen-diff"
-            if self.algorithm not in SURVEILLANCE_ALGORITHMS:
-                raise invalid(
-                    ("algorithm",),
-                    f"surveillance algorithms: {', '.join(SURVEILLANCE_ALGORITHMS)}",
-                    self.algorithm,
-                )
-            if self.algorithm in GENETIC_ALGORITHMS and self.population is not None and self.population % 3:
-                raise invalid(
-                    ("population",), f"{self.algorithm}'s population is a multiple of 3", self.population
-                )
-        else:
-            self.algorithm = self.algorithm or "deepfp"
-            if self.algorithm not in ADVERSARIAL_ALGORITHMS:
-                raise invalid(("algorithm",), "adversarial algorithms: deepfp", self.algorithm)
-            self.lumberjacks = self.lumberjacks or 1
-            self.best_response = self.best_response or "pop"
-            self.reward_model = self.reward_model or "diff"
-            self.method = self.method or "grid"
-            if self.best_response == "pop" and self.population is None:
-                self.population = 4
+    def _pop_population(self) -> AdversarialDeepFP:
+        if self.best_response == "pop" and self.population is None:
+            self.population = 4
         return self
+
+
+CoverageSolveVariant = GeneticSurveillance | GradientSurveillance | AdversarialDeepFP
+
+
+class CoverageSolveInput(ByAlgorithm[Annotated[CoverageSolveVariant, Field(discriminator="algorithm")]]):
+    """`coverage.solve`'s input: one algorithm's settings beside the forest, the drones and the budget
+    (`algorithm` left out: 'agen-diff' for surveillance, 'deepfp' for `mode: "adversarial"`)."""
+
+    @classmethod
+    def default_algorithm(cls, data: dict[str, Any]) -> str:
+        return "deepfp" if data.get("mode") == "adversarial" else "agen-diff"
 
 
 # --- evaluation -------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from pydantic import (
     model_validator,
 )
 
-from schemas.games import Integer, OptionalInteger, StrictInput, when, when_given
+from schemas.games import ByAlgorithm, Integer, OptionalInteger, StrictInput, when, when_given
 from schemas.trajectories import MODEL_NAME_PATTERN
 
 MAX_TREES = 100_000
@@ -369,105 +369,98 @@ class PolicyRefineParams(StrictInput):
         return self
 
 
-class ForestSolveInput(StrictInput):
+class ForestSolveCommon(StrictInput):
+    """What every `forest.solve` algorithm takes: the forest, m and n, and the game's constants."""
+
+    forest: ForestId
+    guards: Integer = Field(default=1, ge=1, le=MAX_DEEPFP_RESOURCES, description="m")
+    lumberjacks: Integer = Field(default=1, ge=1, le=MAX_DEEPFP_RESOURCES, description="n")
+    params: ForestParams = Field(default_factory=ForestParams)
+
+
+OneResource = Annotated[Integer, Field(default=1, ge=1, le=1)]
+
+
+class DeepFPSolve(ForestSolveCommon):
+    """Deep Fictitious Play with the best-response oracle (chapter 6; any m, n <= 16): the default."""
+
+    algorithm: Literal["deepfp"] = "deepfp"
+    deepfp: DeepFPParams = Field(default_factory=DeepFPParams, description="DeepFP's settings.")
+
+
+class DLPSolve(ForestSolveCommon):
+    """The discretised LP baseline (SPEC §2.2): one guard against one lumberjack."""
+
+    algorithm: Literal["dlp"]
+    guards: OneResource = Field(default=1, description="m (the LP's one guard)")
+    lumberjacks: OneResource = Field(default=1, description="n (the LP's one lumberjack)")
+
+
+class DoubleOracleSolve(ForestSolveCommon):
+    """Exact best responses grown into a restricted LP until the certified duality gap is small (one
+    guard, its exact defender best response; n <= 16)."""
+
+    algorithm: Literal["double_oracle"]
+    guards: OneResource = Field(default=1, description="m (the exact defender best response's one guard)")
+    double_oracle: DoubleOracleParams = Field(
+        default_factory=DoubleOracleParams, description="The double oracle's settings."
+    )
+
+
+class PolicyGradientSolve(ForestSolveCommon):
+    """'optgradfp': policy gradients with fictitious play (chapter 5, any m, n <= 16), and its baselines
+    'optgrad' (no long memory), 'stackgradfp', 'stackgrad' and 'ca' (emulated best responses)."""
+
+    algorithm: Literal["optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca"]
+    policy_gradient: PolicyGradientParams = Field(
+        default_factory=PolicyGradientParams, description="OptGradFP's and its baselines' settings."
+    )
+
+
+class PolicySolve(ForestSolveCommon):
+    """A trained defender policy (`model`, from `policy.train` or shipped) answers at once, without
+    solving (or, with `refine`, after descent steps on this forest)."""
+
     model_config = ConfigDict(
-        # _resources_per_algorithm, for the document (deepfp is the default).
+        # _batch_splits_into_the_views, for the document (with steps 0 refine keeps its defaults,
+        # whose batch every view count divides)
         json_schema_extra={
             "allOf": [
-                when(
-                    "algorithm",
-                    "dlp",
-                    {"properties": {"guards": {"const": 1}, "lumberjacks": {"const": 1}}},
-                    {
-                        "properties": {
-                            "guards": {"maximum": MAX_DEEPFP_RESOURCES},
-                            "lumberjacks": {"maximum": MAX_DEEPFP_RESOURCES},
-                        }
-                    },
-                ),
-                when("algorithm", "double_oracle", {"properties": {"guards": {"const": 1}}}),
-                # _model_with_policy_only and _symmetries_with_policy_only
-                when(
-                    "algorithm",
-                    "policy",
-                    {"required": ["model"], "properties": {"model": {"type": "string"}}},
-                    {"properties": {"model": {"type": "null"}, "symmetries": {"const": POLICY_SYMMETRIES}}},
-                ),
-                # _symmetries_with_policy_only's refine.batch (with steps 0 refine keeps its defaults,
-                # whose batch every view count divides)
                 *views_rules(
                     "symmetries",
                     POLICY_SYMMETRIES,
                     lambda views: {
                         "properties": {"refine": {"properties": {"batch": {"multipleOf": views}}}}
                     },
-                ),
+                )
             ]
         }
     )
 
-    algorithm: Literal[
-        "deepfp", "dlp", "double_oracle", "optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca", "policy"
-    ] = Field(
-        default="deepfp",
-        description="'deepfp': Deep Fictitious Play with the best-response oracle (any m, n <= 16); "
-        "'dlp': the discretised LP baseline (m = n = 1 only); 'double_oracle': exact best responses "
-        "grown into a restricted LP until the certified duality gap is small (m = 1, n <= 16); "
-        "'optgradfp': policy gradients with fictitious play (chapter 5, any m, n <= 16), and its "
-        "baselines 'optgrad' (no long memory), 'stackgradfp', 'stackgrad' and 'ca' (emulated best "
-        "responses); 'policy': a trained defender policy (`model`, from `policy.train` or shipped) "
-        "answers at once, without solving (or, with `refine`, after descent steps on this forest).",
-    )
-    forest: ForestId
-    guards: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="m")
-    lumberjacks: Integer = Field(default=1, ge=1, le=MAX_RESOURCES, description="n")
-    params: ForestParams = Field(default_factory=ForestParams)
-    deepfp: DeepFPParams = Field(default_factory=DeepFPParams, description="DeepFP's settings.")
-    double_oracle: DoubleOracleParams = Field(
-        default_factory=DoubleOracleParams, description="The double oracle's settings."
-    )
-    policy_gradient: PolicyGradientParams = Field(
-        default_factory=PolicyGradientParams, description="OptGradFP's and its baselines' settings."
-    )
-    model: Annotated[str, Field(pattern=MODEL_NAME_PATTERN)] | None = Field(
-        default=None,
-        validate_default=True,
-        description="algorithm 'policy' only: a forest policy from GET /v1/models (kind 'forest_policy'), "
-        "trained for these guards, lumberjacks and game constants.",
+    algorithm: Literal["policy"]
+    model: str = Field(
+        pattern=MODEL_NAME_PATTERN,
+        description="A forest policy from GET /v1/models (kind 'forest_policy'), trained for these guards, "
+        "lumberjacks and game constants.",
     )
     refine: PolicyRefineParams = Field(
         default_factory=PolicyRefineParams,
-        description="algorithm 'policy' only: descent steps on this forest from the policy's answer.",
+        description="Descent steps on this forest from the policy's answer.",
     )
     symmetries: Symmetries = Field(
         default=POLICY_SYMMETRIES,
         validate_default=True,  # the default's 8 views split refine.batch too
-        description="algorithm 'policy' only: the policy answers for this many of the square's symmetric "
-        "views of the forest (1: as it lies; 2: and its half turn; 4: its quarter turns; 8: and their "
-        "mirror images) in one batch, and its strategy is their equal mixture, turned back. The mixture's "
-        "ε_D is at most the views' mean, and lower where the net's answers differ between views "
-        "(BENCHMARKS). With `refine` the net is refined on the same views' mixture (`refine.batch` "
-        "split between them, so a multiple of this) and answers with it.",
+        description="The policy answers for this many of the square's symmetric views of the forest (1: as "
+        "it lies; 2: and its half turn; 4: its quarter turns; 8: and their mirror images) in one batch, "
+        "and its strategy is their equal mixture, turned back. The mixture's ε_D is at most the views' "
+        "mean, and lower where the net's answers differ between views (BENCHMARKS). With `refine` the "
+        "net is refined on the same views' mixture (`refine.batch` split between them, so a multiple of "
+        "this) and answers with it.",
     )
-
-    @field_validator("policy_gradient", "refine")
-    @classmethod
-    def _settings_for_their_algorithms(cls, settings: StrictInput, info: ValidationInfo) -> StrictInput:
-        algorithm = info.data.get("algorithm", "deepfp")
-        owners = POLICY_GRADIENT_ALGORITHMS if info.field_name == "policy_gradient" else ("policy",)
-        # settings other than the defaults were meant for another solver (the stored input spells the
-        # defaults out, so only changed settings can be told apart)
-        if algorithm not in owners and settings != type(settings)():
-            names = ", ".join(owners) if len(owners) > 1 else f"algorithm {owners[0]!r} only"
-            raise ValueError(f"{info.field_name} is for {names}, not {algorithm!r}")
-        return settings
 
     @field_validator("symmetries")
     @classmethod
-    def _symmetries_with_policy_only(cls, symmetries: int, info: ValidationInfo) -> int:
-        algorithm = info.data.get("algorithm", "deepfp")
-        if algorithm != "policy" and symmetries != POLICY_SYMMETRIES:
-            raise ValueError(f"symmetries is for algorithm 'policy' only, not {algorithm!r}")
+    def _batch_splits_into_the_views(cls, symmetries: int, info: ValidationInfo) -> int:
         refine = info.data.get("refine")
         if refine is not None and refine.steps and refine.batch % symmetries:
             raise ValueError(
@@ -476,30 +469,17 @@ class ForestSolveInput(StrictInput):
             )
         return symmetries
 
-    @field_validator("model")
-    @classmethod
-    def _model_with_policy_only(cls, model: str | None, info: ValidationInfo) -> str | None:
-        algorithm = info.data.get("algorithm", "deepfp")
-        if algorithm == "policy" and model is None:
-            raise ValueError("algorithm 'policy' needs a model: a forest policy from GET /v1/models")
-        if algorithm != "policy" and model is not None:
-            raise ValueError(f"model is for algorithm 'policy' only, not {algorithm!r}")
-        return model
 
-    @field_validator("guards", "lumberjacks")
+ForestSolveVariant = DeepFPSolve | DLPSolve | DoubleOracleSolve | PolicyGradientSolve | PolicySolve
+
+
+class ForestSolveInput(ByAlgorithm[Annotated[ForestSolveVariant, Field(discriminator="algorithm")]]):
+    """`forest.solve`'s input: one algorithm's settings beside the forest, m, n and the constants
+    (`algorithm` left out: 'deepfp')."""
+
     @classmethod
-    def _resources_per_algorithm(cls, count: int, info: ValidationInfo) -> int:
-        algorithm = info.data.get("algorithm")
-        if algorithm == "dlp" and count != 1:
-            raise ValueError("dlp accepts only guards = lumberjacks = 1")
-        if algorithm == "double_oracle" and info.field_name == "guards" and count != 1:
-            raise ValueError("double_oracle accepts only guards = 1 (its exact defender best response)")
-        if (
-            algorithm in ("deepfp", "double_oracle", "policy", *POLICY_GRADIENT_ALGORITHMS)
-            and count > MAX_DEEPFP_RESOURCES
-        ):
-            raise ValueError(f"{algorithm} accepts 1 to {MAX_DEEPFP_RESOURCES} guards and lumberjacks")
-        return count
+    def default_algorithm(cls, data: dict[str, Any]) -> str:
+        return "deepfp"
 
 
 class ForestEvaluateInput(StrictInput):

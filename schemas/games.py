@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+import typing
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import (
     BaseModel,
@@ -10,9 +11,14 @@ from pydantic import (
     ConfigDict,
     Field,
     FiniteFloat,
+    RootModel,
+    ValidationError,
     ValidationInfo,
+    ValidatorFunctionWrapHandler,
     field_validator,
+    model_validator,
 )
+from pydantic_core import InitErrorDetails
 
 MAX_MATRIX_SIDE = 1000
 MAX_PAYOFF = 1e12
@@ -51,6 +57,66 @@ class StrictInput(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
+RootT = TypeVar("RootT")
+
+
+class ByAlgorithm(RootModel[RootT], Generic[RootT]):
+    """A job input that is one of several models told apart by its `algorithm`: each model holds only
+    its algorithm's settings, and pydantic writes the `oneOf` and its `discriminator` into the JSON
+    Schema. Subclass as `ByAlgorithm[Annotated[A | B, Field(discriminator="algorithm")]]`.
+
+    The wire stays flat (`{"algorithm": "dlp", "guards": 1, ...}`, the chosen model is `.root`). A
+    missing `algorithm` takes `default_algorithm(data)`. Errors point into the input as a flat model's
+    would (pydantic puts the chosen tag in front of each location); another algorithm's setting is
+    named as such, and an unknown algorithm is an error at `algorithm`."""
+
+    @classmethod
+    def default_algorithm(cls, data: dict[str, Any]) -> str:
+        raise NotImplementedError
+
+    @classmethod
+    def variants(cls) -> dict[str, type[BaseModel]]:
+        """algorithm name -> the model holding its settings"""
+        found: dict[str, type[BaseModel]] = {}
+        for variant in typing.get_args(cls.model_fields["root"].annotation):
+            for name in typing.get_args(variant.model_fields["algorithm"].annotation):
+                found[name] = variant
+        return found
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _by_algorithm(cls, data: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+        if isinstance(data, dict) and "algorithm" not in data:
+            data = {**data, "algorithm": cls.default_algorithm(data)}
+        try:
+            return handler(data)
+        except ValidationError as error:
+            raise ValidationError.from_exception_data(
+                error.title, [cls._flat(details, data) for details in error.errors()]
+            ) from None
+
+    @classmethod
+    def _flat(cls, details: Any, data: Any) -> InitErrorDetails:
+        variants = cls.variants()
+        algorithm = data.get("algorithm") if isinstance(data, dict) else None
+        loc = tuple(details["loc"])
+        if isinstance(algorithm, str) and algorithm in variants and loc[:1] == (algorithm,):
+            loc = loc[1:]
+        kind, ctx = details["type"], details.get("ctx")
+        if kind in ("union_tag_invalid", "union_tag_not_found"):
+            loc, kind = ("algorithm",), "value_error"
+            ctx = {"error": f"must be one of: {', '.join(variants)}"}
+        elif kind == "extra_forbidden" and len(loc) == 1 and algorithm in variants:
+            owners = [name for name, variant in variants.items() if loc[0] in variant.model_fields]
+            if owners:
+                kind, names = "value_error", ", ".join(map(repr, owners))
+                ctx = {"error": f"{loc[0]} is for algorithm {names}, not {algorithm!r}"}
+        error = InitErrorDetails(type=kind, loc=loc, input=details["input"])
+        if ctx is not None:
+            error["ctx"] = ctx
+        return error
+
+
 def when(
     field: str, value: str | int, then: dict[str, Any], otherwise: dict[str, Any] | None = None
 ) -> dict[str, Any]:
@@ -77,31 +143,15 @@ def when_given(field: str, json_type: str, then: dict[str, Any], otherwise: dict
 PayoffRow = Annotated[list[BoundedFloat], Field(min_length=1, max_length=MAX_MATRIX_SIDE)]
 
 
-class MatrixSolveInput(StrictInput):
+class MatrixSolveCommon(StrictInput):
+    """What every `matrix.solve` algorithm takes: the payoff matrix and a wall-clock budget."""
+
     payoff: list[PayoffRow] = Field(
         min_length=1,
         max_length=MAX_MATRIX_SIDE,
         description="The row player's payoffs A[i][j] (zero-sum: the column player gets -A[i][j]); "
         f"rectangular, at most {MAX_MATRIX_SIDE}×{MAX_MATRIX_SIDE}, each |A[i][j]| <= {MAX_PAYOFF:g}.",
         examples=[[[0, -1, 1], [1, 0, -1], [-1, 1, 0]]],
-    )
-    algorithm: Literal["lp", "fictitious_play", "optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca"] = (
-        Field(
-            default="lp",
-            description="'lp': exact (HiGHS); 'fictitious_play': Brown's iterative method; 'optgradfp': "
-            "policy gradients with fictitious play on softmax policies (dissertation ch. 5, the RPS settings "
-            "of §5.6.2), and its baselines 'optgrad', 'stackgradfp', 'stackgrad' and 'ca'.",
-        )
-    )
-    iterations: Integer = Field(
-        default=20_000, ge=1, le=2_000_000, description="Fictitious play: the iteration budget."
-    )
-    episodes: Integer = Field(
-        default=1000, ge=1, le=20_000, description="OptGradFP and its baselines: ep_max (β = 9 / ep_max)."
-    )
-    seed: Integer = Field(default=0, ge=0, le=2**31 - 1, description="OptGradFP and its baselines.")
-    target_gap: FiniteFloat | None = Field(
-        default=None, gt=0, description="Fictitious play: stop early once the duality gap is this small."
     )
     max_seconds: GameSeconds = None
 
@@ -117,6 +167,43 @@ class MatrixSolveInput(StrictInput):
                     f"row {index} has {len(row)} entries but row 0 has {width}: rows must be equal"
                 )
         return payoff
+
+
+class MatrixLP(MatrixSolveCommon):
+    """'lp': the exact equilibrium by linear programming (HiGHS): the default."""
+
+    algorithm: Literal["lp"] = "lp"
+
+
+class MatrixFictitiousPlay(MatrixSolveCommon):
+    """'fictitious_play': Brown's iterative method."""
+
+    algorithm: Literal["fictitious_play"]
+    iterations: Integer = Field(default=20_000, ge=1, le=2_000_000, description="The iteration budget.")
+    target_gap: FiniteFloat | None = Field(
+        default=None, gt=0, description="Stop early once the duality gap is this small."
+    )
+
+
+class MatrixPolicyGradient(MatrixSolveCommon):
+    """'optgradfp': policy gradients with fictitious play on softmax policies (dissertation ch. 5, the
+    RPS settings of §5.6.2), and its baselines 'optgrad', 'stackgradfp', 'stackgrad' and 'ca'."""
+
+    algorithm: Literal["optgradfp", "optgrad", "stackgradfp", "stackgrad", "ca"]
+    episodes: Integer = Field(default=1000, ge=1, le=20_000, description="ep_max (β = 9 / ep_max).")
+    seed: Integer = Field(default=0, ge=0, le=2**31 - 1)
+
+
+MatrixSolveVariant = MatrixLP | MatrixFictitiousPlay | MatrixPolicyGradient
+
+
+class MatrixSolveInput(ByAlgorithm[Annotated[MatrixSolveVariant, Field(discriminator="algorithm")]]):
+    """`matrix.solve`'s input: the payoff matrix and one algorithm's settings (`algorithm` left out:
+    'lp')."""
+
+    @classmethod
+    def default_algorithm(cls, data: dict[str, Any]) -> str:
+        return "lp"
 
 
 class ConvergencePoint(BaseModel):

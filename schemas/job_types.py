@@ -7,8 +7,9 @@ engine; the workers map the same names to engine entry points.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, RootModel
 
 from schemas.coverage import (
     CoverageEvaluateInput,
@@ -38,6 +39,21 @@ MIB = 1024 * 1024
 
 
 @dataclass(frozen=True)
+class ModelRef:
+    """An input field naming a registered model the job uses, checked at submit (else the job would
+    fail on a worker, minutes later): one the caller may use, of this kind, and a forest policy fitting
+    the request's m, n and game constants."""
+
+    field: str
+    """dotted path in the input; where the chosen algorithm's model has no such field, nothing to check"""
+    kind: Literal["forest_policy", "trajectory"]
+    builtin: tuple[str, ...] = ()
+    """names that need no registry entry (the constant-velocity model)"""
+    pool_field: str | None = None
+    """a setting that, when given, must equal the policy net's pooling (training goes on with its net)"""
+
+
+@dataclass(frozen=True)
 class JobTypeSpec:
     name: str
     description: str
@@ -57,6 +73,22 @@ class JobTypeSpec:
     """input fields (dotted paths) holding a forest id or a list of them, checked to exist (and be the
     caller's) at submit time; a field that may also hold an inline forest (coverage jobs) is checked
     only where it holds ids (strings)"""
+    model_refs: tuple[ModelRef, ...] = ()
+    """input fields naming a registered model the job uses"""
+    registers_model: str | None = None
+    """the input field naming the model a training job registers (not a shipped model's name)"""
+
+    def forest_ids(self, validated: BaseModel) -> list[tuple[str, str]]:
+        """(JSON pointer, forest id) of every forest id in `forest_fields`; inline forests are skipped."""
+        named: list[tuple[str, str]] = []
+        for field in self.forest_fields:
+            value = input_value(validated, field)
+            pointer = "/input/" + field.replace(".", "/")
+            if isinstance(value, str):
+                named.append((pointer, value))
+            elif isinstance(value, list):
+                named += [(f"{pointer}/{i}", item) for i, item in enumerate(value) if isinstance(item, str)]
+        return named
 
     @property
     def task_name(self) -> str:
@@ -92,6 +124,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             time_limit_s=930,
             forest_fields=("forest",),
             max_input_bytes=MIB,
+            model_refs=(ModelRef("model", "forest_policy"),),
         ),
         JobTypeSpec(
             "forest.evaluate",
@@ -132,6 +165,8 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             time_limit_s=3600,
             forest_fields=("forests.uploaded", "forests.validation_uploaded"),
             max_input_bytes=MIB,
+            model_refs=(ModelRef("init_model", "forest_policy", pool_field="training.pool"),),
+            registers_model="name",
         ),
         JobTypeSpec(
             "trajectory.train",
@@ -140,6 +175,8 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             TrajectoryTrainOutput,
             soft_time_limit_s=3500,
             time_limit_s=3600,
+            model_refs=(ModelRef("init_model", "trajectory"),),
+            registers_model="name",
         ),
         JobTypeSpec(
             "trajectory.evaluate",
@@ -148,6 +185,7 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             TrajectoryEvaluateOutput,
             soft_time_limit_s=600,
             time_limit_s=630,
+            model_refs=(ModelRef("model", "trajectory", builtin=("cvm",)),),
         ),
         JobTypeSpec(
             "debug.sleep",
@@ -171,6 +209,26 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
         ),
     ]
 }
+
+
+def input_value(validated: BaseModel, field: str) -> Any:
+    """The value at a dotted path of a validated input, through a `ByAlgorithm` input's chosen model;
+    None where there is no such field (another algorithm's setting)."""
+    value: Any = validated
+    for part in field.split("."):
+        if isinstance(value, RootModel):
+            value = value.root
+        value = getattr(value, part, None)
+    return value
+
+
+def input_field_set(validated: BaseModel, field: str) -> bool:
+    """Whether the request gave the field at this dotted path (rather than leaving its default)."""
+    parent, _, name = field.rpartition(".")
+    holder = input_value(validated, parent) if parent else validated
+    if isinstance(holder, RootModel):
+        holder = holder.root
+    return isinstance(holder, BaseModel) and name in holder.model_fields_set
 
 
 def time_limits(spec: JobTypeSpec, max_job_seconds: float) -> tuple[float, float]:

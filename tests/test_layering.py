@@ -210,7 +210,8 @@ FORBIDDEN: dict[str, frozenset[str]] = {
 }
 # package -> all it may import besides the standard library: what installs with the base package.
 ONLY: dict[str, frozenset[str]] = {
-    "schemas": frozenset({"schemas", "pydantic"}),
+    # pydantic_core is pydantic's own engine, installed with it (ByAlgorithm rebuilds its errors)
+    "schemas": frozenset({"schemas", "pydantic", "pydantic_core"}),
     # pydantic_core is pydantic's own engine, installed with it (the client serialises with it)
     "clients": frozenset({"clients", "schemas", "httpx", "pydantic", "pydantic_core"}),
 }
@@ -352,13 +353,13 @@ def test_the_engines_generic_parts_import_no_family_and_families_not_each_other(
 def test_the_family_rule_can_fail() -> None:
     bad = [
         Import("engine.solvers.lp", "engine.classic.matrix", "engine/solvers/lp.py:1", False, False),
-        Import("engine.forest.jobs.solve", "engine.coverage.field", "engine/forest/jobs/solve.py:3", True, False),
+        Import("engine.forest.jobs.x", "engine.coverage.field", "engine/forest/jobs/x.py:3", True, False),
         Import("engine.forest.game", "engine.solvers.base", "engine/forest/game.py:2", False, False),
         Import("engine.solvers.lp", "engine.classic.matrix", "engine/solvers/lp.py:4", False, True),
     ]
     assert family_violations(bad) == [
         "engine/solvers/lp.py:1 (import engine.classic.matrix)",
-        "engine/forest/jobs/solve.py:3 (lazy import engine.coverage.field)",
+        "engine/forest/jobs/x.py:3 (lazy import engine.coverage.field)",
     ]
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 from engine.classic.continuous import ConcaveConvexGame, CournotGame, ScalarActionGame
 from engine.classic.matrix import MatrixGame
@@ -14,7 +15,8 @@ from engine.solvers.base import Budget, RunResult
 from engine.solvers.deepfp import DeepFPConfig, DeepFPSolver, ExactOracle
 from engine.solvers.deepfp_nets import ScalarCodec
 from engine.solvers.exploitability import evaluate
-from engine.solvers.fictitious_play import ContinuousFictitiousPlay, MatrixFictitiousPlay
+from engine.solvers.fictitious_play import ContinuousFictitiousPlay
+from engine.solvers.fictitious_play import MatrixFictitiousPlay as MatrixFictitiousPlaySolver
 from engine.solvers.lp import MatrixLPSolver
 from engine.solvers.optgradfp import ALGORITHMS, MATRIX_SETTINGS, PolicyGradientFP
 from engine.solvers.policies import SoftmaxPolicy
@@ -22,6 +24,8 @@ from schemas.games import (
     ContinuousSolveInput,
     ContinuousSolveOutput,
     ConvergencePoint,
+    MatrixFictitiousPlay,
+    MatrixPolicyGradient,
     MatrixSolveInput,
     MatrixSolveOutput,
 )
@@ -37,7 +41,7 @@ def convergence_curve(result: RunResult) -> list[ConvergencePoint]:
     ]
 
 
-def matrix_policy_gradient(game: MatrixGame, params: MatrixSolveInput) -> tuple[PolicyGradientFP, Budget]:
+def matrix_policy_gradient(game: MatrixGame, params: MatrixPolicyGradient) -> tuple[PolicyGradientFP, Budget]:
     """OptGradFP or a baseline with softmax policies over the rows and the columns (§5.6.4)."""
     rows, columns = game.shape
     config = replace(MATRIX_SETTINGS[params.algorithm], episodes=params.episodes, seed=params.seed)
@@ -45,19 +49,22 @@ def matrix_policy_gradient(game: MatrixGame, params: MatrixSolveInput) -> tuple[
     return solver, Budget(max_iterations=config.episodes, max_seconds=params.max_seconds)
 
 
-MatrixSolver = MatrixLPSolver | MatrixFictitiousPlay | PolicyGradientFP
-MATRIX_SOLVERS: dict[str, Callable[[MatrixGame, MatrixSolveInput], tuple[MatrixSolver, Budget]]] = {
+def matrix_fictitious_play(game: MatrixGame, params: MatrixFictitiousPlay) -> tuple[MatrixSolver, Budget]:
+    budget = Budget(max_iterations=params.iterations, max_seconds=params.max_seconds)
+    return MatrixFictitiousPlaySolver(game, target_gap=params.target_gap), budget
+
+
+MatrixSolver = MatrixLPSolver | MatrixFictitiousPlaySolver | PolicyGradientFP
+MATRIX_SOLVERS: dict[str, Callable[[MatrixGame, Any], tuple[MatrixSolver, Budget]]] = {
     "lp": lambda game, _params: (MatrixLPSolver(game), Budget(max_iterations=1)),
-    "fictitious_play": lambda game, params: (
-        MatrixFictitiousPlay(game, target_gap=params.target_gap),
-        Budget(max_iterations=params.iterations, max_seconds=params.max_seconds),
-    ),
+    "fictitious_play": matrix_fictitious_play,
     **{name: matrix_policy_gradient for name in ALGORITHMS},
 }
-"""matrix.solve's algorithms by name: (solver, its budget) for a game and the job's input"""
+"""matrix.solve's algorithms by name: (solver, its budget) for a game and the algorithm's input model"""
 
 
-def solve_matrix(params: MatrixSolveInput, context: JobContext) -> MatrixSolveOutput:
+def solve_matrix(request: MatrixSolveInput, context: JobContext) -> MatrixSolveOutput:
+    params = request.root
     game = MatrixGame(params.payoff)
     solver, budget = MATRIX_SOLVERS[params.algorithm](game, params)
     result = run_with_context(solver, budget, context, params.algorithm)

@@ -35,6 +35,7 @@ from engine.jobs.context import JobContext, clamped_seconds, run_with_context, s
 from engine.solvers.base import Budget
 from media.plots import Disc, Picture, number, plot_coverage
 from schemas.coverage import (
+    AdversarialDeepFP,
     CoverageEvaluateInput,
     CoverageEvaluateOutput,
     CoverageForestInput,
@@ -43,6 +44,8 @@ from schemas.coverage import (
     CoverageSolveInput,
     CoverageSolveOutput,
     CoverageStrategy,
+    GeneticSurveillance,
+    GradientSurveillance,
 )
 from schemas.geometry import Projection
 from schemas.job_types import JOB_TYPES
@@ -195,9 +198,12 @@ def search_seconds(requested: float, context: JobContext) -> float:
 
 
 def _surveillance(
-    params: CoverageSolveInput, built: BuiltForest, rules: CoverageParams, context: JobContext, seconds: float
+    params: GeneticSurveillance | GradientSurveillance,
+    built: BuiltForest,
+    rules: CoverageParams,
+    context: JobContext,
+    seconds: float,
 ) -> _Search:
-    assert params.algorithm is not None  # resolved by the schema
     game = SurveillanceGame(built.forest, params.drones, rules)
     overrides: dict[str, Any] = {"seed": params.seed}
     if params.budget.iterations is not None:
@@ -232,10 +238,8 @@ def _surveillance(
 
 
 def _adversarial(
-    params: CoverageSolveInput, built: BuiltForest, rules: CoverageParams, context: JobContext, seconds: float
+    params: AdversarialDeepFP, built: BuiltForest, rules: CoverageParams, context: JobContext, seconds: float
 ) -> _Search:
-    assert params.lumberjacks is not None and params.best_response is not None  # resolved by the schema
-    assert params.reward_model is not None and params.method is not None
     game = AdversarialCoverageGame(built.forest, params.drones, params.lumberjacks, rules)
     settings: dict[str, Any] = {
         "seed": params.seed,
@@ -304,18 +308,19 @@ def _adversarial(
     )
 
 
-def solve_coverage(params: CoverageSolveInput, context: JobContext) -> CoverageSolveOutput:
-    started = time.monotonic()
-    assert params.algorithm is not None
+def solve_coverage(request: CoverageSolveInput, context: JobContext) -> CoverageSolveOutput:
+    started, params = time.monotonic(), request.root
+    lumberjacks = params.lumberjacks if isinstance(params, AdversarialDeepFP) else None
     context.progress(0.0, f"building the forest on {params.bins} × {params.bins} bins", {})
     built = build_forest(params.forest, params.bins, context)
     rules = game_params(params.params)
     seconds = search_seconds(params.budget.max_seconds, context)
-    search = (_surveillance if params.mode == "surveillance" else _adversarial)(
-        params, built, rules, context, seconds
-    )
+    if isinstance(params, AdversarialDeepFP):
+        search = _adversarial(params, built, rules, context, seconds)
+    else:
+        search = _surveillance(params, built, rules, context, seconds)
     title = f"coverage.solve {params.mode} {params.algorithm}: m = {params.drones}" + (
-        f", n = {params.lumberjacks}" if params.lumberjacks else ""
+        f", n = {lumberjacks}" if lumberjacks else ""
     )
     title += f"\n{_numbers(search.fields)}"
     best = search.fields.get("best_response")
@@ -325,7 +330,7 @@ def solve_coverage(params: CoverageSolveInput, context: JobContext) -> CoverageS
         mode=params.mode,
         algorithm=params.algorithm,
         drones=params.drones,
-        lumberjacks=params.lumberjacks,
+        lumberjacks=lumberjacks,
         defender=strategy_out(search.defender, built.projection),
         attacker=None if search.attacker is None else strategy_out(search.attacker, built.projection),
         trees_total=built.forest.total,

@@ -21,12 +21,10 @@ from redis.exceptions import RedisError
 from core import modelstore
 from core.config import Settings
 from core.logs import job_context
-from schemas.forests import ForestSolveInput
-from schemas.job_types import JobTypeSpec, offered_job_types
+from schemas.job_types import JobTypeSpec, ModelRef, input_field_set, input_value, offered_job_types
 from schemas.jobs import FINISHED_STATUSES, Event, Job, JobCreate, JobList, JobStatus
-from schemas.policies import PolicyTrainInput
 from schemas.problems import FieldError
-from schemas.trajectories import ModelInfo, TrajectoryEvaluateInput, TrajectoryTrainInput
+from schemas.trajectories import ModelInfo
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
 from service.problems import ProblemError, problem_responses, quota_problem, validation_problem
@@ -141,7 +139,7 @@ async def create_job(
     except ValidationError as error:
         raise validation_problem(error, ()) from error
     await _check_forests(validated, spec, forests, owner)
-    await _check_model_names(validated, store, owner, settings.max_models)
+    await _check_model_names(validated, spec, store, owner, settings.max_models)
     job_id = str(uuid.uuid4())
     input_ = validated.model_dump(mode="json")
     idempotency = None
@@ -189,19 +187,7 @@ async def create_job(
 async def _check_forests(validated: BaseModel, spec: JobTypeSpec, forests: ForestStore, owner: str) -> None:
     """The forest ids the input names must exist and be the caller's (else the job would fail on a
     worker); coverage jobs may carry their forest inline instead, which is not an id."""
-    named: list[tuple[str, str]] = []  # (pointer, forest id)
-    for field in spec.forest_fields:
-        value: object = validated
-        for part in field.split("."):
-            value = getattr(value, part)
-        pointer = "/input/" + field.replace(".", "/")
-        if isinstance(value, str):
-            named.append((pointer, value))
-        elif isinstance(value, list):
-            named += [
-                (f"{pointer}/{index}", item) for index, item in enumerate(value) if isinstance(item, str)
-            ]
-    for where, forest_id in named:
+    for where, forest_id in spec.forest_ids(validated):
         if not await forests.exists(forest_id, owner):
             message = f"no forest {forest_id!r}: upload one with POST /v1/forests"
             raise ProblemError(
@@ -210,25 +196,23 @@ async def _check_forests(validated: BaseModel, spec: JobTypeSpec, forests: Fores
 
 
 def _model_problem(field: str, message: str, code: str) -> ProblemError:
-    return ProblemError(
-        422, message, code=code, errors=[FieldError(pointer=f"/input/{field}", message=message)]
-    )
+    pointer = "/input/" + field.replace(".", "/")
+    return ProblemError(422, message, code=code, errors=[FieldError(pointer=pointer, message=message)])
 
 
-async def _check_model_names(validated: object, store: JobStore, owner: str, max_models: int) -> None:
-    """Model names in an input, checked at submit (else the job would fail on a worker, minutes
-    later): a training job may not take a shipped model's name, nor register a model past the
-    key's quota (retraining one of its own replaces it); a model a job starts from, evaluates or
-    answers with must be one the caller may use, of the right kind, and a forest policy must fit
-    the request's m, n and game constants."""
-    name: str | None = None
-    if isinstance(validated, TrajectoryTrainInput | PolicyTrainInput):
-        name = validated.name
-    if name is not None:
+async def _check_model_names(
+    validated: BaseModel, spec: JobTypeSpec, store: JobStore, owner: str, max_models: int
+) -> None:
+    """The model names of an input (`spec.registers_model`, `spec.model_refs`), checked at submit:
+    a training job may not take a shipped model's name, nor register a model past the key's quota
+    (retraining one of its own replaces it); a model a job starts from, evaluates or answers with
+    must be one the caller may use, of the right kind, and a forest policy must fit the request."""
+    field = spec.registers_model
+    name = input_value(validated, field) if field is not None else None
+    if field is not None and name is not None:
         if name in modelstore.shipped_models() or name == "cvm":
-            raise _model_problem(
-                "name", f"{name!r} is a shipped model's name; pick another", "model_name_reserved"
-            )
+            message = f"{name!r} is a shipped model's name; pick another"
+            raise _model_problem(field, message, "model_name_reserved")
         if await find_model(store.redis, name, owner) is None and (
             await trained_count(store.redis, owner) >= max_models
         ):
@@ -237,54 +221,49 @@ async def _check_model_names(validated: object, store: JobStore, owner: str, max
                 f"this key has {max_models} trained models, its limit: DELETE /v1/models/{{name}} "
                 "one, or train under the name of one to replace it",
                 code="model_quota_exceeded",
-                errors=[FieldError(pointer="/input/name", message="a new model past the quota")],
+                errors=[FieldError(pointer=f"/input/{field}", message="a new model past the quota")],
             )
-    required: list[tuple[str, str, bool]] = []  # (field, model name, a forest policy?)
-    if isinstance(validated, TrajectoryTrainInput) and validated.init_model is not None:
-        required.append(("init_model", validated.init_model, False))
-    elif isinstance(validated, TrajectoryEvaluateInput) and validated.model != "cvm":
-        required.append(("model", validated.model, False))
-    elif isinstance(validated, ForestSolveInput) and validated.model is not None:
-        required.append(("model", validated.model, True))
-    elif isinstance(validated, PolicyTrainInput) and validated.init_model is not None:
-        required.append(("init_model", validated.init_model, True))
-    for field, model_name, policy in required:
+    for ref in spec.model_refs:
+        model_name = input_value(validated, ref.field)
+        if model_name is None or model_name in ref.builtin:
+            continue
         info = await find_model(store.redis, model_name, owner)
         if info is None:
             raise _model_problem(
-                field, f"no model {model_name!r}; GET /v1/models lists them", "model_not_found"
+                ref.field, f"no model {model_name!r}; GET /v1/models lists them", "model_not_found"
             )
+        policy = ref.kind == "forest_policy"
         if (info.kind == "forest_policy") != policy:
             wanted = "a forest policy (kind 'forest_policy')" if policy else "a trajectory model"
-            raise _model_problem(field, f"{model_name!r} is a {info.kind} model, not {wanted}", "model_kind")
+            message = f"{model_name!r} is a {info.kind} model, not {wanted}"
+            raise _model_problem(ref.field, message, "model_kind")
         if policy:
-            assert isinstance(validated, ForestSolveInput | PolicyTrainInput)
-            _check_policy_fits(validated, info)
+            _check_policy_fits(validated, info, ref)
 
 
-def _check_policy_fits(validated: ForestSolveInput | PolicyTrainInput, info: ModelInfo) -> None:
+def _check_policy_fits(validated: BaseModel, info: ModelInfo, ref: ModelRef) -> None:
     """A forest policy answers, and goes on training for, only the game it was trained for."""
     for field in ("guards", "lumberjacks"):
         trained = getattr(info, field)
-        if trained != getattr(validated, field):
+        if trained != input_value(validated, field):
             message = (
                 f"{info.name!r} was trained for {field} = {trained}; set {field} to {trained} or pick another"
             )
             raise _model_problem(field, message, "policy_mismatch")
     for constant, trained_value in (info.game or {}).items():
-        asked = getattr(validated.params, constant, None)
+        asked = input_value(validated, f"params.{constant}")
         if asked is not None and abs(asked - trained_value) > 1e-9 * max(1.0, abs(trained_value)):
             message = f"{info.name!r} was trained for params.{constant} = {trained_value:g}, not {asked:g}"
-            raise _model_problem(f"params/{constant}", message, "policy_mismatch")
-    if isinstance(validated, PolicyTrainInput) and "pool" in validated.training.model_fields_set:
+            raise _model_problem(f"params.{constant}", message, "policy_mismatch")
+    if ref.pool_field is not None and input_field_set(validated, ref.pool_field):
         # init_model's net brings its pooling; a pool asked for that it lacks would be ignored
-        trained_pool = info.config.get("pool")
-        if trained_pool is not None and validated.training.pool != trained_pool:
+        trained_pool, asked_pool = info.config.get("pool"), input_value(validated, ref.pool_field)
+        if trained_pool is not None and asked_pool != trained_pool:
             message = (
                 f"{info.name!r}'s net pools by {trained_pool}, and training goes on with its net: "
-                f"leave training.pool out or set it to {trained_pool}"
+                f"leave {ref.pool_field} out or set it to {trained_pool}"
             )
-            raise _model_problem("training/pool", message, "policy_mismatch")
+            raise _model_problem(ref.pool_field, message, "policy_mismatch")
 
 
 async def _respond(store: JobStore, job: Job, owner: str, wait_s: float) -> Response:

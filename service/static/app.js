@@ -138,10 +138,15 @@ async function loadChoices() {
     const algorithm = $("#forest-algorithm");
     const current = algorithm.value;
     algorithm.innerHTML = "";
-    for (const name of forestSchema.properties.algorithm.enum) {
-      algorithm.add(new Option(name, name, false, name === (current || forestSchema.properties.algorithm.default)));
+    // forest.solve's input is one model per algorithm (a discriminated oneOf); the one whose
+    // `algorithm` has a default is what a request without it gets
+    const variants = forestSchema.oneOf.map((entry) => defaultsOf(forestSchema, entry.$ref));
+    const fallback = variants.map((variant) => variant.properties.algorithm.default).find(Boolean);
+    for (const name of Object.keys(forestSchema.discriminator.mapping)) {
+      algorithm.add(new Option(name, name, false, name === (current || fallback)));
     }
-    const paramsRef = forestSchema.properties.params.$ref || (forestSchema.properties.params.allOf || [{}])[0].$ref;
+    const common = variants[0].properties.params;
+    const paramsRef = common.$ref || (common.allOf || [{}])[0].$ref;
     const params = defaultsOf(forestSchema, paramsRef).properties || {};
     const box = $("#forest-params");
     $$("label", box).forEach((label) => label.remove());

@@ -22,7 +22,7 @@ from engine.forest.exploitability import (
     stop_values,
 )
 from engine.forest.game import TWO_PI, Forest, ForestGame, path_distance_sq, polar_to_cartesian
-from engine.forest.jobs.solve import deepfp_exact_fraction
+from engine.forest.jobs.algorithms import deepfp_exact_fraction
 from engine.forest.oracle import ForestAttackerOracle, ForestDefenderOracle, ForestGuardTally
 from engine.forest.presets import generated_forest, preset_forest
 from engine.forest.reweight import least_exploitable_mix

@@ -14,7 +14,9 @@ from engine.forest.amortised import load_policy, policy_strategy
 from engine.forest.baselines import best_ring
 from engine.forest.cnn import ForestCNN, forest_image
 from engine.forest.exploitability import exploitability
-from engine.forest.jobs.solve import build_forest_game, refine_policy, solve_forest
+from engine.forest.jobs.algorithms import refine_policy
+from engine.forest.jobs.shared import build_forest_game
+from engine.forest.jobs.solve import solve_forest
 from engine.forest.jobs.train import forest_game, generated_forests, train_policy
 from engine.jobs.context import JobCanceledError, NullContext
 from engine.solvers.policies import seeded

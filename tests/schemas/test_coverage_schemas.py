@@ -14,7 +14,7 @@ import pytest
 import shapely
 from pydantic import TypeAdapter, ValidationError, create_model
 
-from schemas.coverage import CoverageEvaluateInput, CoverageSolveInput
+from schemas.coverage import AdversarialDeepFP, CoverageEvaluateInput, CoverageSolveInput
 from schemas.geometry import Projection, polygon_problem
 
 SQUARE = [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]
@@ -169,7 +169,8 @@ BAD_SOLVES: list[tuple[str, dict[str, Any] | str, str]] = [
         "/input/lumberjacks",
     ),
     ("n in surveillance", {"forest": {"boundary": SQUARE}, "lumberjacks": 1}, "/input/lumberjacks"),
-    ("deepfp in surveillance", {"forest": {"boundary": SQUARE}, "algorithm": "deepfp"}, "/input/algorithm"),
+    # deepfp's model is the adversarial one: its mode must be said
+    ("deepfp in surveillance", {"forest": {"boundary": SQUARE}, "algorithm": "deepfp"}, "/input/mode"),
     (
         "gen K not 3k",
         {"forest": {"boundary": SQUARE}, "algorithm": "gen", "population": 4},
@@ -218,8 +219,9 @@ def test_bad_evaluate_inputs_name_their_field() -> None:
 
 def test_defaults_are_resolved_and_survive_a_round_trip() -> None:
     surveillance = CoverageSolveInput.model_validate({"forest": {"boundary": SQUARE}})
-    assert surveillance.algorithm == "agen-diff" and surveillance.forest.density.uniform == 10_000  # type: ignore[union-attr]
-    adversarial = CoverageSolveInput.model_validate({"forest": {"boundary": SQUARE}, "mode": "adversarial"})
+    assert surveillance.root.algorithm == "agen-diff" and surveillance.root.forest.density.uniform == 10_000  # type: ignore[union-attr]
+    adversarial = CoverageSolveInput.model_validate({"forest": {"boundary": SQUARE}, "mode": "adversarial"}).root
+    assert isinstance(adversarial, AdversarialDeepFP)
     assert (adversarial.algorithm, adversarial.lumberjacks, adversarial.best_response) == ("deepfp", 1, "pop")
     assert (adversarial.population, adversarial.reward_model, adversarial.method) == (4, "diff", "grid")
     for model in (surveillance, adversarial):

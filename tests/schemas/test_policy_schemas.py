@@ -69,7 +69,7 @@ def test_a_start_from_a_policy_takes_no_fresh_net_settings(request_: dict[str, A
     [
         ({"algorithm": "policy", "model": "m", "symmetries": 4}, True),
         ({"algorithm": "dlp", "symmetries": 4}, False),
-        ({"symmetries": 8}, True),  # the default, spelt out
+        ({"symmetries": 8}, False),  # deepfp's input has no views, even at the policy's default
         ({"symmetries": 1}, False),  # deepfp, the default algorithm
         ({"algorithm": "policy", "model": "m", "refine": {"steps": 5, "batch": 20}}, False),  # 8 views
         ({"algorithm": "policy", "model": "m", "symmetries": 4, "refine": {"steps": 5, "batch": 20}}, True),

@@ -19,7 +19,7 @@ from engine.forest.baselines import best_ring
 from engine.forest.cnn import ForestCNN
 from engine.forest.exploitability import exploitability
 from engine.forest.game import Forest, ForestGame
-from engine.forest.jobs.solve import (
+from engine.forest.jobs.shared import (
     curve_series,
     descent_panel,
     forest_from_data,
