@@ -218,9 +218,10 @@ def test_bad_evaluate_inputs_name_their_field() -> None:
 
 
 def test_defaults_are_resolved_and_survive_a_round_trip() -> None:
-    surveillance = CoverageSolveInput.model_validate({"forest": {"boundary": SQUARE}})
-    assert surveillance.root.algorithm == "agen-diff" and surveillance.root.forest.density.uniform == 10_000  # type: ignore[union-attr]
-    adversarial = CoverageSolveInput.model_validate({"forest": {"boundary": SQUARE}, "mode": "adversarial"}).root
+    surveillance = CoverageSolveInput.model_validate({"forest": {"boundary": SQUARE}}).root
+    assert surveillance.algorithm == "agen-diff" and surveillance.forest.density.uniform == 10_000  # type: ignore[union-attr]
+    adversarial = CoverageSolveInput.model_validate({"forest": {"boundary": SQUARE}, "mode": "adversarial"})
+    adversarial = adversarial.root
     assert isinstance(adversarial, AdversarialDeepFP)
     assert (adversarial.algorithm, adversarial.lumberjacks, adversarial.best_response) == ("deepfp", 1, "pop")
     assert (adversarial.population, adversarial.reward_model, adversarial.method) == (4, "diff", "grid")
