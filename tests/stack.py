@@ -6,7 +6,9 @@ processes run the jobs. Each `Stack` owns its processes and can kill or restart 
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -50,7 +52,10 @@ class Stack:
 
     def _spawn(self, command: list[str], name: str) -> subprocess.Popen[bytes]:
         log = open(self.log_dir / f"{name}-{time.time_ns()}.log", "wb")  # noqa: SIM115 - lives with the process
-        return subprocess.Popen(command, env=self.env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        # its own process group: a fast stop kills the worker with its pool and predictor at once
+        return subprocess.Popen(
+            command, env=self.env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
 
     def start(self, workers: int = 1) -> Stack:
         self.redis.start()
@@ -88,12 +93,32 @@ class Stack:
             time.sleep(0.1)
         raise TimeoutError(f"{self.url}{path} not OK after {timeout_s} s; logs in {self.log_dir}")
 
-    def stop(self) -> None:
-        self.stop_api()
-        for process in self.workers:
-            stop_process(process, timeout_s=10)
+    def stop(self, warm: bool = False) -> None:
+        """Everything down. A worker's warm shutdown (SIGTERM: finish, ack, join the pool) takes 3-4 s
+        even when idle, and only tests of shutdown need it (`warm=True`): by default each process
+        group is killed, which is what a crash does and what the fault drills already survive."""
+        if warm:
+            self.stop_api()
+            for process in self.workers:
+                stop_process(process, timeout_s=10)
+            self.redis.stop()
+        else:
+            for process in [self.api, *self.workers]:
+                kill_group(process)
+            self.api = None
+            if self.redis.process is not None and self.redis.process.poll() is None:
+                self.redis.process.kill()
+                self.redis.process.wait()
         self.workers.clear()
-        self.redis.stop()
+
+
+def kill_group(process: subprocess.Popen[bytes] | None) -> None:
+    """SIGKILL to the process's group (its children too), then reap it."""
+    if process is None or process.poll() is not None:
+        return
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
 
 
 def worker_children(worker: subprocess.Popen[bytes]) -> list[int]:

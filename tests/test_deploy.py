@@ -193,7 +193,7 @@ def test_makefile_offers_run_and_test() -> None:
 
 def test_the_image_carries_every_package_and_the_shipped_models() -> None:
     dockerfile = (ROOT / "Dockerfile").read_text()
-    for package in ("schemas", "clients", "core", "cli", "service", "workers", "engine", "forests"):
+    for package in ("schemas", "clients", "core", "cli", "service", "workers", "engine", "media"):
         assert f"COPY {package} {package}" in dockerfile, package
     assert "COPY models /app/models" in dockerfile and "INTERPLAY_MODELS_DIR=/app/models" in dockerfile
 

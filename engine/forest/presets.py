@@ -1,4 +1,4 @@
-"""Preset and generated forests as engine `Forest`s (the densities live in `forests`)."""
+"""Preset and generated forests as engine `Forest`s (the densities live in `media`)."""
 
 from __future__ import annotations
 

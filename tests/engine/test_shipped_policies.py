@@ -24,7 +24,7 @@ from media.generated import KINDS as GENERATED_KINDS
 from media.generated import generated_density
 from media.presets import PRESET_TREES
 from media.records import ForestData
-from schemas.forests import POLICY_SYMMETRIES, ForestParams, ForestSolveInput
+from schemas.forests import POLICY_SYMMETRIES, ForestParams, ForestSolveInput, PolicySolve
 from schemas.policies import GENERATED_TEST_SEEDS, PolicyTrainInput
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -137,7 +137,7 @@ def test_a_refinement_that_ends_worse_answers_with_the_policys_own_strategy() ->
     )
     request = {"forest": forest_id, "algorithm": "policy", "model": "forest-policy-m1"}
     instant = solve_forest(ForestSolveInput.model_validate(request), context)
-    harsh = ForestSolveInput.model_validate({**request, "refine": {"steps": 20, "learning_rate": 1.0}})
+    harsh = PolicySolve.model_validate({**request, "refine": {"steps": 20, "learning_rate": 1.0}})
     game = build_forest_game(context.forest(forest_id), 1, 1, ForestParams())
     checkpoint = context.model_checkpoint("forest-policy-m1")
     assert checkpoint is not None

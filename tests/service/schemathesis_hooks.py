@@ -84,10 +84,10 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
         Inexpressible(
             422,
             "validation_error",
-            "/input/(policy_gradient|refine)",
-            "(policy_gradient|refine) is for|refine settings need steps",
-            "policy-gradient or refinement settings other than the defaults with another algorithm (or "
-            "refinement settings with steps 0): JSON Schema cannot compare an object with its defaults",
+            "/input/refine",
+            "refine settings need steps",
+            "refinement settings with steps 0: JSON Schema cannot compare an object with its defaults "
+            "(another algorithm's settings are not in its model, which the document states)",
         ),
         Inexpressible(
             422,

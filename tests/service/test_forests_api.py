@@ -124,7 +124,7 @@ def test_forest_jobs_check_their_inputs(stack: Stack, client: Client) -> None:
     double_oracle = {"forest": forest.id, "algorithm": "double_oracle", "lumberjacks": 17}
     assert_problem(post(double_oracle), 422, "/input/lumberjacks")
     assert_problem(
-        post({"forest": forest.id, "double_oracle": {"max_seconds": 601}}),
+        post({"forest": forest.id, "algorithm": "double_oracle", "double_oracle": {"max_seconds": 601}}),
         422,
         "/input/double_oracle/max_seconds",
     )

@@ -107,7 +107,7 @@ def test_generated_client_solves_rock_paper_scissors(generated: dict[str, Module
     with generated["client"].Client(base_url=stack.url, timeout=httpx.Timeout(60)) as api:
         body = models.MatrixSolveJobCreate(
             type_="matrix.solve",
-            input_=models.MatrixSolveInput(payoff=[[0, -1, 1], [1, 0, -1], [-1, 1, 0]]),
+            input_=models.MatrixLP(payoff=[[0, -1, 1], [1, 0, -1], [-1, 1, 0]]),  # algorithm 'lp''s model
         )
         job = generated["api.jobs.jobs_create"].sync(client=api, body=body, prefer="wait=30")
         assert isinstance(job, models.Job), job

@@ -187,7 +187,11 @@ def test_job_types_lists_schemas(stack: Stack) -> None:
     names = {entry["name"] for entry in data}
     assert {"matrix.solve", "continuous.solve"} <= names
     matrix = next(entry for entry in data if entry["name"] == "matrix.solve")
-    assert "payoff" in matrix["input_schema"]["properties"]
+    schema = matrix["input_schema"]  # one model per algorithm, told apart by `algorithm`
+    assert schema["discriminator"]["propertyName"] == "algorithm"
+    assert {"lp", "fictitious_play", "optgradfp"} <= set(schema["discriminator"]["mapping"])
+    variants = [schema["$defs"][ref["$ref"].split("/")[-1]] for ref in schema["oneOf"]]
+    assert all("payoff" in variant["properties"] for variant in variants)
     assert matrix["time_limit_s"] >= matrix["soft_time_limit_s"]
 
 
