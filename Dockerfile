@@ -27,6 +27,9 @@ RUN pip install --no-deps . && pip check
 # The shipped models: trajectory predictors and forest policies (read by the registry, predictors, workers).
 COPY models /app/models
 ENV INTERPLAY_MODELS_DIR=/app/models
+# Real trajectory datasets (eth_ucy/, fqa_ethucy/, ...; ../shared/data in a checkout) are mounted here;
+# the generated ones (charges, collisions) need none.
+ENV INTERPLAY_DATA_ROOT=/app/data
 
 RUN useradd --create-home interplay
 USER interplay

@@ -19,16 +19,20 @@ the answer. Predictors announce themselves in the sorted set `ip:predictors` (sc
 from __future__ import annotations
 
 import json
-import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from core.config import get_settings
 from core.jobstore import PREFIX
 from schemas.trajectories import ModelInfo
 
-SHIPPED_DIR = Path(os.environ.get("INTERPLAY_MODELS_DIR") or Path(__file__).resolve().parents[1] / "models")
-"""the checkout's `models/`, or INTERPLAY_MODELS_DIR (the Docker image, installed non-editable)"""
+CHECKOUT_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+
+
+def shipped_dir() -> Path:
+    """INTERPLAY_MODELS_DIR (the Docker image, installed non-editable), else the checkout's `models/`."""
+    return get_settings().models_dir or CHECKOUT_MODELS_DIR
 PREDICT_QUEUE = PREFIX + "predict"
 PREDICTORS_KEY = PREFIX + "predictors"
 REPLY_TTL_S = 60
@@ -63,9 +67,14 @@ MANIFESTS = ("manifest.json", "policies.json")
 """trajectory models (`bench/ship_models.py`), forest policies (`bench/train_policies.py`)"""
 
 
+def shipped_models(directory: Path | None = None) -> dict[str, ModelInfo]:
+    """name -> info of every checkpoint in the manifests whose file exists (of `shipped_dir()` unless
+    another directory is given)."""
+    return _shipped_models(directory or shipped_dir())
+
+
 @lru_cache
-def shipped_models(directory: Path = SHIPPED_DIR) -> dict[str, ModelInfo]:
-    """name -> info of every checkpoint in the manifests whose file exists."""
+def _shipped_models(directory: Path) -> dict[str, ModelInfo]:
     models: dict[str, ModelInfo] = {}
     for manifest in MANIFESTS:
         path = directory / manifest
@@ -76,7 +85,8 @@ def shipped_models(directory: Path = SHIPPED_DIR) -> dict[str, ModelInfo]:
     return models
 
 
-def shipped_checkpoint(name: str, directory: Path = SHIPPED_DIR) -> Path | None:
+def shipped_checkpoint(name: str, directory: Path | None = None) -> Path | None:
+    directory = directory or shipped_dir()
     return directory / f"{name}.pt" if name in shipped_models(directory) else None
 
 

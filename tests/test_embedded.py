@@ -36,6 +36,7 @@ def _is_auth_refusal(error: redis.RedisError) -> bool:
     return isinstance(error, redis.AuthenticationError) or "NOAUTH" in str(error)
 
 
+@pytest.mark.slow
 def test_the_embedded_redis_refuses_a_client_without_its_password(server: EmbeddedRedis) -> None:
     with pytest.raises(redis.RedisError) as refused:
         redis.Redis(host="127.0.0.1", port=server.port).ping()

@@ -71,6 +71,16 @@ def _set_torch_device(**_: object) -> None:
     log.info("trajectory training on %s", device)
 
 
+@worker_process_init.connect
+def _set_trajectory_folders(**_: object) -> None:
+    from engine.trajectories.data import use_data_root
+    from engine.trajectories.simulate import use_cache_dir
+
+    settings = get_settings()
+    use_data_root(settings.data_root)
+    use_cache_dir(settings.cache_dir)
+
+
 def _beat(stop: threading.Event) -> None:
     while not stop.is_set():
         try:

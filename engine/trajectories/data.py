@@ -16,7 +16,6 @@ A `Scene` is one window: positions `[N, T, 2]` with a presence mask `[N, T]`, in
 from __future__ import annotations
 
 import json
-import os
 from functools import lru_cache
 from pathlib import Path
 
@@ -25,14 +24,21 @@ import numpy as np
 from engine.trajectories.scenes import Scene, TrajectoryDataset, split_indices
 from engine.trajectories.simulate import synthetic_dataset
 
-
-def default_data_root() -> Path:
-    """INTERPLAY_DATA_ROOT, else ``../shared/data`` beside the project checkout."""
-    explicit = os.environ.get("INTERPLAY_DATA_ROOT")
-    return Path(explicit) if explicit else Path(__file__).resolve().parents[3] / "shared" / "data"
+CHECKOUT_DATA_ROOT = Path(__file__).resolve().parents[3] / "shared" / "data"
+"""``../shared/data`` beside the project checkout"""
+_data_root = CHECKOUT_DATA_ROOT
 
 
-DATA_ROOT = default_data_root()
+def data_root() -> Path:
+    """Where the datasets are: the checkout's ``../shared/data`` unless `use_data_root` said otherwise."""
+    return _data_root
+
+
+def use_data_root(root: Path | None) -> None:
+    """Set the process's dataset folder (the worker hands it INTERPLAY_DATA_ROOT at process start, as
+    it does the torch device: the engine never reads deployment settings itself); None: the checkout's."""
+    global _data_root
+    _data_root = CHECKOUT_DATA_ROOT if root is None else Path(root)
 
 ETH_UCY_SCENES = (
     "biwi_eth",
@@ -209,11 +215,11 @@ def rows_dataset(
 
 
 def nba_dataset(
-    split: str, data_root: Path = DATA_ROOT, window: int = 30, stride: int = 15
+    split: str, data_root: Path | None = None, window: int = 30, stride: int = 15
 ) -> TrajectoryDataset:
     """The NBA sample: the starters' 44 plays cut into windows of `window` steps at 25/5 = 5 Hz (every
     5th sample), 70/15/15 by window; court feet scaled by 1/10 (a demonstration set, not Table 4.1's)."""
-    folder = data_root / "nba_sample"
+    folder = (data_root or _data_root) / "nba_sample"
     stem = "basketball_game_TOR_vs_CHA_post_halftime_timestep_13841"
     players = np.load(folder / f"{stem}_stacked_starter_plays.npy")  # [S, 5, 2]
     ends = np.load(folder / f"{stem}_end_times.npy").astype(int).ravel()
@@ -252,7 +258,7 @@ def load_dataset(
     """A named dataset's split: 'train', 'val' or 'test'. `fold` picks an ETH-UCY benchmark fold."""
     if split not in ("train", "val", "validation", "test"):
         raise ValueError(f"unknown split {split!r}: 'train', 'val' or 'test'")
-    root = Path(data_root) if data_root else DATA_ROOT
+    root = Path(data_root) if data_root else _data_root
     if (
         name not in ("charges", "collisions")
         and not (root / ("nba_sample" if name == "nba" else name)).is_dir()

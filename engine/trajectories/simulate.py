@@ -47,10 +47,19 @@ SIMULATORS: dict[str, Callable[[int, np.random.Generator], Simulation]] = {
 }
 
 
+_cache_dir: Path | None = None
+
+
 def default_cache_dir() -> Path:
-    """INTERPLAY_CACHE_DIR, else ``~/.cache/interplay/trajectories``."""
-    explicit = os.environ.get("INTERPLAY_CACHE_DIR")
-    return Path(explicit) if explicit else Path.home() / ".cache" / "interplay" / "trajectories"
+    """What `use_cache_dir` set, else ``~/.cache/interplay/trajectories``."""
+    return _cache_dir if _cache_dir is not None else Path.home() / ".cache" / "interplay" / "trajectories"
+
+
+def use_cache_dir(folder: Path | None) -> None:
+    """Set the process's cache of generated sets (the worker hands it INTERPLAY_CACHE_DIR at process
+    start); None: the default."""
+    global _cache_dir
+    _cache_dir = None if folder is None else Path(folder)
 
 
 def cache_path(name: str, seed: int, scenes: int, cache_dir: Path | str | None = None) -> Path:

@@ -55,6 +55,7 @@ def test_wait_raises_on_cancel_and_timeout(client: Client) -> None:
         client.jobs.wait(job.id, timeout=30)
 
 
+@pytest.mark.slow
 def test_wait_raises_job_failed_with_its_problem(client: Client) -> None:
     with pytest.raises(JobFailed) as failure:
         client.jobs.wait(client.jobs.create("debug.crash", {}).id, timeout=90)

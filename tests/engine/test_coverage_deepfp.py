@@ -174,6 +174,7 @@ def twin_clusters() -> CoverageForest:
     return CoverageForest.from_grid(SHAPE, density, 20_000.0, grid)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("m", [1, 2])
 def test_pop4_is_less_exploitable_than_a_random_defender_and_than_brnet(m: int) -> None:
     """Table 7.2's order (diff+pop4 < diff+brnet) at a budget 1/170 of the thesis's. Seeds 0–3 gave

@@ -43,12 +43,14 @@ def solve(game, best_responses: tuple[str, str], games: int, seed: int = 0) -> t
     return float(defender.mean()), float(attacker.mean())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_concave_convex_with_both_players_on_networks_reaches_the_equilibrium(seed: int) -> None:
     x, y = solve(ConcaveConvexGame(), ("network", "network"), 3000, seed)
     assert math.dist((x, y), (1 / 3, 5 / 6)) < 0.05
 
 
+@pytest.mark.slow
 def test_concave_convex_with_one_oracle_reaches_the_equilibrium() -> None:
     x, y = solve(ConcaveConvexGame(), ("oracle", "network"), 3000)
     assert math.dist((x, y), (1 / 3, 5 / 6)) < 0.05
@@ -59,6 +61,7 @@ def test_concave_convex_with_both_oracles_is_fictitious_play() -> None:
     assert math.dist((x, y), (1 / 3, 5 / 6)) < 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("best_responses", [("network", "network"), ("network", "oracle")])
 def test_cournot_on_networks_reaches_one_third(best_responses: tuple[str, str]) -> None:
     q_1, q_2 = solve(CournotGame(a=2.0, c=1.0), best_responses, 3000)
@@ -158,6 +161,7 @@ def test_surrogate_reward_matches_the_game_away_from_the_ambush_boundary() -> No
         assert float((ahead - behind) / 2e-4) == pytest.approx(float(stop.grad[0, 0, axis]), rel=0.05)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(900)  # 100–250 s of real DeepFP games; the default 300 s bites on a loaded machine
 def test_deepfp_on_the_forest_comes_near_the_lp_in_a_few_thousand_games() -> None:
     game = ForestGame(preset_forest("F1"))
@@ -175,6 +179,7 @@ def test_deepfp_on_the_forest_comes_near_the_lp_in_a_few_thousand_games() -> Non
     assert solver.timings.oracle > 0 and solver.timings.br_networks > 0
 
 
+@pytest.mark.slow
 def test_deepfp_with_the_learned_game_model_trains_it() -> None:
     game = ForestGame(preset_forest("F2"), guards=2, lumberjacks=2)
     config = DeepFPConfig(max_games=200, reward_model="learned", model_pretrain_steps=100)
@@ -340,6 +345,7 @@ def test_the_guard_tally_picks_a_guard_that_catches_once_stored_in_float32() -> 
         assert float(game.reward(guard.unsqueeze(0), belief)[0][0]) == game.ambush_penalty  # caught
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(900)  # ~40 s of games; more on a loaded machine
 def test_exact_fictitious_play_beats_the_thesis_deepfp_on_a_clustered_forest() -> None:
     """G3 (five clusters), m = n = 1, 3000 games: the thesis's DeepFP (the attacker's network,
@@ -369,6 +375,7 @@ def test_the_attacker_plays_exact_responses_unless_the_defender_samples() -> Non
     assert deepfp_exact_fraction(DeepFPParams(exact_fraction=0.0)) == 0.0  # as asked
 
 
+@pytest.mark.slow
 def test_deepfp_keeps_the_exact_oracle_in_step_with_a_bounded_memory() -> None:
     game = ForestGame(preset_forest("F1"), guards=2, lumberjacks=2)
     config = DeepFPConfig(max_games=400, memory_fraction=0.25, reward_model="surrogate", exact_fraction=0.5)
@@ -386,6 +393,7 @@ def test_deepfp_keeps_the_exact_oracle_in_step_with_a_bounded_memory() -> None:
     assert 0.35 < float(on_grid.double().mean()) < 0.65
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(900)  # 100–250 s of real DeepFP games; the default 300 s bites on a loaded machine
 def test_exact_responses_let_deepfp_beat_the_best_ring_on_f3() -> None:
     """F3 (an arch plus a centre), m = n = 2: the thesis's DeepFP never guards the centre, because
@@ -406,6 +414,7 @@ def test_exact_responses_let_deepfp_beat_the_best_ring_on_f3() -> None:
     assert epsilons[0.25] < 0.97 * ring
 
 
+@pytest.mark.slow
 def test_exact_responses_mix_into_a_scalar_action_game() -> None:
     """Concave-convex (SPEC §1): an attacker network assisted by its exact oracle reaches (1/3, 5/6)."""
     game = ConcaveConvexGame()
@@ -421,6 +430,7 @@ def test_exact_responses_mix_into_a_scalar_action_game() -> None:
     assert solver.timings.oracle > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("guards", [1, 2])
 def test_reweighting_finds_the_least_exploitable_mix_over_the_support(guards: int) -> None:
     """The placements of a short fictitious play, weighted badly (uniformly): the reweighted mix must

@@ -167,6 +167,7 @@ def test_chop_counts_match_a_brute_force_count_even_for_trees_on_nodes() -> None
     assert float(single.chop_mass_exact(torch.tensor([[0.5, 0.5]], dtype=torch.float64), 0.04)) == 1.0
 
 
+@pytest.mark.slow
 def test_chop_counts_are_chunked_without_changing_them() -> None:
     forest = preset_forest("F1")
     stops = torch.rand(3000, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64) - 0.5

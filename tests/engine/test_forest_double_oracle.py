@@ -96,6 +96,7 @@ def test_the_certified_gap_is_never_negative_and_shrinks_to_the_tolerance() -> N
     assert screening[0] > 10 * max(certified[-1], 1e-3)  # it did have to shrink
 
 
+@pytest.mark.slow
 def test_the_double_oracle_agrees_with_an_lp_over_a_fixed_grid() -> None:
     # An LP over a fixed grid of guard positions and stops (exact payoffs at the points) is the
     # game with both sides restricted, so its value is no bound; its mixes are real strategies,

@@ -85,6 +85,7 @@ def patch_ring(count: int, offset: float, seed: int) -> list[ForestGame]:
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("trainer", "pool", "episodes", "learning_rate"), [("exact", 1, 120, 2e-3), ("descent", 3, 400, None)]
 )
@@ -121,6 +122,7 @@ def test_training_over_patch_forests_lowers_their_exact_exploitability(
     assert after < 0.8 * before, (before, after)
 
 
+@pytest.mark.slow
 def test_descent_on_the_symmetric_views_lowers_the_served_mixtures_exploitability() -> None:
     """`symmetries` 8: descent on the mixture of the net's answers for each forest's eight views, the
     strategy forest.solve serves. From a net trained on the forests as drawn (400 episodes: 0.70 of

@@ -123,6 +123,7 @@ def test_defender_best_response_finds_the_guard_that_blocks_a_pure_attacker() ->
     assert response.total == pytest.approx(game.ambush_penalty)  # the guard catches it every time
 
 
+@pytest.mark.slow
 def test_dlp_value_and_exploitability_agree_up_to_the_discretisation_gap() -> None:
     game = ForestGame(preset_forest("F1"), ambush_penalty=4.0)
     solver = DLPSolver(game, DLPConfig(samples=1000, seed=0))

@@ -65,6 +65,7 @@ def test_optgradfp_finds_a_dominant_strategy_on_both_sides() -> None:
     assert average is not None and float(average[0][0]) > 0.7
 
 
+@pytest.mark.slow
 def test_ca_oscillates_on_rps_while_its_average_approaches_uniform() -> None:
     """Cournot adjustment best-responds to the opponent's current policy: its iterates cycle round
     the pure strategies (Fig. 5.3a), and only their average comes near (1/3, 1/3, 1/3)."""

@@ -27,6 +27,7 @@ def shipped_test_metrics(name: str, dataset: str, fold: str | None = None) -> tu
     return evaluate(model, test), evaluate(build_model("cvm"), test), MANIFEST[name]["metrics"]["test"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("name", "dataset", "thesis_fqa", "thesis_best_baseline", "thesis_inertia"),
     [("fqa-fqa-ethucy", "fqa_ethucy", 0.540, 0.575, 0.576), ("fqa-ngsim", "fqa_ngsim", 5.071, 5.582, 6.159)],

@@ -53,6 +53,7 @@ def test_the_m1_and_m8_policies_are_shipped_within_the_repositorys_file_limit() 
         assert (ROOT / "models" / f"{entry['name']}.pt").stat().st_size < 5_000_000, entry["name"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("entry", MANIFEST, ids=[entry["name"] for entry in MANIFEST])
 def test_a_shipped_policy_reproduces_its_recorded_held_out_scores(entry: dict) -> None:
     net, meta = load_policy((ROOT / "models" / f"{entry['name']}.pt").read_bytes())
@@ -81,6 +82,7 @@ UNSEEN_SEED = 3000
 """Above every shipped recipe's training and held-out seeds (checked) and the test forests' (1–4)."""
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("entry", MANIFEST, ids=[entry["name"] for entry in MANIFEST])
 def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_never_saw(entry: dict) -> None:
     """One forest of each generated kind, none of them trained on or looked at: the policy's exact ε_D
@@ -106,6 +108,7 @@ def test_a_shipped_policy_is_never_far_worse_than_the_best_ring_on_forests_it_ne
     assert sum(ratios.values()) / len(ratios) <= 1.0, ratios
 
 
+@pytest.mark.slow
 def test_refining_a_policys_answer_on_its_forest_lowers_its_exploitability_below_the_ring() -> None:
     """`refine.steps`: descent on this forest alone from the policy's answer, through the handler.
     On the unseen clusters forest the m = 1 policy answers 132.5 in eight views (the ring 183.3; the
@@ -127,6 +130,7 @@ def test_refining_a_policys_answer_on_its_forest_lowers_its_exploitability_below
     assert refined.unrefined_exploitability == instant.exploitability and refined.refinement_kept
 
 
+@pytest.mark.slow
 def test_a_refinement_that_ends_worse_answers_with_the_policys_own_strategy() -> None:
     """Descent follows a soft, sampled estimate of ε_D, so it can end above its start; Adam at
     α = 1 on the m = 1 policy does (its exact ε_D rises above the instant 132.5 on the unseen

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from engine.trajectories.checkpoints import load_checkpoint
-from engine.trajectories.data import DATA_ROOT, load_dataset
+from engine.trajectories.data import data_root, load_dataset
 from engine.trajectories.models import build_model
 from engine.trajectories.predict import predict_scenes
 from engine.trajectories.train import evaluate
@@ -82,6 +82,7 @@ def test_stationary_agents_stay_within_30_cm_however_many(name: str) -> None:
         assert float(drift.max()) <= 0.3, f"{len(scene)} agents: drift {drift.max():.2f} m"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_200_agents_stay_finite_and_within_the_training_data_speed(name: str) -> None:
     """Crowds of 200 on 30 × 30 m (~0.2 agents per m²) and on a 100 × 100 m plaza."""
@@ -114,7 +115,7 @@ def test_moving_the_scene_moves_the_predictions(name: str) -> None:
 
 # --- out of distribution: wide-area campus scenes no model trains on ------------------------------
 
-TRAJNET_DEV = DATA_ROOT / "trajnet_dev"
+TRAJNET_DEV = data_root() / "trajnet_dev"
 needs_trajnet_dev = pytest.mark.skipif(
     not TRAJNET_DEV.is_dir(), reason=f"{TRAJNET_DEV} is not here (its licence keeps it out of the repository)"
 )

@@ -272,8 +272,9 @@ def test_splits_are_70_15_15_and_partition_the_set(tmp_path: Path) -> None:
         synthetic_dataset("springs", "train", scenes=SCENES, cache_dir=tmp_path)
 
 
-def test_load_dataset_uses_the_environment_cache_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("INTERPLAY_CACHE_DIR", str(tmp_path))
+def test_load_dataset_uses_the_cache_dir_set(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sim, "_cache_dir", None)  # restored after the test
+    sim.use_cache_dir(tmp_path)
     monkeypatch.setitem(sim.DEFAULT_SCENES, "charges", SCENES)  # keep the default set small here
     data = load_dataset("charges", "val", seed=4)
     assert len(data) == 6 and data.observed_steps == 10

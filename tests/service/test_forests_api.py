@@ -139,6 +139,7 @@ def test_forest_jobs_check_their_inputs(stack: Stack, client: Client) -> None:
     )
 
 
+@pytest.mark.slow
 def test_solve_a_forest_with_dlp_and_evaluate_its_strategy(client: Client, tmp_path: Path) -> None:
     forest = client.forests.upload(preset="F1")
     solution = client.solve_forest(forest, guards=1, lumberjacks=1, algorithm="dlp", timeout=240)
@@ -165,6 +166,7 @@ def test_solve_a_forest_with_dlp_and_evaluate_its_strategy(client: Client, tmp_p
     assert scored["exploitability"] == pytest.approx(solution.exploitability, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_the_double_oracle_certifies_its_answer_on_clustered_f5(client: Client, tmp_path: Path) -> None:
     forest = client.forests.upload(preset="F5")
     solution = client.solve_forest(forest, algorithm="double_oracle", lumberjacks=2, timeout=240)
@@ -259,6 +261,7 @@ def test_density_from_images_keeps_alpha_and_16_bit_ranges() -> None:
     assert density_from_image(buffer.getvalue(), "dark").max() == 0.0  # transparent = no trees
 
 
+@pytest.mark.slow
 def test_solve_a_forest_with_deepfp_reports_progress_and_plots(client: Client, tmp_path: Path) -> None:
     forest = client.forests.upload(preset="F3")
     settings = {"games": 2000, "evaluate_every": 500, "evaluation_samples": 500}
@@ -289,6 +292,7 @@ def test_solve_a_forest_with_deepfp_reports_progress_and_plots(client: Client, t
     assert scored["exploitability"] == pytest.approx(solution.exploitability, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_a_deepfp_solve_stopped_by_its_wall_clock_budget_returns_its_strategy(client: Client) -> None:
     forest = client.forests.upload(preset="F2")
     settings = {"games": 400_000, "max_seconds": 3, "evaluate_every": 0}

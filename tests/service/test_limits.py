@@ -18,6 +18,8 @@ from cli.embedded import api_command, free_port
 from service.store import owner_of
 from tests.stack import ROOT, Stack
 
+pytestmark = pytest.mark.slow  # private stacks: `make test`, not `make check`
+
 ALICE = {"X-API-Key": "alice-key"}
 BOB = {"X-API-Key": "bob-key"}
 CAROL = {"X-API-Key": "carol-key"}  # keys of their own: alice's bucket is spent by the rate test

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 
 from core.config import Settings
 from schemas.job_types import JOB_TYPES
@@ -38,6 +39,7 @@ def test_openapi_documents_every_route_and_problem_responses(stack: Stack) -> No
     assert httpx.get(f"{stack.url}/docs").status_code == 200
 
 
+@pytest.mark.slow
 def test_schemathesis_finds_no_server_errors_or_undocumented_statuses(
     make_stack: Callable[..., Stack], tmp_path: Path
 ) -> None:

@@ -17,6 +17,8 @@ import pytest
 
 from tests.stack import Stack
 
+pytestmark = pytest.mark.slow  # private stacks and a browser: `make test`, not `make check`
+
 playwright = pytest.importorskip("playwright.sync_api")
 SHOTS = Path(__file__).resolve().parents[1] / ".screenshots"
 WIDTHS = {"desktop": (1280, 800), "phone": (390, 844)}

@@ -26,6 +26,7 @@ def submit(stack: Stack, job_type: str, input_: dict, key: str | None = None) ->
     )
 
 
+@pytest.mark.slow
 def test_train_a_policy_then_answer_for_a_forest_with_it(
     stack: Stack, client: Client, tmp_path: Path
 ) -> None:
@@ -65,6 +66,7 @@ def test_train_a_policy_then_answer_for_a_forest_with_it(
     assert picture.size[0] > 0
 
 
+@pytest.mark.slow
 def test_a_refined_policy_answer_reports_its_steps_and_convergence(stack: Stack, client: Client) -> None:
     """`refine`: descent on this forest from the policy's answer, as a job with progress and the
     convergence artifact the iterative solvers save."""
@@ -91,6 +93,7 @@ def test_a_refined_policy_answer_reports_its_steps_and_convergence(stack: Stack,
     assert one_view.defender.samples != instant.defender.samples
 
 
+@pytest.mark.slow
 def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client) -> None:
     client.train_policy(name="tiny-policy-2", timeout=300, **TINY)
     forest = client.forests.upload(preset="F2").id
@@ -180,6 +183,7 @@ def test_policies_that_do_not_fit_are_422_at_submit(stack: Stack, client: Client
     assert error.value.status == 422
 
 
+@pytest.mark.slow
 def test_a_policy_belongs_to_the_key_that_trained_it(keyed_stack: Stack) -> None:
     with Client(keyed_stack.url, api_key="alice-key", poll_interval=0.05) as alice:
         alice.train_policy(name="alice-policy", timeout=300, **TINY)

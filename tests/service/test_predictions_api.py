@@ -287,6 +287,7 @@ def test_train_refuses_a_shipped_name_and_bad_options(client: Client):
         assert_problem(response, 422)
 
 
+@pytest.mark.slow
 def test_predictions_answer_503_without_a_predictor(make_stack):
     stack = make_stack({"INTERPLAY_PREDICTOR": "0"}).start()
     response = httpx.post(f"{stack.url}/v1/predictions", json={"model": "cvm", "scene": walking_scene(2)})

@@ -12,7 +12,11 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
+
 from tests.stack import ROOT, Stack
+
+pytestmark = pytest.mark.slow  # the fuzzer: `make test`, not `make check`
 
 SEED = 20261215
 MAX_EXAMPLES = 25

@@ -6,6 +6,8 @@ import sys
 import time
 from collections.abc import Callable
 
+import pytest
+
 from clients import Client
 from tests.stack import Stack
 
@@ -17,6 +19,7 @@ TRIMMED_WORKER = (
 )
 
 
+@pytest.mark.slow
 def test_a_job_whose_type_has_no_handler_ends_failed_not_running(make_stack: Callable[..., Stack]) -> None:
     stack = make_stack()
     stack.redis.start()
