@@ -28,6 +28,11 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, what: str) -> None
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
+SHORT_LIMIT = {"INTERPLAY_MAX_JOB_SECONDS": "8"}
+"""for the drills that wait on a lost message's redelivery: the broker's visibility timeout derives
+from the job cap (8 × 1.25 + 10 = 20 s instead of make_stack's 30 s), and their jobs take at most 4 s"""
+
+
 def job_field(stack: Stack, job_id: str, field: str) -> str | None:
     value = stack.redis_client().hget(jobstore.job_key(job_id), field)
     return value.decode() if value else None
@@ -48,7 +53,7 @@ def test_killing_the_pool_process_mid_job_reruns_it_as_attempt_2(make_stack: Cal
 
 
 def test_killing_the_whole_worker_hands_the_job_to_a_new_worker(make_stack: Callable[..., Stack]) -> None:
-    stack = make_stack().start()
+    stack = make_stack(SHORT_LIMIT).start()
     with Client(stack.url, poll_interval=0.1) as client:
         job = client.jobs.create("debug.sleep", {"seconds": 4, "steps": 40})
         wait_for(lambda: client.jobs.get(job.id).status == "running", 20, "the job to start")
@@ -90,7 +95,7 @@ def test_cancelling_a_running_job_stops_it_within_seconds(make_stack: Callable[.
 
 
 def test_redis_restart_with_jobs_queued_completes_every_job_once(make_stack: Callable[..., Stack]) -> None:
-    stack = make_stack(concurrency=1).start()
+    stack = make_stack(SHORT_LIMIT, concurrency=1).start()
     with Client(stack.url, poll_interval=0.1) as client:
         ids = [client.jobs.create("debug.sleep", {"seconds": 0.3, "steps": 3}).id for _ in range(12)]
         stack.redis.stop()
@@ -159,7 +164,7 @@ def test_one_job_can_be_followed_through_the_logs(make_stack: Callable[..., Stac
 
 
 def test_a_redis_outage_during_a_running_job_does_not_lose_it(make_stack: Callable[..., Stack]) -> None:
-    stack = make_stack(concurrency=1).start()
+    stack = make_stack(SHORT_LIMIT, concurrency=1).start()
     with Client(stack.url, poll_interval=0.1, max_retries=8) as client:
         job = client.jobs.create("debug.sleep", {"seconds": 4, "steps": 40})
         wait_for(lambda: client.jobs.get(job.id).progress.fraction > 0.1, 20, "the job to make progress")
