@@ -148,7 +148,7 @@ def test_a_refinement_that_ends_worse_answers_with_the_policys_own_strategy() ->
     overshot, _ = refine_policy(load_policy(checkpoint)[0], game, harsh, context)
     worse = exploitability(game, policy_strategy(overshot, game, 1000, 0, POLICY_SYMMETRIES)).total
     assert worse > instant.exploitability  # the premise: this refinement alone would answer worse
-    answer = solve_forest(harsh, context)
+    answer = solve_forest(ForestSolveInput(harsh), context)
     assert answer.refinement_kept is False and answer.iterations == 20
     assert answer.exploitability == answer.unrefined_exploitability == instant.exploitability
     assert answer.refined_exploitability == pytest.approx(worse)
