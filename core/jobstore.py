@@ -22,6 +22,9 @@ and the quotas are counted in the same scripts that change what they count. A jo
 scheduled for deletion `retention_s` later (`SWEEP_SCRIPT`, run by the API).
 This module imports only redis and the wire schemas: the API (async client) and the workers
 (sync client) share it.
+
+Over 400 lines on purpose: one Redis layout and the Lua scripts that keep it consistent, which a
+change must read together.
 """
 
 from __future__ import annotations

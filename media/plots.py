@@ -12,6 +12,9 @@ Only the object API (`Figure` + `FigureCanvasAgg`): no pyplot, so no global figu
 into and nothing to close; a figure is freed with its last reference. The API process never imports
 this module (it keeps Pillow's `media.render` for its own two pictures): matplotlib is the engine
 extra's, and tests/engine/test_plots.py checks the API's imports.
+
+Over 400 lines on purpose: every artifact figure of every family, drawn in one style (axes,
+colour bars, titles), so a change of style is made once.
 """
 
 from __future__ import annotations

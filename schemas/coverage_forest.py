@@ -17,6 +17,9 @@ models' schemas too; the others are listed in tests/service/schemathesis_hooks.p
 Union-typed fields (`forest`, `boundary`) are read by a wrap validator that picks the branch by the
 JSON type, so errors point into the input (`/input/forest/boundary/coordinates/1/3/0`), not at
 a union member's name.
+
+Over 400 lines on purpose: the inline coverage forest (rings, GeoJSON, densities) with the
+validators that point errors into it.
 """
 
 from __future__ import annotations

@@ -1,4 +1,9 @@
-"""Forests (the resource) and the forest-game job types: `forest.solve`, `forest.evaluate`."""
+"""Forests (the resource) and the forest-game job types: `forest.solve`, `forest.evaluate`.
+
+Over 400 lines on purpose: one job family's wire shapes (the forest resource, each algorithm's
+settings and `forest.solve`'s input by algorithm), as the other families' modules under `schemas/`
+are.
+"""
 
 from __future__ import annotations
 

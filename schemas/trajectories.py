@@ -1,5 +1,9 @@
 """Trajectory prediction on the wire: scenes, `POST /v1/predictions`, models, and the
-`trajectory.train` / `trajectory.evaluate` job types."""
+`trajectory.train` / `trajectory.evaluate` job types.
+
+Over 400 lines on purpose: one family's wire shapes (scenes, predictions, models and both job
+types), whose caps on pair tensors read together.
+"""
 
 from __future__ import annotations
 

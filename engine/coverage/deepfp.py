@@ -32,6 +32,9 @@ populations, the intrinsic term and rewards batched over populations × opponent
 
 Speed: a lumberjack's chop value is computed once per stored action, and the intrinsic term is
 integrated on a coarsened forest (`intrinsic_bins`).
+
+Over 400 lines on purpose: Algorithm 5 with its two best-response oracles (pop and brnet) and
+the learned reward model they climb, which share their state.
 """
 
 from __future__ import annotations

@@ -12,6 +12,9 @@ stored forest's disc and trees), then:
 `coverage.evaluate` scores given samples the same way, on the same thinned samples, so evaluating a
 solve's samples reproduces its numbers. Both save `coverage.png` and `coverage.svg`
 (media/plots.py).
+
+Over 400 lines on purpose: the family's two handlers share the forest building, the evaluation
+and the pictures, and read best as one.
 """
 
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""/v1/jobs: create, read, list, cancel, events, artifacts, delete."""
+"""/v1/jobs: create, read, list, cancel, events, artifacts, delete.
+
+Over 400 lines on purpose: a router per resource, and the job is one resource; its submit-time
+checks read from the job type's spec (`schemas/job_types.py`), never from input types.
+"""
 
 from __future__ import annotations
 
