@@ -14,6 +14,9 @@ $(STAMP): pyproject.toml
 	# The browser tests drive Debian's chromium: Playwright cannot download one here.
 	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium) \
 		|| echo "no chromium: the browser tests will be skipped (fail under CI)"
+	# tests/test_deploy.py checks docker-compose.yml with the real binary (Debian's; no engine needed)
+	command -v docker-compose >/dev/null || (apt-get update -qq && apt-get install -y -qq docker-compose) \
+		|| echo "no docker-compose: its config check will be skipped"
 	touch $(STAMP)
 
 run: $(STAMP)
