@@ -10,6 +10,10 @@ from PIL import Image, UnidentifiedImageError
 
 MAX_SIDE = 4096
 MIN_SIDE = 16
+MAX_JPEG_SCANS = 20
+"""scans (SOS markers) a JPEG may have: a progressive file is redecoded once per scan, and a crafted
+one with thousands of empty scans passes the size caps and costs seconds of uncancellable CPU (~1.3
+ms a scan). libjpeg's and mozjpeg's progressive scripts use 6-13 scans; counted before decoding."""
 GRID = 200
 """densities are resampled to GRID × GRID over [-1, 1]² (the image's inscribed circle is the forest)"""
 OPENERS = ("PNG", "JPEG")
@@ -50,6 +54,11 @@ def density_from_image(data: bytes, trees_are: str = "dark", grid: int = GRID) -
                 raise ForestImageError(
                     f"the image is {width}×{height}; at least {MIN_SIDE}×{MIN_SIDE} pixels"
                 )
+            if image.format != "PNG" and (scans := jpeg_scans(data)) > MAX_JPEG_SCANS:
+                raise ForestImageError(
+                    f"the JPEG has {scans} scans; at most {MAX_JPEG_SCANS} are decoded (save it as a "
+                    "baseline JPEG or a PNG)"
+                )
             image.load()  # decodes; a truncated or corrupt file fails here
     except ForestImageError:
         raise
@@ -71,6 +80,33 @@ def density_from_image(data: bytes, trees_are: str = "dark", grid: int = GRID) -
     pixels = np.asarray(square.resize((grid, grid), Image.Resampling.BOX), dtype=np.float64).clip(0.0, 1.0)
     density = 1.0 - pixels if trees_are == "dark" else pixels
     return density * disk_mask(grid)  # pixels outside the inscribed circle carry no trees
+
+
+def jpeg_scans(data: bytes) -> int:
+    """The scans (SOS markers) of a JPEG's first picture, counted by walking its markers: header
+    segments are skipped by their lengths and entropy-coded data to its next marker, so bytes inside
+    an APP segment (an EXIF thumbnail) are not counted; at EOI the first picture ends (an MPO's
+    further pictures are not decoded)."""
+    if not data.startswith(b"\xff\xd8"):
+        return 0
+    position, scans, size = 2, 0, len(data)
+    while position + 1 < size:
+        if data[position] != 0xFF:  # entropy-coded data: on to its next marker
+            position = data.find(b"\xff", position)
+            if position < 0:
+                break
+            continue
+        marker = data[position + 1]
+        if marker == 0xFF:  # a fill byte before a marker
+            position += 1
+        elif marker in (0x00, 0x01) or 0xD0 <= marker <= 0xD7:  # stuffing, TEM, restarts: no length
+            position += 2
+        elif marker == 0xD9:  # EOI
+            break
+        else:
+            scans += marker == 0xDA
+            position += 2 + int.from_bytes(data[position + 2 : position + 4], "big")
+    return scans
 
 
 def _looks_like(data: bytes) -> str | None:

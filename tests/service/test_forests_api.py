@@ -42,6 +42,20 @@ def bomb_header(width: int, height: int) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + idat + chunk(b"IEND", b"")
 
 
+def jpeg(width: int, height: int, progressive: bool = False) -> bytes:
+    noise = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
+    buffer = io.BytesIO()
+    Image.fromarray(noise).save(buffer, format="JPEG", progressive=progressive, quality=90)
+    return buffer.getvalue()
+
+
+def many_scan_jpeg(scans: int) -> bytes:
+    """A progressive JPEG whose last (small, refining) scan is repeated: each copy is decoded anew."""
+    base = jpeg(64, 64, progressive=True)
+    last = base.rfind(b"\xff\xda")
+    return base[:-2] + base[last:-2] * scans + b"\xff\xd9"
+
+
 def upload(stack: Stack, data: bytes, name: str = "forest.png", **fields: str) -> httpx.Response:
     return httpx.post(
         f"{stack.url}/v1/forests", files={"file": (name, data, "image/png")}, data=fields, timeout=30
@@ -245,6 +259,48 @@ def test_images_with_alpha_16_bit_or_no_trees_in_the_disk(stack: Stack) -> None:
 
     ImageDraw.Draw(ring).ellipse((-4, -4, 203, 203), fill=255)
     assert_problem(upload(stack, encoded(ring)), 422, "/file")
+
+
+def test_a_jpeg_with_many_scans_is_refused_before_decoding_and_a_progressive_one_is_read() -> None:
+    from media.images import MAX_JPEG_SCANS, ForestImageError, density_from_image, jpeg_scans
+
+    assert jpeg_scans(jpeg(64, 64)) == 1 and 6 <= jpeg_scans(jpeg(64, 64, progressive=True)) <= MAX_JPEG_SCANS
+    assert density_from_image(jpeg(300, 200, progressive=True)).shape == (200, 200)
+    exif = Image.new("RGB", (64, 64)).getexif()
+    exif[0x010E] = "\xff\xda" * 50  # marker bytes inside an APP1 segment are no scans
+    buffer = io.BytesIO()
+    Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(buffer, format="JPEG", exif=exif)
+    assert jpeg_scans(buffer.getvalue()) == 1
+    bomb = many_scan_jpeg(5000)
+    assert jpeg_scans(bomb) > 5000
+    started = time.perf_counter()
+    with pytest.raises(ForestImageError, match="scans"):
+        density_from_image(bomb)
+    assert time.perf_counter() - started < 0.1  # counted from the markers, never decoded
+
+
+def test_a_many_scan_jpeg_upload_is_422_and_does_not_hold_up_another_upload(stack: Stack) -> None:
+    problem = assert_problem(upload(stack, many_scan_jpeg(5000), name="bomb.jpg"), 422, "/file")
+    assert "scans" in problem["detail"] or "scans" in problem["errors"][0]["message"]
+    stop = threading.Event()
+
+    def flood() -> None:
+        while not stop.is_set():
+            upload(stack, many_scan_jpeg(5000), name="bomb.jpg")
+
+    with ThreadPoolExecutor(2) as pool:
+        floods = [pool.submit(flood) for _ in range(2)]
+        try:
+            times = []
+            for _ in range(20):
+                started = time.perf_counter()
+                assert upload(stack, png(64, 64)).status_code == 201
+                times.append(time.perf_counter() - started)
+        finally:
+            stop.set()
+        for running in floods:
+            running.result()
+    assert max(times) < 0.5, times  # the issue's drill: 20.6 s behind two such decodes; 40-87 ms here
 
 
 def test_density_from_images_keeps_alpha_and_16_bit_ranges() -> None:
