@@ -662,7 +662,9 @@ class TrajectoryEvaluateInput(StrictInput):
     )
     fold: FoldName | None = None
     splits: list[SplitName] = Field(default_factory=_test_split_only, min_length=1)
-    seed: Integer = Field(default=0, ge=0, description="Seed of the synthetic sets (and of custom splits).")
+    seed: Integer = Field(
+        default=0, ge=0, le=2**31 - 1, description="Seed of the synthetic sets (and of custom splits)."
+    )
     synthetic_scenes: OptionalInteger = Field(
         default=None, ge=20, le=20_000, description="As in trajectory.train."
     )

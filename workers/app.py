@@ -78,7 +78,7 @@ def _set_trajectory_folders(**_: object) -> None:
 
     settings = get_settings()
     use_data_root(settings.data_root)
-    use_cache_dir(settings.cache_dir)
+    use_cache_dir(settings.cache_dir, settings.cache_max_bytes)
 
 
 def _beat(stop: threading.Event) -> None:

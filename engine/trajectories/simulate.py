@@ -8,6 +8,7 @@ split 70/15/15 by ``data.split_indices(total, seed)``; ``synthetic_dataset`` ret
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from collections.abc import Callable
@@ -48,6 +49,9 @@ SIMULATORS: dict[str, Callable[[int, np.random.Generator], Simulation]] = {
 
 
 _cache_dir: Path | None = None
+DEFAULT_CACHE_MAX_BYTES = 1024**3
+_cache_max_bytes = DEFAULT_CACHE_MAX_BYTES
+"""the cache's size cap: past it, writing a set deletes the least recently used others"""
 
 
 def default_cache_dir() -> Path:
@@ -55,11 +59,32 @@ def default_cache_dir() -> Path:
     return _cache_dir if _cache_dir is not None else Path.home() / ".cache" / "interplay" / "trajectories"
 
 
-def use_cache_dir(folder: Path | None) -> None:
-    """Set the process's cache of generated sets (the worker hands it INTERPLAY_CACHE_DIR at process
-    start); None: the default."""
-    global _cache_dir
+def use_cache_dir(folder: Path | None, max_bytes: int = DEFAULT_CACHE_MAX_BYTES) -> None:
+    """Set the process's cache of generated sets and its size cap (the worker hands it
+    INTERPLAY_CACHE_DIR and INTERPLAY_CACHE_MAX_BYTES at process start); None: the default folder."""
+    global _cache_dir, _cache_max_bytes
     _cache_dir = None if folder is None else Path(folder)
+    _cache_max_bytes = max_bytes
+
+
+def evict(folder: Path, max_bytes: int, keep: Path) -> list[Path]:
+    """Delete the least recently used generated sets in `folder` (by mtime, which a read touches)
+    until the sets take at most `max_bytes`; `keep` (the set just written) is never deleted, nor any
+    file that is not a generated set. Returns what was deleted."""
+    sets = [path for path in folder.glob("*-seed*-scenes*-v*.npz") if path != keep]
+    stats = {}
+    for path in sets:
+        with contextlib.suppress(FileNotFoundError):  # another worker's eviction got there first
+            stats[path] = path.stat()
+    total = sum(stat.st_size for stat in stats.values()) + (keep.stat().st_size if keep.exists() else 0)
+    deleted = []
+    for path in sorted(stats, key=lambda path: stats[path].st_mtime):
+        if total <= max_bytes:
+            break
+        path.unlink(missing_ok=True)
+        total -= stats[path].st_size
+        deleted.append(path)
+    return deleted
 
 
 def cache_path(name: str, seed: int, scenes: int, cache_dir: Path | str | None = None) -> Path:
@@ -95,7 +120,10 @@ def _load(name: str, seed: int, scenes: int, path: str) -> Simulation:
     target = Path(path)
     if target.exists():
         with np.load(target) as stored:
-            return _frozen(Simulation(*(stored[key] for key in _FIELDS)))
+            loaded = _frozen(Simulation(*(stored[key] for key in _FIELDS)))
+        with contextlib.suppress(OSError):
+            os.utime(target)  # recently used: the cache evicts by mtime
+        return loaded
     made = simulate(name, seed, scenes)
     made.positions = made.positions.astype(np.float32)
     made.velocities = made.velocities.astype(np.float32)
@@ -108,6 +136,7 @@ def _load(name: str, seed: int, scenes: int, path: str) -> Simulation:
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+    evict(target.parent, _cache_max_bytes, keep=target)
     return _frozen(made)
 
 

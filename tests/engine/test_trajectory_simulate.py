@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -241,7 +242,7 @@ def test_the_cache_file_is_reused(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     path = cache_path("collisions", 1, SCENES, tmp_path)
     assert path.is_file() and path.suffix == ".npz" and sim.GENERATOR_VERSION in path.name
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary left behind
-    stamp = path.stat().st_mtime_ns
+    inode = path.stat().st_ino
     sim._load.cache_clear()  # forget the in-memory copy: the file itself must be read
 
     def no_generating(*args, **kwargs):
@@ -249,7 +250,7 @@ def test_the_cache_file_is_reused(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
 
     monkeypatch.setattr(sim, "simulate", no_generating)
     again = synthetic_dataset("collisions", "validation", seed=1, scenes=SCENES, cache_dir=tmp_path)
-    assert path.stat().st_mtime_ns == stamp
+    assert path.stat().st_ino == inode  # read, not rewritten (a write replaces the file: a new inode)
     assert [s.agent_ids for s in again.scenes] == [s.agent_ids for s in data.scenes]
     for a, b in zip(again.scenes, data.scenes, strict=True):
         np.testing.assert_array_equal(a.positions, b.positions)
@@ -279,3 +280,30 @@ def test_load_dataset_uses_the_cache_dir_set(tmp_path: Path, monkeypatch: pytest
     data = load_dataset("charges", "val", seed=4)
     assert len(data) == 6 and data.observed_steps == 10
     assert cache_path("charges", 4, SCENES, tmp_path).is_file()
+
+
+def test_the_cache_keeps_its_size_cap_by_deleting_the_least_recently_used_sets(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(sim, "_cache_dir", None)  # restored after the test
+    monkeypatch.setattr(sim, "_cache_max_bytes", sim.DEFAULT_CACHE_MAX_BYTES)
+    foreign = tmp_path / "notes.npz"
+    foreign.write_bytes(b"x" * 10_000)
+    sim.use_cache_dir(tmp_path, max_bytes=10**12)
+    synthetic_arrays("charges", 0, SCENES)
+    one_set = cache_path("charges", 0, SCENES, tmp_path).stat().st_size
+    sim.use_cache_dir(tmp_path, max_bytes=int(2.5 * one_set))  # room for two sets
+    for seed in (1, 2):
+        synthetic_arrays("charges", seed, SCENES)
+        time.sleep(0.02)  # distinct mtimes
+    sim._load.cache_clear()
+    synthetic_arrays("charges", 0, SCENES)  # read from disk: now the most recently used
+    time.sleep(0.02)
+    synthetic_arrays("charges", 3, SCENES)  # written: the least recently used go
+    kept = {seed for seed in range(4) if cache_path("charges", seed, SCENES, tmp_path).exists()}
+    assert kept == {0, 3}
+    assert foreign.exists()  # not a generated set: never deleted
+    assert sum(path.stat().st_size for path in tmp_path.glob("charges-*.npz")) <= 2.5 * one_set
+    sim.use_cache_dir(tmp_path, max_bytes=0)
+    synthetic_arrays("charges", 4, SCENES)  # a zero cap keeps the set in use only
+    assert [path.name for path in tmp_path.glob("charges-*.npz")] == [cache_path("charges", 4, SCENES).name]
