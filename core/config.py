@@ -24,6 +24,14 @@ class Settings(BaseSettings):
     allow_open: bool = False
     """serve without keys on a non-loopback address (every caller is then one owner): an explicit
     opt-in for a trusted network; without it such a start is refused"""
+    allowed_hosts: str = ""
+    """an open service (no keys): host names (comma-separated) it answers to besides loopback ones,
+    in `Host` and in a browser's `Origin` (a DNS-rebinding page names its own host); '*' turns the
+    Host check off"""
+    allow_foreign_origin: bool = False
+    """an open service: answer requests whose `Origin` is another site (off: 403)"""
+    allow_cross_site: bool = False
+    """an open service: answer requests a browser marks `Sec-Fetch-Site: cross-site` (off: 403)"""
     redis_password: str | None = None
     """the embedded Redis's password (generated per start when unset); a Redis of one's own takes
     its password in INTERPLAY_REDIS_URL (redis://:password@host:6379/0)"""
@@ -105,6 +113,10 @@ class Settings(BaseSettings):
     @property
     def api_key_list(self) -> list[str]:
         return [key.strip() for key in self.api_keys.split(",") if key.strip()]
+
+    @property
+    def allowed_host_list(self) -> list[str]:
+        return [host.strip().lower() for host in self.allowed_hosts.split(",") if host.strip()]
 
     @property
     def retention_s(self) -> int:

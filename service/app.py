@@ -21,6 +21,7 @@ from service.middleware import (
     AccessGuardMiddleware,
     AccessLogMiddleware,
     BodySizeLimitMiddleware,
+    BrowserGuards,
     FairShareMiddleware,
     SubmitGateMiddleware,
 )
@@ -103,7 +104,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         waits_per_owner=settings.max_waits_in_flight,
     )
     app.add_middleware(SubmitGateMiddleware, limits=SubmitLimits.from_settings(settings), settings=settings)
-    app.add_middleware(AccessGuardMiddleware, keys=settings.api_key_list, allow_open=settings.allow_open)
+    guards = BrowserGuards.from_settings(settings)
+    app.add_middleware(AccessGuardMiddleware, keys=settings.api_key_list, guards=guards)
     app.add_middleware(AccessLogMiddleware)
     # Outermost, so an oversized body is refused before any other work.
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)

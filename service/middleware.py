@@ -10,6 +10,7 @@ import logging
 import re
 import time
 import uuid
+from dataclasses import dataclass
 
 from fastapi import HTTPException
 from redis.exceptions import RedisError
@@ -230,10 +231,68 @@ def _host_name(host_header: str) -> str | None:
     return match.group("name") if match else None
 
 
-def _loopback_origin(origin: str) -> bool:
+def _origin_host(origin: str) -> str | None:
+    """The host name of an `Origin` ('https://example.org:8443' -> 'example.org'); None for 'null'
+    and anything that is no http(s) origin."""
     scheme, _, rest = origin.partition("://")
-    name = _host_name(rest.split("/", 1)[0]) if scheme in ("http", "https") else None
-    return name is not None and is_loopback(name)
+    return _host_name(rest.split("/", 1)[0]) if scheme in ("http", "https") else None
+
+
+@dataclass(frozen=True)
+class BrowserGuards:
+    """What an open service (no keys) refuses, each switched off by its own setting: a request that
+    did not arrive on loopback (`allow_open`), a `Host` that is neither loopback nor allowed
+    (`allowed_hosts`, '*' for any), another site's `Origin` (`allow_foreign_origin`) and a browser's
+    `Sec-Fetch-Site: cross-site` (`allow_cross_site`)."""
+
+    allow_open: bool = False
+    allowed_hosts: tuple[str, ...] = ()
+    allow_foreign_origin: bool = False
+    allow_cross_site: bool = False
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> BrowserGuards:
+        return cls(
+            allow_open=settings.allow_open,
+            allowed_hosts=tuple(settings.allowed_host_list),
+            allow_foreign_origin=settings.allow_foreign_origin,
+            allow_cross_site=settings.allow_cross_site,
+        )
+
+    def _host_allowed(self, name: str | None) -> bool:
+        if name is None:
+            return False
+        return is_loopback(name) or "*" in self.allowed_hosts or name.lower() in self.allowed_hosts
+
+    def refusal(self, scope: Scope, headers: dict[bytes, bytes]) -> tuple[str, str] | None:
+        """(code, detail) of why this keyless request is refused, None if it may go on."""
+        if not self.allow_open and not _arrived_locally(scope, headers):
+            return "host_not_allowed", (
+                "this service runs without API keys and answers only on localhost; "
+                "open it as http://127.0.0.1 or http://localhost, or configure INTERPLAY_API_KEYS"
+            )
+        host = headers.get(b"host", b"").decode("latin-1")
+        if host and not self._host_allowed(_host_name(host)):
+            allowed = "".join(f", {name}" for name in self.allowed_hosts)
+            return "host_not_allowed", (
+                f"this service without API keys answers only to loopback hosts{allowed} "
+                "(INTERPLAY_ALLOWED_HOSTS), not to this Host"
+            )
+        origin = headers.get(b"origin", b"").decode("latin-1")
+        if origin and not self.allow_foreign_origin and not self._host_allowed(_origin_host(origin)):
+            return "cross_site_refused", "another site's page may not call this service without API keys"
+        if headers.get(b"sec-fetch-site") == b"cross-site" and not self.allow_cross_site:
+            return "cross_site_refused", "another site's page may not call this service without API keys"
+        return None
+
+
+def _arrived_locally(scope: Scope, headers: dict[bytes, bytes]) -> bool:
+    """On a loopback address and not forwarded by a proxy (which would expose the open service to
+    whoever reaches the proxy)."""
+    server = scope.get("server")
+    if server is not None and not is_loopback(str(server[0])):
+        return False
+    return not any(name in headers for name in PROXY_HEADERS)
 
 
 class AccessGuardMiddleware:
@@ -241,15 +300,15 @@ class AccessGuardMiddleware:
 
     With keys configured, a request without a valid key is 401 at once (a 20 MB body from a
     stranger is never parsed), and the owner id lands in `scope["state"]["owner"]`. Open mode
-    (no keys) is for loopback: unless the operator opted in (`allow_open`), a request that did not
-    arrive on a loopback address, or names another host in `Host` (a DNS-rebinding page in the
-    user's browser), is 403.
+    (no keys) keeps a browser's guards (`BrowserGuards`): a request from off this machine (unless
+    the operator opted in with `allow_open`), one naming a Host not allowed (a DNS-rebinding page
+    in the user's browser), or another site's page calling in, is 403.
     """
 
-    def __init__(self, app: ASGIApp, keys: list[str], allow_open: bool) -> None:
+    def __init__(self, app: ASGIApp, keys: list[str], guards: BrowserGuards | None = None) -> None:
         self.app = app
         self.keys = [key.encode() for key in keys]
-        self.allow_open = allow_open
+        self.guards = guards or BrowserGuards()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -258,12 +317,9 @@ class AccessGuardMiddleware:
         headers = dict(scope.get("headers", []))
         state = scope.setdefault("state", {})
         if not self.keys:
-            if not self.allow_open and not self._local(scope, headers):
-                detail = (
-                    "this service runs without API keys and answers only on localhost; "
-                    "open it as http://127.0.0.1 or http://localhost, or configure INTERPLAY_API_KEYS"
-                )
-                await send_problem(scope, send, 403, "host_not_allowed", "Forbidden", detail)
+            refusal = self.guards.refusal(scope, headers)
+            if refusal is not None:
+                await send_problem(scope, send, 403, refusal[0], "Forbidden", refusal[1])
                 return
             state["owner"] = owner_of(None)
             await self.app(scope, receive, send)
@@ -277,27 +333,6 @@ class AccessGuardMiddleware:
             await send_problem(scope, send, 401, "invalid_api_key", "Unauthorized", detail, challenge)
             return
         await self.app(scope, receive, send)
-
-    @staticmethod
-    def _local(scope: Scope, headers: dict[bytes, bytes]) -> bool:
-        """Whether a keyless request comes from this machine itself: it arrived on a loopback
-        address, names a loopback host, was not forwarded by a proxy (which would expose the open
-        service to whoever reaches the proxy), and is no other site's page calling in."""
-        server = scope.get("server")
-        if server is not None and not is_loopback(str(server[0])):
-            return False
-        if any(name in headers for name in PROXY_HEADERS):
-            return False
-        if headers.get(b"sec-fetch-site") == b"cross-site":
-            return False
-        origin = headers.get(b"origin", b"").decode("latin-1")
-        if origin and not _loopback_origin(origin):
-            return False
-        host = headers.get(b"host", b"").decode("latin-1")
-        if not host:
-            return True
-        name = _host_name(host)
-        return name is not None and is_loopback(name)
 
 
 class AccessLogMiddleware:
