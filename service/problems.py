@@ -72,10 +72,12 @@ class ProblemError(Exception):
 
 
 def store_unavailable(what: str, error: Exception) -> ProblemError:
-    """503 + Retry-After for a Redis that did not answer (`what`: the part that needed it)."""
-    return ProblemError(
-        503, f"{what} is unreachable: {error}", code="store_unavailable", headers={"Retry-After": "2"}
-    )
+    """503 + Retry-After for a Redis that did not answer (`what`: the part that needed it). The
+    client's error names the store's host and port: it goes to the log (with the request id), the
+    caller learns only what was unreachable."""
+    log.warning("%s unreachable: %s", what, error)
+    detail = f"{what} is unreachable; try again shortly"
+    return ProblemError(503, detail, code="store_unavailable", headers={"Retry-After": "2"})
 
 
 def storage_problem(settings: Settings) -> ProblemError:

@@ -109,10 +109,11 @@ def answer(
     except KeyError:
         return {"status": 422, "code": "unknown_model", "detail": f"unknown model {request['model']!r}"}, None
     except redis.RedisError as error:
+        log.warning("the model registry is unreachable: %s", error)  # names the store's host and port
         return {
             "status": 503,
             "code": "store_unavailable",
-            "detail": f"the model registry is unreachable: {error}",
+            "detail": "the model registry is unreachable; try again shortly",
         }, None
     started = time.perf_counter()
     scenes = predictwire.split_scenes(values, request["shapes"])  # each [N, S, 2], NaN where unseen
@@ -193,17 +194,17 @@ def handle(client: redis.Redis, cache: ModelCache, message: bytes) -> None:
     predicted: np.ndarray | None
     try:
         reply, predicted = answer(cache, request, values, seconds_left)
-    except Exception as error:  # a bad model must not take the predictor down
+    except Exception:  # a bad model must not take the predictor down
         log.exception("prediction failed")
-        reply = {"status": 500, "code": "prediction_failed", "detail": f"{type(error).__name__}: {error}"}
+        detail = "the prediction failed on an internal error; the predictor's log has it"
+        reply = {"status": 500, "code": "prediction_failed", "detail": detail}
         predicted = None
     try:
         payload = predictwire.encode(reply, predicted)
-    except (TypeError, ValueError) as error:  # e.g. a model answering an unusual dtype: a problem
+    except (TypeError, ValueError):  # e.g. a model answering an unusual dtype: a problem
         log.exception("could not serialise a prediction")
-        payload = predictwire.encode(
-            {"status": 500, "code": "prediction_failed", "detail": f"unserialisable: {error}"}
-        )
+        detail = "the model's answer could not be serialised"
+        payload = predictwire.encode({"status": 500, "code": "prediction_failed", "detail": detail})
     try:
         with client.pipeline(transaction=False) as pipe:
             pipe.rpush(key, payload)

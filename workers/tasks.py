@@ -34,6 +34,12 @@ class UnknownJobTypeError(LookupError):
     """The message names a job type this worker has no spec or handler for (a newer API, a typo)."""
 
 
+def _limit_seconds(exc: BaseException) -> str:
+    """'630 s' from billiard's TimeLimitExceeded(630.0), whose text is only the number."""
+    value = exc.args[0] if exc.args else None
+    return f"{value:g} s" if isinstance(value, int | float) else "its limit"
+
+
 class JobTask(Task):
     """Base task: a hard time limit (the process is killed) still leaves the job `failed`."""
 
@@ -47,7 +53,7 @@ class JobTask(Task):
                 500,
                 "time_limit_exceeded",
                 "Time limit exceeded",
-                f"the job ran past its hard time limit ({exc}) and was killed",
+                f"the job ran past its hard time limit ({_limit_seconds(exc)}) and was killed",
             )
             store.finish(job_id, store.attempt(job_id), "failed", error=problem, message=problem.detail)
             log.error("hard time limit exceeded")
@@ -139,8 +145,10 @@ def _run(task: Task, store: WorkerStore, worker: str, job_id: str, job_type: str
         problem = Problem.make(422, "invalid_input", "Invalid input", str(error))
         _finish(store, job_id, attempt, "failed", error=problem, message=problem.detail)
         log.warning("job failed on its input: %s", error)
-    except Exception as error:
-        problem = Problem.make(500, "internal_error", "Internal error", f"{type(error).__name__}: {error}")
+    except Exception:
+        # what failed stays in the worker's log (with the job id); the job's error says no more
+        detail = "the job failed on an internal error; the operator's worker log has it under the job id"
+        problem = Problem.make(500, "internal_error", "Internal error", detail)
         _finish(store, job_id, attempt, "failed", error=problem, message=problem.detail)
         log.exception("job failed")
     else:

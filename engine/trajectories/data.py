@@ -16,6 +16,7 @@ A `Scene` is one window: positions `[N, T, 2]` with a presence mask `[N, T]`, in
 from __future__ import annotations
 
 import json
+import logging
 from functools import lru_cache
 from pathlib import Path
 
@@ -24,6 +25,7 @@ import numpy as np
 from engine.trajectories.scenes import Scene, TrajectoryDataset, split_indices
 from engine.trajectories.simulate import synthetic_dataset
 
+log = logging.getLogger(__name__)
 CHECKOUT_DATA_ROOT = Path(__file__).resolve().parents[3] / "shared" / "data"
 """``../shared/data`` beside the project checkout"""
 _data_root = CHECKOUT_DATA_ROOT
@@ -263,9 +265,12 @@ def load_dataset(
         name not in ("charges", "collisions")
         and not (root / ("nba_sample" if name == "nba" else name)).is_dir()
     ):
+        # the message reaches the job's error: the worker's folder stays in its log
+        log.warning("dataset %r not found under %s", name, root)
         raise ValueError(
-            f"dataset {name!r} is not on this worker: no {root / name}; set INTERPLAY_DATA_ROOT to the "
-            "folder holding eth_ucy/, fqa_ethucy/, fqa_ngsim/, nba_sample/ and trajnet_dev/"
+            f"dataset {name!r} is not on this worker: its data root has no {name}/ (the operator sets "
+            "INTERPLAY_DATA_ROOT to the folder holding eth_ucy/, fqa_ethucy/, fqa_ngsim/, nba_sample/ "
+            "and trajnet_dev/)"
         )
     if name == "eth_ucy":
         return _cached_eth_ucy(fold, split, root)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import socket
 
 import httpx
@@ -10,6 +11,18 @@ import pytest
 from tests.stack import Stack
 
 PROBLEM = "application/problem+json"
+INTERNALS = re.compile(
+    r"\b(?:\d{1,3}\.){3}\d{1,3}:\d{2,5}\b|\blocalhost:\d{2,5}\b|\[::1?\]:\d+"  # host:port
+    r"|(?<![\w.])/(?:work|tmp|usr|home|root|app|var|opt|srv)/|site-packages|\b\w+\.py\b"  # file paths
+    r"|\b[A-Z][A-Za-z]*(?:Error|Exception|Exceeded)\b"  # a Python exception class name
+)
+"""what no answer may show: internal hosts and ports, server paths, exception classes (the logs
+have them, with the request id)"""
+
+
+def assert_no_internals(text: str) -> None:
+    found = INTERNALS.search(text)
+    assert found is None, f"the answer shows {found.group(0)!r}: {text[:500]}"
 
 
 def post_raw(stack: Stack, content: bytes, content_type: str = "application/json") -> httpx.Response:
@@ -23,6 +36,7 @@ def assert_problem(response: httpx.Response, status: int, pointer: str | None = 
     assert response.headers["content-type"] == PROBLEM
     problem = response.json()
     assert problem["status"] == status and problem["code"] and problem["detail"]
+    assert_no_internals(response.text)
     if pointer is not None:
         pointers = [error["pointer"] for error in problem.get("errors", [])]
         assert any(p == pointer or p.startswith(pointer + "/") for p in pointers), pointers

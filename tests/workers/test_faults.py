@@ -14,6 +14,7 @@ import pytest
 
 from clients import Client, JobCanceled, JobFailed
 from core import jobstore
+from tests.service.test_bad_input import assert_no_internals
 from tests.stack import Stack, worker_children
 
 pytestmark = pytest.mark.slow
@@ -104,6 +105,7 @@ def test_redis_restart_with_jobs_queued_completes_every_job_once(make_stack: Cal
             f"{stack.url}/v1/jobs", json={"type": "matrix.solve", "input": {"payoff": [[1]]}}, timeout=30
         )
         assert down.status_code == 503 and "Retry-After" in down.headers
+        assert_no_internals(down.text)  # the store's host and port stay in the API's log
         assert time.monotonic() - started < 6  # fails fast, does not hang
         time.sleep(2)
         stack.redis.start()
