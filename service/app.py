@@ -23,6 +23,7 @@ from service.middleware import (
     BodySizeLimitMiddleware,
     BrowserGuards,
     FairShareMiddleware,
+    SecurityHeadersMiddleware,
     SubmitGateMiddleware,
 )
 from service.openapi import build_openapi, operation_id
@@ -109,6 +110,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(AccessLogMiddleware)
     # Outermost, so an oversized body is refused before any other work.
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    # Around everything, so the refusals of the middleware above carry the headers too.
+    app.add_middleware(SecurityHeadersMiddleware)
     return app
 
 

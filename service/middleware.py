@@ -335,6 +335,54 @@ class AccessGuardMiddleware:
         await self.app(scope, receive, send)
 
 
+PAGE_POLICY = (
+    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' blob: data:; "
+    "connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
+"""the page: its own script and styles (a legend's swatch sets its colour inline), pictures fetched
+as blobs, no frames around it"""
+DOCS_POLICY = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
+    "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
+    "img-src 'self' data: https://fastapi.tiangolo.com; object-src 'none'; base-uri 'none'; "
+    "frame-ancestors 'none'"
+)
+"""/docs and /redoc: FastAPI's pages load Swagger UI and ReDoc from the CDN with an inline script"""
+API_POLICY = "default-src 'none'; frame-ancestors 'none'; base-uri 'none'"
+"""JSON, pictures and streams: nothing in them may run or be framed"""
+
+
+class SecurityHeadersMiddleware:
+    """Every response says: no MIME sniffing, no referrer, no framing, and what may run in it (a
+    Content-Security-Policy per kind of page); a header the route set itself is kept."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path = scope.get("path", "")
+        policy = DOCS_POLICY if path in ("/docs", "/redoc", "/docs/oauth2-redirect") else (
+            PAGE_POLICY if path == "/" or path.startswith("/static/") else API_POLICY
+        )
+        extra = [
+            (b"x-content-type-options", b"nosniff"),
+            (b"referrer-policy", b"no-referrer"),
+            (b"x-frame-options", b"DENY"),
+            (b"content-security-policy", policy.encode()),
+        ]
+
+        async def with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                present = {name.lower() for name, _ in message.get("headers", [])}
+                message["headers"] = [*message.get("headers", []), *(h for h in extra if h[0] not in present)]
+            await send(message)
+
+        await self.app(scope, receive, with_headers)
+
+
 class AccessLogMiddleware:
     """One structured log line per request, with an X-Request-Id (pure ASGI: no body buffering)."""
 

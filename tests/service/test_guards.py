@@ -15,6 +15,7 @@ from starlette.routing import Route
 
 from core.config import Settings
 from service.middleware import AccessGuardMiddleware, BrowserGuards
+from tests.stack import Stack
 
 
 async def _ok(request: Request) -> PlainTextResponse:
@@ -73,3 +74,21 @@ def test_the_settings_name_the_guards() -> None:
     settings = Settings(allow_open=True, allowed_hosts=hosts, allow_foreign_origin=True)
     guards = BrowserGuards.from_settings(settings)
     assert guards == BrowserGuards(True, ("forest.example", "lan.local"), True, False)
+
+
+def test_every_response_carries_the_security_headers(stack: Stack) -> None:
+    """The page, the API's JSON, a refusal, a 404 and the docs: no sniffing, no framing, a policy."""
+    for path, policy in (
+        ("/", "script-src 'self';"),
+        ("/static/app.js", "script-src 'self';"),
+        ("/v1/health", "default-src 'none'"),
+        ("/v1/jobs/no-such-job", "default-src 'none'"),
+        ("/docs", "https://cdn.jsdelivr.net"),
+    ):
+        response = httpx.get(stack.url + path)
+        assert response.headers["x-content-type-options"] == "nosniff", path
+        assert response.headers["x-frame-options"] == "DENY", path
+        csp = response.headers["content-security-policy"]
+        assert "frame-ancestors 'none'" in csp and policy in csp, (path, csp)
+    refused = httpx.get(stack.url + "/v1/jobs", headers={"Host": "attacker.example"})
+    assert refused.status_code == 403 and refused.headers["x-content-type-options"] == "nosniff"

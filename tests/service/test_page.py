@@ -24,6 +24,17 @@ SHOTS = Path(__file__).resolve().parents[1] / ".screenshots"
 WIDTHS = {"desktop": (1280, 800), "phone": (390, 844)}
 
 
+def wait_until(page, expression: str, timeout_s: float = 60) -> None:  # type: ignore[no-untyped-def]
+    """Poll a JavaScript expression until it is truthy. Not `page.wait_for_function`: its polling
+    evaluates the string inside the page, which the page's Content-Security-Policy (no eval) refuses,
+    as it should; `page.evaluate` runs through the DevTools protocol."""
+    deadline = time.monotonic() + timeout_s
+    while not page.evaluate(expression):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {expression}")
+        time.sleep(0.05)
+
+
 def chromium() -> str:
     found = (
         os.environ.get("INTERPLAY_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
@@ -69,13 +80,13 @@ def image_loaded(page, selector: str) -> bool:  # type: ignore[no-untyped-def]
 def test_forest_preset_dlp_solve_shows_the_plot_and_the_apis_numbers(page, stack: Stack) -> None:  # type: ignore[no-untyped-def]
     page.click("#forest-upload button[type=submit]")  # preset F1 is the default source
     page.wait_for_selector("#forest-image:not([hidden])")
-    page.wait_for_function("document.querySelector('#forest-image').naturalWidth > 0")
+    wait_until(page, "document.querySelector('#forest-image').naturalWidth > 0")
     assert "F1" in page.inner_text("#forest-info")
     page.select_option("#forest-algorithm", "dlp")
     assert page.input_value("[data-param=ambush_penalty]") != ""  # the defaults are shown
     page.click("#forest-submit")
     page.wait_for_selector("#forest-result:not([hidden])", timeout=600_000)
-    page.wait_for_function("document.querySelector('#forest-strategy').naturalWidth > 0")
+    wait_until(page, "document.querySelector('#forest-strategy').naturalWidth > 0")
     assert image_loaded(page, "#forest-strategy")
     shown = page.inner_text("dd[data-key=exploitability]")
     jobs = httpx.get(f"{stack.url}/v1/jobs", params={"type": "forest.solve", "limit": 1}).json()["data"]
@@ -94,8 +105,8 @@ def test_a_refined_policy_solve_sends_its_steps_and_shows_the_answer(page, stack
     page.select_option("#forest-model", "forest-policy-m1")
     page.fill("#forest-refine", "5000")  # over the cap: the API's 422 lands under the field
     page.click("#forest-submit")
-    page.wait_for_function(
-        "document.querySelector('[data-for=\"/input/refine/steps\"]').textContent.includes('2000')"
+    wait_until(
+        page, "document.querySelector('[data-for=\"/input/refine/steps\"]').textContent.includes('2000')"
     )
     # On F1 (the preset the page uploads first) 20 steps lower the m = 1 policy's ε_D and 2 raise
     # it (130.5 -> 128.9 and 143.2, measured): the page shows both outcomes.
@@ -135,9 +146,7 @@ def test_a_bad_upload_shows_the_apis_error(page, stack: Stack) -> None:  # type:
         "input[name=file]", files=[{"name": "x.png", "mimeType": "image/png", "buffer": b"not"}]
     )
     page.click("#forest-upload button[type=submit]")
-    page.wait_for_function(
-        "document.querySelector('[data-for=\"/file\"]').textContent.includes('PNG or JPEG')"
-    )
+    wait_until(page, "document.querySelector('[data-for=\"/file\"]').textContent.includes('PNG or JPEG')")
 
 
 def test_a_trajectory_prediction_draws_one_path_per_agent(page) -> None:  # type: ignore[no-untyped-def]
@@ -169,9 +178,10 @@ def test_cancel_from_the_jobs_list_cancels_the_job(page, stack: Stack) -> None: 
         assert time.monotonic() < deadline, "the job was not canceled"
         time.sleep(0.2)
     page.click("#jobs-refresh")
-    page.wait_for_function(
+    wait_until(
+        page,
         f"[...document.querySelectorAll('#jobs-table tr')].some(r => r.dataset.job === '{job['id']}'"
-        " && r.querySelector('.status').textContent === 'canceled')"
+        " && r.querySelector('.status').textContent === 'canceled')",
     )
 
 
@@ -185,7 +195,7 @@ def test_the_coverage_page_draws_and_keyboard_reaches_the_controls(page) -> None
     page.fill("#coverage-form input[name=max_seconds]", "5")
     page.click("#coverage-form button[type=submit]")
     page.wait_for_selector("#coverage-result:not([hidden])", timeout=300_000)
-    page.wait_for_function("document.querySelector('#coverage-image').naturalWidth > 0")
+    wait_until(page, "document.querySelector('#coverage-image').naturalWidth > 0")
     screenshots(page, "coverage")
     page.focus(".tab[data-page=forest]")
     page.keyboard.press("Tab")  # the page tabs are in the tab order, and Enter opens one
