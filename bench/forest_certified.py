@@ -59,13 +59,14 @@ def main() -> None:
     rows: list[dict[str, object]] = []
     for name in names:
         for algorithm in algorithms:
+            # each algorithm's input takes its own settings only
+            settings = {"deepfp": json.loads(args.deepfp), "double_oracle": json.loads(args.double_oracle)}
             request = ForestSolveInput(
                 forest=forest_ids[name],
                 algorithm=algorithm,
                 guards=args.guards,
                 lumberjacks=args.lumberjacks,
-                deepfp=json.loads(args.deepfp),
-                double_oracle=json.loads(args.double_oracle),
+                **({algorithm: settings[algorithm]} if algorithm in settings else {}),
             )
             started = time.monotonic()
             output = solve_forest(request, context)

@@ -81,8 +81,9 @@ def main() -> None:
             params=params,
             symmetries=view_counts[0],
         )
+        policy = request.root  # the policy algorithm's own model, copied with other views or steps
         answers = {
-            count: solve_forest(request.model_copy(update={"symmetries": count}), context)
+            count: solve_forest(ForestSolveInput(policy.model_copy(update={"symmetries": count})), context)
             for count in view_counts
         }
         output = answers[view_counts[0]]
@@ -90,7 +91,8 @@ def main() -> None:
         for steps in refine_steps:
             started = time.perf_counter()
             answer = solve_forest(
-                request.model_copy(update={"refine": PolicyRefineParams(steps=steps)}), context
+                ForestSolveInput(policy.model_copy(update={"refine": PolicyRefineParams(steps=steps)})),
+                context,
             )
             refined[f"refined_{steps}_eps_d"] = round(answer.exploitability, 2)
             refined[f"refined_{steps}_s"] = round(time.perf_counter() - started, 1)

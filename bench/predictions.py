@@ -25,6 +25,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from bench.folders import use_settings_folders  # noqa: E402
 from clients.trajectories import json_request  # noqa: E402
 from tests.stack import Stack  # noqa: E402
 
@@ -108,6 +109,7 @@ def pair_step_bound(model_name: str, repeats: int = 5) -> tuple[float, int, int]
 
 
 def main() -> None:
+    use_settings_folders()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="fqa-eth-ucy")
     parser.add_argument("--repeats", type=int, default=200)

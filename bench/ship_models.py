@@ -27,6 +27,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from bench.folders import use_settings_folders  # noqa: E402
 from engine.jobs import NullContext  # noqa: E402
 from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint  # noqa: E402
 from engine.trajectories.data import load_dataset  # noqa: E402
@@ -139,6 +140,7 @@ class PrintingContext(NullContext):
 
 
 def main() -> None:
+    use_settings_folders()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="+", choices=sorted(SHIPPED))
     parser.add_argument("--threads", type=int, default=1)

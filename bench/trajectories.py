@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.folders import use_settings_folders
 from engine.jobs import NullContext
 from engine.trajectories.jobs import evaluate_trajectory, train_trajectory
 from schemas.trajectories import TrajectoryEvaluateInput, TrajectoryTrainInput
@@ -40,6 +41,7 @@ def parse(run: str) -> tuple[str, str, dict]:
 
 
 def main() -> None:
+    use_settings_folders()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", metavar="RUN", help="dataset:model[:option=value,...]")
     parser.add_argument("--model-options", type=json.loads, default={}, help="model config fields, JSON")

@@ -10,7 +10,8 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
 class Settings(BaseSettings):
-    model_config = SettingsConfigDict(env_prefix="INTERPLAY_", extra="ignore")
+    # an empty variable is unset (INTERPLAY_MODELS_DIR= is no models folder of "."), as it was read before
+    model_config = SettingsConfigDict(env_prefix="INTERPLAY_", extra="ignore", env_ignore_empty=True)
 
     redis_url: str | None = None
     """Redis (or Valkey) URL of the job store and the queue; unset = start an embedded one"""

@@ -184,6 +184,22 @@ class CoverageSolveInput(ByAlgorithm[Annotated[CoverageSolveVariant, Field(discr
     def default_algorithm(cls, data: dict[str, Any]) -> str:
         return "deepfp" if data.get("mode") == "adversarial" else "agen-diff"
 
+    @classmethod
+    def prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        """The mode, and an algorithm of the mode: said as such, before a model is chosen."""
+        mode, algorithm = data.get("mode", "surveillance"), data.get("algorithm")
+        if mode not in ("surveillance", "adversarial"):
+            raise invalid(("mode",), "mode is 'surveillance' or 'adversarial'", mode)
+        if mode == "adversarial" and algorithm is not None and algorithm not in ADVERSARIAL_ALGORITHMS:
+            raise invalid(
+                ("algorithm",), f"adversarial algorithms: {', '.join(ADVERSARIAL_ALGORITHMS)}", algorithm
+            )
+        if mode == "surveillance" and algorithm in ADVERSARIAL_ALGORITHMS:
+            names = ", ".join(SURVEILLANCE_ALGORITHMS)
+            message = f"surveillance algorithms: {names} (deepfp is mode 'adversarial')"
+            raise invalid(("algorithm",), message, algorithm)
+        return data
+
 
 # --- evaluation -------------------------------------------------------------------------------------
 

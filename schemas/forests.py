@@ -400,6 +400,13 @@ class DLPSolve(ForestSolveCommon):
     guards: OneResource = Field(default=1, description="m (the LP's one guard)")
     lumberjacks: OneResource = Field(default=1, description="n (the LP's one lumberjack)")
 
+    @field_validator("guards", "lumberjacks", mode="before")
+    @classmethod
+    def _one_each(cls, count: Any) -> Any:
+        if count != 1 and isinstance(count, int | float) and not isinstance(count, bool):
+            raise ValueError("dlp accepts only guards = lumberjacks = 1")
+        return count
+
 
 class DoubleOracleSolve(ForestSolveCommon):
     """Exact best responses grown into a restricted LP until the certified duality gap is small (one
@@ -407,6 +414,14 @@ class DoubleOracleSolve(ForestSolveCommon):
 
     algorithm: Literal["double_oracle"]
     guards: OneResource = Field(default=1, description="m (the exact defender best response's one guard)")
+
+    @field_validator("guards", mode="before")
+    @classmethod
+    def _one_guard(cls, count: Any) -> Any:
+        if count != 1 and isinstance(count, int | float) and not isinstance(count, bool):
+            raise ValueError("double_oracle accepts only guards = 1 (its exact defender best response)")
+        return count
+
     double_oracle: DoubleOracleParams = Field(
         default_factory=DoubleOracleParams, description="The double oracle's settings."
     )

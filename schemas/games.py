@@ -19,6 +19,7 @@ from pydantic import (
     model_validator,
 )
 from pydantic_core import InitErrorDetails
+from pydantic_core.core_schema import ErrorType as ErrorTypeLiteral
 
 MAX_MATRIX_SIDE = 1000
 MAX_PAYOFF = 1e12
@@ -66,13 +67,29 @@ class ByAlgorithm(RootModel[RootT], Generic[RootT]):
     Schema. Subclass as `ByAlgorithm[Annotated[A | B, Field(discriminator="algorithm")]]`.
 
     The wire stays flat (`{"algorithm": "dlp", "guards": 1, ...}`, the chosen model is `.root`). A
-    missing `algorithm` takes `default_algorithm(data)`. Errors point into the input as a flat model's
-    would (pydantic puts the chosen tag in front of each location); another algorithm's setting is
-    named as such, and an unknown algorithm is an error at `algorithm`."""
+    missing (or null) `algorithm` takes `default_algorithm(data)`, and null stays what it was before
+    the split, "not given": a null the chosen model cannot hold is dropped (its default applies).
+    Errors point into the input as a flat model's would (pydantic puts the chosen tag in front of
+    each location); another algorithm's setting is named as such, and an unknown algorithm is an
+    error at `algorithm`.
+
+    Validated with the context `{"stored": True}` (the workers do, for a job's stored input), keys
+    that are not the chosen model's are dropped instead of refused: an API from before the split
+    stored every algorithm's defaults, and its queued jobs must still run."""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "default_algorithm" not in cls.__dict__ and not cls.__name__.startswith("ByAlgorithm["):
+            raise TypeError(f"{cls.__name__} must say its default_algorithm(data)")
 
     @classmethod
     def default_algorithm(cls, data: dict[str, Any]) -> str:
         raise NotImplementedError
+
+    @classmethod
+    def prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        """The request before its model is chosen (a subclass checks what spans the models here)."""
+        return data
 
     @classmethod
     def variants(cls) -> dict[str, type[BaseModel]]:
@@ -85,9 +102,21 @@ class ByAlgorithm(RootModel[RootT], Generic[RootT]):
 
     @model_validator(mode="wrap")
     @classmethod
-    def _by_algorithm(cls, data: Any, handler: ValidatorFunctionWrapHandler) -> Any:
-        if isinstance(data, dict) and "algorithm" not in data:
-            data = {**data, "algorithm": cls.default_algorithm(data)}
+    def _by_algorithm(cls, data: Any, handler: ValidatorFunctionWrapHandler, info: ValidationInfo) -> Any:
+        if isinstance(data, dict):
+            data = cls.prepare(data)
+            if data.get("algorithm") is None:
+                data = {**data, "algorithm": cls.default_algorithm(data)}
+            variant = cls.variants().get(data["algorithm"]) if isinstance(data["algorithm"], str) else None
+            if variant is not None:
+                stored = bool((info.context or {}).get("stored"))
+                data = {
+                    key: value
+                    for key, value in data.items()
+                    if (key in variant.model_fields
+                    and (value is not None or _holds_none(variant.model_fields[key].annotation)))
+                    or (key not in variant.model_fields and value is not None and not stored)
+                }
         try:
             return handler(data)
         except ValidationError as error:
@@ -111,10 +140,20 @@ class ByAlgorithm(RootModel[RootT], Generic[RootT]):
             if owners:
                 kind, names = "value_error", ", ".join(map(repr, owners))
                 ctx = {"error": f"{loc[0]} is for algorithm {names}, not {algorithm!r}"}
+        if kind not in ERROR_TYPES:  # a validator's own PydanticCustomError: kept as a value error
+            kind, ctx = "value_error", {"error": details["msg"]}
         error = InitErrorDetails(type=kind, loc=loc, input=details["input"])
         if ctx is not None:
             error["ctx"] = ctx
         return error
+
+
+ERROR_TYPES = frozenset(typing.get_args(ErrorTypeLiteral))
+"""pydantic-core's own error types, which `ValidationError.from_exception_data` can rebuild"""
+
+
+def _holds_none(annotation: Any) -> bool:
+    return annotation is None or type(None) in typing.get_args(annotation)
 
 
 def when(

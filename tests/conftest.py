@@ -18,6 +18,15 @@ def pytest_configure(config: pytest.Config) -> None:
     training is also reproducible only with the float sums in one order.
     """
     torch.set_num_threads(1)
+    # the folders a worker would take from its settings (INTERPLAY_DATA_ROOT, INTERPLAY_CACHE_DIR), for
+    # the engine tests in this process
+    from core.config import get_settings
+    from engine.trajectories.data import use_data_root
+    from engine.trajectories.simulate import use_cache_dir
+
+    settings = get_settings()
+    use_data_root(settings.data_root)
+    use_cache_dir(settings.cache_dir, settings.cache_max_bytes)
 
 SUITE_LIMITS = {
     "INTERPLAY_SUBMIT_BURST": "100000",

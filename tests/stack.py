@@ -6,6 +6,7 @@ processes run the jobs. Each `Stack` owns its processes and can kill or restart 
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 import signal
@@ -58,6 +59,7 @@ class Stack:
         )
 
     def start(self, workers: int = 1) -> Stack:
+        _LIVE.add(self)
         self.redis.start()
         self.start_api()
         for _ in range(workers):
@@ -110,15 +112,27 @@ class Stack:
                 self.redis.process.kill()
                 self.redis.process.wait()
         self.workers.clear()
+        _LIVE.discard(self)
 
 
 def kill_group(process: subprocess.Popen[bytes] | None) -> None:
-    """SIGKILL to the process's group (its children too), then reap it."""
-    if process is None or process.poll() is not None:
+    """SIGKILL to the process's group (its children too, even when it has exited itself), then reap it."""
+    if process is None:
         return
-    with contextlib.suppress(ProcessLookupError):
+    with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(process.pid, signal.SIGKILL)
     process.wait()
+
+
+_LIVE: set[Stack] = set()
+"""stacks started and not stopped: killed at exit, so a pytest that dies skipping its teardown (an
+xdist worker's crash, a timeout's os._exit aside) leaves no API or worker behind in sessions of their own"""
+
+
+@atexit.register
+def _kill_the_rest() -> None:
+    for stack in list(_LIVE):
+        stack.stop()
 
 
 def worker_children(worker: subprocess.Popen[bytes]) -> list[int]:

@@ -71,6 +71,7 @@ def _set_torch_device(**_: object) -> None:
     log.info("trajectory training on %s", device)
 
 
+@worker_init.connect  # the worker itself too: a solo or threads pool runs its tasks there
 @worker_process_init.connect
 def _set_trajectory_folders(**_: object) -> None:
     from engine.trajectories.data import use_data_root

@@ -114,7 +114,9 @@ def _run(task: Task, store: WorkerStore, worker: str, job_id: str, job_type: str
                 f"this worker has no handler for job type {job_type!r} (it knows {sorted(HANDLERS)}); "
                 "the API and the workers run different versions"
             )
-        params = JOB_TYPES[job_type].input_model.model_validate(store.input(job_id))
+        # stored: an older API may have stored every algorithm's defaults beside the chosen one's
+        stored = store.input(job_id)
+        params = JOB_TYPES[job_type].input_model.model_validate(stored, context={"stored": True})
         output = checked_output(HANDLERS[job_type](params, context))
     except JobCanceledError as canceled:
         _finish(store, job_id, attempt, "canceled", message=str(canceled))

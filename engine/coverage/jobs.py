@@ -3,10 +3,10 @@
 Both build the `CoverageForest` from the input (an inline forest, projected when geographic, or a
 stored forest's disc and trees), then:
 
-- surveillance: one of `SURVEILLANCE_ALGORITHMS` (coverage_search) searches m drone placements; the
+- surveillance: one of `SURVEILLANCE_ALGORITHMS` (`engine.coverage.search`) searches m drone placements; the
   answer is its best placement and r_D,1p;
 - adversarial: `coverage_deepfp_solver` plays m drones against n lumberjacks; the answer is both
-  beliefs as samples, ε_D of the defender's (`coverage_exploitability.exploitability`), the best
+  beliefs as samples, ε_D of the defender's (`engine.coverage.exploitability.exploitability`), the best
   response, and the expected rewards under both strategies (never with the μ term).
 
 `coverage.evaluate` scores given samples the same way, on the same thinned samples, so evaluating a

@@ -13,7 +13,7 @@ maximise r_D,1p.
   included) after mutation, each iteration.
 
 The gradients come from `diff` (the framework: the coverage gradient theorem, exact up to the
-discretisation), or from an `nn` / `gnn` reward model (`coverage_models`), trained first inside
+discretisation), or from an `nn` / `gnn` reward model (`engine.coverage.models`), trained first inside
 the solver's own steps. Whatever climbs, rewards reported and compared are the framework's:
 `reward` is the best exact reward of any placement evaluated so far ("maximum reward achieved",
 Table 7.1), so it never decreases, and `strategy()` returns that placement.

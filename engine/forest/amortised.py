@@ -12,7 +12,7 @@ thousands of trees across forests, and without it one forest's scale would set e
 Three trainers (`PolicyTrainingConfig.trainer`):
 - `"optgradfp"`, the thesis's: the attacker is a CNN too, trained by the same steps against the
   defender's stored actions (OptGradFP over forest states), each a plain step clipped to ±0.5.
-- `"exact"`: the attacker's memory holds exact best responses (`forest_exploitability`'s stop, all
+- `"exact"`: the attacker's memory holds exact best responses (`engine.forest.exploitability`'s stop, all
   n lumberjacks at it, as DeepFP's oracle) to `response_samples` samples of the defender's current
   policy on that forest: fictitious play against the exact response, no attacker network to learn.
   Its per-episode response is also the defender's exact ε_D on those forests, a free training curve.
@@ -20,7 +20,7 @@ Three trainers (`PolicyTrainingConfig.trainer`):
   forests), at the decayed rate.
 - `"descent"` (the default): exploitability descent (Lockhart et al. 2019, "Computing approximate
   equilibria in sequential adversarial games by exploitability descent"), for this game's
-  separable best response. ε_D = n · max_p E[score(p)] (`forest_exploitability`), so each step
+  separable best response. ε_D = n · max_p E[score(p)] (`engine.forest.exploitability`), so each step
   scores a jittered polar grid of stops p against `batch` reparameterised samples of the policy,
   with the soft capture of `ForestGame.surrogate_reward` in place of the step at R_g, and descends
   a soft maximum (logsumexp at `temperature`, in units of the forest's densest stop) of those

@@ -10,7 +10,7 @@ exact for one guard, greedy for several) instead of Algorithm 3's few sampled ac
 whole belief on both sides, and the network is not trained (docs/forest.md: why that is the
 service's default).
 
-The evaluator that progress reports use is the exact one of `forest_exploitability`, run on the
+The evaluator that progress reports use is the exact one of `engine.forest.exploitability`, run on the
 defender's belief (its distinct actions with their frequencies, or thinned to `eval_samples` when a
 network made every action distinct), plus E[r_A] under both beliefs.
 """

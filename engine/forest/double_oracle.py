@@ -15,7 +15,7 @@ The value is n times the one-lumberjack value, the defender's equilibrium mix is
 every lumberjack draws its stop independently from the one-lumberjack attacker mix.
 
 Best responses are the exact evaluator's searches (a polar grid refined around its best cells:
-`forest_exploitability`), exact to their final resolution, so the certificate is too. The bounds
+`engine.forest.exploitability`), exact to their final resolution, so the certificate is too. The bounds
 kept are the best seen over all iterations (each restricted mix is a valid strategy), and the
 strategies returned are the ones that attain them.
 """

@@ -129,7 +129,7 @@ class ForestDefenderOracle:
 class ForestAttackerOracle:
     """The attacker's exact best response to the defender's whole belief, kept up to date per game.
 
-    By separability (SPEC §2, `forest_exploitability`) every lumberjack's best response is the one
+    By separability (SPEC §2, `engine.forest.exploitability`) every lumberjack's best response is the one
     stop p maximising chop(p)·(1 - P_catch(p)) - r_pen·P_catch(p). The oracle holds, for each stop
     of a fixed polar grid, how many stored guard placements catch it; `observe` adds or removes
     one placement ([m, 2]), testing only the stops each guard can reach (`_window`), so a response
@@ -248,7 +248,7 @@ class ForestGuardTally:
 
     The defender-side twin of `ForestAttackerOracle`: for each guard position of the grid the tally
     holds Σ over stored attacker actions of Σ_j caught(g, stop_j)·(chop_j + r_pen), the swing a lone
-    guard there makes (`forest_exploitability.guard_values`); `observe` adds or removes one attacker
+    guard there makes (`engine.forest.exploitability.guard_values`); `observe` adds or removes one attacker
     action ([n, 2], O(grid · n)), so one guard's response is an argmax over the grid against every
     stored game: exact on the grid for m = 1.
     Algorithm 3 answers m_D sampled actions instead, and the average of such answers is not a best

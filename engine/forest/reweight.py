@@ -9,7 +9,7 @@ are chosen again: given the support P (the belief's distinct placements), find
 
 by an attacker-side oracle (the defender's half of a double oracle: McMahan, Gordon & Blum, ICML
 2003). The restricted game over P × stops L is solved by LP, and L grows by the attacker's best
-responses to the LP's mix (the evaluator's own search, `forest_exploitability.separated_maxima`)
+responses to the LP's mix (the evaluator's own search, `engine.forest.exploitability.separated_maxima`)
 until none beats the restricted value by more than the tolerance: the mix is then optimal over P
 against every stop, to the search's resolution. The belief's own average is one mix on P, so the
 optimum is never worse; `least_exploitable_mix` reports both scores, and a budget that ends early

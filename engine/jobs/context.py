@@ -79,9 +79,9 @@ class NullContext:
     def model_checkpoint(self, name: str) -> bytes | None:
         if name in self.models:
             return self.models[name][0]
-        from core.modelstore import shipped_checkpoint
+        from core.modelstore import CHECKOUT_MODELS_DIR, shipped_checkpoint
 
-        path = shipped_checkpoint(name)
+        path = shipped_checkpoint(name, CHECKOUT_MODELS_DIR)  # the checkout's: the engine reads no settings
         return path.read_bytes() if path else None
 
     def forest(self, forest_id: str) -> ForestData:

@@ -169,8 +169,7 @@ BAD_SOLVES: list[tuple[str, dict[str, Any] | str, str]] = [
         "/input/lumberjacks",
     ),
     ("n in surveillance", {"forest": {"boundary": SQUARE}, "lumberjacks": 1}, "/input/lumberjacks"),
-    # deepfp's model is the adversarial one: its mode must be said
-    ("deepfp in surveillance", {"forest": {"boundary": SQUARE}, "algorithm": "deepfp"}, "/input/mode"),
+    ("deepfp in surveillance", {"forest": {"boundary": SQUARE}, "algorithm": "deepfp"}, "/input/algorithm"),
     (
         "gen K not 3k",
         {"forest": {"boundary": SQUARE}, "algorithm": "gen", "population": 4},
