@@ -25,9 +25,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from bench.folders import use_settings_folders  # noqa: E402
 from clients.trajectories import json_request  # noqa: E402
 from tests.stack import Stack  # noqa: E402
+from workers.folders import use_settings_folders  # noqa: E402
 
 
 def scene(generator: np.random.Generator, agents: int, steps: int = 8) -> dict:

@@ -27,7 +27,6 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from bench.folders import use_settings_folders  # noqa: E402
 from engine.jobs import NullContext  # noqa: E402
 from engine.trajectories.checkpoints import checkpoint_bytes, load_checkpoint  # noqa: E402
 from engine.trajectories.data import load_dataset  # noqa: E402
@@ -35,6 +34,7 @@ from engine.trajectories.device import resolve_device, use_device  # noqa: E402
 from engine.trajectories.jobs import split_metrics, train_trajectory  # noqa: E402
 from engine.trajectories.train import causal_rmse, evaluate  # noqa: E402
 from schemas.trajectories import TrajectoryTrainInput  # noqa: E402
+from workers.folders import use_settings_folders  # noqa: E402
 
 ETH_UCY_TRAINING = {"min_epochs": 14, "max_epochs": 20, "patience": 5, "epoch_fraction": 0.25}
 """ETH-UCY: stride-1 windows overlap 19 of 20 frames, so a quarter of them per epoch; budgeted epochs"""

@@ -19,10 +19,10 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from bench.folders import use_settings_folders
 from engine.jobs import NullContext
 from engine.trajectories.jobs import evaluate_trajectory, train_trajectory
 from schemas.trajectories import TrajectoryEvaluateInput, TrajectoryTrainInput
+from workers.folders import use_settings_folders
 
 THESIS = {  # Table 4.1 / 4.2 RMSE: ETH-UCY, Collisions, NGsim, Charges
     "fqa": {"fqa_ethucy": 0.540, "collisions": 0.176, "fqa_ngsim": 5.071, "charges": 0.409},

@@ -100,7 +100,7 @@ class Settings(BaseSettings):
     """where workers cache generated trajectory sets (charges, collisions); unset:
     ~/.cache/interplay/trajectories"""
     cache_max_bytes: int = Field(default=1024**3, ge=0)
-    """the generated sets a worker keeps on disk (~37 MB a seed at the default sizes); past it the
+    """the generated sets a worker keeps on disk (~37 MB a seed at the default sizes, issue 38); past it the
     least recently used are deleted (0: keep none but the set in use)"""
     models_dir: Path | None = None
     """the shipped models (trajectory predictors and forest policies); unset: the checkout's models/

@@ -13,7 +13,8 @@ MIN_SIDE = 16
 MAX_JPEG_SCANS = 20
 """scans (SOS markers) a JPEG may have: a progressive file is redecoded once per scan, and a crafted
 one with thousands of empty scans passes the size caps and costs seconds of uncancellable CPU (~1.3
-ms a scan). libjpeg's and mozjpeg's progressive scripts use 6-13 scans; counted before decoding."""
+ms a scan, issue 38's drill). Pillow's progressive colour JPEG (libjpeg's script) has 10; counted
+before decoding."""
 GRID = 200
 """densities are resampled to GRID × GRID over [-1, 1]² (the image's inscribed circle is the forest)"""
 OPENERS = ("PNG", "JPEG")

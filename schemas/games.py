@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import typing
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
@@ -92,6 +93,7 @@ class ByAlgorithm(RootModel[RootT], Generic[RootT]):
         return data
 
     @classmethod
+    @functools.cache  # per class: asked on every validation
     def variants(cls) -> dict[str, type[BaseModel]]:
         """algorithm name -> the model holding its settings"""
         found: dict[str, type[BaseModel]] = {}
@@ -110,13 +112,7 @@ class ByAlgorithm(RootModel[RootT], Generic[RootT]):
             variant = cls.variants().get(data["algorithm"]) if isinstance(data["algorithm"], str) else None
             if variant is not None:
                 stored = bool((info.context or {}).get("stored"))
-                data = {
-                    key: value
-                    for key, value in data.items()
-                    if (key in variant.model_fields
-                    and (value is not None or _holds_none(variant.model_fields[key].annotation)))
-                    or (key not in variant.model_fields and value is not None and not stored)
-                }
+                data = {key: value for key, value in data.items() if _kept(variant, key, value, stored)}
         try:
             return handler(data)
         except ValidationError as error:
@@ -152,8 +148,15 @@ ERROR_TYPES = frozenset(typing.get_args(ErrorTypeLiteral))
 """pydantic-core's own error types, which `ValidationError.from_exception_data` can rebuild"""
 
 
-def _holds_none(annotation: Any) -> bool:
-    return annotation is None or type(None) in typing.get_args(annotation)
+def _kept(variant: type[BaseModel], key: str, value: Any, stored: bool) -> bool:
+    """Whether a request's key goes on to the chosen model: its own fields (a null only where the
+    field holds one: else null is "not given"), and another's non-null setting to be refused by name,
+    unless the input is a stored one, whose other settings are an older API's spelt-out defaults."""
+    field = variant.model_fields.get(key)
+    if field is not None:
+        holds_null = field.annotation is None or type(None) in typing.get_args(field.annotation)
+        return value is not None or holds_null
+    return value is not None and not stored
 
 
 def when(

@@ -352,6 +352,18 @@ API_POLICY = "default-src 'none'; frame-ancestors 'none'; base-uri 'none'"
 """JSON, pictures and streams: nothing in them may run or be framed"""
 
 
+def _security_headers(policy: str) -> list[tuple[bytes, bytes]]:
+    return [
+        (b"x-content-type-options", b"nosniff"),
+        (b"referrer-policy", b"no-referrer"),
+        (b"x-frame-options", b"DENY"),
+        (b"content-security-policy", policy.encode()),
+    ]
+
+
+PAGE_HEADERS, DOCS_HEADERS, API_HEADERS = map(_security_headers, (PAGE_POLICY, DOCS_POLICY, API_POLICY))
+
+
 class SecurityHeadersMiddleware:
     """Every response says: no MIME sniffing, no referrer, no framing, and what may run in it (a
     Content-Security-Policy per kind of page); a header the route set itself is kept."""
@@ -364,15 +376,12 @@ class SecurityHeadersMiddleware:
             await self.app(scope, receive, send)
             return
         path = scope.get("path", "")
-        policy = DOCS_POLICY if path in ("/docs", "/redoc", "/docs/oauth2-redirect") else (
-            PAGE_POLICY if path == "/" or path.startswith("/static/") else API_POLICY
-        )
-        extra = [
-            (b"x-content-type-options", b"nosniff"),
-            (b"referrer-policy", b"no-referrer"),
-            (b"x-frame-options", b"DENY"),
-            (b"content-security-policy", policy.encode()),
-        ]
+        if path in ("/docs", "/redoc", "/docs/oauth2-redirect"):
+            extra = DOCS_HEADERS
+        elif path == "/" or path.startswith("/static/"):
+            extra = PAGE_HEADERS
+        else:
+            extra = API_HEADERS
 
         async def with_headers(message: Message) -> None:
             if message["type"] == "http.response.start":

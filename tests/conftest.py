@@ -8,6 +8,7 @@ import torch
 
 from clients import Client
 from tests.stack import Stack
+from workers.folders import use_settings_folders
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -18,15 +19,7 @@ def pytest_configure(config: pytest.Config) -> None:
     training is also reproducible only with the float sums in one order.
     """
     torch.set_num_threads(1)
-    # the folders a worker would take from its settings (INTERPLAY_DATA_ROOT, INTERPLAY_CACHE_DIR), for
-    # the engine tests in this process
-    from core.config import get_settings
-    from engine.trajectories.data import use_data_root
-    from engine.trajectories.simulate import use_cache_dir
-
-    settings = get_settings()
-    use_data_root(settings.data_root)
-    use_cache_dir(settings.cache_dir, settings.cache_max_bytes)
+    use_settings_folders()  # the engine tests in this process see the folders a worker would
 
 SUITE_LIMITS = {
     "INTERPLAY_SUBMIT_BURST": "100000",

@@ -18,6 +18,7 @@ from celery.signals import setup_logging, worker_init, worker_process_init, work
 from core.celery_app import make_celery
 from core.config import get_settings
 from core.logs import configure_logging
+from workers.folders import use_settings_folders
 from workers.runtime import WORKER_NAME, get_store, torch_threads
 
 log = logging.getLogger(__name__)
@@ -74,12 +75,7 @@ def _set_torch_device(**_: object) -> None:
 @worker_init.connect  # the worker itself too: a solo or threads pool runs its tasks there
 @worker_process_init.connect
 def _set_trajectory_folders(**_: object) -> None:
-    from engine.trajectories.data import use_data_root
-    from engine.trajectories.simulate import use_cache_dir
-
-    settings = get_settings()
-    use_data_root(settings.data_root)
-    use_cache_dir(settings.cache_dir, settings.cache_max_bytes)
+    use_settings_folders()
 
 
 def _beat(stop: threading.Event) -> None:
