@@ -78,8 +78,9 @@ class DLPSolver:
 
     def step(self) -> dict[str, float]:
         payoff = payoff_matrix(self.game, self.config, self.generator)
-        # Interior point: the 1440 × 1440 dense LP solves faster than with simplex.
-        self.defender_mix, self.attacker_mix, self.value = solve_zero_sum(payoff, method="highs-ipm")
+        # Dual simplex: on this 1440 × 1440 dense LP 3.9-4.6x faster than interior point (F1, F4, a
+        # generated forest; same values), which also reported a generated forest's LP infeasible
+        self.defender_mix, self.attacker_mix, self.value = solve_zero_sum(payoff, method="highs-ds")
         return {"lp_value": self.value}
 
     def sample(self, mix: np.ndarray, count: int) -> Tensor:

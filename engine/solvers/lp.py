@@ -18,8 +18,9 @@ from engine.game import MixedStrategy, PayoffMatrixGame, Player
 def solve_zero_sum(payoff: np.ndarray, method: str = "highs") -> tuple[np.ndarray, np.ndarray, float]:
     """(row strategy, column strategy, value) of the zero-sum game with row payoffs `payoff` [rows, cols].
 
-    `method` is scipy's HiGHS variant: "highs" picks one, "highs-ipm" (interior point) suits large
-    dense games such as DLP's.
+    `method` is scipy's HiGHS variant ("highs" picks one). A zero-sum game's LP is always feasible and
+    bounded, so a method that reports otherwise failed numerically: dual simplex solves it again (interior
+    point called a generated forest's 1440 × 1440 DLP infeasible, which dual simplex solved in 1.2 s).
     """
     rows, cols = payoff.shape
     # Variables (x_1..x_rows, v); minimise -v.
@@ -31,6 +32,8 @@ def solve_zero_sum(payoff: np.ndarray, method: str = "highs") -> tuple[np.ndarra
     a_eq = np.hstack([np.ones((1, rows)), np.zeros((1, 1))])
     bounds = [(0.0, None)] * rows + [(None, None)]
     result = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=[1.0], bounds=bounds, method=method)
+    if result.status != 0 and method != "highs-ds":
+        result = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=[1.0], bounds=bounds, method="highs-ds")
     if result.status != 0:
         raise RuntimeError(f"the LP solver failed: {result.message}")
     row_strategy = np.clip(result.x[:rows], 0.0, None)

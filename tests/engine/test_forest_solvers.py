@@ -167,3 +167,26 @@ def test_evaluation_accepts_cartesian_samples_and_can_be_canceled() -> None:
     game = ForestGame(preset_forest("F2"))
     with pytest.raises(CanceledError):
         exploitability(game, torch.tensor(polar, dtype=torch.float64), should_stop=lambda: True)
+
+
+@pytest.mark.slow
+def test_dlp_solves_a_generated_forest_whose_lp_interior_point_called_infeasible() -> None:
+    """A strips forest no benchmark uses (seed 902): HiGHS' interior point reported its 1440 × 1440
+    LP infeasible, which a zero-sum game's LP never is; dual simplex solves it, and the answer beats
+    the trivial baseline, the best of 20 rings."""
+    from engine.forest.baselines import best_ring
+    from engine.forest.jobs.shared import build_forest_game
+    from engine.forest.jobs.solve import solve_forest
+    from engine.jobs import NullContext
+    from media.generated import generated_density
+    from media.presets import PRESET_TREES
+    from media.records import ForestData
+    from schemas.forests import ForestParams, ForestSolveInput
+
+    forest_id = "00000000-0000-4000-8000-000000000902"
+    data = ForestData("preset", PRESET_TREES, density=generated_density("strips", 902))
+    request = ForestSolveInput.model_validate({"forest": forest_id, "algorithm": "dlp"})
+    answer = solve_forest(request, NullContext({forest_id: data}))
+    ring, _ = best_ring(build_forest_game(data, 1, 1, ForestParams()))
+    assert answer.lp_value is not None and math.isfinite(answer.lp_value)
+    assert answer.exploitability < ring  # 644.7 against 653.5
