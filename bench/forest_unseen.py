@@ -38,7 +38,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     forest_id = "00000000-0000-4000-8000-000000000900"
-    print("| forest | algorithm | ε_D | best ring | uniform | duality gap | s |\n|---|---|---|---|---|---|---|")
+    print("| forest | algorithm | ε_D | best ring | uniform | duality gap | s |")
+    print("|---|---|---|---|---|---|---|")
     for entry in args.forests.split(","):
         kind, seed = entry.split(":")
         data = ForestData("preset", PRESET_TREES, density=generated_density(kind, int(seed)))
@@ -50,7 +51,8 @@ def main() -> None:
         uniform = exploitability(game, torch.stack([radius, angle], -1)[:, None, :]).total
         for algorithm, settings in ALGORITHMS.items():
             started = time.monotonic()
-            request = ForestSolveInput.model_validate({"forest": forest_id, "algorithm": algorithm, **settings})
+            body = {"forest": forest_id, "algorithm": algorithm, **settings}
+            request = ForestSolveInput.model_validate(body)
             out = solve_forest(request, NullContext({forest_id: data}))
             print(
                 f"| {kind} {seed} | {algorithm} | {out.exploitability:.2f} | {ring:.2f} | {uniform:.2f} | "
