@@ -221,11 +221,62 @@ def index_member(job_id: str) -> str:
 
 # --- status transitions (Lua, atomic) -----------------------------------------------------------
 
+ENTRY_BYTES = 64
+"""what Redis spends per stored element besides its bytes (key or field name's entry, object header)"""
+JOB_OVERHEAD_BYTES = 1024
+"""what a job's keys cost beyond their contents: six keys, its index, active-set and expiry entries"""
+FOREST_OVERHEAD_BYTES = 256
+MODEL_OVERHEAD_BYTES = 256
+
+# What an owner stores is charged in the script that stores it, at what Redis spends on it
+# (docs/tenancy.md): a value costs its allocation (jemalloc's size class of its bytes and header:
+# four classes per doubling, so up to 25% above its length) plus ENTRY_BYTES. A job keeps its
+# running total in its `charged` field, refunded whole when the job is deleted.
+CHARGE_LUA = """
+local PREFIX = '@PREFIX@'
+local function alloc(n)
+  if n <= 16 then return 16 end
+  local k = 16
+  while k * 2 < n do k = k * 2 end
+  local step = math.max(16, k / 4)
+  return math.ceil(n / step) * step
+end
+local function cost(value) return alloc(string.len(value) + 16) + @ENTRY@ end
+local function usage_of(owner) return PREFIX .. 'usage:' .. owner end
+local function charge_owner(owner, bytes)
+  if bytes ~= 0 then redis.call('HINCRBY', usage_of(owner), 'stored_bytes', bytes) end
+end
+local function stored_of(owner)
+  return tonumber(redis.call('HGET', usage_of(owner), 'stored_bytes') or '0')
+end
+"""
+
 # Shared by the scripts below; keys built here from the job's own hash (its id and owner), so every
 # transition to a finished status releases the active-jobs slot and schedules the deletion in the
-# same step, wherever it happens (a worker's finish, a cancel, an exhausted retry).
-_LUA_HELPERS = """
-local PREFIX = '@PREFIX@'
+# same step, wherever it happens (a worker's finish, a cancel, an exhausted retry); and every write
+# for a job charges its owner (`charge`, `set_fields`, `push_event`).
+_LUA_HELPERS = CHARGE_LUA + """
+local function charge(job_key, bytes)
+  if bytes == 0 then return end
+  redis.call('HINCRBY', job_key, 'charged', bytes)
+  charge_owner(redis.call('HGET', job_key, 'owner') or '', bytes)
+end
+-- HSET field/value pairs (a table) on the job's hash, charging what they add or replace
+local function set_fields(job_key, pairs_)
+  local delta = 0
+  for i = 1, #pairs_, 2 do
+    local old = redis.call('HSTRLEN', job_key, pairs_[i])
+    if redis.call('HEXISTS', job_key, pairs_[i]) == 1 then delta = delta - alloc(old + 16)
+    else delta = delta + cost(pairs_[i]) end
+    delta = delta + alloc(string.len(pairs_[i + 1]) + 16)
+  end
+  redis.call('HSET', job_key, unpack(pairs_))
+  charge(job_key, delta)
+end
+local function push_event(job_key, event)
+  redis.call('RPUSH', job_key .. ':events', event)
+  charge(job_key, cost(event))
+end
 local function ended(job_key)
   local fields = redis.call('HMGET', job_key, 'id', 'owner', 'retention_s')
   if not fields[1] then return end
@@ -247,25 +298,31 @@ local function submit_limits(bucket_key, active_key, max_active, rate, burst)
   if active >= max_active then return 'active', tostring(active) end
   return nil, tokens, now, active
 end
+local function spend_token(bucket_key, tokens, now, rate, burst)
+  redis.call('HSET', bucket_key, 'tokens', tostring(tokens - 1), 'at', tostring(now))
+  redis.call('EXPIRE', bucket_key, math.ceil(burst / rate) + 60)
+end
 local function delete_job(job_id)
   local job_key = PREFIX .. 'job:' .. job_id
-  local fields = redis.call('HMGET', job_key, 'owner', 'index_member')
+  local fields = redis.call('HMGET', job_key, 'owner', 'index_member', 'charged', 'idempotency_key')
   local owner = fields[1] or ''
   local artifacts = job_key .. ':artifacts'
   local artifact_bytes = 0
   for _, name in ipairs(redis.call('HKEYS', artifacts)) do
     artifact_bytes = artifact_bytes + redis.call('HSTRLEN', artifacts, name)
   end
-  local stored = redis.call('STRLEN', job_key .. ':input') + redis.call('STRLEN', job_key .. ':output')
+  -- a job stored before every byte was charged was charged its input and output only
+  local refund = tonumber(fields[3] or '') or
+    (redis.call('STRLEN', job_key .. ':input') + redis.call('STRLEN', job_key .. ':output'))
   -- deletions first: they are allowed on a full store, and they make the room
   redis.call('UNLINK', job_key, job_key .. ':events', artifacts, job_key .. ':artifact_types',
              job_key .. ':input', job_key .. ':output')
+  if fields[4] and fields[4] ~= '' then redis.call('UNLINK', fields[4]) end
   if fields[2] then redis.call('ZREM', PREFIX .. 'jobs:' .. owner, fields[2]) end
   redis.call('SREM', PREFIX .. 'active:' .. owner, job_id)
   redis.call('ZREM', PREFIX .. 'expiry', job_id)
-  local usage = PREFIX .. 'usage:' .. owner
-  if artifact_bytes > 0 then redis.call('HINCRBY', usage, 'artifact_bytes', -artifact_bytes) end
-  if stored > 0 then redis.call('HINCRBY', usage, 'stored_bytes', -stored) end
+  if artifact_bytes > 0 then redis.call('HINCRBY', usage_of(owner), 'artifact_bytes', -artifact_bytes) end
+  charge_owner(owner, -refund)
 end
 """
 
@@ -274,14 +331,21 @@ def _lua(body: str, allow_oom: bool = False) -> str:
     """A script with the shared helpers; `allow_oom` for those that must work on a full store
     (cancel, delete, sweep: they write a few bytes or free memory)."""
     shebang = "#!lua flags=allow-oom\n" if allow_oom else ""
-    return (shebang + _LUA_HELPERS + body).replace("@PREFIX@", PREFIX)
+    return lua_with(_LUA_HELPERS + body, shebang)
+
+
+def lua_with(source: str, shebang: str = "") -> str:
+    """`source` (which may start with CHARGE_LUA) with the layout's constants filled in."""
+    return (shebang + source).replace("@PREFIX@", PREFIX).replace("@ENTRY@", str(ENTRY_BYTES))
 
 
 # Create a job and enqueue its Celery message in one step, honouring an Idempotency-Key, the
-# owner's submit rate (a token bucket on Redis's clock) and its cap on active jobs. The message
-# goes to the queue's priority list for how many jobs its owner has active (`QUEUE_TIERS`): an
-# owner's first few jobs run ahead of another owner's backlog, so one key's flood of jobs does not
-# delay everyone else's (workers take the lists in priority order).
+# owner's submit rate (a token bucket on Redis's clock), its cap on active jobs and its storage
+# quota, which the job is charged against for everything it writes now (input, status hash,
+# message, event, index entries, the idempotency claim). The message goes to the queue's priority
+# list for how many jobs its owner has active (`QUEUE_TIERS`): an owner's first few jobs run ahead of
+# another owner's backlog, so one key's flood of jobs does not delay everyone else's (workers take
+# the lists in priority order). A submit refused for storage still spends its token.
 # KEYS: job, events, index, queue, idempotency ('' = none), input, active set, rate bucket, then the
 #       queue's three lower-priority lists, then the owner's usage hash.
 # ARGV: claim_json, created_event, index_member, message, idempotency_ttl_s, input_json, job_id,
@@ -297,13 +361,22 @@ end
 local rate, burst = tonumber(ARGV[9]), tonumber(ARGV[10])
 local refused, tokens, now, active = submit_limits(KEYS[8], KEYS[7], tonumber(ARGV[8]), rate, burst)
 if refused then return {refused, tokens} end
+local fields = {unpack(ARGV, 15)}
+if KEYS[5] ~= '' then
+  table.insert(fields, 'idempotency_key'); table.insert(fields, KEYS[5])
+end
+-- overhead, input, message, created event, index member (twice: a sorted set), active-set entry
+local charged = @JOB_OVERHEAD@ + cost(ARGV[6]) + cost(ARGV[4]) + cost(ARGV[2]) + 2 * cost(ARGV[3])
+  + cost(ARGV[7])
+if KEYS[5] ~= '' then charged = charged + cost(KEYS[5]) + cost(ARGV[1]) end
+for i = 1, #fields, 2 do charged = charged + cost(fields[i]) + alloc(string.len(fields[i + 1]) + 16) end
+charged = charged + cost('charged') + alloc(32)
 local stored = tonumber(redis.call('HGET', KEYS[12], 'stored_bytes') or '0')
-if stored + string.len(ARGV[6]) > tonumber(ARGV[14]) then return {'storage', tostring(stored)} end
-redis.call('HINCRBY', KEYS[12], 'stored_bytes', string.len(ARGV[6]))
-redis.call('HSET', KEYS[8], 'tokens', tostring(tokens - 1), 'at', tostring(now))
-redis.call('EXPIRE', KEYS[8], math.ceil(burst / rate) + 60)
+spend_token(KEYS[8], tokens, now, rate, burst)
+if stored + charged > tonumber(ARGV[14]) then return {'storage', tostring(stored)} end
+redis.call('HINCRBY', KEYS[12], 'stored_bytes', charged)
 if KEYS[5] ~= '' then redis.call('SET', KEYS[5], ARGV[1], 'EX', ARGV[5]) end
-redis.call('HSET', KEYS[1], unpack(ARGV, 15))
+redis.call('HSET', KEYS[1], 'charged', tostring(charged), unpack(fields))
 redis.call('SET', KEYS[6], ARGV[6])
 redis.call('RPUSH', KEYS[2], ARGV[2])
 redis.call('ZADD', KEYS[3], 0, ARGV[3])
@@ -314,7 +387,7 @@ for tier = 3, 1, -1 do
 end
 redis.call('LPUSH', queue, ARGV[4])
 return {'created', ''}
-""")
+""").replace("@JOB_OVERHEAD@", str(JOB_OVERHEAD_BYTES))
 
 # What CREATE_SCRIPT would say of the owner's next submit, without writing: the API asks before it
 # reads a request's body, so a flood past the limits costs one round trip per request, not a parse.
@@ -335,25 +408,27 @@ if not status then return {'missing', '0'} end
 if status == 'succeeded' or status == 'failed' or status == 'canceled' then return {'finished', status} end
 if status == 'canceling' then
   -- cancel was requested while a dead worker held it: it is redelivered only to end here
-  redis.call('HSET', KEYS[1], 'status', 'canceled', 'completed_at', ARGV[1])
-  redis.call('RPUSH', KEYS[2], ARGV[8])
+  set_fields(KEYS[1], {'status', 'canceled', 'completed_at', ARGV[1]})
+  push_event(KEYS[1], ARGV[8])
   ended(KEYS[1])
   return {'canceled', '0'}
 end
 local attempt = tonumber(redis.call('HGET', KEYS[1], 'attempt') or '0')
 if attempt >= tonumber(ARGV[4]) then
-  redis.call('HSET', KEYS[1], 'status', 'failed', 'error', ARGV[5], 'completed_at', ARGV[1])
-  redis.call('RPUSH', KEYS[2], ARGV[7])
+  set_fields(KEYS[1], {'status', 'failed', 'error', ARGV[5], 'completed_at', ARGV[1]})
+  push_event(KEYS[1], ARGV[7])
   ended(KEYS[1])
   return {'exhausted', tostring(attempt)}
 end
 attempt = attempt + 1
-redis.call('HSET', KEYS[1], 'status', 'running', 'attempt', tostring(attempt), 'started_at', ARGV[1],
-           'worker', ARGV[2], 'worker_pid', ARGV[3])
-redis.call('RPUSH', KEYS[2], ARGV[6])
+set_fields(KEYS[1], {'status', 'running', 'attempt', tostring(attempt), 'started_at', ARGV[1],
+                     'worker', ARGV[2], 'worker_pid', ARGV[3]})
+push_event(KEYS[1], ARGV[6])
 return {'run', tostring(attempt)}
 """)
 
+# The result of an admitted job is always recorded, past its owner's quota too (never lost work):
+# it is charged, and the owner's next submit is refused until it makes room.
 # KEYS: job, events, output.
 # ARGV: status, output_json, error_json, now, event_json, attempt, final_fraction ('' = keep it)
 FINISH_SCRIPT = _lua("""
@@ -363,51 +438,50 @@ if redis.call('HGET', KEYS[1], 'attempt') ~= ARGV[6] then return 0 end
 local progress = cjson.decode(redis.call('HGET', KEYS[1], 'progress') or '{}')
 progress['message'] = ARGV[1]
 if ARGV[7] ~= '' then progress['fraction'] = tonumber(ARGV[7]) end
-redis.call('HSET', KEYS[1], 'status', ARGV[1], 'completed_at', ARGV[4], 'progress', cjson.encode(progress))
+set_fields(KEYS[1], {'status', ARGV[1], 'completed_at', ARGV[4], 'progress', cjson.encode(progress)})
 if ARGV[2] ~= '' then
   redis.call('SET', KEYS[3], ARGV[2])
-  local owner = redis.call('HGET', KEYS[1], 'owner') or ''
-  redis.call('HINCRBY', PREFIX .. 'usage:' .. owner, 'stored_bytes', string.len(ARGV[2]))
+  charge(KEYS[1], cost(ARGV[2]))
 end
-if ARGV[3] ~= '' then redis.call('HSET', KEYS[1], 'error', ARGV[3]) end
+if ARGV[3] ~= '' then set_fields(KEYS[1], {'error', ARGV[3]}) end
 redis.call('HINCRBY', KEYS[1], 'completions', 1)
-redis.call('RPUSH', KEYS[2], ARGV[5])
+push_event(KEYS[1], ARGV[5])
 ended(KEYS[1])
 return 1
 """)
 
 # KEYS: job, events. ARGV: progress_json, metrics_json, event_json ('' = none), attempt
-PROGRESS_SCRIPT = """
+PROGRESS_SCRIPT = _lua("""
 local status = redis.call('HGET', KEYS[1], 'status')
 if status ~= 'running' and status ~= 'canceling' then return status or 'missing' end
 if redis.call('HGET', KEYS[1], 'attempt') ~= ARGV[4] then return 'stale' end
-redis.call('HSET', KEYS[1], 'progress', ARGV[1], 'metrics', ARGV[2])
-if ARGV[3] ~= '' then redis.call('RPUSH', KEYS[2], ARGV[3]) end
+set_fields(KEYS[1], {'progress', ARGV[1], 'metrics', ARGV[2]})
+if ARGV[3] ~= '' then push_event(KEYS[1], ARGV[3]) end
 return status
-"""
+""")
 
 # KEYS: job, events. ARGV: event_json, attempt. Only the current attempt of a live job may log.
-LOG_SCRIPT = """
+LOG_SCRIPT = _lua("""
 local status = redis.call('HGET', KEYS[1], 'status')
 if status ~= 'running' and status ~= 'canceling' then return 0 end
 if redis.call('HGET', KEYS[1], 'attempt') ~= ARGV[2] then return 0 end
-redis.call('RPUSH', KEYS[2], ARGV[1])
+push_event(KEYS[1], ARGV[1])
 return 1
-"""
+""")
 
 # KEYS: job, events. ARGV: now, canceled_event, canceling_event
 CANCEL_SCRIPT = _lua(allow_oom=True, body="""
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return 'missing' end
 if status == 'queued' then
-  redis.call('HSET', KEYS[1], 'status', 'canceled', 'completed_at', ARGV[1])
-  redis.call('RPUSH', KEYS[2], ARGV[2])
+  set_fields(KEYS[1], {'status', 'canceled', 'completed_at', ARGV[1]})
+  push_event(KEYS[1], ARGV[2])
   ended(KEYS[1])
   return 'canceled'
 end
 if status == 'running' then
-  redis.call('HSET', KEYS[1], 'status', 'canceling')
-  redis.call('RPUSH', KEYS[2], ARGV[3])
+  set_fields(KEYS[1], {'status', 'canceling'})
+  push_event(KEYS[1], ARGV[3])
   return 'canceling'
 end
 return status
@@ -430,27 +504,37 @@ for _, job_id in ipairs(due) do delete_job(job_id) end
 return #due
 """)
 
-# KEYS: job, artifacts, artifact_types. ARGV: name, content_type, data, max_owner_bytes, refused_event.
-# Counts the bytes against the owner's artifact quota; past it the artifact is dropped with a
-# warning event (-1), and the job goes on.
+# KEYS: job, artifacts, artifact_types. ARGV: name, content_type, data, max_owner_artifact_bytes,
+# refused_event, max_owner_stored_bytes.
+# Counts the bytes against the owner's artifact quota and its storage quota; past either the
+# artifact is dropped with a warning event (-1), and the job goes on.
 ARTIFACT_SCRIPT = _lua("""
 if redis.call('EXISTS', KEYS[1]) == 0 then return 0 end
-local usage = PREFIX .. 'usage:' .. (redis.call('HGET', KEYS[1], 'owner') or '')
-local delta = string.len(ARGV[3]) - redis.call('HSTRLEN', KEYS[2], ARGV[1])
-local used = tonumber(redis.call('HGET', usage, 'artifact_bytes') or '0')
-if delta > 0 and used + delta > tonumber(ARGV[4]) then
-  redis.call('RPUSH', KEYS[1] .. ':events', ARGV[5])
+local owner = redis.call('HGET', KEYS[1], 'owner') or ''
+local old = redis.call('HSTRLEN', KEYS[2], ARGV[1])
+local delta = string.len(ARGV[3]) - old
+local charged = alloc(string.len(ARGV[3]) + 16) + alloc(string.len(ARGV[2]) + 16)
+if redis.call('HEXISTS', KEYS[2], ARGV[1]) == 1 then
+  charged = charged - alloc(old + 16) - alloc(redis.call('HSTRLEN', KEYS[3], ARGV[1]) + 16)
+else
+  charged = charged + 2 * cost(ARGV[1])
+end
+local used = tonumber(redis.call('HGET', usage_of(owner), 'artifact_bytes') or '0')
+if (delta > 0 and used + delta > tonumber(ARGV[4])) or
+   (charged > 0 and stored_of(owner) + charged > tonumber(ARGV[6])) then
+  push_event(KEYS[1], ARGV[5])
   return -1
 end
-redis.call('HINCRBY', usage, 'artifact_bytes', delta)
+redis.call('HINCRBY', usage_of(owner), 'artifact_bytes', delta)
 redis.call('HSET', KEYS[2], ARGV[1], ARGV[3])
 redis.call('HSET', KEYS[3], ARGV[1], ARGV[2])
+charge(KEYS[1], charged)
 local names = cjson.decode(redis.call('HGET', KEYS[1], 'artifacts') or '[]')
 local seen = false
 for _, existing in ipairs(names) do if existing == ARGV[1] then seen = true end end
 if not seen then
   table.insert(names, ARGV[1])
-  redis.call('HSET', KEYS[1], 'artifacts', cjson.encode(names))
+  set_fields(KEYS[1], {'artifacts', cjson.encode(names)})
 end
 return 1
 """)

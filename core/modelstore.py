@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from core.config import get_settings
-from core.jobstore import PREFIX
+from core.jobstore import CHARGE_LUA, MODEL_OVERHEAD_BYTES, PREFIX, lua_with
 from schemas.trajectories import ModelInfo
 
 CHECKOUT_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
@@ -38,17 +38,37 @@ PREDICTORS_KEY = PREFIX + "predictors"
 REPLY_TTL_S = 60
 
 
-REGISTER_SCRIPT = """
--- KEYS: the owner's models hash, the checkpoint key; ARGV: name, record JSON, checkpoint, max models
+REGISTER_SCRIPT = lua_with(CHARGE_LUA + """
+-- KEYS: the owner's models hash, the checkpoint key, the owner's usage hash;
+-- ARGV: name, record JSON, checkpoint, max models. Charges the owner what the model stores (and
+-- refunds the one it replaces), past its storage quota too: the training it records was admitted.
 if redis.call('HEXISTS', KEYS[1], ARGV[1]) == 0 and redis.call('HLEN', KEYS[1]) >= tonumber(ARGV[4]) then
   return 0
 end
+local charged = @MODEL_OVERHEAD@ + cost(ARGV[3]) + cost(ARGV[1]) + cost(ARGV[2]) + cost(KEYS[2])
+local earlier = tonumber(redis.call('HGET', KEYS[3], 'model:' .. ARGV[1]) or '0')
 redis.call('SET', KEYS[2], ARGV[3])
 redis.call('HSET', KEYS[1], ARGV[1], ARGV[2])
+redis.call('HSET', KEYS[3], 'model:' .. ARGV[1], tostring(charged))
+redis.call('HINCRBY', KEYS[3], 'stored_bytes', charged - earlier)
 return 1
-"""
+""").replace("@MODEL_OVERHEAD@", str(MODEL_OVERHEAD_BYTES))
 """register (or replace) an owner's trained model unless that would take it past its quota (one
 script: the count and the write cannot interleave with another registration)"""
+
+DELETE_SCRIPT = lua_with(
+    """
+-- KEYS: the owner's models hash, the checkpoint key, the owner's usage hash; ARGV: name.
+-- Deletes the model and refunds what it was charged (allowed on a full store: it makes room).
+if redis.call('HDEL', KEYS[1], ARGV[1]) == 0 then return 0 end
+redis.call('UNLINK', KEYS[2])
+local charged = tonumber(redis.call('HGET', KEYS[3], 'model:' .. ARGV[1]) or '0')
+redis.call('HDEL', KEYS[3], 'model:' .. ARGV[1])
+if charged > 0 then redis.call('HINCRBY', KEYS[3], 'stored_bytes', -charged) end
+return 1
+""",
+    "#!lua flags=allow-oom\n",
+)
 
 
 def models_key(owner: str) -> str:

@@ -134,6 +134,22 @@ class Health(BaseModel):
     version: str
 
 
+class Usage(BaseModel):
+    """What the calling key stores and runs against its quotas (docs/tenancy.md says how bytes are
+    counted: what Redis spends on them, allocation and entries included)."""
+
+    stored_bytes: int = Field(description="Bytes charged for the key's jobs, forests and trained models.")
+    max_stored_bytes: int = Field(description="The storage quota; a submit or upload past it is 429.")
+    artifact_bytes: int = Field(description="Bytes of the key's job artifacts (also in stored_bytes).")
+    max_artifact_bytes: int = Field(description="Past it a job's further artifacts are dropped.")
+    active_jobs: int = Field(description="Queued and running jobs.")
+    max_active_jobs: int
+    forests: int = Field(description="Uploaded forests kept.")
+    max_forests: int
+    models: int = Field(description="Trained models kept.")
+    max_models: int
+
+
 class Readiness(BaseModel):
     status: Literal["ready", "unready"]
     store: bool = Field(description="The job store (Redis) answered.")

@@ -81,13 +81,13 @@ def store_unavailable(what: str, error: Exception) -> ProblemError:
 
 
 def storage_problem(settings: Settings) -> ProblemError:
-    """429 for a key whose jobs and forests hold its byte quota (no Retry-After: it frees up as
-    finished jobs expire or are deleted, and as forests are deleted)."""
+    """429 for a key whose jobs, forests and models hold its byte quota (no Retry-After: it frees
+    up as finished jobs expire or are deleted, and as forests and models are deleted)."""
     return ProblemError(
         429,
-        f"this key's jobs and forests hold {settings.max_stored_bytes} bytes, its storage quota: "
-        "DELETE finished jobs and forests no longer needed (finished jobs also expire after "
-        f"{settings.retention_days:g} days)",
+        f"this key's jobs, forests and trained models hold its storage quota of "
+        f"{settings.max_stored_bytes} bytes (GET /v1/usage): DELETE finished jobs, forests and models "
+        f"no longer needed (finished jobs also expire after {settings.retention_days:g} days)",
         code="storage_quota_exceeded",
     )
 

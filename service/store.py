@@ -294,24 +294,31 @@ class ForestStore:
     """Uploaded forests: metadata and raw arrays in one hash, owned like jobs; each owner's ids in a
     set (`forests_key`), whose size is what the per-key quota counts."""
 
-    # Write the forest unless its owner already keeps the cap's worth: one script, so concurrent
-    # uploads of one key never pass the cap together.
-    # KEYS: forest, owner's forests, owner's usage. ARGV: cap, forest id, max stored bytes, the
-    # data's length, then the forest's field/value pairs. 0: past the count, -1: past the bytes.
-    CREATE_SCRIPT = """
+    # Write the forest unless its owner already keeps the cap's worth or its storage quota would be
+    # passed: one script, so concurrent uploads of one key never pass the caps together. The forest
+    # keeps what it was charged (its fields, data and entries) in `charged`, refunded on delete.
+    # KEYS: forest, owner's forests, owner's usage. ARGV: cap, forest id, max stored bytes, then the
+    # forest's field/value pairs. 0: past the count, -1: past the bytes.
+    CREATE_SCRIPT = js.lua_with(
+        js.CHARGE_LUA
+        + """
 if redis.call('SCARD', KEYS[2]) >= tonumber(ARGV[1]) then return 0 end
+local charged = @FOREST_OVERHEAD@ + cost(ARGV[2]) + cost('charged') + alloc(32)
+for i = 4, #ARGV, 2 do charged = charged + cost(ARGV[i]) + alloc(string.len(ARGV[i + 1]) + 16) end
 local stored = tonumber(redis.call('HGET', KEYS[3], 'stored_bytes') or '0')
-if stored + tonumber(ARGV[4]) > tonumber(ARGV[3]) then return -1 end
-redis.call('HSET', KEYS[1], unpack(ARGV, 5))
+if stored + charged > tonumber(ARGV[3]) then return -1 end
+redis.call('HSET', KEYS[1], 'charged', tostring(charged), unpack(ARGV, 4))
 redis.call('SADD', KEYS[2], ARGV[2])
-redis.call('HINCRBY', KEYS[3], 'stored_bytes', tonumber(ARGV[4]))
+redis.call('HINCRBY', KEYS[3], 'stored_bytes', charged)
 return 1
-"""
+""".replace("@FOREST_OVERHEAD@", str(js.FOREST_OVERHEAD_BYTES))
+    )
     # KEYS: forest, owner's forests, owner's usage. ARGV: owner, forest id. 0: missing or another
     # owner's. Allowed on a full store: it frees memory (the count goes down after the deletion).
+    # A forest stored before everything was charged was charged its data alone.
     DELETE_SCRIPT = """#!lua flags=allow-oom
 if redis.call('HGET', KEYS[1], 'owner') ~= ARGV[1] then return 0 end
-local bytes = redis.call('HSTRLEN', KEYS[1], 'data')
+local bytes = tonumber(redis.call('HGET', KEYS[1], 'charged') or '') or redis.call('HSTRLEN', KEYS[1], 'data')
 redis.call('UNLINK', KEYS[1])
 redis.call('SREM', KEYS[2], ARGV[2])
 if bytes > 0 then redis.call('HINCRBY', KEYS[3], 'stored_bytes', -bytes) end
@@ -355,7 +362,7 @@ return 1
         flat: list[str | bytes] = [item for pair in fields.items() for item in pair]
         created = await self._create(
             keys=[js.forest_key(forest_id), js.forests_key(owner), js.usage_key(owner)],
-            args=[max_forests, forest_id, max_stored_bytes, len(data), *flat, "data", data],
+            args=[max_forests, forest_id, max_stored_bytes, *flat, "data", data],
         )
         if int(created) != 1:
             raise QuotaExceededError("forests" if int(created) == 0 else "storage", None)

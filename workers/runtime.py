@@ -25,7 +25,10 @@ def get_store() -> WorkerStore:
         settings.redis_url, socket_timeout=10, socket_connect_timeout=5, health_check_interval=30
     )
     return WorkerStore(
-        client, max_artifact_bytes=settings.max_artifact_bytes, max_models=settings.max_models
+        client,
+        max_artifact_bytes=settings.max_artifact_bytes,
+        max_models=settings.max_models,
+        max_stored_bytes=settings.max_stored_bytes,
     )
 
 

@@ -14,9 +14,16 @@ from schemas.problems import Problem
 
 
 class WorkerStore:
-    def __init__(self, client: redis.Redis, max_artifact_bytes: int = 1024**3, max_models: int = 50) -> None:
+    def __init__(
+        self,
+        client: redis.Redis,
+        max_artifact_bytes: int = 1024**3,
+        max_models: int = 50,
+        max_stored_bytes: int = 512 * 1024**2,
+    ) -> None:
         self.redis = client
         self.max_artifact_bytes, self.max_models = max_artifact_bytes, max_models
+        self.max_stored_bytes = max_stored_bytes
         self._start = client.register_script(js.START_SCRIPT)
         self._finish = client.register_script(js.FINISH_SCRIPT)
         self._progress = client.register_script(js.PROGRESS_SCRIPT)
@@ -112,12 +119,13 @@ class WorkerStore:
         refused = js.make_event(
             "log",
             f"artifact {name!r} ({len(data)} bytes) dropped: this key's artifacts would exceed "
-            f"{self.max_artifact_bytes} bytes; delete finished jobs to make room",
+            f"{self.max_artifact_bytes} bytes or all it stores {self.max_stored_bytes} bytes; "
+            "delete finished jobs to make room",
             level="warning",
         )
         stored = self._artifact(
             keys=[js.job_key(job_id), js.artifacts_key(job_id), js.artifact_types_key(job_id)],
-            args=[name, content_type, data, self.max_artifact_bytes, refused],
+            args=[name, content_type, data, self.max_artifact_bytes, refused, self.max_stored_bytes],
         )
         return int(stored) == 1
 
@@ -133,7 +141,11 @@ class WorkerStore:
             {**info, "source": "trained", "created_at": js.now_iso(), "owner": owner}
         )
         stored = self._register(
-            keys=[modelstore.models_key(owner), modelstore.checkpoint_key(owner, name)],
+            keys=[
+                modelstore.models_key(owner),
+                modelstore.checkpoint_key(owner, name),
+                js.usage_key(owner),
+            ],
             args=[name, record, checkpoint, self.max_models],
         )
         if not stored:

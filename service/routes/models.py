@@ -9,6 +9,7 @@ from typing import Annotated
 import redis.asyncio as aioredis
 from fastapi import APIRouter, Path, Response
 
+from core import jobstore as js
 from core import modelstore
 from schemas.trajectories import MODEL_NAME_PATTERN, ModelInfo, ModelList
 from service.deps import OwnerDep, StoreDep
@@ -90,10 +91,14 @@ async def delete_model(name: ModelNamePath, store: StoreDep, owner: OwnerDep) ->
     if re.fullmatch(MODEL_NAME_PATTERN, name) is None:
         raise ProblemError(404, f"no model {name!r}; GET /v1/models lists them", code="model_not_found")
     try:
-        async with store.redis.pipeline(transaction=True) as pipe:
-            pipe.hdel(modelstore.models_key(owner), name)
-            pipe.delete(modelstore.checkpoint_key(owner, name))
-            deleted, _ = await pipe.execute()
+        deleted = await store.redis.eval(
+            modelstore.DELETE_SCRIPT,
+            3,
+            modelstore.models_key(owner),
+            modelstore.checkpoint_key(owner, name),
+            js.usage_key(owner),
+            name,
+        )
     except Exception as error:
         raise store_unavailable("the model registry", error) from error
     if not deleted:

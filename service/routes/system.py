@@ -1,11 +1,13 @@
-"""/v1/health, /v1/ready and /v1/job-types."""
+"""/v1/health, /v1/ready, /v1/usage and /v1/job-types."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter
 
+from core import jobstore as js
+from core import modelstore
 from schemas.job_types import JOB_TYPES, time_limits
-from schemas.jobs import Health, JobTypeInfo, JobTypeList, Readiness
+from schemas.jobs import Health, JobTypeInfo, JobTypeList, Readiness, Usage
 from service import __version__
 from service.deps import OwnerDep, SettingsDep, StoreDep
 from service.problems import ProblemError, problem_responses, store_unavailable
@@ -37,6 +39,32 @@ async def ready(store: StoreDep) -> Readiness:
             headers={"Retry-After": "5"},
         )
     return Readiness(status="ready", store=True, workers=workers, predictors=predictors)
+
+
+@router.get("/usage", operation_id="usage", response_model=Usage, responses=problem_responses(401, 503))
+async def usage(store: StoreDep, settings: SettingsDep, owner: OwnerDep) -> Usage:
+    """What your key stores and runs, against its quotas."""
+    try:
+        async with store.redis.pipeline(transaction=False) as pipe:
+            pipe.hmget(js.usage_key(owner), ["stored_bytes", "artifact_bytes"])
+            pipe.scard(js.active_key(owner))
+            pipe.scard(js.forests_key(owner))
+            pipe.hlen(modelstore.models_key(owner))
+            (stored, artifacts), active, forests, models = await pipe.execute()
+    except Exception as error:
+        raise store_unavailable("the job store", error) from error
+    return Usage(
+        stored_bytes=max(0, int(stored or 0)),
+        max_stored_bytes=settings.max_stored_bytes,
+        artifact_bytes=max(0, int(artifacts or 0)),
+        max_artifact_bytes=settings.max_artifact_bytes,
+        active_jobs=int(active),
+        max_active_jobs=settings.max_active_jobs,
+        forests=int(forests),
+        max_forests=settings.max_forests,
+        models=int(models),
+        max_models=settings.max_models,
+    )
 
 
 @router.get(

@@ -41,7 +41,7 @@ def limited(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
             "INTERPLAY_MAX_ARTIFACT_BYTES": "1000",
             "INTERPLAY_RETENTION_DAYS": str(2 / 86400),  # 2 s
             "INTERPLAY_MAX_WAITS_IN_FLIGHT": "2",
-            "INTERPLAY_MAX_STORED_BYTES": "400000",
+            "INTERPLAY_MAX_STORED_BYTES": "1300000",  # one policy checkpoint (~410 kB) fits
             "INTERPLAY_PREDICTOR": "0",
         },
     ).start()
@@ -109,12 +109,22 @@ def test_model_and_artifact_quotas(limited: Stack) -> None:
     assert job["artifacts"] == []
     events = httpx.get(f"{limited.url}/v1/jobs/{job['id']}/events", headers=BOB).json()
     assert any("dropped" in event["message"] and event["level"] == "warning" for event in events)
+    # the checkpoint is charged to bob's storage (at what Redis spends on it: at least its bytes)
+    redis = limited.redis_client()
+    checkpoint_bytes = redis.strlen("ip:model:" + owner_of("bob-key") + ":one")
+    usage = httpx.get(f"{limited.url}/v1/usage", headers=BOB).json()
+    assert usage["models"] == 1 and usage["stored_bytes"] >= checkpoint_bytes > 100_000, usage
     # a second model is past the quota of one; retraining "one" replaces it and is allowed
     second = post_job(limited, {"type": "policy.train", "input": {"name": "two", **tiny}}, BOB)
     assert second.status_code == 429 and second.json()["code"] == "model_quota_exceeded"
     again = post_job(limited, {"type": "policy.train", "input": {"name": "one", **tiny}}, BOB)
     assert again.status_code == 202, again.text
     httpx.post(f"{limited.url}/v1/jobs/{again.json()['id']}/cancel", headers=BOB)
+    # deleting the model refunds what it was charged
+    assert httpx.delete(f"{limited.url}/v1/models/one", headers=BOB).status_code == 204
+    after = httpx.get(f"{limited.url}/v1/usage", headers=BOB).json()
+    assert after["models"] == 0
+    assert usage["stored_bytes"] - after["stored_bytes"] >= checkpoint_bytes, (usage, after)
 
 
 def test_a_full_store_answers_503_and_keeps_what_it_has(limited: Stack) -> None:
@@ -191,11 +201,12 @@ def test_a_keys_waiting_requests_are_capped(limited: Stack) -> None:
 
 
 def test_a_keys_stored_bytes_are_capped(limited: Stack) -> None:
-    """400 kB of inputs, outputs and forests for the key: a 240 kB input fits once."""
+    """1.3 MB of what the key stores: a 720 kB input fits once; deleting the job refunds all of it."""
     big = {
         "type": "matrix.solve",
-        "input": {"payoff": [[float(i % 7) for i in range(300)] for _ in range(200)]},
+        "input": {"payoff": [[float(i % 7) for i in range(600)] for _ in range(300)]},
     }
+    assert httpx.get(f"{limited.url}/v1/usage", headers=DAVE).json()["stored_bytes"] == 0
     first = post_job(limited, big, DAVE)
     assert first.status_code == 202, first.text[:300]
     refused = post_job(limited, big, DAVE)
@@ -203,7 +214,10 @@ def test_a_keys_stored_bytes_are_capped(limited: Stack) -> None:
     assert refused.json()["code"] == "storage_quota_exceeded"
     assert "Retry-After" not in refused.headers
     wait_finished(limited, first.json()["id"], DAVE)
+    charged = httpx.get(f"{limited.url}/v1/usage", headers=DAVE).json()["stored_bytes"]
+    assert charged > 720_000, charged  # input, output, events, the job's entries
     assert httpx.delete(f"{limited.url}/v1/jobs/{first.json()['id']}", headers=DAVE).status_code == 204
+    assert httpx.get(f"{limited.url}/v1/usage", headers=DAVE).json()["stored_bytes"] == 0
     again = post_job(limited, big, DAVE)
     assert again.status_code == 202, again.text[:300]
 

@@ -1,0 +1,201 @@
+"""Every byte an owner stores is charged to it, and comes back when it is deleted (docs/tenancy.md).
+
+Against a real Redis, through the scripts the API and the workers run: what a key is charged is
+compared with what Redis itself says it spent (`INFO memory`), and every path that ends a job
+(delete, sweep, cancel, exhausted retries) must bring the key's count back to zero.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import uuid
+from collections.abc import Awaitable, Callable, Iterator
+
+import pytest
+import redis
+import redis.asyncio as aioredis
+
+from cli.embedded import EmbeddedRedis
+from core import jobstore as js
+from core import modelstore
+from schemas.problems import Problem
+from service.store import ForestStore, JobStore, QuotaExceededError, SubmitLimits
+from workers.store import WorkerStore
+
+ROOMY = SubmitLimits(
+    max_active=10_000, rate_per_s=1e6, burst=10_000, retention_s=3600, max_stored_bytes=10**12
+)
+MESSAGE = '{"body": "' + "m" * 1500 + '"}'  # about what a Celery message weighs
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmbeddedRedis]:
+    embedded = EmbeddedRedis(tmp_path_factory.mktemp("accounting")).start()
+    yield embedded
+    embedded.stop()
+
+
+@pytest.fixture
+def sync(server: EmbeddedRedis) -> Iterator[redis.Redis]:
+    client = redis.Redis.from_url(server.url)
+    client.flushall()
+    yield client
+    client.close()
+
+
+def run(server: EmbeddedRedis, scenario: Callable[[JobStore, ForestStore], Awaitable[object]]) -> object:
+    async def main() -> object:
+        client = aioredis.Redis.from_url(server.url)
+        try:
+            return await scenario(JobStore(client), ForestStore(client))
+        finally:
+            await client.aclose()
+
+    return asyncio.run(main())
+
+
+def stored(sync: redis.Redis, owner: str = "o") -> int:
+    return int(sync.hget(js.usage_key(owner), "stored_bytes") or 0)
+
+
+def test_submits_with_big_metadata_are_charged_at_least_what_redis_spends(
+    server: EmbeddedRedis, sync: redis.Redis
+) -> None:
+    """The issue's drill in process: 200 submits of 64 KiB metadata each, with Idempotency-Keys."""
+    sync.execute_command("MEMORY PURGE")
+    before = int(sync.info("memory")["used_memory"])
+
+    async def scenario(store: JobStore, _forests: ForestStore) -> None:
+        for _ in range(200):
+            await store.create(
+                str(uuid.uuid4()), "matrix.solve", {"payoff": [[1.0, -1.0], [-1.0, 1.0]]},
+                {"note": "x" * 65536}, "o", "q", MESSAGE, ROOMY, idempotency=(str(uuid.uuid4()), "h" * 64),
+            )  # fmt: skip
+
+    run(server, scenario)
+    sync.execute_command("MEMORY PURGE")
+    gained = int(sync.info("memory")["used_memory"]) - before
+    charged = stored(sync)
+    assert gained > 200 * 65536  # the metadata is really stored
+    assert charged >= gained, (charged, gained)
+    assert charged <= 1.5 * gained, (charged, gained)  # and not wildly more
+
+
+def test_a_jobs_whole_life_is_charged_and_refunded_on_delete(
+    server: EmbeddedRedis, sync: redis.Redis
+) -> None:
+    worker = WorkerStore(sync, max_artifact_bytes=10**9, max_stored_bytes=10**12)
+    job_id = str(uuid.uuid4())
+
+    async def create(store: JobStore, _forests: ForestStore) -> None:
+        claim = ("key-1", "h" * 64)
+        await store.create(
+            job_id, "matrix.solve", {}, {"run": "a"}, "o", "q", MESSAGE, ROOMY, idempotency=claim
+        )
+
+    run(server, create)
+    at_submit = stored(sync)
+    assert at_submit > len(MESSAGE) + js.JOB_OVERHEAD_BYTES
+    assert worker.start(job_id, "w1", 1, 3) == ("run", 1)
+    for step in range(20):
+        worker.progress(job_id, 1, step / 20, "step", {"loss": float(step)}, event=True)
+    worker.log(job_id, 1, "a log line " + "l" * 500, "info", None)
+    running = stored(sync)
+    assert running > at_submit + 20 * 100  # every event
+    assert worker.save_artifact(job_id, "plot.png", b"p" * 50_000, "image/png")
+    with_artifact = stored(sync)
+    assert with_artifact - running >= 50_000
+    assert worker.finish(job_id, 1, "succeeded", output={"value": [0.25] * 5000})
+    finished = stored(sync)
+    assert finished - with_artifact >= len(js.dumps({"value": [0.25] * 5000}))
+    assert int(sync.hget(js.job_key(job_id), "charged")) == finished
+
+    async def delete(store: JobStore, _forests: ForestStore) -> str:
+        return await store.delete(job_id)
+
+    assert run(server, delete) == "deleted"
+    assert stored(sync) == 0
+    assert int(sync.hget(js.usage_key("o"), "artifact_bytes")) == 0
+    assert not sync.exists(js.idempotency_key("o", "key-1"))  # the claim goes with its job
+    assert sync.keys("ip:job:*") == []
+
+
+def test_canceled_exhausted_and_swept_jobs_give_everything_back(
+    server: EmbeddedRedis, sync: redis.Redis
+) -> None:
+    worker = WorkerStore(sync)
+    quick = SubmitLimits(max_active=100, rate_per_s=1e6, burst=100, retention_s=1, max_stored_bytes=10**12)
+    ids = [str(uuid.uuid4()) for _ in range(3)]
+
+    async def scenario(store: JobStore, _forests: ForestStore) -> int:
+        for job_id in ids:
+            await store.create(job_id, "matrix.solve", {"payoff": [[2.0]]}, None, "o", "q", MESSAGE, quick)
+        assert await store.cancel(ids[0]) == "canceled"  # queued: ends at once
+        worker.start(ids[1], "w1", 1, 3)
+        assert await store.cancel(ids[1]) == "canceling"
+        worker.finish(ids[1], 1, "canceled", error=Problem.make(499, "canceled", "Canceled", "canceled"))
+        for _ in range(2):  # its worker died twice: the third delivery fails it
+            worker.start(ids[2], "w1", 1, 2)
+        assert worker.start(ids[2], "w1", 1, 2)[0] == "exhausted"
+        assert stored(sync) > 0
+        await asyncio.sleep(2.1)
+        return await store.sweep()
+
+    assert run(server, scenario) == 3
+    assert stored(sync) == 0
+
+
+def test_a_key_at_its_quota_is_refused_while_another_keys_submits_succeed(
+    server: EmbeddedRedis, sync: redis.Redis
+) -> None:
+    small = SubmitLimits(
+        max_active=100, rate_per_s=0.001, burst=5, retention_s=3600, max_stored_bytes=230_000
+    )
+
+    async def scenario(store: JobStore, _forests: ForestStore) -> None:
+        metadata = {"note": "x" * 60_000}
+        for _ in range(3):
+            await store.create(str(uuid.uuid4()), "matrix.solve", {}, metadata, "a", "q", MESSAGE, small)
+        with pytest.raises(QuotaExceededError) as refused:
+            await store.create(str(uuid.uuid4()), "matrix.solve", {}, metadata, "a", "q", MESSAGE, small)
+        assert refused.value.which == "storage"
+        await store.create(str(uuid.uuid4()), "matrix.solve", {}, metadata, "b", "q", MESSAGE, small)
+        # the refused submit spent its token: one of five left, and then the rate refuses
+        await store.create(str(uuid.uuid4()), "matrix.solve", {}, None, "a", "q", MESSAGE, small)
+        with pytest.raises(QuotaExceededError) as limited:
+            await store.create(str(uuid.uuid4()), "matrix.solve", {}, None, "a", "q", MESSAGE, small)
+        assert limited.value.which == "rate"
+
+    run(server, scenario)
+    assert 3 * 60_000 < stored(sync, "a") <= 230_000  # the last small job fit under the cap
+    assert stored(sync, "b") > 60_000
+
+
+def test_forests_and_trained_models_are_charged_and_refunded(
+    server: EmbeddedRedis, sync: redis.Redis
+) -> None:
+    worker = WorkerStore(sync)
+    data = b"\x00" * 200_000
+
+    async def forests(store: JobStore, forest_store: ForestStore) -> None:
+        await forest_store.create("f1", "o", "grid", 10.0, data, max_forests=10, max_stored_bytes=10**9)
+        assert stored(sync) >= len(data)
+        with pytest.raises(QuotaExceededError):  # a second one would pass 300 kB
+            await forest_store.create("f2", "o", "grid", 10.0, data, max_forests=10, max_stored_bytes=300_000)
+        assert await forest_store.delete("f1", "o")
+        assert stored(sync) == 0
+
+    run(server, forests)
+    info = {"name": "mine", "kind": "fqa", "dataset": "charges", "parameters": 1000}
+    worker.register_model("mine", b"c" * 100_000, info, "o")
+    first = stored(sync)
+    assert first >= 100_000
+    worker.register_model("mine", b"c" * 30_000, info, "o")  # a retrained one replaces it
+    assert 30_000 <= stored(sync) < first - 60_000
+
+    async def delete(store: JobStore, _forests: ForestStore) -> int:
+        keys = [modelstore.models_key("o"), modelstore.checkpoint_key("o", "mine"), js.usage_key("o")]
+        return int(await store.redis.eval(modelstore.DELETE_SCRIPT, 3, *keys, "mine"))
+
+    assert run(server, delete) == 1
+    assert stored(sync) == 0
