@@ -1,4 +1,5 @@
-"""`interplay`: serve, worker, predictor (server extras) and submit, status, wait, job-types (client)."""
+"""`interplay`: serve, worker, predictor, purge-owner (server extras) and submit, status, wait, job-types
+(client)."""
 
 from __future__ import annotations
 
@@ -51,6 +52,28 @@ def _cmd_predictor(_args: argparse.Namespace) -> int:
     return main([])
 
 
+def _cmd_purge_owner(args: argparse.Namespace) -> int:
+    import json
+
+    import redis
+
+    from core.config import get_settings
+    from core.purge import purge_owner
+    from service.store import owner_of
+
+    settings = get_settings()
+    if not settings.redis_url:
+        print("purge-owner needs INTERPLAY_REDIS_URL: the store to purge", file=sys.stderr)
+        return 2
+    owner = args.owner if args.owner else owner_of(args.key)
+    if not args.yes:
+        print(f"this deletes every job, forest and model of owner {owner!r}; add --yes", file=sys.stderr)
+        return 2
+    counts = purge_owner(redis.Redis.from_url(settings.redis_url), owner)
+    print(json.dumps({"owner": owner, **counts}))
+    return 0
+
+
 def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurrency: int) -> None:
     app.worker_main(
         [
@@ -91,6 +114,14 @@ def build_parser() -> argparse.ArgumentParser:
     worker.set_defaults(func=_cmd_worker)
     predictor = commands.add_parser("predictor", help="answer POST /v1/predictions from INTERPLAY_REDIS_URL")
     predictor.set_defaults(func=_cmd_predictor)
+    purge = commands.add_parser(
+        "purge-owner", help="delete every job, forest and model of one owner (INTERPLAY_REDIS_URL)"
+    )
+    which = purge.add_mutually_exclusive_group(required=True)
+    which.add_argument("--owner", help="an owner name of INTERPLAY_API_KEYS' owner:key pairs")
+    which.add_argument("--key", help="a bare key (its owner is the key's hash)")
+    purge.add_argument("--yes", action="store_true", help="really delete")
+    purge.set_defaults(func=_cmd_purge_owner)
     return parser
 
 

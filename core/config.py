@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import re
 from functools import lru_cache
 from pathlib import Path
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+OWNER_NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")
+HASHED_OWNER = re.compile(r"[0-9a-f]{24}")
 
 
 class Settings(BaseSettings):
@@ -20,8 +24,10 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = 8000
     api_keys: str = ""
-    """comma-separated API keys; empty = open, which only a loopback address may serve (the embedded
-    localhost default) unless `allow_open` is set"""
+    """comma-separated API keys, each `owner:key` (a key of the named owner: several keys may name
+    one, so a key rotates under a stable owner) or a bare `key` (its owner is a hash of the key);
+    empty = open, which only a loopback address may serve (the embedded localhost default) unless
+    `allow_open` is set"""
     allow_open: bool = False
     """serve without keys on a non-loopback address (every caller is then one owner): an explicit
     opt-in for a trusted network; without it such a start is refused"""
@@ -113,7 +119,28 @@ class Settings(BaseSettings):
 
     @property
     def api_key_list(self) -> list[str]:
-        return [key.strip() for key in self.api_keys.split(",") if key.strip()]
+        return list(self.api_key_owners)
+
+    @property
+    def api_key_owners(self) -> dict[str, str | None]:
+        """key -> its owner's name (None: a bare key, owned by its hash)."""
+        owners: dict[str, str | None] = {}
+        for entry in (item.strip() for item in self.api_keys.split(",")):
+            if not entry:
+                continue
+            name, separator, key = entry.partition(":")
+            if not separator:
+                owners[entry] = None
+                continue
+            if OWNER_NAME.fullmatch(name) is None or HASHED_OWNER.fullmatch(name) or name == "public":
+                raise ValueError(
+                    f"INTERPLAY_API_KEYS: {name!r} is not an owner name (1-64 of A-Z a-z 0-9 . _ -, not "
+                    "'public' nor 24 hex digits, which hashed keys use); a bare key may not contain ':'"
+                )
+            if not key:
+                raise ValueError(f"INTERPLAY_API_KEYS: owner {name!r} has an empty key")
+            owners[key] = name
+        return owners
 
     @property
     def allowed_host_list(self) -> list[str]:

@@ -39,6 +39,10 @@ def is_loopback(host: str) -> bool:
 def open_refusal(settings: Settings, host: str | None = None) -> str | None:
     """Why serving on `host` (default: settings.host) must be refused, or None when it may go ahead."""
     host = settings.host if host is None else host
-    if settings.api_key_list or settings.allow_open or is_loopback(host):
+    try:
+        keys = settings.api_key_list
+    except ValueError as error:  # a malformed owner:key entry (the message names no key)
+        return str(error)
+    if keys or settings.allow_open or is_loopback(host):
         return None
     return f"refusing to serve without API keys on non-loopback host {host!r}: {OPEN_HINT}"

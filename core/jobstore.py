@@ -400,6 +400,17 @@ if refused then return {refused, detail} end
 return {'ok', ''}
 """)
 
+# A submit refused after its body was read (too large, invalid) spends a token as a created one
+# does, so a flood of bad bodies is held to the key's rate like any other.
+# KEYS: active set, rate bucket. ARGV: rate_per_s, burst. Returns 1 if a token was spent.
+SPEND_TOKEN_SCRIPT = _lua("""
+local rate, burst = tonumber(ARGV[1]), tonumber(ARGV[2])
+local refused, tokens, now = submit_limits(KEYS[2], KEYS[1], math.huge, rate, burst)
+if refused then return 0 end
+spend_token(KEYS[2], tokens, now, rate, burst)
+return 1
+""")
+
 # KEYS: job, events.
 # ARGV: now, worker, pid, max_attempts, exhausted_error_json, started_event, failed_event, canceled_event
 START_SCRIPT = _lua("""

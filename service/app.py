@@ -106,7 +106,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.add_middleware(SubmitGateMiddleware, limits=SubmitLimits.from_settings(settings), settings=settings)
     guards = BrowserGuards.from_settings(settings)
-    app.add_middleware(AccessGuardMiddleware, keys=settings.api_key_list, guards=guards)
+    app.add_middleware(AccessGuardMiddleware, keys=settings.api_key_owners, guards=guards)
     app.add_middleware(AccessLogMiddleware)
     # Outermost, so an oversized body is refused before any other work.
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)

@@ -1,9 +1,11 @@
-"""Pure ASGI middleware: the request-body size limit (enforced while streaming), the access guard
-(API key or a loopback-only open mode, before any body is read) and the access log."""
+"""Pure ASGI middleware: the request-body size limits (per route, and per job type for a submit,
+from Content-Length and while streaming), the access guard (API key or a loopback-only open mode,
+before any body is read), the fair share, the submit gate and the access log."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hmac
 import json
 import logging
@@ -18,9 +20,10 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from core.config import Settings
 from core.exposure import is_loopback
+from schemas.job_types import offered_job_types
 from schemas.problems import PROBLEM_CONTENT_TYPE, Problem
 from service.problems import quota_problem
-from service.store import QuotaExceededError, SubmitLimits, owner_of
+from service.store import JobStore, QuotaExceededError, SubmitLimits, owner_of
 
 access_log = logging.getLogger("service.access")
 
@@ -32,8 +35,25 @@ class BodyTooLargeError(HTTPException):
         super().__init__(413, f"the body exceeds the limit of {max_bytes} bytes")
 
 
+SMALL_BODY_BYTES = 64 * 1024
+"""the body of any request but a submit, an upload or a prediction (a cancel has none)"""
+BIG_BODY_ROUTES = frozenset({("POST", "/v1/jobs"), ("POST", "/v1/forests"), ("POST", "/v1/predictions")})
+
+
+def _declared_length(scope: Scope) -> int | None:
+    for name, value in scope.get("headers", []):
+        if name == b"content-length":
+            try:
+                return int(value)
+            except ValueError:
+                return None
+    return None
+
+
 class BodySizeLimitMiddleware:
-    """Answers 413 as soon as Content-Length, or the bytes received so far, exceed `max_bytes`.
+    """Answers 413 as soon as Content-Length, or the bytes received so far, exceed the route's
+    limit: `max_bytes` for a submit, an upload or a prediction, `SMALL_BODY_BYTES` for the rest
+    (a submit's own job type's limit is `SubmitGateMiddleware`'s, which knows the caller).
 
     A chunked upload is cut off at the first chunk past the limit; nothing past it is buffered.
     """
@@ -42,19 +62,19 @@ class BodySizeLimitMiddleware:
         self.app = app
         self.max_bytes = max_bytes
 
+    def limit(self, scope: Scope) -> int:
+        big = (scope["method"], scope["path"].rstrip("/") or "/") in BIG_BODY_ROUTES
+        return self.max_bytes if big else min(self.max_bytes, SMALL_BODY_BYTES)
+
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        for name, value in scope.get("headers", []):
-            if name == b"content-length":
-                try:
-                    declared = int(value)
-                except ValueError:
-                    declared = -1
-                if declared > self.max_bytes:
-                    await self._reject(scope, send)
-                    return
+        limit = self.limit(scope)
+        declared = _declared_length(scope)
+        if declared is not None and declared > limit:
+            await self._reject(scope, send, limit)
+            return
         received = 0
         response_started = False
 
@@ -63,8 +83,8 @@ class BodySizeLimitMiddleware:
             message = await receive()
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
-                if received > self.max_bytes:
-                    raise BodyTooLargeError(self.max_bytes)
+                if received > limit:
+                    raise BodyTooLargeError(limit)
             return message
 
         async def tracking_send(message: Message) -> None:
@@ -77,10 +97,10 @@ class BodySizeLimitMiddleware:
             await self.app(scope, limited_receive, tracking_send)
         except BodyTooLargeError:
             if not response_started:
-                await self._reject(scope, send)
+                await self._reject(scope, send, limit)
 
-    async def _reject(self, scope: Scope, send: Send) -> None:
-        detail = f"the body exceeds the limit of {self.max_bytes} bytes"
+    async def _reject(self, scope: Scope, send: Send, limit: int) -> None:
+        detail = f"the body exceeds this route's limit of {limit} bytes"
         await send_problem(scope, send, 413, "body_too_large", "Request body too large", detail)
 
 
@@ -154,7 +174,10 @@ class FairShareMiddleware:
 
 JOB_PATH = re.compile(r"^/v1/jobs/[0-9a-f-]{36}$")
 STREAM_PATH = re.compile(r"^/v1/jobs/[0-9a-f-]{36}/events/stream$")
-PREFER_WAIT = re.compile(rb"(?:^|[;,\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
+PREFER_WAIT_PATTERN = r"(?:^|[;,\t ])wait[\t ]*=[\t ]*([0-9]+(?:\.[0-9]+)?)"
+"""`wait=N` in a Prefer header, separated by HTTP's own whitespace (tab, space) only: the route
+(`routes/jobs.py`) reads the same pattern, so a request waits for both or for neither"""
+PREFER_WAIT = re.compile(PREFER_WAIT_PATTERN.encode(), re.IGNORECASE)
 
 
 def _waits(scope: Scope) -> bool:
@@ -170,34 +193,95 @@ def _waits(scope: Scope) -> bool:
     return False
 
 
-class SubmitGateMiddleware:
-    """Refuses a job submit past its key's rate or active-jobs limit before reading the body.
+SUBMIT_TYPE = re.compile(rb'^\s*\{\s*"type"\s*:\s*"([A-Za-z0-9_.-]{1,100})"')
+"""a submit whose body starts with its type (as the clients and most JSON writers send it)"""
+SPENDS_TOKEN = frozenset({400, 413, 415, 422})
+"""a submit refused for its body spends a rate token as an accepted one does"""
 
-    A flood of submits then costs the API one Redis round trip each instead of a parse and a
-    validation, so the event loop stays free for everyone else's requests. The create script
-    re-checks both limits atomically; this only answers early.
+
+class SubmitGateMiddleware:
+    """Guards `POST /v1/jobs` for a known caller, before and while its body is read.
+
+    - Past its key's rate or active-jobs limit it is refused before the body is read: a flood of
+      submits then costs one Redis round trip each, not a parse (the create script re-checks both
+      atomically; this only answers early).
+    - A body that starts with its `type` is held to that type's `max_input_bytes` from its
+      Content-Length and while it streams: 413 before it is parsed. A body with its type further
+      on is held to the route's limit here and to its type's after the parse.
+    - A submit refused for its body (400, 413, 415, 422) spends a token of the key's rate.
     """
 
     def __init__(self, app: ASGIApp, limits: SubmitLimits, settings: Settings) -> None:
         self.app, self.limits, self.settings = app, limits, settings
+        offered = offered_job_types(settings.debug_jobs)
+        self.type_limits = {spec.name: spec.max_input_bytes for spec in offered}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         owner = scope.get("state", {}).get("owner")
-        if scope["type"] == "http" and scope["method"] == "POST" and scope["path"] == "/v1/jobs" and owner:
-            try:
-                await scope["app"].state.store.check_submit(owner, self.limits)
-            except QuotaExceededError as error:
-                problem = quota_problem(error, self.settings)
-                headers = [
-                    (name.lower().encode(), value.encode()) for name, value in (problem.headers or {}).items()
-                ]
-                await send_problem(
-                    scope, send, 429, problem.code, "Too many requests", problem.detail, headers
-                )
-                return
-            except RedisError:
-                pass  # the create answers 503 itself
-        await self.app(scope, receive, send)
+        submit = scope["type"] == "http" and scope["method"] == "POST" and scope["path"] == "/v1/jobs"
+        if not (submit and owner):
+            await self.app(scope, receive, send)
+            return
+        store = scope["app"].state.store
+        try:
+            await store.check_submit(owner, self.limits)
+        except QuotaExceededError as error:
+            problem = quota_problem(error, self.settings)
+            headers = [(k.lower().encode(), v.encode()) for k, v in (problem.headers or {}).items()]
+            await send_problem(scope, send, 429, problem.code, "Too many requests", problem.detail, headers)
+            return
+        except RedisError:
+            pass  # the create answers 503 itself
+        first = await receive()
+        match = SUBMIT_TYPE.match(first.get("body", b"")[:512]) if first["type"] == "http.request" else None
+        job_type = match.group(1).decode() if match else None
+        limit = self.type_limits.get(job_type or "")
+        declared = _declared_length(scope)
+        received = len(first.get("body", b""))
+        if limit is not None and max(declared or 0, received) > limit:
+            await self._too_large(scope, send, owner, str(job_type), limit, max(declared or 0, received))
+            return
+        replayed = False
+        status = 0
+
+        async def typed_receive() -> Message:
+            nonlocal replayed, received
+            if not replayed:
+                replayed = True
+                return first
+            message = await receive()
+            if message["type"] == "http.request" and limit is not None:
+                received += len(message.get("body", b""))
+                if received > limit:
+                    raise BodyTooLargeError(limit)
+            return message
+
+        async def watching_send(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, typed_receive, watching_send)
+        except BodyTooLargeError:
+            if status:
+                raise
+            await self._too_large(scope, send, owner, str(job_type), limit or 0, received)
+            return
+        if status in SPENDS_TOKEN:
+            await self._spend(store, owner)
+
+    async def _too_large(
+        self, scope: Scope, send: Send, owner: str, job_type: str, limit: int, size: int
+    ) -> None:
+        detail = f"a {job_type} request is at most {limit} bytes; this one has at least {size}"
+        await send_problem(scope, send, 413, "body_too_large", "Request body too large", detail)
+        await self._spend(scope["app"].state.store, owner)
+
+    async def _spend(self, store: JobStore, owner: str) -> None:
+        with contextlib.suppress(RedisError):  # the refusal stands; only its charge is lost
+            await store.spend_token(owner, self.limits)
 
 
 PUBLIC_PATHS = frozenset(
@@ -305,9 +389,16 @@ class AccessGuardMiddleware:
     in the user's browser), or another site's page calling in, is 403.
     """
 
-    def __init__(self, app: ASGIApp, keys: list[str], guards: BrowserGuards | None = None) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        keys: list[str] | dict[str, str | None],
+        guards: BrowserGuards | None = None,
+    ) -> None:
         self.app = app
-        self.keys = [key.encode() for key in keys]
+        owners = keys if isinstance(keys, dict) else dict.fromkeys(keys)
+        # key bytes -> owner id, decided once: a named owner's id is its name, a bare key's its hash
+        self.keys = [(key.encode(), owner_of(key, name)) for key, name in owners.items()]
         self.guards = guards or BrowserGuards()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -325,14 +416,22 @@ class AccessGuardMiddleware:
             await self.app(scope, receive, send)
             return
         key = presented_key(headers)
-        if key is not None and any(hmac.compare_digest(key.encode(), known) for known in self.keys):
-            state["owner"] = owner_of(key)
+        owner = self._owner(key) if key is not None else None
+        if owner is not None:
+            state["owner"] = owner
         elif not _public(scope.get("path", "")):
             detail = "a valid API key is required: send 'Authorization: Bearer <key>'"
             challenge = [(b"www-authenticate", b"Bearer")]
             await send_problem(scope, send, 401, "invalid_api_key", "Unauthorized", detail, challenge)
             return
         await self.app(scope, receive, send)
+
+    def _owner(self, key: str) -> str | None:
+        presented, found = key.encode(), None
+        for known, owner in self.keys:  # every key compared, in constant time each
+            if hmac.compare_digest(presented, known):
+                found = owner
+        return found
 
 
 PAGE_POLICY = (

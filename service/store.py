@@ -54,8 +54,11 @@ class QuotaExceededError(Exception):
         self.which, self.retry_after_s = which, retry_after_s
 
 
-def owner_of(api_key: str | None) -> str:
-    """The owner id stored with a job: a hash of its API key (never the key itself)."""
+def owner_of(api_key: str | None, name: str | None = None) -> str:
+    """The owner id stored with a job: the owner's configured name (`owner:key` in
+    INTERPLAY_API_KEYS), else a hash of its API key (never the key itself)."""
+    if name is not None:
+        return name
     if api_key is None:
         return "public"
     return hashlib.sha256(api_key.encode()).hexdigest()[:24]
@@ -89,6 +92,7 @@ class JobStore:
         self._delete = client.register_script(js.DELETE_SCRIPT)
         self._sweep = client.register_script(js.SWEEP_SCRIPT)
         self._peek = client.register_script(js.SUBMIT_PEEK_SCRIPT)
+        self._spend = client.register_script(js.SPEND_TOKEN_SCRIPT)
 
     async def ping(self) -> bool:
         return bool(await self.redis.ping())
@@ -169,6 +173,14 @@ class JobStore:
             raise QuotaExceededError("rate", float(_text(detail)))
         if outcome == "active":
             raise QuotaExceededError("active", None)
+
+    async def spend_token(self, owner: str, limits: SubmitLimits) -> bool:
+        """Spend one of the owner's submit tokens for a refused submit (False: none was left)."""
+        spent = await self._spend(
+            keys=[js.active_key(owner), js.rate_key(owner)],
+            args=[repr(float(limits.rate_per_s)), limits.burst],
+        )
+        return bool(spent)
 
     async def _read(
         self, job_id: str, owner: str

@@ -40,10 +40,11 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
 
 @pytest.fixture(scope="session")
 def keyed_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    """A service with two API keys, alice's and bob's, for tests of what one key may see of another's."""
-    service = Stack(
-        tmp_path_factory.mktemp("keyed"), env={"INTERPLAY_API_KEYS": "alice-key, bob-key", **SUITE_LIMITS}
-    ).start()
+    """A service with alice's and bob's bare keys and carol's two (owner:key), for tests of what one
+    key may see of another's."""
+    keys = "alice-key, bob-key, carol:carol-old, carol:carol-new"
+    env = {"INTERPLAY_API_KEYS": keys, **SUITE_LIMITS}
+    service = Stack(tmp_path_factory.mktemp("keyed"), env=env).start()
     yield service
     service.stop()
 

@@ -31,6 +31,7 @@ from schemas.problems import FieldError
 from schemas.trajectories import ModelInfo
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
+from service.middleware import PREFER_WAIT_PATTERN
 from service.problems import ProblemError, problem_responses, quota_problem, validation_problem
 from service.routes.models import find_model, trained_count
 from service.store import (
@@ -49,7 +50,7 @@ MAX_WAIT_S = 60.0
 UUID_PATTERN = r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
 JobId = Annotated[str, Path(description="The job id returned at creation (opaque: any other string is 404).")]
 BINARY = {"schema": {"type": "string", "format": "binary"}}
-PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
+PREFER_WAIT = re.compile(PREFER_WAIT_PATTERN, re.IGNORECASE)
 
 
 def _job_type(name: str, settings: Settings) -> JobTypeSpec:

@@ -6,6 +6,8 @@ import httpx
 import pytest
 
 from clients import APIError, Client
+from core.config import Settings
+from core.exposure import open_refusal
 from tests.stack import Stack
 
 
@@ -33,6 +35,36 @@ def test_a_key_never_sees_another_keys_jobs(keyed_stack: Stack) -> None:
         assert job.id in {j.id for j in alice.jobs.list(limit=100).data}
         via_header = httpx.get(f"{keyed_stack.url}/v1/jobs/{job.id}", headers={"X-API-Key": "alice-key"})
         assert via_header.status_code == 200
+
+
+def test_an_owners_keys_share_its_data_so_a_key_rotates_under_it(keyed_stack: Stack) -> None:
+    with (
+        Client(keyed_stack.url, api_key="carol-old", poll_interval=0.05) as old,
+        Client(keyed_stack.url, api_key="carol-new", poll_interval=0.05) as new,
+        Client(keyed_stack.url, api_key="alice-key", poll_interval=0.05) as alice,
+    ):
+        job = old.jobs.create("matrix.solve", {"payoff": [[1.0, 2.0]]})
+        assert new.jobs.wait(job.id, timeout=60).status == "succeeded"
+        assert job.id in {j.id for j in new.jobs.list(limit=100).data}
+        with pytest.raises(APIError) as error:
+            alice.jobs.get(job.id)
+        assert error.value.status == 404
+    owner = keyed_stack.redis_client().hget(f"ip:job:{job.id}", "owner")
+    assert owner == b"carol"  # the configured name, not a hash of either key
+
+
+@pytest.mark.parametrize("keys", ["public:k", "0123456789abcdef01234567:k", "bad name:k", "carol:", "a/b:k"])
+def test_malformed_owner_names_are_refused_at_start_without_echoing_keys(keys: str) -> None:
+    settings = Settings(api_keys=keys, host="0.0.0.0")
+    refusal = open_refusal(settings)
+    assert refusal is not None and "INTERPLAY_API_KEYS" in refusal
+    assert ":k" not in refusal
+
+
+def test_bare_and_named_keys_parse() -> None:
+    settings = Settings(api_keys=" a-key , team.x:k1,team.x:k2 ")
+    assert settings.api_key_owners == {"a-key": None, "k1": "team.x", "k2": "team.x"}
+    assert open_refusal(settings, host="0.0.0.0") is None
 
 
 def test_open_mode_needs_no_key(stack: Stack, client: Client) -> None:

@@ -24,6 +24,7 @@ ALICE = {"X-API-Key": "alice-key"}
 BOB = {"X-API-Key": "bob-key"}
 CAROL = {"X-API-Key": "carol-key"}  # keys of their own: alice's bucket is spent by the rate test
 DAVE = {"X-API-Key": "dave-key"}
+ERIN = {"X-API-Key": "erin-key"}  # spends its bucket on refused bodies
 SLEEP = {"type": "debug.sleep", "input": {"seconds": 30, "steps": 300}}
 
 
@@ -33,7 +34,7 @@ def limited(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         tmp_path_factory.mktemp("limited"),
         concurrency=3,  # alice's two active jobs hold two processes; bob's run on the third
         env={
-            "INTERPLAY_API_KEYS": "alice-key,bob-key,carol-key,dave-key",
+            "INTERPLAY_API_KEYS": "alice-key,bob-key,carol-key,dave-key,erin-key",
             "INTERPLAY_MAX_ACTIVE_JOBS": "2",
             "INTERPLAY_SUBMIT_BURST": "8",
             "INTERPLAY_SUBMIT_RATE": "0.2",
@@ -143,6 +144,56 @@ def test_a_full_store_answers_503_and_keeps_what_it_has(limited: Stack) -> None:
     finally:
         redis.config_set("maxmemory", 0)
     assert httpx.get(f"{limited.url}/v1/ready").status_code == 200
+
+
+def raw_exchange(stack: Stack, head: bytes, body: bytes = b"") -> tuple[bytes, float]:
+    """Send a request's head and the start of its body, never the rest; the reply and how long it took."""
+    host, port = "127.0.0.1", int(stack.url.rsplit(":", 1)[1])
+    started = time.monotonic()
+    with socket.create_connection((host, port), timeout=5) as sock:
+        sock.sendall(head + body)
+        reply = b""
+        while chunk := sock.recv(65536):  # the server answers and closes without waiting
+            reply += chunk
+    return reply, time.monotonic() - started
+
+
+def test_a_submit_past_its_types_limit_is_413_before_its_body_is_read_and_spends_a_token(
+    limited: Stack,
+) -> None:
+    """forest.solve takes at most 1 MiB: 5 MB announced with the type first, nothing more sent."""
+    start = b'{"type": "forest.solve", "input": {"trees": ['
+    head = (
+        b"POST /v1/jobs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+        b"X-API-Key: erin-key\r\nContent-Length: 5000000\r\n\r\n"
+    )
+    reply, seconds = raw_exchange(limited, head, start)
+    assert reply.startswith(b"HTTP/1.1 413"), reply[:300]
+    assert b"a forest.solve request is at most 1048576 bytes" in reply and seconds < 5
+    # a cancel has no body: 100 kB there is refused at the route's small limit
+    cancel = httpx.post(
+        f"{limited.url}/v1/jobs/00000000-0000-4000-8000-000000000000/cancel",
+        content=b"x" * 100_000,
+        headers=ERIN,
+    )
+    assert cancel.status_code == 413 and cancel.json()["code"] == "body_too_large", cancel.text
+    # every refused body spent a token (burst 8): malformed and invalid ones too, until the rate says no
+    statuses = [post_job(limited, {"type": "matrix.solve", "input": {"payoff": "no"}}, ERIN).status_code]
+    while statuses[-1] == 422 and len(statuses) < 12:
+        statuses.append(post_job(limited, {"type": "matrix.solve", "input": {}}, ERIN).status_code)
+    assert statuses[-1] == 429 and len(statuses) == 8, statuses  # 7 refused bodies + the 413 above
+
+
+def test_a_wait_is_a_wait_to_the_route_and_to_the_fair_share_alike(limited: Stack) -> None:
+    """A no-break space is not HTTP whitespace: `x\\xa0wait=5` asks for no wait, for both readers."""
+    sleepy = {"type": "debug.sleep", "input": {"seconds": 3, "steps": 3}}
+    started = time.monotonic()
+    response = httpx.post(
+        f"{limited.url}/v1/jobs", json=sleepy, headers={**DAVE, "Prefer": b"x\xa0wait=5"}, timeout=30
+    )
+    assert response.status_code == 202 and time.monotonic() - started < 2.5, response.text
+    httpx.post(f"{limited.url}/v1/jobs/{response.json()['id']}/cancel", headers=DAVE)
+    wait_finished(limited, response.json()["id"], DAVE)
 
 
 def test_a_keyless_request_is_refused_before_its_body_is_read(limited: Stack) -> None:

@@ -8,6 +8,10 @@ compared with what Redis itself says it spent (`INFO memory`), and every path th
 from __future__ import annotations
 
 import asyncio
+import json
+import os
+import subprocess
+import sys
 import uuid
 from collections.abc import Awaitable, Callable, Iterator
 
@@ -199,3 +203,38 @@ def test_forests_and_trained_models_are_charged_and_refunded(
 
     assert run(server, delete) == 1
     assert stored(sync) == 0
+
+
+def test_purging_an_owner_leaves_nothing_of_it_and_everything_of_the_others(
+    server: EmbeddedRedis, sync: redis.Redis
+) -> None:
+    worker = WorkerStore(sync)
+
+    async def fill(store: JobStore, forests: ForestStore) -> None:
+        for owner in ("gone", "stays"):
+            for index in range(3):
+                job_id = str(uuid.uuid4())
+                claim = (f"claim-{index}", "h" * 64)
+                await store.create(
+                    job_id, "matrix.solve", {}, None, owner, "q", MESSAGE, ROOMY, idempotency=claim
+                )
+                if index == 0:
+                    worker.start(job_id, "w1", 1, 3)  # one running, the others queued
+            await forests.create(f"forest-{owner}", owner, "grid", 1.0, b"d" * 100, max_forests=5)
+        info = {"name": "mine", "kind": "fqa", "dataset": "charges", "parameters": 10}
+        worker.register_model("mine", b"c" * 1000, info, "gone")
+
+    run(server, fill)
+    before = {key for key in sync.keys("*") if b"stays" in key}
+    command = [sys.executable, "-m", "cli", "purge-owner", "--owner", "gone", "--yes"]
+    done = subprocess.run(
+        command, env={**os.environ, "INTERPLAY_REDIS_URL": server.url}, capture_output=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout) == {"owner": "gone", "jobs": 3, "forests": 1, "models": 1}
+    left = [key for key in sync.keys("*") if b"gone" in key]
+    assert left == []
+    owners = [sync.hget(key, "owner") for key in sync.keys("ip:job:*") if sync.type(key) == b"hash"]
+    assert owners == [b"stays"] * 3
+    assert {key for key in sync.keys("*") if b"stays" in key} == before
+    assert stored(sync, "stays") > 0 and stored(sync, "gone") == 0
