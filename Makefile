@@ -17,6 +17,9 @@ $(STAMP): pyproject.toml
 	# tests/test_deploy.py checks docker-compose.yml with the real binary (Debian's; no engine needed)
 	command -v docker-compose >/dev/null || (apt-get update -qq && apt-get install -y -qq docker-compose) \
 		|| echo "no docker-compose: its config check will be skipped"
+	# ... and drives compose's TLS proxy config through the real nginx (Debian's nginx-light)
+	command -v nginx >/dev/null || test -x /usr/sbin/nginx || (apt-get update -qq && apt-get install -y -qq --no-install-recommends nginx-light) \
+		|| echo "no nginx: the proxy test will be skipped (fail under CI)"
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -1,10 +1,13 @@
-# Production-style deployment: Redis (AOF, no eviction), the API, and workers that scale out with
+# Production-style deployment: a TLS proxy (nginx, the only published service: 443, and 80 which
+# redirects), the API behind it, Redis (AOF, no eviction), and workers that scale out with
 # `docker-compose up --scale worker=N` (or run `interplay worker` on any machine that reaches Redis).
 #
 # It refuses to start without two secrets, in the environment or an .env file beside it:
-#   INTERPLAY_API_KEYS         comma-separated API keys (the API is published on port 8000)
+#   INTERPLAY_API_KEYS         comma-separated owner:key pairs (or bare keys)
 #   INTERPLAY_REDIS_PASSWORD   Redis's password; URL-safe characters only, as it goes into a URL
 #                              (e.g. `openssl rand -hex 32`)
+# and a certificate: cert.pem and key.pem in INTERPLAY_TLS_DIR (default ./deploy/tls; README shows
+# a self-signed one for a trial).
 version: "3.8"
 
 x-interplay-env: &interplay-env
@@ -15,7 +18,8 @@ x-interplay-env: &interplay-env
 
 services:
   redis:
-    image: redis:7-alpine
+    # A patched release, pinned: a rebuild gets the same server.
+    image: redis:7.4.2-alpine
     command:
       - redis-server
       - --appendonly
@@ -45,15 +49,49 @@ services:
       retries: 10
     restart: unless-stopped
 
+  proxy:
+    image: nginx:1.27.3-alpine
+    # The image renders templates/*.template into conf.d/ with these variables at start.
+    environment:
+      API_UPSTREAM: api:8000
+      DNS_RESOLVER: 127.0.0.11
+    volumes:
+      - ./deploy/nginx/interplay.conf.template:/etc/nginx/templates/default.conf.template:ro
+      - ${INTERPLAY_TLS_DIR:-./deploy/tls}:/etc/nginx/tls:ro
+    ports:
+      - "443:443"
+      - "80:80"
+    depends_on:
+      api:
+        condition: service_healthy
+    restart: unless-stopped
+
   api:
     build: .
-    command: ["uvicorn", "service.app:app", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
+    # Behind the proxy only (nothing published): keep-alive below the proxy's, and a cap on
+    # connections so a flood is refused (503) before it exhausts the process.
+    command:
+      - uvicorn
+      - service.app:app
+      - --host
+      - 0.0.0.0
+      - --port
+      - "8000"
+      - --workers
+      - "2"
+      - --timeout-keep-alive
+      - "20"
+      - --limit-concurrency
+      - "1000"
+      - --backlog
+      - "2048"
+      - --no-server-header
     environment:
       <<: *interplay-env
       # What the command binds: the API checks at start that a non-loopback host has keys.
       INTERPLAY_HOST: 0.0.0.0
-    ports:
-      - "8000:8000"
+    expose:
+      - "8000"
     depends_on:
       redis:
         condition: service_healthy

@@ -29,7 +29,7 @@ from service.middleware import (
 from service.openapi import build_openapi, operation_id
 from service.problems import install_handlers
 from service.queue import TaskMessages
-from service.routes import forests, jobs, models, page, predictions, system
+from service.routes import docs, forests, jobs, models, page, predictions, system
 from service.store import ForestStore, JobStore, SubmitLimits
 
 log = logging.getLogger(__name__)
@@ -80,6 +80,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "Every long computation is a job: POST /v1/jobs, then poll, wait or stream its events.",
         lifespan=lifespan,
         generate_unique_id_function=operation_id,
+        docs_url=None,  # routes/docs.py: the same pages with pinned, integrity-checked scripts
+        redoc_url=None,
     )
     app.state.settings = settings
 
@@ -96,6 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(predictions.router)
     app.include_router(system.router)
     app.include_router(page.router)
+    app.include_router(docs.router)
     app.mount("/static", StaticFiles(directory=page.STATIC_DIR), name="static")
 
     # Innermost first: the fair share and the submit gate need the owner the guard decides.

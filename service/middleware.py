@@ -442,11 +442,11 @@ PAGE_POLICY = (
 as blobs, no frames around it"""
 DOCS_POLICY = (
     "default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
-    "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
-    "img-src 'self' data: https://fastapi.tiangolo.com; object-src 'none'; base-uri 'none'; "
-    "frame-ancestors 'none'"
+    "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; worker-src blob:; "
+    "img-src 'self' data:; object-src 'none'; base-uri 'none'; frame-ancestors 'none'"
 )
-"""/docs and /redoc: FastAPI's pages load Swagger UI and ReDoc from the CDN with an inline script"""
+"""/docs and /redoc (`routes/docs.py`): Swagger UI and ReDoc from the CDN, pinned and
+integrity-checked, started by an inline script"""
 API_POLICY = "default-src 'none'; frame-ancestors 'none'; base-uri 'none'"
 """JSON, pictures and streams: nothing in them may run or be framed"""
 

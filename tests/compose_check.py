@@ -334,8 +334,10 @@ def _command_problems(config: dict[str, Any]) -> list[str]:
                 if port is not None and urlparse(url).port != port:
                     problems.append(f"services.{name}.healthcheck: {url} is not the port {port} it serves on")
         exposed = _container_ports(service)
-        if port is not None and exposed and port not in exposed:
-            problems.append(f"services.{name}.ports: publishes {sorted(exposed)}, serves on {port}")
+        if port is not None and exposed:
+            problems.append(
+                f"services.{name}.ports: publishes the API itself (in the clear); only the TLS proxy may"
+            )
     return problems
 
 

@@ -11,15 +11,18 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
+import httpx
 import jsonschema
 import pytest
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 from packaging.version import Version
 
+from cli.embedded import free_port
 from tests.compose_check import (
     COMPOSE_FILE,
     COMPOSE_SCHEMA,
@@ -28,6 +31,7 @@ from tests.compose_check import (
     interpolate_string,
     load_compose,
 )
+from tests.stack import Stack
 
 
 def test_docker_compose_config_is_valid() -> None:
@@ -47,8 +51,8 @@ BROKEN_COPIES = {
         "no service 'cache'",
     ),
     "depends_on cycle": (
-        "    restart: unless-stopped\n\n  api:",
-        "    restart: unless-stopped\n    depends_on: [worker]\n\n  api:",
+        "    restart: unless-stopped\n\n  proxy:",
+        "    restart: unless-stopped\n    depends_on: [proxy]\n\n  proxy:",
         "depends_on cycle",
     ),
     "waits on a dependency without healthcheck": (
@@ -68,18 +72,26 @@ BROKEN_COPIES = {
         "invalid interpolation",
     ),
     "build context without Dockerfile": ("build: .", "build: ./tests", "no Dockerfile"),
-    "untagged image": ("image: redis:7-alpine", "image: redis", "names no tag"),
+    "untagged image": ("image: redis:7.4.2-alpine", "image: redis", "names no tag"),
     "bad duration": ("interval: 5s", "interval: 5 seconds", "'5 seconds' is not a 'duration'"),
-    "bad port": ('"8000:8000"', '"8000:80OO"', "'8000:80OO' is not valid"),
-    "missing app module": ('"service.app:app"', '"service.ap:app"', "no module 'service.ap'"),
-    "missing app attribute": ('"service.app:app"', '"service.app:application"', "binds no 'application'"),
-    "unknown uvicorn option": ('"--workers", "2"', '"--worker", "2"', "No such option '--worker'"),
+    "bad port": ('"443:443"', '"443:44E"', "'443:44E' is not valid"),
+    "missing app module": ("      - service.app:app\n", "      - service.ap:app\n", "no module 'service.ap'"),
+    "missing app attribute": (
+        "      - service.app:app\n",
+        "      - service.app:application\n",
+        "binds no 'application'",
+    ),
+    "unknown uvicorn option": ("      - --workers\n", "      - --worker\n", "No such option '--worker'"),
     "unknown interplay subcommand": (
         '"interplay", "worker"',
         '"interplay", "wrker"',
         "invalid choice: 'wrker'",
     ),
-    "published port is not the served one": ('"8000:8000"', '"8000:8080"', "serves on 8000"),
+    "api published directly": (
+        '    expose:\n      - "8000"',
+        '    ports:\n      - "8000:8000"',
+        "only the TLS proxy",
+    ),
     "unknown setting": ("INTERPLAY_LOG_FORMAT: json", "INTERPLAY_LOG_FORMATT: json", "INTERPLAY_LOG_FORMATT"),
     "setting of the wrong type": ("${INTERPLAY_WORKER_CONCURRENCY:-2}", "two", "worker_concurrency"),
     "redis url naming no service": ("@redis:6379/0", "@cache:6379/0", "names no service"),
@@ -338,3 +350,80 @@ def _lock_text() -> str:
 
 if __name__ == "__main__":
     sys.stdout.write(_lock_text())
+
+
+NGINX_TEMPLATE = ROOT / "deploy" / "nginx" / "interplay.conf.template"
+
+
+def _nginx_conf(tmp_path: Path, upstream: str, https_port: int, http_port: int) -> Path:
+    """The proxy's template as the nginx image renders it (envsubst of the compose variables), on
+    free ports, with a fresh self-signed certificate, inside a minimal main config."""
+    tls = tmp_path / "tls"
+    tls.mkdir()
+    subprocess.run(
+        ["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1", "-subj", "/CN=localhost",
+         "-keyout", str(tls / "key.pem"), "-out", str(tls / "cert.pem")],
+        check=True, capture_output=True, timeout=60,
+    )  # fmt: skip
+    site = NGINX_TEMPLATE.read_text()
+    assert "${API_UPSTREAM}" in site and "${DNS_RESOLVER}" in site
+    site = site.replace("${API_UPSTREAM}", upstream).replace("${DNS_RESOLVER}", "127.0.0.1")
+    site = site.replace("/etc/nginx/tls", str(tls))
+    site = site.replace("listen 443 ssl;", f"listen 127.0.0.1:{https_port} ssl;")
+    site = site.replace("listen 80;", f"listen 127.0.0.1:{http_port};")
+    site = "\n".join(line for line in site.splitlines() if "[::]" not in line)  # no IPv6 in the sandbox
+    (tmp_path / "site.conf").write_text(site)
+    main = tmp_path / "nginx.conf"
+    temp = {name: tmp_path / name for name in ("body", "proxy", "fastcgi", "uwsgi", "scgi")}
+    main.write_text(
+        f"daemon off;\nworker_processes 1;\npid {tmp_path / 'nginx.pid'};\n"
+        f"error_log {tmp_path / 'error.log'};\n"
+        "events { worker_connections 256; }\nhttp {\n  access_log off;\n"
+        f"  client_body_temp_path {temp['body']};\n  proxy_temp_path {temp['proxy']};\n"
+        f"  fastcgi_temp_path {temp['fastcgi']};\n  uwsgi_temp_path {temp['uwsgi']};\n"
+        f"  scgi_temp_path {temp['scgi']};\n  include {tmp_path / 'site.conf'};\n}}\n"
+    )
+    return main
+
+
+@pytest.mark.slow
+def test_the_tls_proxy_config_passes_nginx_and_serves_the_api(tmp_path: Path, keyed_stack: Stack) -> None:
+    """The real nginx binary (Debian's nginx-light: `make test` installs it): `nginx -t` accepts the
+    compose proxy's config, and a running nginx serves the API over TLS only, refuses a body past
+    its limit itself, and keeps the API's security headers."""
+    nginx = shutil.which("nginx") or ("/usr/sbin/nginx" if Path("/usr/sbin/nginx").exists() else None)
+    if nginx is None:
+        if os.environ.get("CI"):
+            pytest.fail("nginx is not installed (make test installs Debian's nginx-light)")
+        pytest.skip("nginx is not installed")
+    https_port, http_port = free_port(), free_port()
+    upstream = keyed_stack.url.removeprefix("http://")
+    conf = _nginx_conf(tmp_path, upstream, https_port, http_port)
+    checked = subprocess.run([nginx, "-t", "-c", str(conf)], capture_output=True, text=True, timeout=30)
+    assert checked.returncode == 0, checked.stderr
+    process = subprocess.Popen([nginx, "-c", str(conf)], stderr=subprocess.PIPE)
+    try:
+        base = f"https://127.0.0.1:{https_port}"
+        with httpx.Client(verify=False, timeout=10) as http:
+            deadline = time.monotonic() + 10
+            while True:
+                try:
+                    health = http.get(f"{base}/v1/health")
+                    break
+                except httpx.ConnectError:
+                    assert time.monotonic() < deadline and process.poll() is None, "nginx did not start"
+                    time.sleep(0.1)
+            assert health.status_code == 200 and health.json()["status"] == "ok"
+            assert health.headers["strict-transport-security"].startswith("max-age=")
+            assert health.headers["x-content-type-options"] == "nosniff"  # the API's, passed through
+            assert "server" not in health.headers or "nginx/" not in health.headers["server"]
+            jobs = http.get(f"{base}/v1/jobs", headers={"Authorization": "Bearer alice-key"})
+            assert jobs.status_code == 200, jobs.text
+            assert http.get(f"{base}/v1/jobs").status_code == 401  # the API's keys still decide
+            big = http.post(f"{base}/v1/jobs", content=b"x" * (22 * 1024 * 1024))
+            assert big.status_code == 413
+            plain = httpx.get(f"http://127.0.0.1:{http_port}/v1/health", follow_redirects=False)
+            assert plain.status_code == 308 and plain.headers["location"].startswith("https://")
+    finally:
+        process.terminate()
+        process.wait(10)

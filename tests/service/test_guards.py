@@ -5,6 +5,7 @@ is tests/service/test_limits.py::test_open_mode_answers_only_to_localhost)."""
 from __future__ import annotations
 
 import asyncio
+import re
 
 import httpx
 import pytest
@@ -15,6 +16,7 @@ from starlette.routing import Route
 
 from core.config import Settings
 from service.middleware import AccessGuardMiddleware, BrowserGuards
+from service.routes.docs import PINNED
 from tests.stack import Stack
 
 
@@ -92,3 +94,19 @@ def test_every_response_carries_the_security_headers(stack: Stack) -> None:
         assert "frame-ancestors 'none'" in csp and policy in csp, (path, csp)
     refused = httpx.get(stack.url + "/v1/jobs", headers={"Host": "attacker.example"})
     assert refused.status_code == 403 and refused.headers["x-content-type-options"] == "nosniff"
+
+
+def test_the_docs_pages_load_only_pinned_integrity_checked_scripts(stack: Stack) -> None:
+    """The docs run on the origin that holds a key: every script and style they load from the CDN
+    names one exact release and carries its SRI hash."""
+    for path in ("/docs", "/redoc"):
+        page = httpx.get(stack.url + path)
+        assert page.status_code == 200, path
+        external = re.findall(r'<(?:script|link)[^>]+(?:src|href)="(https://[^"]+)"[^>]*>', page.text)
+        assert external, path
+        for tag in re.findall(r"<(?:script|link)[^>]+https://[^>]+>", page.text):
+            url = re.search(r'(?:src|href)="([^"]+)"', tag).group(1)
+            assert re.search(r"@\d+\.\d+\.\d+/", url), url  # an exact version, not @5
+            assert f'integrity="{PINNED[url]}"' in tag and 'crossorigin="anonymous"' in tag, tag
+    for integrity in PINNED.values():
+        assert re.fullmatch(r"sha384-[A-Za-z0-9+/]{64}", integrity)
