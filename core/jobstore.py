@@ -75,6 +75,10 @@ def rate_key(owner: str) -> str:
     return f"{PREFIX}rate:{owner}"
 
 
+def upload_rate_key(owner: str) -> str:
+    return f"{PREFIX}rate:{owner}:uploads"
+
+
 def usage_key(owner: str) -> str:
     return f"{PREFIX}usage:{owner}"
 
@@ -409,6 +413,16 @@ local refused, tokens, now = submit_limits(KEYS[2], KEYS[1], math.huge, rate, bu
 if refused then return 0 end
 spend_token(KEYS[2], tokens, now, rate, burst)
 return 1
+""")
+
+# An upload's token: the owner's upload bucket, apart from its submit bucket. KEYS: the bucket.
+# ARGV: rate_per_s, burst. Returns {'ok', ''} having spent one, or {'rate', seconds until one}.
+UPLOAD_TOKEN_SCRIPT = _lua("""
+local rate, burst = tonumber(ARGV[1]), tonumber(ARGV[2])
+local refused, tokens, now = submit_limits(KEYS[1], KEYS[1] .. ':none', math.huge, rate, burst)
+if refused then return {refused, tokens} end
+spend_token(KEYS[1], tokens, now, rate, burst)
+return {'ok', ''}
 """)
 
 # KEYS: job, events.

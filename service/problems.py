@@ -92,17 +92,22 @@ def storage_problem(settings: Settings) -> ProblemError:
     )
 
 
-def quota_problem(error: QuotaExceededError, settings: Settings) -> ProblemError:
-    """429 for a submit past the key's rate or its cap on active jobs (with Retry-After), or its
-    storage quota."""
+def quota_problem(error: QuotaExceededError, settings: Settings, what: str = "submits") -> ProblemError:
+    """429 for a submit (or an upload: `what`) past the key's rate or its cap on active jobs (with
+    Retry-After), or its storage quota."""
     if error.which == "storage":
         return storage_problem(settings)
     if error.which == "rate":
         retry = max(1, math.ceil(error.retry_after_s or 1.0))
+        rate, burst, things = (
+            (settings.upload_rate, settings.upload_burst, "forest uploads")
+            if what == "uploads"
+            else (settings.submit_rate, settings.submit_burst, "jobs")
+        )
         return ProblemError(
             429,
-            f"too many submits: this key may submit {settings.submit_rate:g} jobs per second "
-            f"(bursts of {settings.submit_burst}); retry in {retry} s",
+            f"too many {what}: this key may make {rate:g} {things} per second "
+            f"(bursts of {burst}); retry in {retry} s",
             code="rate_limited",
             headers={"Retry-After": str(retry)},
         )

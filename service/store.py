@@ -341,6 +341,15 @@ return 1
         self.redis = client
         self._create = client.register_script(self.CREATE_SCRIPT)
         self._delete = client.register_script(self.DELETE_SCRIPT)
+        self._upload_token = client.register_script(js.UPLOAD_TOKEN_SCRIPT)
+
+    async def spend_upload_token(self, owner: str, rate_per_s: float, burst: int) -> None:
+        """Spend one of the owner's upload tokens, or raise QuotaExceededError('rate', seconds)."""
+        outcome, detail = await self._upload_token(
+            keys=[js.upload_rate_key(owner)], args=[repr(float(rate_per_s)), burst]
+        )
+        if _text(outcome) == "rate":
+            raise QuotaExceededError("rate", float(_text(detail)))
 
     async def create(
         self,

@@ -25,6 +25,7 @@ SUITE_LIMITS = {
     "INTERPLAY_SUBMIT_BURST": "100000",
     "INTERPLAY_MAX_ACTIVE_JOBS": "100000",
     "INTERPLAY_MAX_FORESTS": "100000",
+    "INTERPLAY_UPLOAD_BURST": "100000",
 }
 """the whole suite (the API fuzzer included) shares one owner per stack: more than one user makes;
 the limits themselves are tested on stacks of their own (tests/service/test_limits.py)"""

@@ -22,7 +22,13 @@ from schemas.forests import UUID_PATTERN, ForestCreate, ForestInfo
 from schemas.problems import FieldError
 from service.deps import ForestStoreDep, OwnerDep, SettingsDep
 from service.middleware import BodyTooLargeError
-from service.problems import ProblemError, problem_responses, storage_problem, validation_problem
+from service.problems import (
+    ProblemError,
+    problem_responses,
+    quota_problem,
+    storage_problem,
+    validation_problem,
+)
 from service.store import QuotaExceededError
 
 router = APIRouter(prefix="/v1/forests", tags=["forests"])
@@ -105,12 +111,24 @@ def decode_limiter(app: Starlette) -> anyio.CapacityLimiter:
     return limiter
 
 
-async def decode(app: Starlette, data: bytes, trees_are: str) -> np.ndarray:
-    """`density_from_image` in a thread, at most `max_upload_decodes` at once in this process."""
-    return await anyio.to_thread.run_sync(density_from_image, data, trees_are, limiter=decode_limiter(app))
+def owner_decode_lock(app: Starlette, owner: str) -> anyio.Lock:
+    """One decode at a time per key and process: a key's uploads queue behind each other, not in
+    front of everyone else's, so with two decoders another key always finds one (one lock per
+    configured key, and 'public')."""
+    locks: dict[str, anyio.Lock] = app.state.__dict__.setdefault("owner_decode_locks", {})
+    return locks.setdefault(owner, anyio.Lock())
 
 
-async def _from_image(request: Request) -> tuple[str, float, bytes, dict]:
+async def decode(app: Starlette, data: bytes, trees_are: str, owner: str = "public") -> np.ndarray:
+    """`density_from_image` in a thread: one at a time for `owner`, at most `max_upload_decodes` at
+    once in this process."""
+    async with owner_decode_lock(app, owner):
+        return await anyio.to_thread.run_sync(
+            density_from_image, data, trees_are, limiter=decode_limiter(app)
+        )
+
+
+async def _from_image(request: Request, owner: str) -> tuple[str, float, bytes, dict]:
     try:
         form = await request.form(max_files=1, max_fields=4)
     except BodyTooLargeError as error:  # the limit was passed while the parts streamed in
@@ -146,7 +164,7 @@ async def _from_image(request: Request) -> tuple[str, float, bytes, dict]:
         )
     data = await upload.read()
     try:
-        grid = await decode(request.app, data, trees_are)
+        grid = await decode(request.app, data, trees_are, owner)
     except ForestImageError as error:
         pointer = "/density" if "density must" in str(error) else "/file"
         raise ProblemError(
@@ -202,9 +220,13 @@ async def create_forest(
     A key keeps at most `max_forests` of them (429 past it: delete some)."""
     if await forests.count(owner) >= settings.max_forests:  # before the body is read and decoded
         raise _quota_exceeded(settings.max_forests)
+    try:  # the key's upload rate, also before the body is read: a flood costs a round trip each
+        await forests.spend_upload_token(owner, settings.upload_rate, settings.upload_burst)
+    except QuotaExceededError as error:
+        raise quota_problem(error, settings, "uploads") from error
     media = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
     if media == "multipart/form-data":
-        kind, trees_total, data, extra = await _from_image(request)
+        kind, trees_total, data, extra = await _from_image(request, owner)
     elif media in ("application/json", "") or media.endswith("+json"):
         kind, trees_total, data, extra = _from_json(await request.body())
     else:

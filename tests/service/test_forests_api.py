@@ -399,7 +399,7 @@ def test_continuous_deepfp_job_reaches_the_equilibrium(client: Client) -> None:
 # --- upload hardening: decode concurrency, formats, oversize bodies, delete, the per-key quota ----------
 
 LIMITED_BODY_BYTES = 64 * 1024
-LIMITED_KEYS = ("quota-key", "race-key", "decode-key", "body-key")
+LIMITED_KEYS = ("quota-key", "race-key", "decode-key", "body-key", "rate-key")
 
 
 @pytest.fixture(scope="module")
@@ -411,6 +411,7 @@ def limited_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         "INTERPLAY_MAX_BODY_BYTES": str(LIMITED_BODY_BYTES),
         "INTERPLAY_MAX_FORESTS": "3",
         "INTERPLAY_MAX_UPLOAD_DECODES": "1",
+        "INTERPLAY_UPLOAD_RATE": "0.05",  # 20 at once (the default burst), then one per 20 s
         "INTERPLAY_PREDICTOR": "0",
     }
     service = Stack(tmp_path_factory.mktemp("limited"), env=env).start()
@@ -460,10 +461,10 @@ def test_image_decodes_are_bounded_per_process(monkeypatch: pytest.MonkeyPatch) 
 
     monkeypatch.setattr(routes, "density_from_image", slow_decode)
 
-    async def six_uploads() -> None:
+    async def six_uploads() -> None:  # of six keys: one key decodes one at a time
         async with anyio.create_task_group() as group:
-            for _ in range(6):
-                group.start_soon(routes.decode, app, b"", "dark")
+            for index in range(6):
+                group.start_soon(routes.decode, app, b"", "dark", f"owner-{index}")
 
     started = time.monotonic()
     anyio.run(six_uploads)
@@ -471,6 +472,64 @@ def test_image_decodes_are_bounded_per_process(monkeypatch: pytest.MonkeyPatch) 
     assert time.monotonic() - started >= 0.55
     limiter = routes.decode_limiter(app)
     assert limiter is routes.decode_limiter(app) and limiter.total_tokens == 2  # one per process
+
+
+def test_one_keys_uploads_cannot_take_every_decoder(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Key A sends four slow images at once, then key B one: B's decode takes the second decoder at
+    once instead of waiting behind A's queue, and A never decodes two at a time."""
+    from service.routes import forests as routes
+
+    app = Starlette()
+    app.state.settings = Settings(max_upload_decodes=2)
+    running: dict[str, int] = {"a": 0, "b": 0}
+    peak_a, finished, lock = 0, [], threading.Lock()
+
+    def slow_decode(data: bytes, trees_are: str) -> np.ndarray:
+        nonlocal peak_a
+        owner = data.decode()
+        with lock:
+            running[owner] += 1
+            peak_a = max(peak_a, running["a"])
+        time.sleep(0.2)
+        with lock:
+            running[owner] -= 1
+            finished.append(owner)
+        return np.zeros((2, 2))
+
+    monkeypatch.setattr(routes, "density_from_image", slow_decode)
+
+    async def uploads() -> None:
+        async with anyio.create_task_group() as group:
+            for _ in range(4):
+                group.start_soon(routes.decode, app, b"a", "dark", "a")
+            await anyio.sleep(0.05)
+            group.start_soon(routes.decode, app, b"b", "dark", "b")
+
+    anyio.run(uploads)
+    assert peak_a == 1
+    assert finished.index("b") <= 1, finished  # with the first of A's, not after all four
+
+
+def test_a_keys_uploads_are_rate_limited_before_their_bodies_are_read(limited_stack: Stack) -> None:
+    """20 uploads at once (even refused ones: each spent its token before its body was read), then
+    429 with Retry-After; another key's uploads go on."""
+    statuses = []
+    for _ in range(21):
+        response = httpx.post(
+            f"{limited_stack.url}/v1/forests",
+            content=b"{not json",
+            headers={"Authorization": "Bearer rate-key", "Content-Type": "application/json"},
+        )
+        statuses.append(response.status_code)
+    assert statuses[:20] == [400] * 20 and statuses[20] == 429, statuses
+    assert response.json()["code"] == "rate_limited" and int(response.headers["Retry-After"]) >= 1
+    assert "forest uploads" in response.json()["detail"]
+    other = keyed_upload(limited_stack, "body-key")  # its own bucket
+    assert other.status_code == 201, other.text
+    deleted = httpx.delete(
+        f"{limited_stack.url}/v1/forests/{other.json()['id']}", headers={"Authorization": "Bearer body-key"}
+    )
+    assert deleted.status_code == 204
 
 
 def test_uploads_wait_for_the_decode_limit_and_all_succeed(limited_stack: Stack) -> None:
