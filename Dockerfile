@@ -8,10 +8,11 @@ WORKDIR /app
 # in the lock with everything else.
 RUN pip install --no-deps --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
 
-# Every other runtime dependency at the exact version of requirements.lock (tests/test_deploy.py
-# holds it to pyproject.toml's ranges), so a rebuild months later gets the same packages.
+# Every other runtime dependency at the exact version and file hashes of requirements.lock
+# (scripts/lock.py; tests/test_deploy.py holds it to pyproject.toml's ranges), so a rebuild months
+# later gets the same bytes or fails.
 COPY requirements.lock ./
-RUN pip install --no-deps -r requirements.lock
+RUN pip install --require-hashes --no-deps -r requirements.lock
 
 COPY pyproject.toml README.md ./
 COPY schemas schemas

@@ -4,13 +4,16 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test check lint bench clean
+.PHONY: run test check lint audit lock bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements-dev.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	# torch first and pinned: it is the CPU build on this machine's disk; anything looser pulls CUDA.
 	$(BIN)/pip install --quiet --disable-pip-version-check torch==2.13.0
-	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[server,engine,test,dev]'
+	# Everything else exactly as locked, each file checked against its hash; then the project alone.
+	$(BIN)/pip install --quiet --disable-pip-version-check --require-hashes --no-deps -r requirements-dev.lock
+	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps -e .
+	$(BIN)/pip check
 	# The browser tests drive Debian's chromium: Playwright cannot download one here.
 	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium) \
 		|| echo "no chromium: the browser tests will be skipped (fail under CI)"
@@ -40,6 +43,15 @@ check: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+
+# Known vulnerabilities in the locked releases, from PyPI's advisory pages (skipped, saying so,
+# where those are out of reach, as on the build machine: scripts/audit.py).
+audit: $(STAMP)
+	$(BIN)/python -m scripts.audit
+
+# Rewrite the hashed locks from the venv (after changing pyproject.toml): needs PyPI.
+lock: $(STAMP)
+	$(BIN)/python -m scripts.lock
 
 bench: $(STAMP)
 	$(BIN)/python bench/load.py

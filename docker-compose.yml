@@ -3,15 +3,18 @@
 # `docker-compose up --scale worker=N` (or run `interplay worker` on any machine that reaches Redis).
 #
 # It refuses to start without two secrets, in the environment or an .env file beside it:
-#   INTERPLAY_API_KEYS         comma-separated owner:key pairs (or bare keys)
-#   INTERPLAY_REDIS_PASSWORD   Redis's password; URL-safe characters only, as it goes into a URL
-#                              (e.g. `openssl rand -hex 32`)
-# and a certificate: cert.pem and key.pem in INTERPLAY_TLS_DIR (default ./deploy/tls; README shows
-# a self-signed one for a trial).
+#   INTERPLAY_API_KEYS            comma-separated owner:key pairs (or bare keys)
+#   INTERPLAY_REDIS_PASSWORD_FILE a file holding Redis's password, one line of URL-safe characters
+#                                 (e.g. `openssl rand -hex 32 > deploy/secrets/redis_password`);
+#                                 it reaches Redis and the app as a secret file, in no variable
+# and a certificate: cert.pem and key.pem in INTERPLAY_TLS_DIR (default ./deploy/tls; its README
+# makes a self-signed one for a trial).
 version: "3.8"
 
 x-interplay-env: &interplay-env
-  INTERPLAY_REDIS_URL: redis://:${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}@redis:6379/0
+  # The app's Redis user (deploy/redis/interplay.acl); its password comes from the secret file.
+  INTERPLAY_REDIS_URL: redis://interplay@redis:6379/0
+  INTERPLAY_REDIS_PASSWORD_FILE: /run/secrets/redis_password
   INTERPLAY_API_KEYS: ${INTERPLAY_API_KEYS:?set INTERPLAY_API_KEYS (comma-separated keys)}
   INTERPLAY_MAX_JOB_SECONDS: ${INTERPLAY_MAX_JOB_SECONDS:-3600}
   INTERPLAY_LOG_FORMAT: json
@@ -20,30 +23,34 @@ services:
   redis:
     # A patched release, pinned: a rebuild gets the same server.
     image: redis:7.4.2-alpine
+    secrets:
+      - redis_password
+    # The password goes from the secret file into a users file only Redis reads (printf and read are
+    # the shell's own: it is on no command line); the default user is off, and the app's user may
+    # run what the app runs, no admin or dangerous command (deploy/redis/interplay.acl).
     command:
-      - redis-server
-      - --appendonly
-      - "yes"
-      - --appendfsync
-      - everysec
-      - --requirepass
-      - ${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}
-      # A cap, so a flood of jobs fills Redis (writes refused: the API answers 503) instead of the host.
-      - --maxmemory
-      - ${INTERPLAY_REDIS_MAXMEMORY:-2gb}
-      - --maxmemory-policy
-      - noeviction
-      # The official image builds Redis with protected mode off; back on, should the password go.
-      - --protected-mode
-      - "yes"
-    environment:
-      # redis-cli reads its password here: the healthcheck's command line does not carry it.
-      REDISCLI_AUTH: ${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}
+      - sh
+      - -c
+      - >-
+        umask 077 &&
+        read -r password < /run/secrets/redis_password &&
+        printf 'user default off\nuser interplay %s >%s\n' "$$(cat /etc/interplay/interplay.acl)" "$$password"
+        > /tmp/users.acl && chown redis /tmp/users.acl &&
+        exec docker-entrypoint.sh redis-server
+        --aclfile /tmp/users.acl
+        --appendonly yes
+        --appendfsync everysec
+        --maxmemory ${INTERPLAY_REDIS_MAXMEMORY:-2gb}
+        --maxmemory-policy noeviction
+        --protected-mode yes
+    # (a cap, so a flood of jobs fills Redis (writes refused: the API answers 503) instead of the
+    # host; the official image builds Redis with protected mode off: back on, should the users go)
     volumes:
       - redis-data:/data
+      - ./deploy/redis/interplay.acl:/etc/interplay/interplay.acl:ro
     healthcheck:
       # PONG only when authenticated: a NOAUTH or WRONGPASS answer is unhealthy, whatever the exit code.
-      test: ["CMD-SHELL", "redis-cli ping | grep -q PONG"]
+      test: ["CMD-SHELL", "read -r REDISCLI_AUTH < /run/secrets/redis_password && export REDISCLI_AUTH && redis-cli --user interplay ping | grep -q PONG"]
       interval: 5s
       timeout: 3s
       retries: 10
@@ -86,6 +93,8 @@ services:
       - --backlog
       - "2048"
       - --no-server-header
+    secrets:
+      - redis_password
     environment:
       <<: *interplay-env
       # What the command binds: the API checks at start that a non-loopback host has keys.
@@ -105,6 +114,8 @@ services:
   worker:
     build: .
     command: ["interplay", "worker"]
+    secrets:
+      - redis_password
     environment:
       <<: *interplay-env
       INTERPLAY_WORKER_CONCURRENCY: ${INTERPLAY_WORKER_CONCURRENCY:-2}
@@ -117,3 +128,7 @@ services:
 
 volumes:
   redis-data:
+
+secrets:
+  redis_password:
+    file: ${INTERPLAY_REDIS_PASSWORD_FILE:?set INTERPLAY_REDIS_PASSWORD_FILE (a file holding Redis's password)}

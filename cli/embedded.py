@@ -73,21 +73,28 @@ class EmbeddedRedis:
         port: int | None = None,
         password: str | None = None,
         maxmemory: str | None = None,
+        acl: str | None = None,
     ) -> None:
         self.data_dir = Path(data_dir) / "redis"
         self.port = port or free_port()
         self.password = password or secrets.token_urlsafe(32)
         self.maxmemory = maxmemory or str(Settings.model_fields["redis_maxmemory"].default)
+        self.acl = acl
+        """ACL rules of a user `interplay` (the default user then off), as compose's Redis has
+        (deploy/redis/interplay.acl); None: the default user with a password"""
         self.process: subprocess.Popen[bytes] | None = None
 
     @property
     def url(self) -> str:
-        return f"redis://:{quote(self.password, safe='')}@127.0.0.1:{self.port}/0"
+        user = "interplay" if self.acl else ""
+        return f"redis://{user}:{quote(self.password, safe='')}@127.0.0.1:{self.port}/0"
 
     def _stdin_config(self) -> bytes:
         # The password goes in on stdin, not argv, so it never shows in `ps` or /proc/PID/cmdline.
         # Every byte \xHH-escaped inside double quotes: any password survives the config parser.
         escaped = "".join(f"\\x{byte:02x}" for byte in self.password.encode())
+        if self.acl:
+            return f'user default off\nuser interplay {self.acl} ">{escaped}"\n'.encode()
         return f'requirepass "{escaped}"\n'.encode()
 
     def start(self, timeout_s: float = 10.0) -> EmbeddedRedis:

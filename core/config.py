@@ -5,8 +5,9 @@ from __future__ import annotations
 import re
 from functools import lru_cache
 from pathlib import Path
+from urllib.parse import quote, unquote, urlsplit, urlunsplit
 
-from pydantic import Field
+from pydantic import Field, ValidationInfo, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 OWNER_NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")
@@ -17,8 +18,12 @@ class Settings(BaseSettings):
     # an empty variable is unset (INTERPLAY_MODELS_DIR= is no models folder of "."), as it was read before
     model_config = SettingsConfigDict(env_prefix="INTERPLAY_", extra="ignore", env_ignore_empty=True)
 
+    redis_password_file: Path | None = None
+    """a file holding the Redis password (a compose or Kubernetes secret): put into `redis_url` (whose
+    own password it replaces), so the password is in no environment variable"""
     redis_url: str | None = None
-    """Redis (or Valkey) URL of the job store and the queue; unset = start an embedded one"""
+    """Redis (or Valkey) URL of the job store and the queue (`redis://user@host:6379/0` with
+    `redis_password_file`); unset = start an embedded one"""
     data_dir: Path = Path(".data")
     """where the embedded Redis keeps its append-only file, and other local state"""
     host: str = "127.0.0.1"
@@ -71,7 +76,12 @@ class Settings(BaseSettings):
     retention_days: float = Field(default=7.0, gt=0)
     """finished jobs (with their events and artifacts) are deleted this long after they finish"""
     max_upload_decodes: int = Field(default=2, ge=1)
-    """images an API process decodes at once (each 4096² decode holds ~300 MB); more wait"""
+    """images an API process decodes at once (each 4096² decode holds ~300 MB); more wait. One key
+    decodes one image at a time per process, so with two or more no key takes every decoder"""
+    upload_rate: float = Field(default=2.0, gt=0)
+    """forest uploads per second one key may sustain (a token bucket refilled at this rate)"""
+    upload_burst: int = Field(default=20, ge=1)
+    """forest uploads one key may make at once before `upload_rate` applies"""
     max_body_bytes: int = 20 * 1024 * 1024
     """request bodies above this are refused with 413 while they stream in"""
     max_job_seconds: float = 3600.0
@@ -116,6 +126,24 @@ class Settings(BaseSettings):
     log_format: str = "json"
     """'json' (one object per line) or 'text'"""
     log_level: str = "INFO"
+
+    @field_validator("redis_url")
+    @classmethod
+    def _password_from_file(cls, url: str | None, info: ValidationInfo) -> str | None:
+        path = info.data.get("redis_password_file")
+        if url is None or path is None:
+            return url
+        try:
+            password = Path(path).read_text().strip()
+        except OSError as error:
+            raise ValueError(f"INTERPLAY_REDIS_PASSWORD_FILE: cannot read {path}: {error.strerror}") from None
+        if not password:
+            raise ValueError(f"INTERPLAY_REDIS_PASSWORD_FILE: {path} is empty")
+        parts = urlsplit(url)
+        user = quote(unquote(parts.username or ""), safe="")
+        host = parts.hostname or ""
+        netloc = f"{user}:{quote(password, safe='')}@{host}" + (f":{parts.port}" if parts.port else "")
+        return urlunsplit(parts._replace(netloc=netloc))
 
     @property
     def api_key_list(self) -> list[str]:

@@ -364,7 +364,8 @@ def _environment_problems(config: dict[str, Any]) -> list[str]:
                 settings[field] = value
         try:
             # model_validate skips the settings sources: only the compose file's values are parsed.
-            Settings.model_validate(settings)
+            # A password file lies in the container (a secret): its path is checked, not read.
+            Settings.model_validate({k: v for k, v in settings.items() if k != "redis_password_file"})
         except ValidationError as error:
             problems.append(f"services.{name}.environment: {error}")
         redis_url = settings.get("redis_url")
@@ -376,7 +377,6 @@ def _environment_problems(config: dict[str, Any]) -> list[str]:
 # --- what keeps the deployment closed: required secrets, an authenticated and capped Redis ---
 
 _REQUIRED = re.compile(r"^\$\{(?P<name>[_a-zA-Z][_a-zA-Z0-9]*):\?[^}]*\}$")
-_URL_PASSWORD_VARIABLE = re.compile(r"^rediss?://[^:@/]*:\$\{(?P<name>[_a-zA-Z][_a-zA-Z0-9]*)[^}]*\}@")
 
 
 def _is_redis(service: dict[str, Any]) -> bool:
@@ -401,40 +401,80 @@ def _option(argv: list[str], name: str) -> str | None:
     return None
 
 
+def _required_secrets(raw: dict[str, Any]) -> set[str]:
+    """The top-level secrets read from a file compose must be given (`file: ${NAME:?...}`)."""
+    secrets = raw.get("secrets") or {}
+    return {
+        name
+        for name, secret in secrets.items()
+        if isinstance(secret, dict) and _REQUIRED.match(str(secret.get("file", "")))
+    }
+
+
+def _service_secrets(service: dict[str, Any]) -> set[str]:
+    return {
+        str(entry["source"] if isinstance(entry, dict) else entry) for entry in service.get("secrets") or []
+    }
+
+
+def _server_argv(service: dict[str, Any]) -> tuple[list[str], str]:
+    """The Redis server's argv, and the whole script when it starts from `sh -c` (which writes its
+    users file first)."""
+    argv = _argv(service)
+    if argv[:2] == ["sh", "-c"] and len(argv) > 2:
+        with contextlib.suppress(ValueError):
+            return shlex.split(argv[2]), argv[2]
+        return [], argv[2]
+    return argv, ""
+
+
 def _exposure_problems(raw: dict[str, Any]) -> list[str]:
-    """On the file as written (before interpolation): the secrets are `${NAME:?...}`, so compose
-    refuses to start without them, and everything that talks to Redis carries its password."""
+    """On the file as written (before interpolation): the secrets are required (`${NAME:?...}`), so
+    compose refuses to start without them, Redis takes no one without its password (an ACL users
+    file with the default user off, its password from a secret file), and everything that talks to
+    Redis carries that secret."""
     problems: list[str] = []
     services = _services(raw)
-    passwords: dict[str, str] = {}  # Redis service -> the variable its --requirepass takes
+    required = _required_secrets(raw)
+    passwords: dict[str, set[str]] = {}  # Redis service -> the required secrets it reads
     for name, service in services.items():
         if not _is_redis(service):
             continue
-        argv = _argv(service)
+        argv, script = _server_argv(service)
         where = f"services.{name}.command"
-        password = _option(argv, "--requirepass")
-        required = _REQUIRED.match(password or "")
-        if required is None:
-            problems.append(f"{where}: no --requirepass ${{VARIABLE:?...}}: Redis would take anyone")
+        secrets = _service_secrets(service) & required
+        if _option(argv, "--aclfile") is None or "user default off" not in script or not secrets:
+            problems.append(
+                f"{where}: no --aclfile with the default user off and a password from a required "
+                "secret (`file: ${VARIABLE:?...}`): Redis would take anyone"
+            )
         else:
-            passwords[name] = required["name"]
+            passwords[name] = secrets
+        if not any(f"/run/secrets/{secret}" in script for secret in secrets):
+            problems.append(f"{where}: reads no password from /run/secrets/<secret>")
         if (_option(argv, "--protected-mode") or "yes").lower() != "yes":
             problems.append(f"{where}: --protected-mode is turned off")
         if _option(argv, "--maxmemory") is None:
             problems.append(f"{where}: no --maxmemory: a flood of jobs would fill the host's memory")
         test = " ".join(map(str, (service.get("healthcheck") or {}).get("test") or []))
-        if "REDISCLI_AUTH" not in _environment(service) and not re.search(r"(^|\s)(-a|--pass)\s", test):
-            problems.append(f"services.{name}.healthcheck does not authenticate (REDISCLI_AUTH or -a)")
+        if "REDISCLI_AUTH" not in _environment(service) and "REDISCLI_AUTH" not in test:
+            problems.append(f"services.{name}.healthcheck does not authenticate (REDISCLI_AUTH)")
     for name, service in services.items():
         environment = _environment(service)
         redis_url = environment.get("INTERPLAY_REDIS_URL")
         if redis_url is not None:
             target = urlparse(re.sub(r"\$\{[^}]*\}", "x", redis_url)).hostname
-            carried = _URL_PASSWORD_VARIABLE.match(redis_url)
-            if target in passwords and (carried is None or carried["name"] != passwords[target]):
+            password_file = environment.get("INTERPLAY_REDIS_PASSWORD_FILE", "")
+            carried = {
+                secret
+                for secret in passwords.get(target or "", set()) & _service_secrets(service)
+                if password_file == f"/run/secrets/{secret}"
+            }
+            if target in passwords and not carried:
                 problems.append(
-                    f"services.{name}.environment: INTERPLAY_REDIS_URL carries no password "
-                    f"${{{passwords[target]}}} for {target!r}"
+                    f"services.{name}.environment: INTERPLAY_REDIS_URL carries no password: set "
+                    f"INTERPLAY_REDIS_PASSWORD_FILE to /run/secrets/<one of {sorted(passwords[target])}>, "
+                    "a secret of the service"
                 )
         argv = _argv(service)
         if argv[:1] != ["uvicorn"]:

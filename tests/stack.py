@@ -24,9 +24,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 class Stack:
-    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, concurrency: int = 2) -> None:
+    def __init__(
+        self,
+        data_dir: Path,
+        env: dict[str, str] | None = None,
+        concurrency: int = 2,
+        redis_acl: str | None = None,
+    ) -> None:
         self.data_dir = data_dir
-        self.redis = EmbeddedRedis(data_dir)
+        self.redis = EmbeddedRedis(data_dir, acl=redis_acl)  # acl: as compose's Redis users file
         self.api_port = free_port()
         self.concurrency = concurrency
         self.env = {

@@ -10,9 +10,7 @@ import os
 import re
 import shutil
 import subprocess
-import sys
 import time
-import tomllib
 from pathlib import Path
 
 import httpx
@@ -23,6 +21,7 @@ from packaging.utils import canonicalize_name
 from packaging.version import Version
 
 from cli.embedded import free_port
+from scripts import lock
 from tests.compose_check import (
     COMPOSE_FILE,
     COMPOSE_SCHEMA,
@@ -56,8 +55,8 @@ BROKEN_COPIES = {
         "depends_on cycle",
     ),
     "waits on a dependency without healthcheck": (
-        'test: ["CMD-SHELL", "redis-cli ping | grep -q PONG"]',
-        "disable: true",
+        'test: ["CMD-SHELL", "read -r REDISCLI_AUTH',
+        'disable: true\n      x-test: ["CMD-SHELL", "read -r REDISCLI_AUTH',
         "has no healthcheck",
     ),
     "undeclared named volume": ("redis-data:/data", "redisdata:/data", "volume 'redisdata' is not declared"),
@@ -102,31 +101,34 @@ BROKEN_COPIES = {
         "INTERPLAY_API_KEYS must be required",
     ),
     "redis without a password": (
-        "      - --requirepass\n      - ${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}\n",
-        "",
-        "no --requirepass",
+        "    secrets:\n      - redis_password\n    # The password goes",
+        "    # The password goes",
+        "Redis would take anyone",
     ),
+    "redis with its default user on": ("user default off", "user default on", "Redis would take anyone"),
+    "redis without its users file": ("--aclfile /tmp/users.acl", "", "Redis would take anyone"),
     "redis password with a default": (
-        "      - ${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}\n      # A cap",
-        "      - ${INTERPLAY_REDIS_PASSWORD:-changeme}\n      # A cap",
-        "no --requirepass",
+        "file: ${INTERPLAY_REDIS_PASSWORD_FILE:?set INTERPLAY_REDIS_PASSWORD_FILE",
+        "file: ${INTERPLAY_REDIS_PASSWORD_FILE:-./password",
+        "Redis would take anyone",
     ),
     "redis url without the password": (
-        "redis://:${INTERPLAY_REDIS_PASSWORD:?set INTERPLAY_REDIS_PASSWORD}@redis:6379/0",
-        "redis://redis:6379/0",
+        "  INTERPLAY_REDIS_PASSWORD_FILE: /run/secrets/redis_password\n",
+        "",
         "carries no password",
     ),
-    "protected mode off": (
-        '      - --protected-mode\n      - "yes"',
-        '      - --protected-mode\n      - "no"',
-        "protected-mode",
+    "worker without the secret": (
+        '    command: ["interplay", "worker"]\n    secrets:\n      - redis_password\n',
+        '    command: ["interplay", "worker"]\n',
+        "services.worker.environment: INTERPLAY_REDIS_URL carries no password",
     ),
-    "no memory cap": (
-        "      - --maxmemory\n      - ${INTERPLAY_REDIS_MAXMEMORY:-2gb}\n",
+    "protected mode off": ("--protected-mode yes", "--protected-mode no", "protected-mode"),
+    "no memory cap": ("--maxmemory ${INTERPLAY_REDIS_MAXMEMORY:-2gb}", "", "no --maxmemory"),
+    "healthcheck without the password": (
+        "read -r REDISCLI_AUTH < /run/secrets/redis_password && export REDISCLI_AUTH && ",
         "",
-        "no --maxmemory",
+        "does not authenticate",
     ),
-    "healthcheck without the password": ("REDISCLI_AUTH:", "REDISCLI_AUTHX:", "does not authenticate"),
     "api host not told": ("      INTERPLAY_HOST: 0.0.0.0\n", "", "INTERPLAY_HOST is not '0.0.0.0'"),
 }
 
@@ -148,7 +150,10 @@ def test_interpolation_follows_docker_compose_grammar() -> None:
     assert problems == ["t: ${PLAIN} has no default (write ${PLAIN:-...})"]
 
 
-SECRETS = {"INTERPLAY_API_KEYS": "key-1,key-2", "INTERPLAY_REDIS_PASSWORD": "0123abcd"}
+SECRETS = {
+    "INTERPLAY_API_KEYS": "key-1,key-2",
+    "INTERPLAY_REDIS_PASSWORD_FILE": str(ROOT / "deploy" / "redis" / "interplay.acl"),  # a file that exists
+}
 
 
 def _docker_compose_config(tmp_path: Path, **variables: str) -> subprocess.CompletedProcess[str]:
@@ -194,7 +199,7 @@ def test_the_checker_sees_which_secrets_compose_requires() -> None:
 def test_compose_redis_keeps_queues_durable() -> None:
     text = COMPOSE_FILE.read_text()
     assert "--appendonly" in text and "noeviction" in text
-    assert "--maxmemory\n      - ${INTERPLAY_REDIS_MAXMEMORY:-2gb}" in text
+    assert "--maxmemory ${INTERPLAY_REDIS_MAXMEMORY:-2gb}" in text
 
 
 def test_makefile_offers_run_and_test() -> None:
@@ -210,107 +215,74 @@ def test_the_image_carries_every_package_and_the_shipped_models() -> None:
     assert "COPY models /app/models" in dockerfile and "INTERPLAY_MODELS_DIR=/app/models" in dockerfile
 
 
-# --- the image's lock (requirements.lock): pinned, inside pyproject's ranges, past the CVE floors ---
+# --- the locks (scripts/lock.py): hashed, inside pyproject's ranges, past the CVE floors, closed ---
 
 LOCK_FILE = ROOT / "requirements.lock"
-LOCKED_EXTRAS = ("server", "engine")  # what the Dockerfile installs: `.[server,engine]`
-UNLOCKED = {"torch"}  # installed pinned from the CPU index by the Dockerfile itself
-# Security floors (pyproject.toml says why): pyproject must refuse anything below, and the lock too.
+# Security floors (pyproject.toml says why): pyproject must refuse anything below, and the locks too.
 FLOORS = {
     "fastapi": "0.115.3",
     "starlette": "0.49.1",
     "python-multipart": "0.0.18",
     "pillow": "10.3",
 }
-
-
-def _runtime_requirements() -> list[Requirement]:
-    """pyproject's base dependencies and those of the locked extras."""
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    listed = [*project["dependencies"]]
-    for extra in LOCKED_EXTRAS:
-        listed += project["optional-dependencies"][extra]
-    return [Requirement(text) for text in listed]
+HASH = re.compile(r"--hash=sha256:[0-9a-f]{64}")
 
 
 def read_lock(text: str) -> dict[str, Version]:
+    """name -> pinned version of a hashed lock; every pin must carry at least one sha256."""
     pins: dict[str, Version] = {}
-    for number, raw in enumerate(text.splitlines(), 1):
+    logical = re.sub(r"\\\n\s*", " ", text)  # join each pin with its continued --hash lines
+    for number, raw in enumerate(logical.splitlines(), 1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
-        requirement = Requirement(line)
+        pin, *hashes = line.split(" --hash=")
+        assert hashes and all(HASH.fullmatch("--hash=" + h.strip()) for h in hashes), f"{pin}: no sha256 hash"
+        requirement = Requirement(pin)
         specifiers = list(requirement.specifier)
-        assert len(specifiers) == 1 and specifiers[0].operator == "==", f"line {number}: {raw!r} is no pin"
+        assert len(specifiers) == 1 and specifiers[0].operator == "==", f"line {number}: {pin!r} is no pin"
         name = canonicalize_name(requirement.name)
         assert name not in pins, f"line {number}: {name} is pinned twice"
         pins[name] = Version(specifiers[0].version)
     return pins
 
 
-def _requires(name: str, extras: set[str]) -> list[Requirement]:
-    """What the installed distribution `name` needs here, with `extras`, markers evaluated."""
-    needed = []
-    for text in importlib.metadata.requires(name) or []:
-        requirement = Requirement(text)
-        if requirement.marker is None or any(
-            requirement.marker.evaluate({"extra": extra}) for extra in {"", *extras}
-        ):
-            needed.append(requirement)
-    return needed
-
-
-def installed_closure() -> dict[str, str]:
-    """Every distribution `.[server,engine]` needs, as installed here (name -> version), less torch.
-
-    torch's own dependencies are in it: the Dockerfile installs torch with --no-deps.
-    """
-    found: dict[str, str] = {}
-    todo = [
-        (requirement, set(requirement.extras))
-        for requirement in _runtime_requirements()
-        if requirement.marker is None or requirement.marker.evaluate({"extra": ""})
-    ]
-    seen: set[tuple[str, frozenset[str]]] = set()
-    while todo:  # _requires has evaluated the markers of what it returns
-        requirement, extras = todo.pop()
+@pytest.mark.parametrize("file", list(lock.LOCKS))
+def test_each_lock_pins_every_dependency_within_pyproject_ranges_with_hashes(file: str) -> None:
+    pins = read_lock((ROOT / file).read_text())
+    assert not lock.UNLOCKED & set(pins), "torch is pinned by version from its own source, not in a lock"
+    for requirement in lock.requirements(lock.LOCKS[file]):
         name = canonicalize_name(requirement.name)
-        if (name, frozenset(extras)) in seen:
+        if name in lock.UNLOCKED or (requirement.marker and not requirement.marker.evaluate({"extra": ""})):
             continue
-        seen.add((name, frozenset(extras)))
-        if name not in UNLOCKED:
-            found[name] = importlib.metadata.version(name)
-        todo += [(dependency, set(dependency.extras)) for dependency in _requires(name, extras)]
-    return dict(sorted(found.items()))
-
-
-def test_the_lock_pins_every_runtime_dependency_within_pyproject_ranges() -> None:
-    pins = read_lock(LOCK_FILE.read_text())
-    assert not UNLOCKED & set(pins), "torch comes from the CPU index in the Dockerfile, not the lock"
-    for requirement in _runtime_requirements():
-        name = canonicalize_name(requirement.name)
-        if name in UNLOCKED:
-            continue
-        assert name in pins, f"{name} ({requirement}) is not in requirements.lock"
+        assert name in pins, f"{name} ({requirement}) is not in {file}"
         assert requirement.specifier.contains(pins[name], prereleases=True), (
-            f"requirements.lock pins {name}=={pins[name]}, outside pyproject.toml's {requirement}"
+            f"{file} pins {name}=={pins[name]}, outside pyproject.toml's {requirement}"
         )
 
 
-def test_pyproject_and_the_lock_hold_the_security_floors() -> None:
-    pins = read_lock(LOCK_FILE.read_text())
-    ranges = {canonicalize_name(r.name): r.specifier for r in _runtime_requirements()}
+def test_the_image_and_make_install_the_same_releases() -> None:
+    image, make = (read_lock((ROOT / file).read_text()) for file in lock.LOCKS)
+    assert set(image) < set(make)
+    assert {name: make[name] for name in image} == image
+
+
+@pytest.mark.parametrize("file", list(lock.LOCKS))
+def test_pyproject_and_the_locks_hold_the_security_floors(file: str) -> None:
+    pins = read_lock((ROOT / file).read_text())
+    ranges = {canonicalize_name(r.name): r.specifier for r in lock.requirements(lock.LOCKS[file])}
     for name, floor in FLOORS.items():
         name = canonicalize_name(name)
         lowest = [Version(s.version) for s in ranges[name] if s.operator in (">=", "==", "~=")]
         assert lowest and min(lowest) >= Version(floor), f"pyproject.toml lets {name} below {floor}"
-        assert pins[name] >= Version(floor), f"requirements.lock pins {name}=={pins[name]}, below {floor}"
+        assert pins[name] >= Version(floor), f"{file} pins {name}=={pins[name]}, below {floor}"
 
 
-def test_the_lock_is_closed_under_the_dependencies_of_what_it_pins() -> None:
+@pytest.mark.parametrize("file", list(lock.LOCKS))
+def test_each_lock_is_closed_under_the_dependencies_of_what_it_pins(file: str) -> None:
     # Checked from installed metadata, for the pins installed here at the locked version (a venv
-    # that has moved on checks the rest the next time the lock is regenerated from it).
-    pins = read_lock(LOCK_FILE.read_text())
+    # that has moved on checks the rest the next time the locks are regenerated from it).
+    pins = read_lock((ROOT / file).read_text())
     checked = 0
     for name, version in pins.items():
         try:
@@ -319,37 +291,27 @@ def test_the_lock_is_closed_under_the_dependencies_of_what_it_pins() -> None:
         except importlib.metadata.PackageNotFoundError:
             continue
         checked += 1
-        for dependency in _requires(name, set()):
+        for dependency in lock._requires(name, set()):
             dependency_name = canonicalize_name(dependency.name)
-            assert dependency_name in pins, f"{name}=={version} needs {dependency}, not in the lock"
+            if dependency_name in lock.UNLOCKED:
+                continue
+            assert dependency_name in pins, f"{name}=={version} needs {dependency}, not in {file}"
             assert dependency.specifier.contains(pins[dependency_name], prereleases=True), (
-                f"{name}=={version} needs {dependency}; the lock pins {pins[dependency_name]}"
+                f"{name}=={version} needs {dependency}; {file} pins {pins[dependency_name]}"
             )
-    assert checked, "no pin of requirements.lock is installed here at its version: nothing was checked"
+    assert checked, f"no pin of {file} is installed here at its version: nothing was checked"
 
 
-def test_the_image_installs_the_lock_then_the_project_without_dependencies() -> None:
+def test_the_image_and_make_install_the_locks_by_hash_then_the_project_alone() -> None:
     dockerfile = (ROOT / "Dockerfile").read_text()
     assert "COPY requirements.lock" in dockerfile
-    assert "pip install --no-deps -r requirements.lock" in dockerfile
+    assert "pip install --require-hashes --no-deps -r requirements.lock" in dockerfile
     assert "pip install --no-deps ." in dockerfile and "pip check" in dockerfile
     assert re.search(r"pip install --no-deps --index-url \S+/whl/cpu torch==2\.13\.0\b", dockerfile)
     assert "ENV INTERPLAY_HOST=0.0.0.0" in dockerfile  # its CMD binds 0.0.0.0: the API checks keys
-
-
-def _lock_text() -> str:
-    header = (
-        "# The Docker image's runtime dependencies: `.[server,engine]` less torch (the Dockerfile\n"
-        "# installs torch==2.13.0 from the CPU index), pinned as installed in the venv the tests ran\n"
-        "# in. Regenerate after changing pyproject.toml or the venv:\n"
-        "#   .venv/bin/python -m tests.test_deploy > requirements.lock\n"
-        "# tests/test_deploy.py checks it against pyproject.toml's ranges and security floors.\n"
-    )
-    return header + "".join(f"{name}=={version}\n" for name, version in installed_closure().items())
-
-
-if __name__ == "__main__":
-    sys.stdout.write(_lock_text())
+    makefile = (ROOT / "Makefile").read_text()
+    assert "--require-hashes --no-deps -r requirements-dev.lock" in makefile
+    assert "--no-deps -e ." in makefile and "pip check" in makefile
 
 
 NGINX_TEMPLATE = ROOT / "deploy" / "nginx" / "interplay.conf.template"

@@ -1,0 +1,204 @@
+"""Issue 38's drills, as a hostile key would run them against a calm one (numbers in BENCHMARKS.md,
+"Tenancy drills").
+
+One private service (embedded Redis, one worker, one API process) with two keys, then:
+1. storage: key A submits 200 jobs carrying 64 KiB of metadata each; Redis's `used_memory` growth
+   (INFO memory, purged before and after) against the growth of A's charge (`GET /v1/usage`); then
+   A, at a small quota, is refused while B's submits still succeed (a second service, quota 2 MB);
+2. decode bomb: a progressive JPEG with 3000 scans (a 2048² picture's last scan repeated) is
+   refused, timed; while A uploads such files in a loop from 4 threads, B's small PNG uploads,
+   timed (p50 / p99);
+3. big bodies: a 20 MB forest.solve body (its type first) gets 413, timed; while A sends such
+   bodies in a loop from 4 threads, B's `/v1/health`, timed every 20 ms.
+Targets (the issue's acceptance): charge >= Redis's growth; the bomb refused in < 100 ms and B's
+upload p99 < 200 ms; the 413 without a parse and B's health p99 < 20 ms.
+
+Usage: python bench/tenancy_drill.py
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from tests.stack import Stack  # noqa: E402
+
+A = {"Authorization": "Bearer hostile-key"}
+B = {"Authorization": "Bearer calm-key"}
+KEYS = {"INTERPLAY_API_KEYS": "hostile:hostile-key,calm:calm-key", "INTERPLAY_LOG_LEVEL": "ERROR"}
+LIFTED = {"INTERPLAY_SUBMIT_BURST": "100000", "INTERPLAY_UPLOAD_BURST": "100000", "INTERPLAY_PREDICTOR": "0"}
+
+
+def summary(latencies: list[float]) -> dict[str, float]:
+    ordered = sorted(latencies)
+    return {
+        "samples": len(ordered),
+        "p50_ms": round(1000 * statistics.median(ordered), 1),
+        "p99_ms": round(1000 * ordered[int(0.99 * (len(ordered) - 1))], 1),
+        "max_ms": round(1000 * ordered[-1], 1),
+    }
+
+
+def many_scan_jpeg(side: int, scans: int) -> bytes:
+    picture = Image.effect_noise((side, side), 64).convert("L")
+    buffer = io.BytesIO()
+    picture.save(buffer, "JPEG", progressive=True, quality=80)
+    base = buffer.getvalue()
+    last = base.rfind(b"\xff\xda")
+    return base[:-2] + base[last:-2] * scans + b"\xff\xd9"
+
+
+def small_png() -> bytes:
+    picture = Image.new("L", (64, 64), 255)
+    picture.paste(0, (20, 20, 44, 44))
+    buffer = io.BytesIO()
+    picture.save(buffer, "PNG")
+    return buffer.getvalue()
+
+
+def storage(stack: Stack) -> dict[str, object]:
+    redis = stack.redis_client()
+    job = {"type": "debug.sleep", "input": {"seconds": 0.01, "steps": 1}, "metadata": {"note": "x" * 65500}}
+    with httpx.Client(base_url=stack.url, headers=A, timeout=30) as http:
+        redis.execute_command("MEMORY PURGE")
+        memory_before = int(redis.info("memory")["used_memory"])
+        charged_before = http.get("/v1/usage").json()["stored_bytes"]
+        for _ in range(200):
+            assert http.post("/v1/jobs", json=job).status_code == 202
+        time.sleep(3)  # the jobs run (events, outputs): charged as they are written
+        redis.execute_command("MEMORY PURGE")
+        gained = int(redis.info("memory")["used_memory"]) - memory_before
+        charged = http.get("/v1/usage").json()["stored_bytes"] - charged_before
+    return {
+        "redis_gained_bytes": gained,
+        "charged_bytes": charged,
+        "charge_over_gain": round(charged / gained, 3),
+    }
+
+
+def quota(stack: Stack) -> dict[str, object]:
+    job = {"type": "debug.sleep", "input": {"seconds": 0.01, "steps": 1}, "metadata": {"note": "x" * 65500}}
+    statuses: dict[str, dict[int, int]] = {"hostile": {}, "calm": {}}
+    with httpx.Client(base_url=stack.url, timeout=30) as http:
+        for _ in range(40):  # 40 × ~70 KB against a 2 MB quota: A is refused from about the 28th
+            code = http.post("/v1/jobs", json=job, headers=A).status_code
+            statuses["hostile"][code] = statuses["hostile"].get(code, 0) + 1
+        for _ in range(5):
+            code = http.post("/v1/jobs", json=job, headers=B).status_code
+            statuses["calm"][code] = statuses["calm"].get(code, 0) + 1
+    return statuses
+
+
+def hammer(stop: threading.Event, send: object, threads: int = 4) -> list[threading.Thread]:
+    def loop() -> None:
+        with httpx.Client(timeout=60) as http:
+            while not stop.is_set():
+                send(http)  # type: ignore[operator]
+
+    workers = [threading.Thread(target=loop, daemon=True) for _ in range(threads)]
+    for worker in workers:
+        worker.start()
+    return workers
+
+
+def decode_bomb(stack: Stack) -> dict[str, object]:
+    bomb = many_scan_jpeg(2048, 3000)
+    files = {"file": ("bomb.jpg", bomb, "image/jpeg")}
+    refusals = []
+    with httpx.Client(base_url=stack.url, headers=A, timeout=60) as http:
+        for _ in range(20):
+            started = time.perf_counter()
+            response = http.post("/v1/forests", files=files)
+            refusals.append(time.perf_counter() - started)
+            assert response.status_code == 422, response.text[:200]
+    stop = threading.Event()
+    threads = hammer(stop, lambda http: http.post(f"{stack.url}/v1/forests", files=files, headers=A))
+    calm, png = [], small_png()
+    try:
+        time.sleep(0.5)
+        with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
+            for _ in range(60):
+                started = time.perf_counter()
+                response = http.post("/v1/forests", files={"file": ("f.png", png, "image/png")})
+                calm.append(time.perf_counter() - started)
+                assert response.status_code == 201, response.text[:200]
+                forest_id = response.json()["id"]
+                http.delete(f"/v1/forests/{forest_id}")
+                time.sleep(0.05)
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join(60)
+    return {
+        "bomb_bytes": len(bomb),
+        "bomb_refused": summary(refusals),
+        "calm_png_upload_meanwhile": summary(calm),
+    }
+
+
+def big_bodies(stack: Stack) -> dict[str, object]:
+    body = b'{"type": "forest.solve", "input": {"forest": "' + b"x" * 20_000_000 + b'"}}'
+    headers = {**A, "Content-Type": "application/json"}
+    refusals = []
+    with httpx.Client(base_url=stack.url, timeout=60) as http:
+        for _ in range(10):
+            started = time.perf_counter()
+            response = http.post("/v1/jobs", content=body, headers=headers)
+            refusals.append(time.perf_counter() - started)
+            assert response.status_code == 413, response.text[:200]
+    stop = threading.Event()
+    threads = hammer(stop, lambda http: http.post(f"{stack.url}/v1/jobs", content=body, headers=headers))
+    health = []
+    try:
+        time.sleep(0.5)
+        with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
+            deadline = time.perf_counter() + 10
+            while time.perf_counter() < deadline:
+                started = time.perf_counter()
+                assert http.get("/v1/health").status_code == 200
+                health.append(time.perf_counter() - started)
+                time.sleep(0.02)
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join(60)
+    return {
+        "body_bytes": len(body),
+        "refused_413": summary(refusals),
+        "calm_health_meanwhile": summary(health),
+    }
+
+
+def main() -> int:
+    results: dict[str, object] = {}
+    stack = Stack(Path(tempfile.mkdtemp()), {**KEYS, **LIFTED}).start()
+    try:
+        results["storage"] = storage(stack)
+        results["decode_bomb"] = decode_bomb(stack)
+        results["big_bodies"] = big_bodies(stack)
+    finally:
+        stack.stop()
+    small = Stack(
+        Path(tempfile.mkdtemp()), {**KEYS, **LIFTED, "INTERPLAY_MAX_STORED_BYTES": "2000000"}
+    ).start()
+    try:
+        results["quota_statuses"] = quota(small)
+    finally:
+        small.stop()
+    print(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
