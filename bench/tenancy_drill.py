@@ -5,7 +5,7 @@ One private service (embedded Redis, one worker, one API process) with two keys,
 1. storage: key A submits 200 jobs carrying 64 KiB of metadata each; Redis's `used_memory` growth
    (INFO memory, purged before and after) against the growth of A's charge (`GET /v1/usage`); then
    A, at a small quota, is refused while B's submits still succeed (a second service, quota 2 MB);
-2. decode bomb: a progressive JPEG with 3000 scans (a 2048² picture's last scan repeated) is
+2. decode bomb: a progressive JPEG with 3000 scans (a 4096² picture's last scan repeated) is
    refused, timed; while A uploads such files in a loop from 4 threads, B's small PNG uploads,
    timed (p50 / p99);
 3. big bodies: a 20 MB forest.solve body (its type first) gets 413, timed; while A sends such
@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import io
 import json
+import multiprocessing
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 from PIL import Image
@@ -51,7 +52,7 @@ def summary(latencies: list[float]) -> dict[str, float]:
 
 
 def many_scan_jpeg(side: int, scans: int) -> bytes:
-    picture = Image.effect_noise((side, side), 64).convert("L")
+    picture = Image.new("L", (side, side), 128)  # flat: each repeated scan is ~35 bytes
     buffer = io.BytesIO()
     picture.save(buffer, "JPEG", progressive=True, quality=80)
     base = buffer.getvalue()
@@ -69,7 +70,11 @@ def small_png() -> bytes:
 
 def storage(stack: Stack) -> dict[str, object]:
     redis = stack.redis_client()
-    job = {"type": "debug.sleep", "input": {"seconds": 0.01, "steps": 1}, "metadata": {"note": "x" * 65500}}
+    job = {
+        "type": "matrix.solve",
+        "input": {"payoff": [[1.0, -1.0], [-1.0, 1.0]]},
+        "metadata": {"note": "x" * 65500},
+    }
     with httpx.Client(base_url=stack.url, headers=A, timeout=30) as http:
         redis.execute_command("MEMORY PURGE")
         memory_before = int(redis.info("memory")["used_memory"])
@@ -88,7 +93,11 @@ def storage(stack: Stack) -> dict[str, object]:
 
 
 def quota(stack: Stack) -> dict[str, object]:
-    job = {"type": "debug.sleep", "input": {"seconds": 0.01, "steps": 1}, "metadata": {"note": "x" * 65500}}
+    job = {
+        "type": "matrix.solve",
+        "input": {"payoff": [[1.0, -1.0], [-1.0, 1.0]]},
+        "metadata": {"note": "x" * 65500},
+    }
     statuses: dict[str, dict[int, int]] = {"hostile": {}, "calm": {}}
     with httpx.Client(base_url=stack.url, timeout=30) as http:
         for _ in range(40):  # 40 × ~70 KB against a 2 MB quota: A is refused from about the 28th
@@ -100,20 +109,40 @@ def quota(stack: Stack) -> dict[str, object]:
     return statuses
 
 
-def hammer(stop: threading.Event, send: object, threads: int = 4) -> list[threading.Thread]:
-    def loop() -> None:
-        with httpx.Client(timeout=60) as http:
-            while not stop.is_set():
-                send(http)  # type: ignore[operator]
+def _hammer_loop(url: str, what: str, stop: Any, sent: Any) -> None:
+    """Key A's flood, in a process of its own (so the client's own work does not slow the calm
+    key's measurements in this one): bomb uploads or 20 MB submits until `stop` is set."""
+    if what == "bomb":
+        files = {"file": ("bomb.jpg", many_scan_jpeg(4096, 3000), "image/jpeg")}
+        send = lambda http: http.post(f"{url}/v1/forests", files=files, headers=A)  # noqa: E731
+    else:
+        body, headers = big_body(), {**A, "Content-Type": "application/json"}
+        send = lambda http: http.post(f"{url}/v1/jobs", content=body, headers=headers)  # noqa: E731
+    with httpx.Client(timeout=60) as http:
+        while not stop.is_set():
+            try:
+                send(http)
+                with sent.get_lock():
+                    sent.value += 1
+            except httpx.HTTPError:  # the server closed a refused upload mid-send: go on
+                pass
 
-    workers = [threading.Thread(target=loop, daemon=True) for _ in range(threads)]
+
+def hammer(url: str, what: str, processes: int = 4) -> tuple[Any, list[Any], Any]:
+    context = multiprocessing.get_context("spawn")
+    stop, sent = context.Event(), context.Value("i", 0)
+    workers = [context.Process(target=_hammer_loop, args=(url, what, stop, sent)) for _ in range(processes)]
     for worker in workers:
         worker.start()
-    return workers
+    return stop, workers, sent
+
+
+def big_body() -> bytes:
+    return b'{"type": "forest.solve", "input": {"forest": "' + b"x" * 20_000_000 + b'"}}'
 
 
 def decode_bomb(stack: Stack) -> dict[str, object]:
-    bomb = many_scan_jpeg(2048, 3000)
+    bomb = many_scan_jpeg(4096, 3000)
     files = {"file": ("bomb.jpg", bomb, "image/jpeg")}
     refusals = []
     with httpx.Client(base_url=stack.url, headers=A, timeout=60) as http:
@@ -121,34 +150,41 @@ def decode_bomb(stack: Stack) -> dict[str, object]:
             started = time.perf_counter()
             response = http.post("/v1/forests", files=files)
             refusals.append(time.perf_counter() - started)
-            assert response.status_code == 422, response.text[:200]
-    stop = threading.Event()
-    threads = hammer(stop, lambda http: http.post(f"{stack.url}/v1/forests", files=files, headers=A))
-    calm, png = [], small_png()
-    try:
-        time.sleep(0.5)
+            assert response.status_code == 422 and "scans" in response.text, response.text[:200]
+    png = small_png()
+
+    def calm_uploads(count: int) -> list[float]:
+        latencies = []
         with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
-            for _ in range(60):
+            for _ in range(count):
                 started = time.perf_counter()
                 response = http.post("/v1/forests", files={"file": ("f.png", png, "image/png")})
-                calm.append(time.perf_counter() - started)
+                latencies.append(time.perf_counter() - started)
                 assert response.status_code == 201, response.text[:200]
-                forest_id = response.json()["id"]
-                http.delete(f"/v1/forests/{forest_id}")
+                http.delete(f"/v1/forests/{response.json()['id']}")
                 time.sleep(0.05)
+        return latencies
+
+    alone = calm_uploads(30)
+    stop, workers, sent = hammer(stack.url, "bomb")
+    try:
+        time.sleep(3)  # the processes start and flood
+        calm = calm_uploads(60)
     finally:
         stop.set()
-        for thread in threads:
-            thread.join(60)
+        for worker in workers:
+            worker.join(60)
     return {
         "bomb_bytes": len(bomb),
         "bomb_refused": summary(refusals),
+        "calm_png_upload_alone": summary(alone),
         "calm_png_upload_meanwhile": summary(calm),
+        "bombs_sent_meanwhile": sent.value,
     }
 
 
 def big_bodies(stack: Stack) -> dict[str, object]:
-    body = b'{"type": "forest.solve", "input": {"forest": "' + b"x" * 20_000_000 + b'"}}'
+    body = big_body()
     headers = {**A, "Content-Type": "application/json"}
     refusals = []
     with httpx.Client(base_url=stack.url, timeout=60) as http:
@@ -157,26 +193,33 @@ def big_bodies(stack: Stack) -> dict[str, object]:
             response = http.post("/v1/jobs", content=body, headers=headers)
             refusals.append(time.perf_counter() - started)
             assert response.status_code == 413, response.text[:200]
-    stop = threading.Event()
-    threads = hammer(stop, lambda http: http.post(f"{stack.url}/v1/jobs", content=body, headers=headers))
-    health = []
-    try:
-        time.sleep(0.5)
+
+    def calm_health(seconds: float) -> list[float]:
+        latencies = []
         with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
-            deadline = time.perf_counter() + 10
+            deadline = time.perf_counter() + seconds
             while time.perf_counter() < deadline:
                 started = time.perf_counter()
                 assert http.get("/v1/health").status_code == 200
-                health.append(time.perf_counter() - started)
+                latencies.append(time.perf_counter() - started)
                 time.sleep(0.02)
+        return latencies
+
+    alone = calm_health(5)
+    stop, workers, sent = hammer(stack.url, "big")
+    try:
+        time.sleep(3)
+        health = calm_health(10)
     finally:
         stop.set()
-        for thread in threads:
-            thread.join(60)
+        for worker in workers:
+            worker.join(60)
     return {
         "body_bytes": len(body),
         "refused_413": summary(refusals),
+        "calm_health_alone": summary(alone),
         "calm_health_meanwhile": summary(health),
+        "bodies_sent_meanwhile": sent.value,
     }
 
 
