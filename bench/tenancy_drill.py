@@ -9,11 +9,13 @@ One private service (embedded Redis, one worker, one API process) with two keys,
    refused, timed; while A uploads such files in a loop from 4 threads, B's small PNG uploads,
    timed (p50 / p99);
 3. big bodies: a 20 MB forest.solve body (its type first) gets 413, timed; while A sends such
-   bodies in a loop from 4 threads, B's `/v1/health`, timed every 20 ms.
+   bodies in a loop from 4 processes, B's `/v1/health`, timed every 20 ms;
+4. big valid submits: while A submits 14 MB 1000 × 1000 matrix games back to back from 2
+   processes (each canceled at once), B's `/v1/health`, timed every 20 ms.
 Targets (the issue's acceptance): charge >= Redis's growth; the bomb refused in < 100 ms and B's
 upload p99 < 200 ms; the 413 without a parse and B's health p99 < 20 ms.
 
-Usage: python bench/tenancy_drill.py
+Usage: python bench/tenancy_drill.py [storage decode_bomb big_bodies big_submits quota]  (all by default)
 """
 
 from __future__ import annotations
@@ -115,9 +117,17 @@ def _hammer_loop(url: str, what: str, stop: Any, sent: Any) -> None:
     if what == "bomb":
         files = {"file": ("bomb.jpg", many_scan_jpeg(4096, 3000), "image/jpeg")}
         send = lambda http: http.post(f"{url}/v1/forests", files=files, headers=A)  # noqa: E731
-    else:
+    elif what == "big":
         body, headers = big_body(), {**A, "Content-Type": "application/json"}
         send = lambda http: http.post(f"{url}/v1/jobs", content=body, headers=headers)  # noqa: E731
+    else:  # legit: valid 1000 × 1000 matrix games, canceled at once (the workers stay free)
+        body, headers = matrix_body(), {**A, "Content-Type": "application/json"}
+
+        def send(http: httpx.Client) -> None:
+            created = http.post(f"{url}/v1/jobs", content=body, headers=headers)
+            if created.status_code == 202:
+                http.post(f"{url}/v1/jobs/{created.json()['id']}/cancel", headers=A)
+
     with httpx.Client(timeout=60) as http:
         while not stop.is_set():
             try:
@@ -135,6 +145,11 @@ def hammer(url: str, what: str, processes: int = 4) -> tuple[Any, list[Any], Any
     for worker in workers:
         worker.start()
     return stop, workers, sent
+
+
+def matrix_body() -> bytes:
+    payoff = [[(-1) ** (i + j) * 1.2345678901234 * ((i * j) % 7) for j in range(1000)] for i in range(1000)]
+    return json.dumps({"type": "matrix.solve", "input": {"payoff": payoff}}).encode()
 
 
 def big_body() -> bytes:
@@ -223,6 +238,38 @@ def big_bodies(stack: Stack) -> dict[str, object]:
     }
 
 
+def big_submits(stack: Stack) -> dict[str, object]:
+    """Valid 14 MB submits back to back from 2 processes: read in the parser's process, not the loop."""
+    health_alone = []
+    with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
+        for _ in range(100):
+            started = time.perf_counter()
+            assert http.get("/v1/health").status_code == 200
+            health_alone.append(time.perf_counter() - started)
+            time.sleep(0.02)
+    stop, workers, sent = hammer(stack.url, "matrix", processes=2)
+    health = []
+    try:
+        time.sleep(5)
+        with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
+            deadline = time.perf_counter() + 15
+            while time.perf_counter() < deadline:
+                started = time.perf_counter()
+                assert http.get("/v1/health").status_code == 200
+                health.append(time.perf_counter() - started)
+                time.sleep(0.02)
+    finally:
+        stop.set()
+        for worker in workers:
+            worker.join(120)
+    return {
+        "body_bytes": len(matrix_body()),
+        "calm_health_alone": summary(health_alone),
+        "calm_health_meanwhile": summary(health),
+        "submits_meanwhile": sent.value,
+    }
+
+
 def main() -> int:
     results: dict[str, object] = {}
     stack = Stack(Path(tempfile.mkdtemp()), {**KEYS, **LIFTED}).start()
@@ -230,6 +277,7 @@ def main() -> int:
         results["storage"] = storage(stack)
         results["decode_bomb"] = decode_bomb(stack)
         results["big_bodies"] = big_bodies(stack)
+        results["big_submits"] = big_submits(stack)
     finally:
         stack.stop()
     small = Stack(

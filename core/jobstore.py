@@ -189,6 +189,24 @@ def decode_job(
     )
 
 
+def splice_job_json(
+    raw: Mapping[Any, Any], input_json: bytes | None, output_json: bytes | None, base_url: str = "/v1"
+) -> bytes:
+    """The job as the API serves it, from its status hash with its input and output spliced in as
+    stored: a job of many MB is never parsed and re-serialised (what the stored JSON holds was
+    validated at submit and at finish)."""
+    head = decode_summary(raw, base_url).model_dump_json().encode()
+    input_part = input_json or _raw_field(raw, "input") or b"{}"
+    output_part = output_json or _raw_field(raw, "output") or b"null"
+    return head[:-1] + b',"input":' + input_part + b',"output":' + output_part + b"}"
+
+
+def _raw_field(raw: Mapping[Any, Any], name: str) -> bytes | None:
+    """A field of a status hash as Redis returns it (bytes keys) or as written (str keys)."""
+    value = raw.get(name.encode(), raw.get(name))
+    return value.encode() if isinstance(value, str) else value
+
+
 def decode_events(raw_events: list[bytes | str], first_seq: int) -> list[Event]:
     return [Event(seq=first_seq + offset, **json.loads(raw)) for offset, raw in enumerate(raw_events)]
 

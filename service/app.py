@@ -31,6 +31,7 @@ from service.problems import install_handlers
 from service.queue import TaskMessages
 from service.routes import docs, forests, jobs, models, page, predictions, system
 from service.store import ForestStore, JobStore, SubmitLimits
+from service.submit import SubmitParser
 
 log = logging.getLogger(__name__)
 
@@ -64,12 +65,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.store = JobStore(client)
         app.state.forests = ForestStore(client)
         app.state.messages = TaskMessages(settings, settings.redis_url)
+        app.state.submit_parser = SubmitParser(settings.debug_jobs)
         sweeper = asyncio.create_task(_sweep_forever(app.state.store, settings))
         log.info("api started", extra={"version": __version__})
         try:
             yield
         finally:
             sweeper.cancel()
+            app.state.submit_parser.close()
             await client.aclose()
             await app.state.prediction_redis.aclose()
 

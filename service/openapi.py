@@ -25,6 +25,7 @@ from core import modelstore
 from core.config import Settings
 from schemas.forests import ForestCreate
 from schemas.job_types import JobTypeSpec, offered_job_types
+from schemas.jobs import JobCreate
 from schemas.problems import PROBLEM_CONTENT_TYPE, Problem
 
 REF_PREFIX = "#/components/schemas/"
@@ -218,8 +219,10 @@ def build_openapi(app: FastAPI, settings: Settings) -> dict[str, Any]:
     )
     specs = offered_job_types(settings.debug_jobs)
     components = document.setdefault("components", {}).setdefault("schemas", {})
-    # Bodies the routes parse themselves: the JSON forest upload, and each job type's input.
-    _add_components(components, _json_schemas([Problem, ForestCreate, *(spec.input_model for spec in specs)]))
+    # Bodies the routes parse themselves: the JSON forest upload, the submit and each type's input.
+    parsed_by_routes: list[type[BaseModel]] = [Problem, ForestCreate, JobCreate]
+    parsed_by_routes += [spec.input_model for spec in specs]
+    _add_components(components, _json_schemas(parsed_by_routes))
     if "JobCreate" in components:
         components.update(_job_create_schemas(components["JobCreate"], specs))
     _reserve_shipped_model_names(components)

@@ -101,15 +101,16 @@ class JobStore:
         self,
         job_id: str,
         job_type: str,
-        input_: dict[str, Any],
+        input_: dict[str, Any] | str,
         metadata: dict[str, Any] | None,
         owner: str,
         queue: str,
         message: str,
         limits: SubmitLimits,
         idempotency: tuple[str, str] | None = None,
-    ) -> tuple[Job, dict[str, str] | None]:
-        """Write the job and enqueue its message atomically, within the owner's limits.
+    ) -> tuple[dict[str, str], dict[str, str] | None]:
+        """Write the job (`input_`: its input, or that input's JSON as it is stored) and enqueue its
+        message atomically, within the owner's limits; the job's status hash as written.
 
         With `idempotency=(key, body_hash)`, a key seen before writes nothing and returns the
         earlier claim `{"job_id", "body_hash"}` instead. Past the owner's submit rate or its cap on
@@ -119,7 +120,7 @@ class JobStore:
         fields = js.new_job_fields(job_id, job_type, metadata, owner, member, limits.retention_s)
         claim_key = js.idempotency_key(owner, idempotency[0]) if idempotency else ""
         claim = js.dumps({"job_id": job_id, "body_hash": idempotency[1]}) if idempotency else ""
-        input_json = js.dumps(input_)
+        input_json = input_ if isinstance(input_, str) else js.dumps(input_)
         flat = [item for pair in fields.items() for item in pair]
         outcome, detail = await self._create(
             keys=[
@@ -152,14 +153,14 @@ class JobStore:
         )
         outcome = _text(outcome)
         if outcome == "exists":
-            return js.decode_job(fields, input_json), json.loads(detail)
+            return fields, json.loads(detail)
         if outcome == "rate":
             raise QuotaExceededError("rate", float(_text(detail)))
         if outcome == "active":
             raise QuotaExceededError("active", None)
         if outcome == "storage":
             raise QuotaExceededError("storage", None)
-        return js.decode_job(fields, input_json), None
+        return fields, None
 
     async def check_submit(self, owner: str, limits: SubmitLimits) -> None:
         """Raise `QuotaExceededError` if the owner's next submit would be refused (nothing written;
@@ -207,10 +208,7 @@ class JobStore:
         if read is None:
             return None
         raw, input_json, output_json = read
-        head = js.decode_summary(raw).model_dump_json().encode()
-        input_part = input_json or raw.get(b"input") or b"{}"
-        output_part = output_json or raw.get(b"output") or b"null"
-        return head[:-1] + b',"input":' + input_part + b',"output":' + output_part + b"}"
+        return js.splice_job_json(raw, input_json, output_json)
 
     async def status(self, job_id: str, owner: str) -> str | None:
         """The job's status alone (what a waiting request polls: a few bytes, not the job)."""

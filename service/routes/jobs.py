@@ -7,8 +7,6 @@ checks read from the job type's spec (`schemas/job_types.py`), never from input 
 from __future__ import annotations
 
 import asyncio
-import functools
-import hashlib
 import json
 import logging
 import re
@@ -19,20 +17,20 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Path, Query, Request, Response
 from fastapi.responses import StreamingResponse
-from pydantic import BaseModel, TypeAdapter, ValidationError, create_model
 from redis.exceptions import RedisError
 
+from core import jobstore as js
 from core import modelstore
 from core.config import Settings
 from core.logs import job_context
-from schemas.job_types import JobTypeSpec, ModelRef, input_field_set, input_value, offered_job_types
-from schemas.jobs import FINISHED_STATUSES, Event, Job, JobCreate, JobList, JobStatus
+from schemas.job_types import JobTypeSpec, ModelRef, offered_job_types
+from schemas.jobs import FINISHED_STATUSES, Event, Job, JobList, JobStatus
 from schemas.problems import FieldError
 from schemas.trajectories import ModelInfo
 from service.deps import ForestStoreDep, JsonBody, MessagesDep, OwnerDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
 from service.middleware import PREFER_WAIT_PATTERN
-from service.problems import ProblemError, problem_responses, quota_problem, validation_problem
+from service.problems import ProblemError, problem_responses, quota_problem
 from service.routes.models import find_model, trained_count
 from service.store import (
     CURSOR_PATTERN,
@@ -42,6 +40,7 @@ from service.store import (
     QuotaExceededError,
     SubmitLimits,
 )
+from service.submit import ParsedSubmit
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], route_class=FastJSONRoute)
@@ -65,15 +64,6 @@ def _job_type(name: str, settings: Settings) -> JobTypeSpec:
             errors=[FieldError(pointer="/type", message=f"must be one of: {known}")],
         )
     return spec
-
-
-@functools.cache
-def _strict_input(spec: JobTypeSpec) -> TypeAdapter[Any]:
-    """Reads `input` of a job's JSON body as `spec`'s input model, strictly: JSON's own types only
-    (no "5" or true for a number), so what the OpenAPI document calls invalid is refused. Read from
-    the JSON text, where arrays may be tuples and NaN literals still fail as not finite."""
-    body = create_model(f"{spec.input_model.__name__}Body", input=(spec.input_model, ...))
-    return TypeAdapter(body)
 
 
 def _wait_seconds(prefer: str | None) -> float:
@@ -104,19 +94,28 @@ async def _job_response(store: JobStore, job_id: str, owner: str, **extra: Any) 
     return Response(content, media_type="application/json", **extra)
 
 
+SUBMIT_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/JobCreate"}}},
+    }
+}
+"""the body `service.submit` reads itself (once, in a process of its own when it is big)"""
+
+
 @router.post(
     "",
     operation_id="jobs-create",
     status_code=202,
     response_model=Job,
     dependencies=[JsonBody],
+    openapi_extra=SUBMIT_BODY,
     responses={
         200: {"model": Job, "description": "The job finished within the `Prefer: wait` time."},
         **problem_responses(400, 401, 409, 413, 415, 422, 429, 503),
     },
 )
 async def create_job(
-    body: JobCreate,
     request: Request,
     store: StoreDep,
     messages: MessagesDep,
@@ -131,37 +130,20 @@ async def create_job(
     ] = None,
 ) -> Response:
     """Create a job; it is queued at once and run by the next free worker."""
-    spec = _job_type(body.type, settings)
-    raw = await request.body()
-    if len(raw) > spec.max_input_bytes:
-        raise ProblemError(
-            413,
-            f"a {spec.name} request is at most {spec.max_input_bytes} bytes; this one has {len(raw)}",
-            code="body_too_large",
-        )
-    try:
-        validated: BaseModel = _strict_input(spec).validate_json(raw, strict=True).input
-    except ValidationError as error:
-        raise validation_problem(error, ()) from error
-    await _check_forests(validated, spec, forests, owner)
-    await _check_model_names(validated, spec, store, owner, settings.max_models)
+    submit = await request.app.state.submit_parser.parse(await request.body())
+    spec = _job_type(submit.job_type, settings)
+    await _check_forests(submit, forests, owner)
+    await _check_model_names(submit, spec, store, owner, settings.max_models)
     job_id = str(uuid.uuid4())
-    input_ = validated.model_dump(mode="json")
-    idempotency = None
-    if idempotency_key is not None:
-        # The validated input with sorted keys: the same request re-serialised (key order,
-        # spacing, 1 for 1.0) hashes the same.
-        canonical = {"type": spec.name, "input": input_, "metadata": body.metadata}
-        body_hash = hashlib.sha256(json.dumps(canonical, sort_keys=True).encode()).hexdigest()
-        idempotency = (idempotency_key, body_hash)
+    idempotency = (idempotency_key, submit.body_hash) if idempotency_key is not None else None
     with job_context(job_id):
         message = messages.build(spec, job_id)
         try:
-            job, earlier = await store.create(
+            fields, earlier = await store.create(
                 job_id,
                 spec.name,
-                input_,
-                body.metadata,
+                submit.input_json,
+                submit.metadata,
                 owner,
                 messages.queue,
                 message,
@@ -180,19 +162,20 @@ async def create_job(
                 code="idempotency_key_reused",
                 errors=[FieldError(pointer="", message="body differs from the first use")],
             )
-        existing = await store.get(earlier["job_id"], owner)
+        existing = await store.get_json(earlier["job_id"], owner)
         if existing is None:
             raise ProblemError(
                 409, "this Idempotency-Key belongs to a job that was deleted", code="idempotency_job_deleted"
             )
-        job = existing
-    return await _respond(store, job, owner, _wait_seconds(prefer))
+        return await _respond(store, earlier["job_id"], owner, existing, _wait_seconds(prefer))
+    created = js.splice_job_json(fields, submit.input_json.encode(), None)
+    return await _respond(store, job_id, owner, created, _wait_seconds(prefer))
 
 
-async def _check_forests(validated: BaseModel, spec: JobTypeSpec, forests: ForestStore, owner: str) -> None:
+async def _check_forests(submit: ParsedSubmit, forests: ForestStore, owner: str) -> None:
     """The forest ids the input names must exist and be the caller's (else the job would fail on a
     worker); coverage jobs may carry their forest inline instead, which is not an id."""
-    for where, forest_id in spec.forest_ids(validated):
+    for where, forest_id in submit.forest_ids:
         if not await forests.exists(forest_id, owner):
             message = f"no forest {forest_id!r}: upload one with POST /v1/forests"
             raise ProblemError(
@@ -206,14 +189,14 @@ def _model_problem(field: str, message: str, code: str) -> ProblemError:
 
 
 async def _check_model_names(
-    validated: BaseModel, spec: JobTypeSpec, store: JobStore, owner: str, max_models: int
+    submit: ParsedSubmit, spec: JobTypeSpec, store: JobStore, owner: str, max_models: int
 ) -> None:
     """The model names of an input (`spec.registers_model`, `spec.model_refs`), checked at submit:
     a training job may not take a shipped model's name, nor register a model past the key's quota
     (retraining one of its own replaces it); a model a job starts from, evaluates or answers with
     must be one the caller may use, of the right kind, and a forest policy must fit the request."""
     field = spec.registers_model
-    name = input_value(validated, field) if field is not None else None
+    name = submit.value(field) if field is not None else None
     if field is not None and name is not None:
         if name in modelstore.shipped_models() or name == "cvm":
             message = f"{name!r} is a shipped model's name; pick another"
@@ -229,7 +212,7 @@ async def _check_model_names(
                 errors=[FieldError(pointer=f"/input/{field}", message="a new model past the quota")],
             )
     for ref in spec.model_refs:
-        model_name = input_value(validated, ref.field)
+        model_name = submit.value(ref.field)
         if model_name is None or model_name in ref.builtin:
             continue
         info = await find_model(store.redis, model_name, owner)
@@ -243,26 +226,26 @@ async def _check_model_names(
             message = f"{model_name!r} is a {info.kind} model, not {wanted}"
             raise _model_problem(ref.field, message, "model_kind")
         if policy:
-            _check_policy_fits(validated, info, ref)
+            _check_policy_fits(submit, info, ref)
 
 
-def _check_policy_fits(validated: BaseModel, info: ModelInfo, ref: ModelRef) -> None:
+def _check_policy_fits(submit: ParsedSubmit, info: ModelInfo, ref: ModelRef) -> None:
     """A forest policy answers, and goes on training for, only the game it was trained for."""
     for field in ("guards", "lumberjacks"):
         trained = getattr(info, field)
-        if trained != input_value(validated, field):
+        if trained != submit.value(field):
             message = (
                 f"{info.name!r} was trained for {field} = {trained}; set {field} to {trained} or pick another"
             )
             raise _model_problem(field, message, "policy_mismatch")
     for constant, trained_value in (info.game or {}).items():
-        asked = input_value(validated, f"params.{constant}")
+        asked = submit.value(f"params.{constant}")
         if asked is not None and abs(asked - trained_value) > 1e-9 * max(1.0, abs(trained_value)):
             message = f"{info.name!r} was trained for params.{constant} = {trained_value:g}, not {asked:g}"
             raise _model_problem(f"params.{constant}", message, "policy_mismatch")
-    if ref.pool_field is not None and input_field_set(validated, ref.pool_field):
+    if ref.pool_field is not None and ref.pool_field in submit.given:
         # init_model's net brings its pooling; a pool asked for that it lacks would be ignored
-        trained_pool, asked_pool = info.config.get("pool"), input_value(validated, ref.pool_field)
+        trained_pool, asked_pool = info.config.get("pool"), submit.value(ref.pool_field)
         if trained_pool is not None and asked_pool != trained_pool:
             message = (
                 f"{info.name!r}'s net pools by {trained_pool}, and training goes on with its net: "
@@ -271,29 +254,38 @@ def _check_policy_fits(validated: BaseModel, info: ModelInfo, ref: ModelRef) -> 
             raise _model_problem(ref.pool_field, message, "policy_mismatch")
 
 
-async def _respond(store: JobStore, job: Job, owner: str, wait_s: float) -> Response:
-    headers = {"Location": job.urls["self"]}
-    status: str = job.status
+async def _respond(store: JobStore, job_id: str, owner: str, job_json: bytes, wait_s: float) -> Response:
+    """A submit's answer: the job as it is now (`job_json`, stored JSON spliced, never re-parsed),
+    or after waiting up to `wait_s` for it to finish."""
+    headers = {"Location": f"/v1/jobs/{job_id}"}
+    status = _status_of(job_json)
     if wait_s > 0:
-        status = await _wait_until_finished(store, job.id, owner, status, wait_s)
+        waited = await _wait_until_finished(store, job_id, owner, status, wait_s)
         headers["Preference-Applied"] = f"wait={wait_s:g}"
-        if status != job.status:
+        if waited != status:
             try:
                 return await _job_response(
                     store,
-                    job.id,
+                    job_id,
                     owner,
-                    status_code=200 if status in FINISHED_STATUSES else 202,
+                    status_code=200 if waited in FINISHED_STATUSES else 202,
                     headers=headers,
                 )
             except RedisError:
                 pass  # queued already: answer 202 with what we know, never 503
     return Response(
-        job.model_dump_json().encode(),
-        status_code=200 if status in FINISHED_STATUSES and status == job.status else 202,
+        job_json,
+        status_code=200 if status in FINISHED_STATUSES else 202,
         media_type="application/json",
         headers=headers,
     )
+
+
+def _status_of(job_json: bytes) -> str:
+    """The status of a job's JSON as `JobStore` serves it (its head comes first, so the search never
+    reaches the input)."""
+    match = re.search(rb'"status":"([a-z]+)"', job_json[:4096])
+    return match.group(1).decode() if match else "queued"
 
 
 @router.get("", operation_id="jobs-list", response_model=JobList, responses=problem_responses(401, 422, 503))

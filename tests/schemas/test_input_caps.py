@@ -1,7 +1,7 @@
 """Sizes that drive a worker's memory or time are capped at validation: custom trajectory rows
 (rows, agents, frames, their grid, agents in a frame), FQA's pair tensors, and the wall-clock
 budgets that had no bound. A 422 at submit names the field (`/input/data/rows`), as the API reads
-inputs with the same models (service/routes/jobs.py `_strict_input`)."""
+inputs with the same models (service/submit.py `parse_submit`)."""
 
 from __future__ import annotations
 
@@ -25,8 +25,7 @@ from schemas.trajectories import (
     MAX_WINDOW_AGENTS,
     TrajectoryTrainInput,
 )
-from service.problems import field_errors
-from service.routes.jobs import _strict_input
+from service.submit import Refusal, parse_submit
 
 
 def train(rows: Any, **extra: Any) -> dict[str, Any]:
@@ -35,11 +34,11 @@ def train(rows: Any, **extra: Any) -> dict[str, Any]:
 
 def refusal(input_: dict[str, Any], job_type: str = "trajectory.train") -> tuple[str, str]:
     """(JSON pointer, message) of the one error submitting `input_` gets, read as the API reads it."""
-    body = json.dumps({"input": input_})
-    with pytest.raises(ValidationError) as error:
-        _strict_input(JOB_TYPES[job_type]).validate_json(body, strict=True)
-    (only,) = field_errors(error.value.errors(include_url=False))
-    return only.pointer, only.message
+    body = json.dumps({"type": job_type, "input": input_}).encode()
+    refused = parse_submit(body, debug_jobs=False)
+    assert isinstance(refused, Refusal) and refused.status == 422, refused
+    (only,) = refused.errors
+    return only["pointer"], only["message"]
 
 
 def text(rows: Sequence[Sequence[float]]) -> str:

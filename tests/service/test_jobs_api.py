@@ -260,3 +260,27 @@ def test_events_stream_live_and_resume_from_the_last_id(stack: Stack) -> None:
     assert [m[1] for m in resumed] == [logged[-1]["type"], "end"]
     missing = httpx.get(f"{stack.url}/v1/jobs/{uuid.uuid4()}/events/stream")
     assert missing.status_code == 404
+
+
+def test_a_big_submit_is_read_apart_once_and_stored_and_refused_as_a_small_one_is(stack: Stack) -> None:
+    """Bodies over 1 MiB are read in the parser's process (service/submit.py): the job's input comes
+    back exactly; an invalid entry deep in the matrix and a truncated body get the same answers
+    (422 naming the entry, 400) as a small body would."""
+    rng = np.random.default_rng(7)
+    payoff = rng.uniform(-1, 1, (600, 600)).round(9).tolist()
+    body = json.dumps({"input": {"payoff": payoff}, "type": "matrix.solve"}).encode()  # type last
+    assert len(body) > 1024 * 1024
+    headers = {"Content-Type": "application/json"}
+    created = httpx.post(f"{stack.url}/v1/jobs", content=body, headers=headers, timeout=60)
+    assert created.status_code == 202, created.text[:300]
+    assert created.json()["input"]["payoff"] == payoff
+    job_id = created.json()["id"]
+    assert httpx.get(f"{stack.url}/v1/jobs/{job_id}").json()["input"]["payoff"] == payoff
+    httpx.post(f"{stack.url}/v1/jobs/{job_id}/cancel")
+    payoff[599][599] = "0.5"  # a string where a number goes: strict, as for small bodies
+    bad = json.dumps({"type": "matrix.solve", "input": {"payoff": payoff}}).encode()
+    refused = httpx.post(f"{stack.url}/v1/jobs", content=bad, headers=headers, timeout=60)
+    assert refused.status_code == 422, refused.text[:300]
+    assert [e["pointer"] for e in refused.json()["errors"]] == ["/input/payoff/599/599"]
+    truncated = httpx.post(f"{stack.url}/v1/jobs", content=body[:-10], headers=headers, timeout=60)
+    assert truncated.status_code == 400 and truncated.json()["code"] == "malformed_json", truncated.text[:300]

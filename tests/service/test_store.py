@@ -66,10 +66,10 @@ def test_create_enqueues_exactly_one_message_and_honours_idempotency(tmp_path: P
         again, earlier = await store.create(
             _id(2), "matrix.solve", {}, None, "o", "q", "m2", ROOMY, ("key", "hash")
         )
-        assert earlier == {"job_id": job.id, "body_hash": "hash"}
+        assert earlier == {"job_id": job["id"], "body_hash": "hash"}
         assert await client.llen("q") == 1  # nothing written the second time
-        assert await store.get(again.id, "o") is None
-        assert await store.get(job.id, "someone else") is None
+        assert await store.get(again["id"], "o") is None
+        assert await store.get(job["id"], "someone else") is None
 
     run_with_store(tmp_path, scenario)
 
