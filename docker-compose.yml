@@ -25,15 +25,16 @@ services:
     image: redis:7.4.2-alpine
     secrets:
       - redis_password
-    # The password goes from the secret file into a users file only Redis reads (printf and read are
-    # the shell's own: it is on no command line); the default user is off, and the app's user may
-    # run what the app runs, no admin or dangerous command (deploy/redis/interplay.acl).
+    # The password goes from the secret file into a users file only Redis reads (printf is the
+    # shell's own: it is on no command line; a final newline or CR in the file is dropped); the
+    # default user is off, and the app's user may run what the app runs, no admin or dangerous
+    # command (deploy/redis/interplay.acl).
     command:
       - sh
       - -c
       - >-
         umask 077 &&
-        read -r password < /run/secrets/redis_password &&
+        password=$$(tr -d '\r\n' < /run/secrets/redis_password) &&
         printf 'user default off\nuser interplay %s >%s\n' "$$(cat /etc/interplay/interplay.acl)" "$$password"
         > /tmp/users.acl && chown redis /tmp/users.acl &&
         exec docker-entrypoint.sh redis-server
@@ -50,7 +51,7 @@ services:
       - ./deploy/redis/interplay.acl:/etc/interplay/interplay.acl:ro
     healthcheck:
       # PONG only when authenticated: a NOAUTH or WRONGPASS answer is unhealthy, whatever the exit code.
-      test: ["CMD-SHELL", "read -r REDISCLI_AUTH < /run/secrets/redis_password && export REDISCLI_AUTH && redis-cli --user interplay ping | grep -q PONG"]
+      test: ["CMD-SHELL", "REDISCLI_AUTH=$$(tr -d '\\r\\n' < /run/secrets/redis_password) redis-cli --user interplay ping | grep -q PONG"]
       interval: 5s
       timeout: 3s
       retries: 10
@@ -93,6 +94,9 @@ services:
       - --backlog
       - "2048"
       - --no-server-header
+      - --proxy-headers
+      - --forwarded-allow-ips
+      - "*"
     secrets:
       - redis_password
     environment:

@@ -225,6 +225,7 @@ def serve(settings: Settings, workers: int = 1, ready_timeout_s: float = 90.0) -
             settings.data_dir, password=settings.redis_password, maxmemory=settings.redis_maxmemory
         ).start()
         env["INTERPLAY_REDIS_URL"] = embedded.url  # the children's environment, never a log line
+        env.pop("INTERPLAY_REDIS_PASSWORD_FILE", None)  # it would replace the embedded password
         log.info(
             "embedded redis started",
             extra={"redis_url": mask_url(embedded.url), "data_dir": str(embedded.data_dir)},

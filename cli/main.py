@@ -65,11 +65,16 @@ def _cmd_purge_owner(args: argparse.Namespace) -> int:
     if not settings.redis_url:
         print("purge-owner needs INTERPLAY_REDIS_URL: the store to purge", file=sys.stderr)
         return 2
-    owner = args.owner if args.owner else owner_of(args.key)
+    # a key configured as owner:key belongs to that owner; a bare one to its hash
+    owner = args.owner or owner_of(args.key, settings.api_key_owners.get(args.key))
     if not args.yes:
         print(f"this deletes every job, forest and model of owner {owner!r}; add --yes", file=sys.stderr)
         return 2
-    counts = purge_owner(redis.Redis.from_url(settings.redis_url), owner)
+    try:
+        counts = purge_owner(redis.Redis.from_url(settings.redis_url), owner)
+    except ValueError as error:
+        print(f"purge-owner: {error}", file=sys.stderr)
+        return 2
     print(json.dumps({"owner": owner, **counts}))
     return 0
 

@@ -141,9 +141,8 @@ class Settings(BaseSettings):
             raise ValueError(f"INTERPLAY_REDIS_PASSWORD_FILE: {path} is empty")
         parts = urlsplit(url)
         user = quote(unquote(parts.username or ""), safe="")
-        host = parts.hostname or ""
-        netloc = f"{user}:{quote(password, safe='')}@{host}" + (f":{parts.port}" if parts.port else "")
-        return urlunsplit(parts._replace(netloc=netloc))
+        host_port = parts.netloc.rpartition("@")[2]  # as written: an IPv6 host keeps its brackets
+        return urlunsplit(parts._replace(netloc=f"{user}:{quote(password, safe='')}@{host_port}"))
 
     @property
     def api_key_list(self) -> list[str]:

@@ -280,6 +280,11 @@ end
 _LUA_HELPERS = CHARGE_LUA + """
 local function charge(job_key, bytes)
   if bytes == 0 then return end
+  if redis.call('HEXISTS', job_key, 'charged') == 0 then
+    -- a job stored before every byte was charged: its owner was charged its input and output
+    redis.call('HSET', job_key, 'charged', tostring(
+      redis.call('STRLEN', job_key .. ':input') + redis.call('STRLEN', job_key .. ':output')))
+  end
   redis.call('HINCRBY', job_key, 'charged', bytes)
   charge_owner(redis.call('HGET', job_key, 'owner') or '', bytes)
 end
@@ -339,7 +344,11 @@ local function delete_job(job_id)
   -- deletions first: they are allowed on a full store, and they make the room
   redis.call('UNLINK', job_key, job_key .. ':events', artifacts, job_key .. ':artifact_types',
              job_key .. ':input', job_key .. ':output')
-  if fields[4] and fields[4] ~= '' then redis.call('UNLINK', fields[4]) end
+  if fields[4] and fields[4] ~= '' then
+    -- the claim goes with its job; once expired, the key may name a newer job's claim: kept
+    local claim = redis.call('GET', fields[4])
+    if claim and cjson.decode(claim)['job_id'] == job_id then redis.call('UNLINK', fields[4]) end
+  end
   if fields[2] then redis.call('ZREM', PREFIX .. 'jobs:' .. owner, fields[2]) end
   redis.call('SREM', PREFIX .. 'active:' .. owner, job_id)
   redis.call('ZREM', PREFIX .. 'expiry', job_id)

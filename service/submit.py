@@ -75,7 +75,8 @@ class Refusal:
 
     def problem(self) -> ProblemError:
         errors = [FieldError.model_validate(error) for error in self.errors]
-        return ProblemError(self.status, self.detail, code=self.code, errors=errors or None)
+        headers = {"Retry-After": "5"} if self.status == 503 else None
+        return ProblemError(self.status, self.detail, code=self.code, errors=errors or None, headers=headers)
 
 
 @functools.cache
@@ -191,27 +192,40 @@ class SubmitParser:
     def __init__(self, debug_jobs: bool) -> None:
         self.debug_jobs = debug_jobs
         self._pool: ProcessPoolExecutor | None = None
+        self._owner_locks: dict[str, asyncio.Lock] = {}  # one per configured key (and 'public')
 
-    async def parse(self, raw: bytes) -> ParsedSubmit:
-        """The submit, or ProblemError (400, 413, 422) for a body that is refused."""
+    async def parse(self, raw: bytes, owner: str = "public") -> ParsedSubmit:
+        """The submit, or ProblemError (400, 413, 422; 503 if the parser died twice on it)."""
         if len(raw) <= OFFLOAD_BYTES:
             parsed = parse_submit(raw, self.debug_jobs)
         else:
-            parsed = await self._parse_apart(raw)
+            # one big body of a key at a time: its others wait here, not in the process's queue,
+            # so another key's big submit waits for at most one of each other key's
+            async with self._owner_locks.setdefault(owner, asyncio.Lock()):
+                parsed = await self._parse_apart(raw)
         if isinstance(parsed, Refusal):
             raise parsed.problem()
         return parsed
 
-    async def _parse_apart(self, raw: bytes) -> ParsedSubmit | Refusal:
+    def _live_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
             # spawn: a clean interpreter (the API's event loop and sockets are not forked into it)
             self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        return self._pool
+
+    async def _parse_apart(self, raw: bytes) -> ParsedSubmit | Refusal:
         loop = asyncio.get_running_loop()
-        try:
-            return await loop.run_in_executor(self._pool, parse_submit, raw, self.debug_jobs)
-        except BrokenProcessPool:  # it died (killed, out of memory): a fresh one takes this body
-            self._pool = None
-            return await self._parse_apart(raw)
+        for _ in range(2):  # a process that died (killed, out of memory) is replaced once
+            pool = self._live_pool()
+            try:
+                return await loop.run_in_executor(pool, parse_submit, raw, self.debug_jobs)
+            except BrokenProcessPool:
+                if self._pool is pool:
+                    self._pool = None
+                    pool.shutdown(wait=False, cancel_futures=True)
+        return Refusal(
+            503, "the submit could not be read: its parser stopped twice; retry later", "parser_lost"
+        )
 
     def close(self) -> None:
         if self._pool is not None:

@@ -55,8 +55,8 @@ BROKEN_COPIES = {
         "depends_on cycle",
     ),
     "waits on a dependency without healthcheck": (
-        'test: ["CMD-SHELL", "read -r REDISCLI_AUTH',
-        'disable: true\n      x-test: ["CMD-SHELL", "read -r REDISCLI_AUTH',
+        'test: ["CMD-SHELL", "REDISCLI_AUTH=',
+        'disable: true\n      x-test: ["CMD-SHELL", "REDISCLI_AUTH=',
         "has no healthcheck",
     ),
     "undeclared named volume": ("redis-data:/data", "redisdata:/data", "volume 'redisdata' is not declared"),
@@ -125,7 +125,7 @@ BROKEN_COPIES = {
     "protected mode off": ("--protected-mode yes", "--protected-mode no", "protected-mode"),
     "no memory cap": ("--maxmemory ${INTERPLAY_REDIS_MAXMEMORY:-2gb}", "", "no --maxmemory"),
     "healthcheck without the password": (
-        "read -r REDISCLI_AUTH < /run/secrets/redis_password && export REDISCLI_AUTH && ",
+        "REDISCLI_AUTH=$$(tr -d '\\\\r\\\\n' < /run/secrets/redis_password) ",
         "",
         "does not authenticate",
     ),
@@ -333,7 +333,6 @@ def _nginx_conf(tmp_path: Path, upstream: str, https_port: int, http_port: int) 
     site = site.replace("/etc/nginx/tls", str(tls))
     site = site.replace("listen 443 ssl;", f"listen 127.0.0.1:{https_port} ssl;")
     site = site.replace("listen 80;", f"listen 127.0.0.1:{http_port};")
-    site = "\n".join(line for line in site.splitlines() if "[::]" not in line)  # no IPv6 in the sandbox
     (tmp_path / "site.conf").write_text(site)
     main = tmp_path / "nginx.conf"
     temp = {name: tmp_path / name for name in ("body", "proxy", "fastcgi", "uwsgi", "scgi")}

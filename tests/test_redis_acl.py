@@ -31,7 +31,7 @@ def compose_redis_script(tmp_path: Path, port: int) -> str:
     service = yaml.safe_load(COMPOSE_FILE.read_text())["services"]["redis"]
     assert service["command"][:2] == ["sh", "-c"]
     script = service["command"][2].replace("$$", "$").replace("${INTERPLAY_REDIS_MAXMEMORY:-2gb}", "64mb")
-    (tmp_path / "password").write_text(PASSWORD + "\n")
+    (tmp_path / "password").write_text(PASSWORD)  # no final newline: secret managers write none
     replacements = {
         "/run/secrets/redis_password": str(tmp_path / "password"),
         "/etc/interplay/interplay.acl": str(ROOT / "deploy" / "redis" / "interplay.acl"),

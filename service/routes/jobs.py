@@ -130,7 +130,7 @@ async def create_job(
     ] = None,
 ) -> Response:
     """Create a job; it is queued at once and run by the next free worker."""
-    submit = await request.app.state.submit_parser.parse(await request.body())
+    submit = await request.app.state.submit_parser.parse(await request.body(), owner)
     spec = _job_type(submit.job_type, settings)
     await _check_forests(submit, forests, owner)
     await _check_model_names(submit, spec, store, owner, settings.max_models)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import httpx
 import pytest
 
@@ -76,3 +78,15 @@ def test_cancel_of_a_finished_job_is_409(client: Client, stack: Stack) -> None:
     client.jobs.wait(job.id, timeout=60)
     response = httpx.post(f"{stack.url}/v1/jobs/{job.id}/cancel")
     assert response.status_code == 409
+
+
+def test_a_redis_password_file_goes_into_the_url(tmp_path: Path) -> None:
+    secret = tmp_path / "redis_password"
+    secret.write_text("p@ss/word\r\n")  # a CRLF line: the line ending is no part of it
+    for url, expected in (
+        ("redis://interplay@redis:6379/0", "redis://interplay:p%40ss%2Fword@redis:6379/0"),
+        ("redis://:old@[::1]:6380/1", "redis://:p%40ss%2Fword@[::1]:6380/1"),
+    ):
+        assert Settings(redis_password_file=secret, redis_url=url).redis_url == expected
+    with pytest.raises(ValueError, match="cannot read"):
+        Settings(redis_password_file=tmp_path / "missing", redis_url="redis://redis:6379/0")

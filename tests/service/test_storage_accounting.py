@@ -238,3 +238,51 @@ def test_purging_an_owner_leaves_nothing_of_it_and_everything_of_the_others(
     assert owners == [b"stays"] * 3
     assert {key for key in sync.keys("*") if b"stays" in key} == before
     assert stored(sync, "stays") > 0 and stored(sync, "gone") == 0
+
+
+def test_a_job_stored_before_every_byte_was_charged_is_refunded_what_it_was_charged(
+    server: EmbeddedRedis, sync: redis.Redis
+) -> None:
+    """The layout before: the owner was charged the input at submit and the output at finish, and
+    the job kept no `charged`. Such a job, run and deleted by this code, leaves the count at 0."""
+    worker = WorkerStore(sync)
+    job_id = str(uuid.uuid4())
+    input_json = js.dumps({"payoff": [[0.5] * 100] * 100})
+    fields = js.new_job_fields(job_id, "matrix.solve", None, "o", js.index_member(job_id), 3600)
+    sync.hset(js.job_key(job_id), mapping=fields)
+    sync.set(js.input_key(job_id), input_json)
+    sync.hset(js.usage_key("o"), "stored_bytes", len(input_json))
+    assert worker.start(job_id, "w1", 1, 3) == ("run", 1)
+    worker.progress(job_id, 1, 0.5, "half", {}, event=True)
+    assert worker.finish(job_id, 1, "succeeded", output={"value": 0.5})
+
+    async def delete(store: JobStore, _forests: ForestStore) -> str:
+        return await store.delete(job_id)
+
+    assert run(server, delete) == "deleted"
+    assert stored(sync) == 0
+
+
+def test_deleting_a_job_keeps_a_newer_jobs_claim_of_the_same_idempotency_key(
+    server: EmbeddedRedis, sync: redis.Redis
+) -> None:
+    first, second = str(uuid.uuid4()), str(uuid.uuid4())
+
+    async def scenario(store: JobStore, _forests: ForestStore) -> None:
+        await store.create(first, "matrix.solve", {}, None, "o", "q", MESSAGE, ROOMY, idempotency=("k", "h1"))
+        await store.cancel(first)
+        sync.delete(js.idempotency_key("o", "k"))  # its 24 h passed; the job's retention has not
+        await store.create(
+            second, "matrix.solve", {}, None, "o", "q", MESSAGE, ROOMY, idempotency=("k", "h2")
+        )
+        assert await store.delete(first) == "deleted"
+
+    run(server, scenario)
+    assert json.loads(sync.get(js.idempotency_key("o", "k")))["job_id"] == second
+
+
+def test_purge_refuses_what_is_no_owner_id(server: EmbeddedRedis) -> None:
+    command = [sys.executable, "-m", "cli", "purge-owner", "--owner", "*", "--yes"]
+    env = {**os.environ, "INTERPLAY_REDIS_URL": server.url}
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "no owner id" in done.stderr
