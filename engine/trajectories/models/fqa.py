@@ -118,6 +118,8 @@ class FQA(TrajectoryModel):
         self.attend = _mlp([config.attention, config.attention], final_relu=True)
         self.update = _mlp([2 + hidden + config.attention, 48, hidden])
         self.delta_v = _mlp([hidden, 16, 2])
+        self._recorded: list[tuple[torch.Tensor, torch.Tensor]] | None = None
+        """(decisions, valid pairs) of each step while `rollout_decisions` runs; None otherwise"""
         if config.zero_init:
             nn.init.zeros_(_linear(self.delta_v, 2).weight)
             nn.init.zeros_(_linear(self.delta_v, 2).bias)
@@ -161,6 +163,42 @@ class FQA(TrajectoryModel):
         if "moving" in prepared:
             delta_v = delta_v * prepared["moving"]
         return (hidden, cell), delta_v
+
+    def rollout_decisions(
+        self, batch: SceneBatch, teacher_steps: int, total_steps: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The rollout of `forward`, with the fuzzy decisions that made it (Table 4.3 reads them).
+
+        Returns (predictions [A, T, 2] as `forward`'s, decisions [S, T, n, n, K] of each ordered
+        pair (sender, receiver) at each step, K = 8, or 9 with human knowledge, valid [S, T, n, n]:
+        the pairs whose message counted, a present sender other than the receiver, within
+        `edge_distance` if set, and a present receiver). With `rotations` > 1, the mean over the
+        turned copies. Opt-in: `forward` records nothing and costs nothing more.
+        """
+        config = self.config
+        if not (config.use_decisions and config.interactions and not config.inert):
+            raise ValueError("this FQA variant (NoDec, NoIntr or inert) makes no decisions")
+        self._recorded = []
+        try:
+            predicted = self(batch, teacher_steps, total_steps)
+            recorded = self._recorded
+        finally:
+            self._recorded = None
+        steps, slots = predicted.shape[1], batch.slots
+        if not recorded:  # one slot per scene: no pairs, so no decisions were made
+            shape = (batch.scenes, steps, slots, slots)
+            return (
+                predicted,
+                predicted.new_zeros((*shape, self.total_decisions)),
+                torch.zeros(shape, dtype=torch.bool),
+            )
+        decisions = torch.stack([decision for decision, _ in recorded], dim=1)  # [S', T, n, n, K]
+        valid = torch.stack([pairs for _, pairs in recorded], dim=1)  # [S', T, n, n]
+        turns = int(config.rotations)
+        if turns > 1:  # the turned copies are K × S scenes of one rollout
+            decisions = decisions.unflatten(0, (turns, -1)).mean(0)
+            valid = valid.unflatten(0, (turns, -1))[0]  # the same pairs in every copy
+        return predicted, decisions, valid
 
     def initial_held(self, positions: torch.Tensor, prepared: Any) -> torch.Tensor:
         # in its own frame an agent not yet seen reads 0 (its anchor), not the scene's origin
@@ -283,6 +321,9 @@ class FQA(TrajectoryModel):
         weight = present_slots[:, :, None] * prepared["no_self"]  # [S, n, n]: present senders, no self-edges
         if config.edge_distance is not None:
             weight = weight * (p_sr.norm(dim=-1) <= config.edge_distance).to(hidden.dtype)
+        if self._recorded is not None and config.use_decisions:
+            valid = (weight * present_slots[:, None, :]) > 0  # [S, n, n]: the receiver present too
+            self._recorded.append((decisions.detach(), valid))
         messages = self.message(responses) * weight[..., None]  # [S, n, n, 32], >= 0 after the ReLU
         # max over senders; zero when a receiver has none (consistent because messages are >= 0)
         pooled = messages.amax(dim=1)  # [S, n, 32]
