@@ -111,6 +111,7 @@ def simulate_collisions(
     velocities = np.zeros((n_scenes, nb + nl, steps, 2))
     ball_hits = np.zeros((n_scenes, nb + nl, steps), dtype=bool)
     landmark_hits = np.zeros((n_scenes, nb + nl, steps), dtype=bool)
+    pair_hits = []  # [H, 4] per batch: (scene, a, b, step)
     # a bound on every ball's speed for the whole scene: kinetic energy is conserved
     fastest = np.sqrt(nb) * speed[1]
     for first in range(0, n_scenes, SIMULATION_BATCH):
@@ -137,12 +138,19 @@ def simulate_collisions(
         positions[part, nb:] = centres[:, part][:, :, None, :].transpose(1, 0, 2, 3)
         ball_hits[part] = hits[0].transpose(2, 1, 0)
         landmark_hits[part] = hits[1].transpose(2, 1, 0)
+        events = hits[2].copy()
+        events[:, 0] += first  # the batch's scenes are the set's from `first` on
+        pair_hits.append(events)
     exists = np.concatenate([ball_exists, land_exists]).T
     landmark = np.zeros((n_scenes, nb + nl), dtype=bool)
     landmark[:, nb:] = True
     radius = np.concatenate([np.where(ball_exists, r, 0.0), radii]).T
     charge = np.zeros(exists.shape)
-    return Simulation(positions, velocities, exists, landmark, radius, charge, ball_hits, landmark_hits)
+    pairs = np.concatenate(pair_hits) if pair_hits else np.zeros((0, 4), dtype=np.int32)
+    order = np.lexsort((pairs[:, 2], pairs[:, 1], pairs[:, 3], pairs[:, 0]))  # by scene, step, a, b
+    return Simulation(
+        positions, velocities, exists, landmark, radius, charge, ball_hits, landmark_hits, pairs[order]
+    )
 
 
 def _bounce(
@@ -158,11 +166,12 @@ def _bounce(
     duration: float,
     max_move: float,
     fastest: float,
-) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Integrate one batch in place: x, v [B, 2, S], landmarks c [L, 2, S], radii [L, S].
 
     ``max_move`` is the longest sub-step move allowed, ``fastest`` a bound on every ball's speed.
-    Returns ((positions, velocities) [T, B, 2, S], (ball hits, landmark hits) [T, B + L, S])."""
+    Returns ((positions, velocities) [T, B, 2, S], (ball hits, landmark hits) [T, B + L, S], and
+    the pairs' collisions [H, 4] (scene, a, b, step), a < b, landmark k as agent B + k))."""
     nb, nl = len(x), len(c)
     interval = duration / (steps - 1)
     substeps = max(1, int(np.ceil(fastest * interval / max_move)))
@@ -179,6 +188,7 @@ def _bounce(
     velocities = np.empty((steps, *x.shape))
     ball_hits = np.zeros((steps, nb + nl, x.shape[-1]), dtype=bool)
     landmark_hits = np.zeros_like(ball_hits)
+    events: list[np.ndarray] = []  # [m, 4] (scene, a, b, step) as they happen
     positions[0], velocities[0] = x, v
     for step in range(1, steps):
         ball_now, landmark_now = ball_hits[step], landmark_hits[step]
@@ -204,6 +214,8 @@ def _bounce(
                 x[ib, :, scene] -= shift
                 ball_now[ia[closing], scene[closing]] = True
                 ball_now[ib[closing], scene[closing]] = True
+                low, high = np.minimum(ia, ib)[closing], np.maximum(ia, ib)[closing]
+                events.append(np.stack([scene[closing], low, high, np.full(len(low), step)], axis=1))
             for k in range(nl):
                 diff = x - c[k]  # [B, 2, S]
                 d2 = diff[:, 0] ** 2 + diff[:, 1] ** 2
@@ -219,6 +231,15 @@ def _bounce(
                 x[ball, :, scene] += (np.where(closing, 2 * depth, depth))[:, None] * normal
                 landmark_now[ball[closing], scene[closing]] = True
                 landmark_now[nb + k, scene[closing]] = True
+                hit = ball[closing]
+                events.append(
+                    np.stack(
+                        [scene[closing], hit, np.full(len(hit), nb + k), np.full(len(hit), step)], axis=1
+                    )
+                )
             clamp_to_box(x, v, limit)
         positions[step], velocities[step] = x, v
-    return (positions, velocities), (ball_hits, landmark_hits)
+    pairs = np.concatenate(events).astype(np.int32) if events else np.zeros((0, 4), dtype=np.int32)
+    # one row per collision and interval: a pair that touched over several sub-steps counts once
+    pairs = np.unique(pairs, axis=0) if len(pairs) else pairs
+    return (positions, velocities), (ball_hits, landmark_hits, pairs)

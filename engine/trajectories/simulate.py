@@ -34,7 +34,7 @@ __all__ = [
     "synthetic_dataset",
 ]
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 """part of the cache key: bump it whenever a generator's output changes"""
 
 OBSERVED_STEPS = 10
@@ -102,7 +102,17 @@ def simulate(name: str, seed: int = 0, scenes: int | None = None) -> Simulation:
     return SIMULATORS[name](count, rng)
 
 
-_FIELDS = ("positions", "velocities", "exists", "landmark", "radius", "charge", "ball_hits", "landmark_hits")
+_FIELDS = (
+    "positions",
+    "velocities",
+    "exists",
+    "landmark",
+    "radius",
+    "charge",
+    "ball_hits",
+    "landmark_hits",
+    "pair_hits",
+)
 
 
 def synthetic_arrays(

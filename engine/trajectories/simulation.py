@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +33,18 @@ class Simulation:
     """[S, N, T] bool: the ball was in a ball–ball collision during the interval ending at step t"""
     landmark_hits: np.ndarray
     """[S, N, T] bool: a ball–landmark collision (for the ball and for the landmark) in that interval"""
+    pair_hits: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.int32))
+    """[H, 4] int32 (scene, agent a, agent b, step), a < b: agents a and b collided during the interval
+    ending at that step (ball–ball or ball–landmark; each collision once). Table 4.3's labels"""
+
+    def pair_collided(self, scene: int) -> np.ndarray:
+        """[N, N, T] bool: which pairs of `scene` collided in the interval ending at step t (symmetric)."""
+        agents, steps = self.exists.shape[1], self.positions.shape[2]
+        collided = np.zeros((agents, agents, steps), dtype=bool)
+        events = self.pair_hits[self.pair_hits[:, 0] == scene]
+        collided[events[:, 1], events[:, 2], events[:, 3]] = True
+        collided[events[:, 2], events[:, 1], events[:, 3]] = True
+        return collided
 
     @property
     def collided(self) -> np.ndarray:

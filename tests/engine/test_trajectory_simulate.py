@@ -191,15 +191,19 @@ def bounce(x, v, centres=None, radii=None, steps=3):
         0.0125,
         4.0,
     )
-    return positions[..., 0], velocities[..., 0], hits
+    ball_hits, landmark_hits, pairs = hits
+    return positions[..., 0], velocities[..., 0], (ball_hits[..., 0], landmark_hits[..., 0], pairs)
 
 
 def test_head_on_equal_masses_exchange_velocities() -> None:
-    positions, velocities, (ball_hits, _) = bounce([[-0.3, 0.0], [0.3, 0.0]], [[1.0, 0.0], [-0.5, 0.0]])
+    positions, velocities, (ball_hits, _, pairs) = bounce(
+        [[-0.3, 0.0], [0.3, 0.0]], [[1.0, 0.0], [-0.5, 0.0]]
+    )
     np.testing.assert_allclose(velocities[-1], [[-0.5, 0.0], [1.0, 0.0]], atol=1e-12)
     # contact at t = 1/3, at x = 1/30 ± 0.05; the mirrored overlap puts them where the exact bounce does
     np.testing.assert_allclose(positions[1], [[-0.05, 0.0], [0.3, 0.0]], atol=1e-9)
     assert ball_hits[1, :2].all()  # within the first interval (0.5 long): they meet at t = 0.333
+    assert pairs.tolist() == [[0, 0, 1, 1]]  # scene 0, balls 0 and 1, the interval ending at step 1
 
 
 def test_oblique_collision_keeps_momentum_and_energy() -> None:
@@ -212,11 +216,12 @@ def test_oblique_collision_keeps_momentum_and_energy() -> None:
 
 
 def test_a_ball_bounces_off_a_landmark_and_a_wall() -> None:
-    positions, velocities, (_, landmark_hits) = bounce(
+    positions, velocities, (_, landmark_hits, pairs) = bounce(
         [[-0.61, 0.0], [0.901, 0.5]], [[1.0, 0.0], [0.4, 0.0]], centres=[[0.0, 0.0]], radii=[0.15]
     )
     np.testing.assert_allclose(velocities[-1], [[-1.0, 0.0], [-0.4, 0.0]], atol=1e-12)
     assert landmark_hits[1, 0] and landmark_hits[1, 2] and not landmark_hits[1, 1]
+    assert pairs.tolist() == [[0, 0, 2, 1]]  # ball 0 and the landmark (agent 2); the wall is no pair
     # contact with the landmark at t = 0.41, with the wall at t = 0.1225 (both between sub-steps): the
     # mirrored overlaps put the balls exactly where the bounces do
     expected = [[[-0.29, 0.0], [0.799, 0.5]], [[-0.79, 0.0], [0.599, 0.5]]]
@@ -307,3 +312,30 @@ def test_the_cache_keeps_its_size_cap_by_deleting_the_least_recently_used_sets(
     sim.use_cache_dir(tmp_path, max_bytes=0)
     synthetic_arrays("charges", 4, SCENES)  # a zero cap keeps the set in use only
     assert [path.name for path in tmp_path.glob("charges-*.npz")] == [cache_path("charges", 4, SCENES).name]
+
+
+def test_collisions_label_each_colliding_pair_as_the_balls_hits_say() -> None:
+    """Table 4.3's labels: every (scene, a, b, step) pair event is a ball–ball hit of both balls or
+    a ball–landmark hit of both, at touching distance; every flagged hit has its pair; charges have none."""
+    made = collision_scenes(seed=4, count=200)
+    events = made.pair_hits
+    assert events.shape[1] == 4 and len(events) > 100 and (events[:, 1] < events[:, 2]).all()
+    assert len(np.unique(events, axis=0)) == len(events)  # each collision once
+    scene, a, b, step = events.T
+    landmark_b = made.landmark[scene, b]
+    assert not made.landmark[scene, a].any()  # the lower index is always a ball
+    balls = ~landmark_b
+    assert made.ball_hits[scene[balls], a[balls], step[balls]].all()
+    assert made.ball_hits[scene[balls], b[balls], step[balls]].all()
+    assert made.landmark_hits[scene[~balls], a[~balls], step[~balls]].all()
+    assert made.landmark_hits[scene[~balls], b[~balls], step[~balls]].all()
+    # near each other at the end of that interval (touching, give or take one step's travel)
+    gap = np.linalg.norm(made.positions[scene, a, step] - made.positions[scene, b, step], axis=-1)
+    assert (gap <= made.radius[scene, a] + made.radius[scene, b] + 0.5).all()
+    # and the other way: a flagged ball hit belongs to some pair of that scene and step
+    for s, i, t in zip(*np.nonzero(made.ball_hits), strict=True):
+        here = (scene == s) & (step == t) & ~landmark_b
+        assert ((a[here] == i) | (b[here] == i)).any(), (s, i, t)
+    dense = made.pair_collided(int(scene[0]))
+    assert dense[a[0], b[0], step[0]] and dense[b[0], a[0], step[0]]
+    assert len(simulate_charges(4, np.random.default_rng(0)).pair_hits) == 0
