@@ -264,6 +264,12 @@ local function alloc(n)
   return math.ceil(n / step) * step
 end
 local function cost(value) return alloc(string.len(value) + 16) + @ENTRY@ end
+-- what hash fields cost: the field/value pairs of `t` from index `first` on
+local function fields_cost(t, first)
+  local total = 0
+  for i = first, #t, 2 do total = total + cost(t[i]) + alloc(string.len(t[i + 1]) + 16) end
+  return total
+end
 local function usage_of(owner) return PREFIX .. 'usage:' .. owner end
 local function charge_owner(owner, bytes)
   if bytes ~= 0 then redis.call('HINCRBY', usage_of(owner), 'stored_bytes', bytes) end
@@ -300,9 +306,11 @@ local function set_fields(job_key, pairs_)
   redis.call('HSET', job_key, unpack(pairs_))
   charge(job_key, delta)
 end
+-- an event is a list element, packed with its neighbours (a listpack): its bytes and a header,
+-- rounded to an allocation class, but no entry of its own
 local function push_event(job_key, event)
   redis.call('RPUSH', job_key .. ':events', event)
-  charge(job_key, cost(event))
+  charge(job_key, alloc(string.len(event) + 8))
 end
 local function ended(job_key)
   local fields = redis.call('HMGET', job_key, 'id', 'owner', 'retention_s')
@@ -397,10 +405,10 @@ if KEYS[5] ~= '' then
   table.insert(fields, 'idempotency_key'); table.insert(fields, KEYS[5])
 end
 -- overhead, input, message, created event, index member (twice: a sorted set), active-set entry
-local charged = @JOB_OVERHEAD@ + cost(ARGV[6]) + cost(ARGV[4]) + cost(ARGV[2]) + 2 * cost(ARGV[3])
-  + cost(ARGV[7])
+local charged = @JOB_OVERHEAD@ + cost(ARGV[6]) + cost(ARGV[4]) + alloc(string.len(ARGV[2]) + 8)
+  + 2 * cost(ARGV[3]) + cost(ARGV[7])
 if KEYS[5] ~= '' then charged = charged + cost(KEYS[5]) + cost(ARGV[1]) end
-for i = 1, #fields, 2 do charged = charged + cost(fields[i]) + alloc(string.len(fields[i + 1]) + 16) end
+charged = charged + fields_cost(fields, 1)
 charged = charged + cost('charged') + alloc(32)
 local stored = tonumber(redis.call('HGET', KEYS[12], 'stored_bytes') or '0')
 spend_token(KEYS[8], tokens, now, rate, burst)
@@ -431,20 +439,12 @@ if refused then return {refused, detail} end
 return {'ok', ''}
 """)
 
-# A submit refused after its body was read (too large, invalid) spends a token as a created one
-# does, so a flood of bad bodies is held to the key's rate like any other.
-# KEYS: active set, rate bucket. ARGV: rate_per_s, burst. Returns 1 if a token was spent.
-SPEND_TOKEN_SCRIPT = _lua("""
-local rate, burst = tonumber(ARGV[1]), tonumber(ARGV[2])
-local refused, tokens, now = submit_limits(KEYS[2], KEYS[1], math.huge, rate, burst)
-if refused then return 0 end
-spend_token(KEYS[2], tokens, now, rate, burst)
-return 1
-""")
-
-# An upload's token: the owner's upload bucket, apart from its submit bucket. KEYS: the bucket.
-# ARGV: rate_per_s, burst. Returns {'ok', ''} having spent one, or {'rate', seconds until one}.
-UPLOAD_TOKEN_SCRIPT = _lua("""
+# One token of a bucket, outside a create: a submit refused after its body was read (too large,
+# invalid) spends one as a created one does, so a flood of bad bodies is held to the key's rate;
+# an upload spends one of the owner's upload bucket before its body is read.
+# KEYS: the bucket. ARGV: rate_per_s, burst.
+# Returns {'ok', ''} having spent one, or {'rate', seconds until one} when none was left.
+TAKE_TOKEN_SCRIPT = _lua("""
 local rate, burst = tonumber(ARGV[1]), tonumber(ARGV[2])
 local refused, tokens, now = submit_limits(KEYS[1], KEYS[1] .. ':none', math.huge, rate, burst)
 if refused then return {refused, tokens} end
@@ -546,6 +546,12 @@ if not status then return 'missing' end
 if status ~= 'succeeded' and status ~= 'failed' and status ~= 'canceled' then return status end
 delete_job(ARGV[1])
 return 'deleted'
+""")
+
+# ARGV: job_id. Deletes a job whatever its status, with everything it holds (`core.purge`).
+PURGE_JOB_SCRIPT = _lua(allow_oom=True, body="""
+delete_job(ARGV[1])
+return 1
 """)
 
 # ARGV: at most this many. Deletes the finished jobs whose retention has passed; returns how many.

@@ -15,14 +15,12 @@ from core import jobstore as js
 from core import modelstore
 from core.config import HASHED_OWNER, OWNER_NAME
 
-PURGE_JOB_SCRIPT = js._lua(allow_oom=True, body="delete_job(ARGV[1])\nreturn 1\n")
-
 
 def purge_owner(client: redis.Redis, owner: str) -> dict[str, int]:
     """Delete everything `owner` stores; how many jobs, forests and models went."""
     if not (OWNER_NAME.fullmatch(owner) or HASHED_OWNER.fullmatch(owner)):
         raise ValueError(f"{owner!r} is no owner id (a name of INTERPLAY_API_KEYS, or a key's hash)")
-    purge_job = client.register_script(PURGE_JOB_SCRIPT)
+    purge_job = client.register_script(js.PURGE_JOB_SCRIPT)
     members = cast(list[bytes], client.zrange(js.index_key(owner), 0, -1))
     job_ids = {member.decode().split(":", 1)[1] for member in members}
     job_ids |= {job_id.decode() for job_id in cast(set[bytes], client.smembers(js.active_key(owner)))}

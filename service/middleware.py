@@ -24,6 +24,7 @@ from schemas.job_types import offered_job_types
 from schemas.problems import PROBLEM_CONTENT_TYPE, Problem
 from service.problems import quota_problem
 from service.store import JobStore, QuotaExceededError, SubmitLimits, owner_of
+from service.submit import leading_type
 
 access_log = logging.getLogger("service.access")
 
@@ -33,6 +34,7 @@ class BodyTooLargeError(HTTPException):
 
     def __init__(self, max_bytes: int) -> None:
         super().__init__(413, f"the body exceeds the limit of {max_bytes} bytes")
+        self.max_bytes = max_bytes
 
 
 SMALL_BODY_BYTES = 64 * 1024
@@ -48,6 +50,35 @@ def _declared_length(scope: Scope) -> int | None:
             except ValueError:
                 return None
     return None
+
+
+class _CountedExchange:
+    """A request's `receive` counted against `limit` (BodyTooLargeError past it; None: uncounted),
+    replaying a first message already read, and its `send` watched for the response's status."""
+
+    def __init__(
+        self, receive: Receive, send: Send, limit: int | None, first: Message | None = None
+    ) -> None:
+        self._receive, self._send, self.limit, self._first = receive, send, limit, first
+        self.received = len(first.get("body", b"")) if first else 0
+        self.status = 0
+        """the response's status once it started (0: not yet)"""
+
+    async def receive(self) -> Message:
+        if self._first is not None:
+            message, self._first = self._first, None
+            return message
+        message = await self._receive()
+        if message["type"] == "http.request" and self.limit is not None:
+            self.received += len(message.get("body", b""))
+            if self.received > self.limit:
+                raise BodyTooLargeError(self.limit)
+        return message
+
+    async def send(self, message: Message) -> None:
+        if message["type"] == "http.response.start":
+            self.status = message["status"]
+        await self._send(message)
 
 
 class BodySizeLimitMiddleware:
@@ -75,28 +106,11 @@ class BodySizeLimitMiddleware:
         if declared is not None and declared > limit:
             await self._reject(scope, send, limit)
             return
-        received = 0
-        response_started = False
-
-        async def limited_receive() -> Message:
-            nonlocal received
-            message = await receive()
-            if message["type"] == "http.request":
-                received += len(message.get("body", b""))
-                if received > limit:
-                    raise BodyTooLargeError(limit)
-            return message
-
-        async def tracking_send(message: Message) -> None:
-            nonlocal response_started
-            if message["type"] == "http.response.start":
-                response_started = True
-            await send(message)
-
+        exchange = _CountedExchange(receive, send, limit)
         try:
-            await self.app(scope, limited_receive, tracking_send)
+            await self.app(scope, exchange.receive, exchange.send)
         except BodyTooLargeError:
-            if not response_started:
+            if not exchange.status:
                 await self._reject(scope, send, limit)
 
     async def _reject(self, scope: Scope, send: Send, limit: int) -> None:
@@ -193,8 +207,6 @@ def _waits(scope: Scope) -> bool:
     return False
 
 
-SUBMIT_TYPE = re.compile(rb'^\s*\{\s*"type"\s*:\s*"([A-Za-z0-9_.-]{1,100})"')
-"""a submit whose body starts with its type (as the clients and most JSON writers send it)"""
 SPENDS_TOKEN = frozenset({400, 413, 415, 422})
 """a submit refused for its body spends a rate token as an accepted one does"""
 
@@ -233,43 +245,22 @@ class SubmitGateMiddleware:
         except RedisError:
             pass  # the create answers 503 itself
         first = await receive()
-        match = SUBMIT_TYPE.match(first.get("body", b"")[:512]) if first["type"] == "http.request" else None
-        job_type = match.group(1).decode() if match else None
+        job_type = leading_type(first.get("body", b"")) if first["type"] == "http.request" else None
         limit = self.type_limits.get(job_type or "")
-        declared = _declared_length(scope)
-        received = len(first.get("body", b""))
-        if limit is not None and max(declared or 0, received) > limit:
-            await self._too_large(scope, send, owner, str(job_type), limit, max(declared or 0, received))
+        exchange = _CountedExchange(receive, send, limit, first)
+        size = max(_declared_length(scope) or 0, exchange.received)
+        if job_type is not None and limit is not None and size > limit:
+            await self._too_large(scope, send, owner, job_type, limit, size)
             return
-        replayed = False
-        status = 0
-
-        async def typed_receive() -> Message:
-            nonlocal replayed, received
-            if not replayed:
-                replayed = True
-                return first
-            message = await receive()
-            if message["type"] == "http.request" and limit is not None:
-                received += len(message.get("body", b""))
-                if received > limit:
-                    raise BodyTooLargeError(limit)
-            return message
-
-        async def watching_send(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = message["status"]
-            await send(message)
-
         try:
-            await self.app(scope, typed_receive, watching_send)
-        except BodyTooLargeError:
-            if status:
+            await self.app(scope, exchange.receive, exchange.send)
+        except BodyTooLargeError as error:
+            # past the type's limit, counted here: its own 413; past the route's (counted outside): theirs
+            if exchange.status or job_type is None or error.max_bytes != limit:
                 raise
-            await self._too_large(scope, send, owner, str(job_type), limit or 0, received)
+            await self._too_large(scope, send, owner, job_type, error.max_bytes, exchange.received)
             return
-        if status in SPENDS_TOKEN:
+        if exchange.status in SPENDS_TOKEN:
             await self._spend(store, owner)
 
     async def _too_large(

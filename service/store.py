@@ -92,7 +92,7 @@ class JobStore:
         self._delete = client.register_script(js.DELETE_SCRIPT)
         self._sweep = client.register_script(js.SWEEP_SCRIPT)
         self._peek = client.register_script(js.SUBMIT_PEEK_SCRIPT)
-        self._spend = client.register_script(js.SPEND_TOKEN_SCRIPT)
+        self._take_token = client.register_script(js.TAKE_TOKEN_SCRIPT)
 
     async def ping(self) -> bool:
         return bool(await self.redis.ping())
@@ -177,11 +177,10 @@ class JobStore:
 
     async def spend_token(self, owner: str, limits: SubmitLimits) -> bool:
         """Spend one of the owner's submit tokens for a refused submit (False: none was left)."""
-        spent = await self._spend(
-            keys=[js.active_key(owner), js.rate_key(owner)],
-            args=[repr(float(limits.rate_per_s)), limits.burst],
+        outcome, _ = await self._take_token(
+            keys=[js.rate_key(owner)], args=[repr(float(limits.rate_per_s)), limits.burst]
         )
-        return bool(spent)
+        return _text(outcome) == "ok"
 
     async def _read(
         self, job_id: str, owner: str
@@ -313,8 +312,7 @@ class ForestStore:
         js.CHARGE_LUA
         + """
 if redis.call('SCARD', KEYS[2]) >= tonumber(ARGV[1]) then return 0 end
-local charged = @FOREST_OVERHEAD@ + cost(ARGV[2]) + cost('charged') + alloc(32)
-for i = 4, #ARGV, 2 do charged = charged + cost(ARGV[i]) + alloc(string.len(ARGV[i + 1]) + 16) end
+local charged = @FOREST_OVERHEAD@ + cost(ARGV[2]) + cost('charged') + alloc(32) + fields_cost(ARGV, 4)
 local stored = tonumber(redis.call('HGET', KEYS[3], 'stored_bytes') or '0')
 if stored + charged > tonumber(ARGV[3]) then return -1 end
 redis.call('HSET', KEYS[1], 'charged', tostring(charged), unpack(ARGV, 4))
@@ -339,11 +337,11 @@ return 1
         self.redis = client
         self._create = client.register_script(self.CREATE_SCRIPT)
         self._delete = client.register_script(self.DELETE_SCRIPT)
-        self._upload_token = client.register_script(js.UPLOAD_TOKEN_SCRIPT)
+        self._take_token = client.register_script(js.TAKE_TOKEN_SCRIPT)
 
     async def spend_upload_token(self, owner: str, rate_per_s: float, burst: int) -> None:
         """Spend one of the owner's upload tokens, or raise QuotaExceededError('rate', seconds)."""
-        outcome, detail = await self._upload_token(
+        outcome, detail = await self._take_token(
             keys=[js.upload_rate_key(owner)], args=[repr(float(rate_per_s)), burst]
         )
         if _text(outcome) == "rate":

@@ -132,10 +132,17 @@ def _too_deep(raw: bytes) -> Refusal:
     )
 
 
+def leading_type(body: bytes) -> str | None:
+    """The job type a submit's body starts with (`{"type": "matrix.solve", ...`), else None; read
+    from its first bytes alone, so the middleware can cap the rest before it arrives."""
+    match = SUBMIT_TYPE.match(body[:512])
+    return match.group(1).decode() if match else None
+
+
 def _job_type(raw: bytes) -> str | Refusal:
-    match = SUBMIT_TYPE.match(raw[:512])
-    if match:
-        return match.group(1).decode()
+    leading = leading_type(raw)
+    if leading is not None:
+        return leading
     try:
         return _Head.model_validate_json(raw).type
     except ValidationError as error:
