@@ -23,10 +23,10 @@ from __future__ import annotations
 import io
 import json
 import multiprocessing
-import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,22 +35,13 @@ from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from bench.polling import summary  # noqa: E402
 from tests.stack import Stack  # noqa: E402
 
 A = {"Authorization": "Bearer hostile-key"}
 B = {"Authorization": "Bearer calm-key"}
 KEYS = {"INTERPLAY_API_KEYS": "hostile:hostile-key,calm:calm-key", "INTERPLAY_LOG_LEVEL": "ERROR"}
 LIFTED = {"INTERPLAY_SUBMIT_BURST": "100000", "INTERPLAY_UPLOAD_BURST": "100000", "INTERPLAY_PREDICTOR": "0"}
-
-
-def summary(latencies: list[float]) -> dict[str, float]:
-    ordered = sorted(latencies)
-    return {
-        "samples": len(ordered),
-        "p50_ms": round(1000 * statistics.median(ordered), 1),
-        "p99_ms": round(1000 * ordered[int(0.99 * (len(ordered) - 1))], 1),
-        "max_ms": round(1000 * ordered[-1], 1),
-    }
 
 
 def many_scan_jpeg(side: int, scans: int) -> bytes:
@@ -138,13 +129,36 @@ def _hammer_loop(url: str, what: str, stop: Any, sent: Any) -> None:
                 pass
 
 
-def hammer(url: str, what: str, processes: int = 4) -> tuple[Any, list[Any], Any]:
+def flooded(
+    url: str, what: str, measure: Callable[[], list[float]], processes: int = 4
+) -> tuple[list[float], int]:
+    """`measure()` while key A floods from `processes` processes of its own (`_hammer_loop`), after
+    3 s for them to start; its latencies, and how many requests A sent meanwhile."""
     context = multiprocessing.get_context("spawn")
     stop, sent = context.Event(), context.Value("i", 0)
     workers = [context.Process(target=_hammer_loop, args=(url, what, stop, sent)) for _ in range(processes)]
     for worker in workers:
         worker.start()
-    return stop, workers, sent
+    try:
+        time.sleep(3)
+        return measure(), int(sent.value)
+    finally:
+        stop.set()
+        for worker in workers:
+            worker.join(120)
+
+
+def calm_health(url: str, seconds: float) -> list[float]:
+    """Key B's `/v1/health` latencies, one request every 20 ms for `seconds`."""
+    latencies = []
+    with httpx.Client(base_url=url, headers=B, timeout=60) as http:
+        deadline = time.perf_counter() + seconds
+        while time.perf_counter() < deadline:
+            started = time.perf_counter()
+            assert http.get("/v1/health").status_code == 200
+            latencies.append(time.perf_counter() - started)
+            time.sleep(0.02)
+    return latencies
 
 
 def matrix_body() -> bytes:
@@ -181,20 +195,13 @@ def decode_bomb(stack: Stack) -> dict[str, object]:
         return latencies
 
     alone = calm_uploads(30)
-    stop, workers, sent = hammer(stack.url, "bomb")
-    try:
-        time.sleep(3)  # the processes start and flood
-        calm = calm_uploads(60)
-    finally:
-        stop.set()
-        for worker in workers:
-            worker.join(60)
+    calm, sent = flooded(stack.url, "bomb", lambda: calm_uploads(60))
     return {
         "bomb_bytes": len(bomb),
         "bomb_refused": summary(refusals),
         "calm_png_upload_alone": summary(alone),
         "calm_png_upload_meanwhile": summary(calm),
-        "bombs_sent_meanwhile": sent.value,
+        "bombs_sent_meanwhile": sent,
     }
 
 
@@ -209,84 +216,57 @@ def big_bodies(stack: Stack) -> dict[str, object]:
             refusals.append(time.perf_counter() - started)
             assert response.status_code == 413, response.text[:200]
 
-    def calm_health(seconds: float) -> list[float]:
-        latencies = []
-        with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
-            deadline = time.perf_counter() + seconds
-            while time.perf_counter() < deadline:
-                started = time.perf_counter()
-                assert http.get("/v1/health").status_code == 200
-                latencies.append(time.perf_counter() - started)
-                time.sleep(0.02)
-        return latencies
-
-    alone = calm_health(5)
-    stop, workers, sent = hammer(stack.url, "big")
-    try:
-        time.sleep(3)
-        health = calm_health(10)
-    finally:
-        stop.set()
-        for worker in workers:
-            worker.join(60)
+    alone = calm_health(stack.url, 5)
+    health, sent = flooded(stack.url, "big", lambda: calm_health(stack.url, 10))
     return {
         "body_bytes": len(body),
         "refused_413": summary(refusals),
         "calm_health_alone": summary(alone),
         "calm_health_meanwhile": summary(health),
-        "bodies_sent_meanwhile": sent.value,
+        "bodies_sent_meanwhile": sent,
     }
 
 
 def big_submits(stack: Stack) -> dict[str, object]:
     """Valid 14 MB submits back to back from 2 processes: read in the parser's process, not the loop."""
-    health_alone = []
-    with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
-        for _ in range(100):
-            started = time.perf_counter()
-            assert http.get("/v1/health").status_code == 200
-            health_alone.append(time.perf_counter() - started)
-            time.sleep(0.02)
-    stop, workers, sent = hammer(stack.url, "matrix", processes=2)
-    health = []
-    try:
-        time.sleep(5)
-        with httpx.Client(base_url=stack.url, headers=B, timeout=60) as http:
-            deadline = time.perf_counter() + 15
-            while time.perf_counter() < deadline:
-                started = time.perf_counter()
-                assert http.get("/v1/health").status_code == 200
-                health.append(time.perf_counter() - started)
-                time.sleep(0.02)
-    finally:
-        stop.set()
-        for worker in workers:
-            worker.join(120)
+    alone = calm_health(stack.url, 3)
+    health, sent = flooded(stack.url, "matrix", lambda: calm_health(stack.url, 15), processes=2)
     return {
         "body_bytes": len(matrix_body()),
-        "calm_health_alone": summary(health_alone),
+        "calm_health_alone": summary(alone),
         "calm_health_meanwhile": summary(health),
-        "submits_meanwhile": sent.value,
+        "submits_meanwhile": sent,
     }
 
 
+DRILLS: dict[str, Callable[[Stack], dict[str, object]]] = {
+    "storage": storage,
+    "decode_bomb": decode_bomb,
+    "big_bodies": big_bodies,
+    "big_submits": big_submits,
+}
+
+
 def main() -> int:
+    chosen = sys.argv[1:] or [*DRILLS, "quota"]
+    unknown = set(chosen) - {*DRILLS, "quota"}
+    if unknown:
+        raise SystemExit(f"unknown drills {sorted(unknown)}; choose from {[*DRILLS, 'quota']}")
     results: dict[str, object] = {}
-    stack = Stack(Path(tempfile.mkdtemp()), {**KEYS, **LIFTED}).start()
-    try:
-        results["storage"] = storage(stack)
-        results["decode_bomb"] = decode_bomb(stack)
-        results["big_bodies"] = big_bodies(stack)
-        results["big_submits"] = big_submits(stack)
-    finally:
-        stack.stop()
-    small = Stack(
-        Path(tempfile.mkdtemp()), {**KEYS, **LIFTED, "INTERPLAY_MAX_STORED_BYTES": "2000000"}
-    ).start()
-    try:
-        results["quota_statuses"] = quota(small)
-    finally:
-        small.stop()
+    if set(chosen) & set(DRILLS):
+        stack = Stack(Path(tempfile.mkdtemp()), {**KEYS, **LIFTED}).start()
+        try:
+            for name in chosen:
+                if name in DRILLS:
+                    results[name] = DRILLS[name](stack)
+        finally:
+            stack.stop()
+    if "quota" in chosen:
+        small = Stack(Path(tempfile.mkdtemp()), {**KEYS, **LIFTED, "INTERPLAY_MAX_STORED_BYTES": "2000000"})
+        try:
+            results["quota_statuses"] = quota(small.start())
+        finally:
+            small.stop()
     print(json.dumps(results, indent=2))
     return 0
 

@@ -61,7 +61,9 @@ def test_composes_redis_takes_only_the_apps_user_with_the_secrets_password(tmp_p
                 assert time.monotonic() < deadline and server.poll() is None, server.stderr
                 time.sleep(0.05)
         assert (tmp_path / "users.acl").stat().st_mode & 0o077 == 0  # only its owner reads it
-        assert PASSWORD not in " ".join(server.args)  # the script names the file, not the password
+        # after its exec the script's process is the server: what `ps` shows of it has no password
+        command_line = Path(f"/proc/{server.pid}/cmdline").read_bytes()
+        assert b"-server" in command_line and PASSWORD.encode() not in command_line
         with pytest.raises(redis.AuthenticationError):
             redis.Redis(port=port, password=PASSWORD).ping()  # the default user is off
         with pytest.raises(redis.AuthenticationError):

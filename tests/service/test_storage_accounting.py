@@ -42,7 +42,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmbeddedRedis]:
 @pytest.fixture
 def sync(server: EmbeddedRedis) -> Iterator[redis.Redis]:
     client = redis.Redis.from_url(server.url)
-    client.flushall()
+    client.flushall(asynchronous=False)  # Valkey flushes lazily by default: the memory tests need it gone
     yield client
     client.close()
 
@@ -62,25 +62,39 @@ def stored(sync: redis.Redis, owner: str = "o") -> int:
     return int(sync.hget(js.usage_key(owner), "stored_bytes") or 0)
 
 
-def test_submits_with_big_metadata_are_charged_at_least_what_redis_spends(
-    server: EmbeddedRedis, sync: redis.Redis
+@pytest.mark.parametrize("workload", ["big metadata", "small jobs with long event logs"])
+def test_submits_are_charged_at_least_what_redis_spends(
+    server: EmbeddedRedis, sync: redis.Redis, workload: str
 ) -> None:
-    """The issue's drill in process: 200 submits of 64 KiB metadata each, with Idempotency-Keys."""
+    """The issue's drill in process (200 submits of 64 KiB metadata each, with Idempotency-Keys),
+    and a workload the per-entry costs were not set on: 200 jobs of no metadata that each log 50
+    progress events and finish with an output."""
+    worker = WorkerStore(sync)
     sync.execute_command("MEMORY PURGE")
     before = int(sync.info("memory")["used_memory"])
+    metadata = {"note": "x" * 65536} if workload == "big metadata" else None
+    ids = [str(uuid.uuid4()) for _ in range(200)]
 
     async def scenario(store: JobStore, _forests: ForestStore) -> None:
-        for _ in range(200):
+        for job_id in ids:
+            claim = (str(uuid.uuid4()), "h" * 64)
+            payoff = {"payoff": [[1.0, -1.0], [-1.0, 1.0]]}
             await store.create(
-                str(uuid.uuid4()), "matrix.solve", {"payoff": [[1.0, -1.0], [-1.0, 1.0]]},
-                {"note": "x" * 65536}, "o", "q", MESSAGE, ROOMY, idempotency=(str(uuid.uuid4()), "h" * 64),
-            )  # fmt: skip
+                job_id, "matrix.solve", payoff, metadata, "o", "q", MESSAGE, ROOMY, idempotency=claim
+            )
 
     run(server, scenario)
+    if metadata is None:
+        for job_id in ids:
+            worker.start(job_id, "w1", 1, 3)
+            for step in range(50):
+                worker.progress(job_id, 1, step / 50, f"step {step}", {"loss": 1.0 / (step + 1)}, event=True)
+            worker.finish(job_id, 1, "succeeded", output={"value": 0.0, "row": [0.5, 0.5]})
     sync.execute_command("MEMORY PURGE")
     gained = int(sync.info("memory")["used_memory"]) - before
     charged = stored(sync)
-    assert gained > 200 * 65536  # the metadata is really stored
+    if metadata is not None:
+        assert gained > 200 * 65536  # the metadata is really stored
     assert charged >= gained, (charged, gained)
     assert charged <= 1.5 * gained, (charged, gained)  # and not wildly more
 
