@@ -193,7 +193,10 @@ class ModelInfo(BaseModel):
     model_config = ConfigDict(protected_namespaces=())
 
     name: str
-    kind: str = Field(description="'fqa', 'vlstm' or 'cvm' (trajectories); 'forest_policy' (forest.solve).")
+    kind: str = Field(
+        description="A trajectory model kind ('fqa', 'vlstm', 'slstm', 'nri', 'gn', 'gsage', 'gat', 'cvm') "
+        "or 'forest_policy' (forest.solve)."
+    )
     source: Literal["shipped", "trained"]
     dataset: str
     fold: str | None = None
@@ -229,7 +232,7 @@ class ModelList(BaseModel):
     data: list[ModelInfo]
 
 
-ModelKind = Literal["fqa", "vlstm", "cvm"]
+ModelKind = Literal["fqa", "vlstm", "slstm", "nri", "gn", "gsage", "gat", "cvm"]
 
 
 class FQAOptions(StrictInput):
@@ -291,7 +294,79 @@ class CVMOptions(StrictInput):
     center: bool = False
 
 
-MODEL_OPTIONS: dict[str, type[StrictInput]] = {"fqa": FQAOptions, "vlstm": VLSTMOptions, "cvm": CVMOptions}
+EdgeDistance = Field(
+    default=None,
+    gt=0,
+    description="The dce variant: only edges between agents closer than this (model units: the data "
+    "divided by the dataset's scale; 0.5 in the thesis).",
+)
+OffsetOrInertia = Field(
+    default=False,
+    description="False: predicts the offset to the next position (the thesis's baseline); "
+    "true: Δv on top of constant velocity, as FQA does.",
+)
+
+
+class SLSTMOptions(StrictInput):
+    """Social LSTM (engine.trajectories.models.SLSTMConfig)."""
+
+    embedding: Integer = Field(default=20, ge=4, le=256)
+    hidden: Integer = Field(default=40, ge=4, le=256)
+    grid: Integer = Field(default=4, ge=1, le=8, description="Cells per side of the social grid.")
+    neighbourhood: float = Field(default=0.5, gt=0, description="The grid's side, in model units.")
+    center: bool = False
+    inertia: bool = OffsetOrInertia
+
+
+class NRIOptions(StrictInput):
+    """Neural Relational Inference (engine.trajectories.models.NRIConfig)."""
+
+    hidden: Integer = Field(default=32, ge=4, le=128)
+    edge_types: Integer = Field(default=3, ge=1, le=8)
+    encoder_steps: Integer = Field(default=8, ge=1, le=30, description="Observed steps the encoder reads.")
+    temperature: float = Field(default=0.5, gt=0, le=10)
+    variance: float = Field(default=5e-5, gt=0, le=1)
+    center: bool = False
+
+
+class GNOptions(StrictInput):
+    """Graph Networks (engine.trajectories.models.GNConfig)."""
+
+    embedding: Integer = Field(default=10, ge=2, le=128)
+    node_state: Integer = Field(default=45, ge=2, le=128)
+    edge_state: Integer = Field(default=8, ge=2, le=32)
+    global_state: Integer = Field(default=8, ge=2, le=64)
+    latent: Integer = Field(default=32, ge=4, le=128)
+    edge_distance: float | None = EdgeDistance
+    center: bool = False
+    inertia: bool = OffsetOrInertia
+
+
+class GSAGEOptions(StrictInput):
+    """GraphSAGE in FQA's predictor (engine.trajectories.models.PooledConfig)."""
+
+    hidden: Integer = Field(default=32, ge=4, le=256)
+    attention: Integer = Field(default=32, ge=4, le=128)
+    edge_distance: float | None = EdgeDistance
+    center: bool = False
+
+
+class GATOptions(GSAGEOptions):
+    """GAT in FQA's predictor (engine.trajectories.models.GATConfig)."""
+
+    heads: Integer = Field(default=8, ge=1, le=16)
+
+
+MODEL_OPTIONS: dict[str, type[StrictInput]] = {
+    "fqa": FQAOptions,
+    "vlstm": VLSTMOptions,
+    "slstm": SLSTMOptions,
+    "nri": NRIOptions,
+    "gn": GNOptions,
+    "gsage": GSAGEOptions,
+    "gat": GATOptions,
+    "cvm": CVMOptions,
+}
 
 PAIR_BUDGET = 8192
 """engine/trajectories/batch.py's PAIR_BUDGET (the schemas cannot import it; a test checks they
@@ -527,8 +602,7 @@ def _training_rules(schema: dict[str, Any]) -> None:
     }
     schema["allOf"] = [
         {"if": {"properties": {"model": {"const": "fqa"}}}, "then": options["fqa"]},  # absent = fqa
-        when("model", "vlstm", options["vlstm"]),
-        when("model", "cvm", options["cvm"]),
+        *(when("model", kind, options[kind]) for kind in MODEL_OPTIONS if kind != "fqa"),
         when(
             "dataset",
             "custom",

@@ -289,7 +289,11 @@ class Trainer:
             if count == 0:
                 continue
             loss_of = masked_displacement if config.loss == "displacement" else masked_mse
-            loss = loss_of(part, self.model(part, teacher), teacher, first) * (count / total)
+            loss = loss_of(part, self.model(part, teacher), teacher, first)
+            penalty = self.model.penalty()  # NRI's KL on the edges it sampled in this forward
+            if penalty is not None:
+                loss = loss + penalty
+            loss = loss * (count / total)
             if loss.requires_grad:  # the inert ablation has parameters but nothing that reaches the loss
                 loss.backward()
             batch_loss += float(loss.detach())

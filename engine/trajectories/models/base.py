@@ -38,6 +38,29 @@ def _unit(vectors: torch.Tensor) -> torch.Tensor:
     return vectors / vectors.norm(dim=-1, keepdim=True).clamp_min(1e-8)
 
 
+def sender_weights(
+    position: torch.Tensor, present: torch.Tensor, batch: SceneBatch, edge_distance: float | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weight [S, n_s, n_r], p_sr [S, n_s, n_r, 2]): 1 for an edge s -> r whose message counts (a
+    present sender other than the receiver, within `edge_distance` if set: the thesis's dce), else
+    0, and each pair's offset p_s - p_r. Every interaction model pools over exactly these edges."""
+    scenes, slots = batch.scenes, batch.slots
+    in_scene = position.view(scenes, slots, 2)
+    p_sr = in_scene[:, :, None] - in_scene[:, None, :]  # [S, n, n, 2]
+    senders = present.view(scenes, slots).to(position.dtype)  # [S, n]
+    no_self = 1 - torch.eye(slots, dtype=position.dtype, device=position.device)
+    weight = senders[:, :, None] * no_self  # [S, n, n]
+    if edge_distance is not None:
+        weight = weight * (p_sr.norm(dim=-1) <= edge_distance).to(position.dtype)
+    return weight, p_sr
+
+
+def masked_mean(values: torch.Tensor, weight: torch.Tensor, dim: int) -> torch.Tensor:
+    """The mean of `values` [..., F] over `dim` where `weight` [...] is 1 (0 where none is)."""
+    total = (values * weight[..., None]).sum(dim)
+    return total / weight.sum(dim)[..., None].clamp_min(1)
+
+
 class TrajectoryModel(nn.Module):
     """Base of every model: the inertial rollout; subclasses supply `initial_state` and `step`."""
 
@@ -155,6 +178,9 @@ class TrajectoryModel(nn.Module):
         means = at_last.sum(1) / last.sum(1).clamp_min(1)  # [S, 2]
         return means.repeat_interleave(batch.slots, dim=0)[:, None]  # [A, 1, 2]
 
+    def penalty(self) -> torch.Tensor | None:
+        """A term the last training forward adds to the loss (NRI's KL), in the loss's units."""
+        return None
+
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "config": asdict(self.config)}
-
