@@ -35,6 +35,9 @@ MAX_SCENE_POSITIONS = 200_000
 """agents × observed steps over a whole request"""
 MAX_PAIR_STEPS = 10_000_000
 """Σ over scenes of agents² × (observed + horizon): FQA's cost (~1 µs each on one CPU core)"""
+MAX_DECISION_PAIR_STEPS = 100_000
+"""with `decisions`: Σ over scenes of agents² × (observed - 1 + horizon), each K (≤ 9) decisions
+returned as JSON numbers (~7 MB of JSON at the cap)"""
 MAX_OBSERVED = 200
 MAX_HORIZON = 100
 MODEL_NAME_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,63}$"
@@ -126,6 +129,12 @@ class PredictionRequest(BaseModel):
     scene: Scene | None = None
     scenes: list[Scene] | None = Field(default=None, min_length=1, max_length=MAX_SCENES)
     horizon: Integer = Field(default=12, ge=1, le=MAX_HORIZON, description="Future steps to predict.")
+    decisions: bool = Field(
+        default=False,
+        description="Also return FQA's fuzzy decisions for every ordered pair of agents at every "
+        "rollout step (which agents each prediction attended to, and how): FQA models only, "
+        f"at most {MAX_DECISION_PAIR_STEPS:,} agent-pair steps per request.",
+    )
 
     @model_validator(mode="after")
     def _one_of(self) -> PredictionRequest:
@@ -161,6 +170,19 @@ class PredictionRequest(BaseModel):
             found.append(
                 ("", f"{positions:,} agent-steps in one request; the limit is {MAX_SCENE_POSITIONS:,}")
             )
+        if self.decisions:
+            decided = sum(
+                len(a.agents) ** 2 * (len(a.agents[0].positions) - 1 + self.horizon)
+                for a in self.all_scenes()
+            )
+            if decided > MAX_DECISION_PAIR_STEPS:
+                found.append(
+                    (
+                        "/decisions",
+                        f"{decided:,} agent-pair steps of decisions (agents² × (observed - 1 + horizon)); "
+                        f"the limit is {MAX_DECISION_PAIR_STEPS:,}: send fewer agents or a shorter horizon",
+                    )
+                )
         return found
 
 
@@ -169,8 +191,20 @@ class PredictedAgent(BaseModel):
     predicted: list[Point] = Field(description="`horizon` future [x, y] positions.")
 
 
+class PairDecisions(BaseModel):
+    sender: str = Field(description="The agent whose message the decisions weigh.")
+    receiver: str = Field(description="The agent whose prediction reads it.")
+    decisions: list[list[float] | None] = Field(
+        description="Per rollout step t (observed - 1 + horizon of them; step t makes the prediction "
+        "of step t + 1), FQA's K decisions D_sr in [0, 1] (8, or 9 with human knowledge), as they "
+        "chose between each decision's yes and no responses; null where the message did not count "
+        "(an agent absent, or beyond the model's edge_distance). Only pairs with a counted step."
+    )
+
+
 class PredictedScene(BaseModel):
     agents: list[PredictedAgent]
+    decisions: list[PairDecisions] | None = Field(default=None, description="With `decisions`.")
 
 
 class PredictionResponse(BaseModel):
@@ -182,6 +216,9 @@ class PredictionResponse(BaseModel):
         default=None, description="The scene's agents (single scene)."
     )
     scenes: list[PredictedScene] | None = Field(default=None, description="Per scene (batched request).")
+    decisions: list[PairDecisions] | None = Field(
+        default=None, description="With `decisions`: the single scene's (batched: in each scene)."
+    )
     unit: str = Field(default="", description="Units of the positions (those of the model's training data).")
     elapsed_ms: float = Field(description="Model time, excluding HTTP and queueing.")
 

@@ -33,8 +33,8 @@ from core.gcpause import gc_paused
 from core.logs import configure_logging
 from engine.trajectories.checkpoints import load_checkpoint
 from engine.trajectories.device import resolve_device
-from engine.trajectories.models import TrajectoryModel, build_model
-from engine.trajectories.predict import predict_scenes
+from engine.trajectories.models import FQA, TrajectoryModel, build_model
+from engine.trajectories.predict import predict_scenes, predict_with_decisions
 from schemas.trajectories import MAX_PAIR_STEPS
 
 log = logging.getLogger(__name__)
@@ -126,10 +126,22 @@ def answer(
             "detail": f"{request['model']} averages {turns} rotations, so this request is {pair_steps:,} "
             f"agent-pair steps against the limit of {MAX_PAIR_STEPS:,}: send fewer or smaller scenes",
         }, None
+    decided: list[np.ndarray] = []
     try:
-        predicted = predict_scenes(
-            model, meta, scenes, int(request["horizon"]), deadline=time.monotonic() + seconds_left
-        )
+        deadline = time.monotonic() + seconds_left
+        if request.get("decisions"):
+            if not (isinstance(model, FQA) and model.makes_decisions):
+                return {
+                    "status": 422,
+                    "code": "no_decisions",
+                    "detail": f"{request['model']} ({model.kind}) makes no fuzzy decisions: FQA models "
+                    "with decisions and interactions do",
+                }, None
+            predicted, decided = predict_with_decisions(
+                model, meta, scenes, int(request["horizon"]), deadline=deadline
+            )
+        else:
+            predicted = predict_scenes(model, meta, scenes, int(request["horizon"]), deadline=deadline)
     except TimeoutError:
         return {
             "status": 503,
@@ -154,6 +166,9 @@ def answer(
         "unit": meta.get("unit", ""),
         "elapsed_ms": (time.perf_counter() - started) * 1000,
     }
+    if decided:  # after the predictions, scene after scene: [N, N, T, K] each, NaN where not counted
+        header["decisions"] = int(decided[0].shape[-1])
+        futures = np.concatenate([futures.ravel(), *(scene.ravel() for scene in decided)])
     return header, np.round(futures, 6)
 
 

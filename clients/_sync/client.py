@@ -196,7 +196,13 @@ class Client:
     # The overloads let a type checker see a `Prediction` without plot and PNG bytes with plot=True.
     @overload
     def predict(
-        self, scene: SceneLike, model: str = ..., horizon: int = ..., plot: Literal[False] = ...
+        self,
+        scene: SceneLike,
+        model: str = ...,
+        horizon: int = ...,
+        plot: Literal[False] = ...,
+        *,
+        decisions: bool = ...,
     ) -> Prediction: ...
 
     @overload
@@ -206,15 +212,31 @@ class Client:
 
     @overload
     def predict(
-        self, scene: SceneLike, model: str = ..., horizon: int = ..., plot: bool = ...
+        self,
+        scene: SceneLike,
+        model: str = ...,
+        horizon: int = ...,
+        plot: bool = ...,
+        *,
+        decisions: bool = ...,
     ) -> Prediction | bytes: ...
 
     def predict(
-        self, scene: SceneLike, model: str = "fqa-eth-ucy", horizon: int = 12, plot: bool = False
+        self,
+        scene: SceneLike,
+        model: str = "fqa-eth-ucy",
+        horizon: int = 12,
+        plot: bool = False,
+        *,
+        decisions: bool = False,
     ) -> Prediction | bytes:
         """Future positions of every agent in `scene` ({"agents": [...]}, {id: positions} or an
-        [N, S, 2] array with NaN for unseen steps); `plot=True` returns the PNG instead."""
-        body = {"model": model, "scene": scene_body(scene), "horizon": horizon}
+        [N, S, 2] array with NaN for unseen steps); `plot=True` returns the PNG instead;
+        `decisions=True` (FQA models) also returns each ordered pair's fuzzy decisions per step
+        (`.decisions`)."""
+        body: dict[str, Any] = {"model": model, "scene": scene_body(scene), "horizon": horizon}
+        if decisions:
+            body["decisions"] = True
         response = self.request(
             "POST", "/v1/predictions", params={"plot": 1} if plot else None, **json_request(body)
         )

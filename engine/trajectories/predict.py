@@ -18,10 +18,9 @@ import torch
 from engine.trajectories.batch import chunk_indices, collate
 from engine.trajectories.data import Scene
 from engine.trajectories.device import model_device
-from engine.trajectories.models import TrajectoryModel
+from engine.trajectories.models import FQA, TrajectoryModel
 
 
-@torch.inference_mode()
 def predict_scenes(
     model: TrajectoryModel,
     meta: dict[str, Any],
@@ -36,6 +35,38 @@ def predict_scenes(
     seen at the last observed step has no state to roll forward, so it is extrapolated at the constant
     velocity of its last two sightings. `deadline` (time.monotonic()) raises TimeoutError between chunks.
     """
+    return _predict(model, meta, scenes, horizon, pair_budget, deadline, decisions=False)[0]
+
+
+def predict_with_decisions(
+    model: FQA,
+    meta: dict[str, Any],
+    scenes: Sequence[np.ndarray],
+    horizon: int,
+    pair_budget: int = 16_384,
+    deadline: float | None = None,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """`predict_scenes`' predictions, and each scene's fuzzy decisions `[N, N, S - 1 + horizon, K]`
+    (sender, receiver, rollout step t making the prediction of step t + 1): NaN where the pair's
+    message did not count (either agent absent, or beyond `edge_distance`). ValueError for a model
+    that makes none (`FQA.rollout_decisions`)."""
+    predicted, decisions = _predict(model, meta, scenes, horizon, pair_budget, deadline, decisions=True)
+    assert decisions is not None
+    return predicted, decisions
+
+
+@torch.inference_mode()
+def _predict(
+    model: TrajectoryModel,
+    meta: dict[str, Any],
+    scenes: Sequence[np.ndarray],
+    horizon: int,
+    pair_budget: int,
+    deadline: float | None,
+    decisions: bool,
+) -> tuple[list[np.ndarray], list[np.ndarray] | None]:
+    if decisions and not isinstance(model, FQA):
+        raise ValueError(f"a {model.kind} model makes no fuzzy decisions")
     if horizon < 1:
         raise ValueError("horizon must be at least 1")
     # the caller places the model: moved under inference_mode, its parameters would become inference
@@ -48,6 +79,7 @@ def predict_scenes(
     for index, scene in enumerate(scenes):
         groups[scene.shape[1]].append(index)
     results: list[np.ndarray] = [np.empty(0)] * len(scenes)
+    decided: list[np.ndarray] = [np.empty(0)] * len(scenes)
     departed: list[int] = []  # scenes with an agent unseen at the last observed step
     for observed, members in groups.items():
         # the group's scenes stacked, so each numpy pass runs once per group, not once per scene
@@ -67,16 +99,24 @@ def predict_scenes(
             if deadline is not None and time.monotonic() > deadline:
                 raise TimeoutError("the prediction ran past its deadline")
             batch = collate([prepared[i] for i in chunk]).to(device)
-            predicted = model(
-                batch, teacher_steps=observed, total_steps=observed - 1 + horizon
-            )  # [S*n, ., 2]
+            total = observed - 1 + horizon
+            if decisions:
+                assert isinstance(model, FQA)
+                predicted, made, valid = model.rollout_decisions(batch, observed, total)  # [S, T, n, n, K]
+                made = made.masked_fill(~valid[..., None].to(made.device), float("nan"))
+                per_pair = made.permute(0, 2, 3, 1, 4).cpu().double().numpy()  # [S, n, n, T, K]
+            else:
+                predicted = model(batch, teacher_steps=observed, total_steps=total)  # [S*n, ., 2]
             future = (predicted[:, observed - 1 :].cpu().double() * scale).numpy()  # [S * n, H, 2]
             future = future.reshape(len(chunk), batch.slots, horizon, 2)
             for row, local in enumerate(chunk):
-                results[members[local]] = future[row, : prepared[local].agents]
+                agents = prepared[local].agents
+                results[members[local]] = future[row, :agents]
+                if decisions:
+                    decided[members[local]] = per_pair[row, :agents, :agents]
     for index in departed:
         _extrapolate_departed(np.asarray(scenes[index], dtype=np.float64), results[index])
-    return results
+    return results, decided if decisions else None
 
 
 def _extrapolate_departed(observed: np.ndarray, future: np.ndarray) -> None:

@@ -13,7 +13,7 @@ from fastapi import APIRouter, Query, Request, Response
 from core import modelstore, predictwire
 from core.gcpause import gc_paused
 from schemas.problems import FieldError
-from schemas.trajectories import PredictionRequest, PredictionResponse
+from schemas.trajectories import ModelInfo, PredictionRequest, PredictionResponse
 from service import fastjson
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
@@ -74,18 +74,34 @@ async def predict(
                 FieldError(pointer="/model", message="not a registered model name (of a trajectory model)")
             ],
         )
+    if body.decisions and not _decides(info):
+        kind = "the constant-velocity model" if info is None else f"a {info.kind} model"
+        raise ProblemError(
+            422,
+            f"{body.model!r} is {kind} and makes no fuzzy decisions: ask an FQA model with decisions "
+            "and interactions (not NoDec, NoIntr or inert)",
+            code="no_decisions",
+            errors=[FieldError(pointer="/decisions", message="only FQA models make decisions")],
+        )
     raw = await _ask_predictor(prediction_redis, body, owner, positions, settings.prediction_timeout_s)
     with gc_paused():
         reply, values = predictwire.decode(raw)
         if reply["status"] != 200:
             raise ProblemError(reply["status"], reply["detail"], code=reply.get("code"))
         agents = sum(len(scene.agents) for scene in body.all_scenes())
-        predicted = values.reshape(agents, body.horizon, 2)
+        predicted = values[: agents * body.horizon * 2].reshape(agents, body.horizon, 2)
         if plot:
             return _plot(body, predicted, reply.get("unit", ""), format)
         # Plain dicts with numpy rows straight to JSON: building pydantic objects for every point of a
         # 1000-scene batch and re-validating them as the response model cost more than the model.
         content = _content(body, reply, predicted)
+        if body.decisions:
+            decided = _decisions(body, int(reply["decisions"]), values[agents * body.horizon * 2 :])
+            if body.scene is not None:
+                content["decisions"] = decided[0]
+            else:
+                for scene, pairs in zip(content["scenes"], decided, strict=True):
+                    scene["decisions"] = pairs
         return Response(
             fastjson.dumps(content),
             media_type="application/json",
@@ -140,6 +156,44 @@ def _content(body: PredictionRequest, reply: dict, predicted: np.ndarray) -> dic
     }
 
 
+def _decides(info: ModelInfo | None) -> bool:
+    """Whether a registered model makes fuzzy decisions (FQA, not NoDec, NoIntr or inert)."""
+    if info is None or info.kind != "fqa":
+        return False
+    config = info.config
+    return bool(
+        config.get("use_decisions", True)
+        and config.get("interactions", True)
+        and not config.get("inert", False)
+    )
+
+
+def _decisions(body: PredictionRequest, count: int, values: np.ndarray) -> list[list[dict]]:
+    """Per scene, the ordered pairs with a counted step and their decisions per rollout step
+    (`values`: each scene's [N, N, T, K] after the predictions, NaN where a message did not count)."""
+    out, start = [], 0
+    for scene in body.all_scenes():
+        agents, steps = len(scene.agents), len(scene.agents[0].positions) - 1 + body.horizon
+        size = agents * agents * steps * count
+        made = values[start : start + size].reshape(agents, agents, steps, count)
+        start += size
+        counted = ~np.isnan(made[..., 0])  # [N, N, T]
+        ids = [agent.id for agent in scene.agents]
+        pairs = []
+        for sender, receiver in zip(*np.nonzero(counted.any(axis=-1)), strict=True):
+            rows = made[sender, receiver].tolist()
+            kept = counted[sender, receiver].tolist()
+            pairs.append(
+                {
+                    "sender": ids[sender],
+                    "receiver": ids[receiver],
+                    "decisions": [row if keep else None for row, keep in zip(rows, kept, strict=True)],
+                }
+            )
+        out.append(pairs)
+    return out
+
+
 def _plot(body: PredictionRequest, predicted: np.ndarray, unit: str, format: str) -> Response:
     from media.render import render_trajectories, trajectories_svg
 
@@ -166,6 +220,8 @@ async def _ask_predictor(
         "timeout_s": timeout_s,
         "shapes": [[len(scene.agents), len(scene.agents[0].positions)] for scene in body.all_scenes()],
     }
+    if body.decisions:
+        request["decisions"] = True
     try:
         seconds, microseconds = await client.time()  # the shared clock (machines' clocks may differ)
         now = seconds + microseconds / 1e6

@@ -109,6 +109,54 @@ def test_a_shipped_model_predicts_single_and_batched_scenes_alike(stack: Stack):
     assert np.abs(first - truth).max() < 1.0
 
 
+def test_decisions_are_fqas_own_for_each_counted_pair_and_step(stack: Stack):
+    """`decisions: true` returns what FQA.rollout_decisions computes in the engine (independently
+    loaded here), for the pairs within the shipped model's 5 m edges only, and a batch's scenes alike."""
+    from engine.trajectories.checkpoints import load_checkpoint
+    from engine.trajectories.predict import predict_with_decisions
+    from tests.engine.test_trajectory_robustness import ROOT
+
+    scene = walking_scene(4)  # agents 1 m apart in a row: p0..p3
+    far = {"id": "far", "positions": [[100.0 + 0.3 * t, 50.0] for t in range(8)]}
+    scene["agents"].append(far)
+    response = predict(stack, {"model": "fqa-eth-ucy", "scene": scene, "horizon": 5, "decisions": True})
+    assert response.status_code == 200, response.text
+    pairs = {(pair["sender"], pair["receiver"]): pair["decisions"] for pair in response.json()["decisions"]}
+    assert not any("far" in key for key in pairs)  # 100 m away: no edge either way
+    assert set(pairs) == {(f"p{s}", f"p{r}") for s in range(4) for r in range(4) if s != r}
+    model, meta = load_checkpoint(ROOT / "models" / "fqa-eth-ucy.pt")
+    observed = np.array(
+        [[p if p is not None else [np.nan, np.nan] for p in a["positions"]] for a in scene["agents"]]
+    )
+    _, (expected,) = predict_with_decisions(model, meta, [observed], 5)  # [N, N, T, K]
+    assert expected.shape == (5, 5, 7 + 5, 8)
+    for (sender, receiver), rows in pairs.items():
+        s, r = int(sender[1:]), int(receiver[1:])
+        assert len(rows) == 12
+        for step, row in enumerate(rows):
+            if 0 in (s, r) and step < 2:  # p0 unseen at steps 0 and 1
+                assert row is None
+            else:
+                assert np.allclose(row, expected[s, r, step], atol=1e-5) and 0 <= min(row) <= max(row) <= 1
+    batched = predict(
+        stack, {"model": "fqa-eth-ucy", "scenes": [walking_scene(1), scene], "horizon": 5, "decisions": True}
+    ).json()["scenes"]
+    assert batched[0]["decisions"] == []  # a lone agent decides about no one
+    again = {(pair["sender"], pair["receiver"]): pair["decisions"] for pair in batched[1]["decisions"]}
+    assert again.keys() == pairs.keys()
+    assert all(np.allclose([x for x in again[k] if x], [x for x in pairs[k] if x], atol=1e-5) for k in pairs)
+
+
+def test_decisions_are_refused_for_models_without_them_and_past_their_cap(stack: Stack):
+    scene = walking_scene(3)
+    problem = predict(stack, {"model": "cvm", "scene": scene, "decisions": True})
+    assert problem.status_code == 422 and problem.json()["code"] == "no_decisions"
+    crowd = walking_scene(120, steps=8)  # 120² × (7 + 12) = 273,600 pair steps > 100,000
+    problem = predict(stack, {"model": "fqa-eth-ucy", "scene": crowd, "horizon": 12, "decisions": True})
+    assert problem.status_code == 422 and problem.json()["errors"][0]["pointer"] == "/decisions"
+    assert predict(stack, {"model": "fqa-eth-ucy", "scene": crowd, "horizon": 12}).status_code == 200
+
+
 def test_plot_answers_a_png_of_the_scene(stack: Stack):
     response = predict(stack, {"model": "cvm", "scene": walking_scene(5), "horizon": 6}, plot="1")
     assert response.status_code == 200

@@ -164,6 +164,12 @@ class FQA(TrajectoryModel):
             delta_v = delta_v * prepared["moving"]
         return (hidden, cell), delta_v
 
+    @property
+    def makes_decisions(self) -> bool:
+        """Whether this variant decides (not NoDec, NoIntr or inert, which `rollout_decisions` refuses)."""
+        config = self.config
+        return config.use_decisions and config.interactions and not config.inert
+
     def rollout_decisions(
         self, batch: SceneBatch, teacher_steps: int, total_steps: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -176,7 +182,7 @@ class FQA(TrajectoryModel):
         turned copies. Opt-in: `forward` records nothing and costs nothing more.
         """
         config = self.config
-        if not (config.use_decisions and config.interactions and not config.inert):
+        if not self.makes_decisions:
             raise ValueError("this FQA variant (NoDec, NoIntr or inert) makes no decisions")
         self._recorded = []
         try:
