@@ -10,8 +10,10 @@ media/plots.py.
 from __future__ import annotations
 
 import io
+import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from html import escape
 
 import numpy as np
@@ -167,5 +169,157 @@ def trajectories_svg(
     parts.append(
         f'<text x="{layout.margin + layout.bar_pixels + 6:.1f}" y="{y + 4}" font-size="12">{label}</text>'
     )
+    parts.append("</svg>")
+    return "\n".join(parts).encode()
+
+
+MODEL_COLOURS = [(214, 39, 40), (31, 119, 180), (44, 160, 44), (255, 127, 14), (148, 103, 189), (140, 86, 75)]
+"""one per model in a comparison (observed paths are black, the ground truth grey)"""
+MAX_COMPARED = len(MODEL_COLOURS)
+
+
+@dataclass
+class _Shape:
+    """One drawing primitive of a comparison: a polyline, a dot or a text, in pixels."""
+
+    kind: str  # "line", "dot" or "text"
+    points: list[tuple[float, float]]
+    colour: tuple[int, int, int]
+    width: float = 1.0  # a line's width, a dot's radius, a text's font size
+    dashed: bool = False
+    filled: bool = False
+    css: str = ""
+    text: str = ""
+    model: str | None = None  # the model whose prediction this draws
+
+
+def _comparison_shapes(
+    observed: Sequence[Path2],
+    truth: Sequence[Path2] | None,
+    predictions: Mapping[str, Sequence[Path2]],
+    title: str,
+    unit: str,
+    size: int,
+) -> tuple[_SceneLayout, list[_Shape]]:
+    """A comparison as drawing primitives, so the PNG and the SVG draw the same picture."""
+    futures = [list(path) for path in truth] if truth is not None else [[] for _ in observed]
+    every = [*observed, *futures, *(path for paths in predictions.values() for path in paths)]
+    layout = _SceneLayout(every, size)
+    grey, black = (150, 150, 150), (0, 0, 0)
+    legend = [("observed", black)] + ([("ground truth", grey)] if truth is not None else [])
+    legend += [(name, MODEL_COLOURS[index]) for index, name in enumerate(predictions)]
+    layout.top = 34 + 16 * math.ceil(len(legend) / 3)  # the legend's rows under the title
+    shapes = [_Shape("text", [(layout.margin, 6)], black, 13, text=title)]
+    for index, (label, colour) in enumerate(legend):
+        x, y = layout.margin + (index % 3) * (layout.inner / 3), 24 + 16 * (index // 3)
+        dashed = label == "ground truth"
+        shapes.append(_Shape("line", [(x, y + 6), (x + 22, y + 6)], colour, 3, dashed, css="legend"))
+        shapes.append(_Shape("text", [(x + 28, y)], colour, 11, text=label))
+    seen_paths = [[p for p in path if p is not None] for path in observed]
+    for path, future in zip(seen_paths, futures, strict=True):
+        points = path[-1:] + [p for p in future if p is not None]
+        if len(points) > 1:
+            shapes.append(_Shape("line", [layout.pixel(p) for p in points], grey, 2, True, css="truth"))
+    for index, (name, paths) in enumerate(predictions.items()):
+        colour = MODEL_COLOURS[index]
+        for path, predicted in zip(seen_paths, paths, strict=True):
+            points = path[-1:] + [p for p in predicted if p is not None]
+            pixels = [layout.pixel(p) for p in points]
+            shapes.append(_Shape("line", pixels, colour, 1.5, css="predicted", model=name))
+            shapes.append(_Shape("dot", pixels[-1:], colour, 3, model=name))
+    for path in seen_paths:
+        pixels = [layout.pixel(p) for p in path]
+        shapes.append(_Shape("line", pixels, black, 3, css="observed"))
+        shapes.extend(_Shape("dot", [pixel], black, 2, filled=True) for pixel in pixels)
+    y = layout.height - 12
+    bar: list[tuple[float, float]] = [(layout.margin, y), (layout.margin + layout.bar_pixels, y)]
+    shapes.append(_Shape("line", bar, black, 3, css="scale"))
+    label = f"{layout.bar:g} {unit}".strip()
+    shapes.append(_Shape("text", [(layout.margin + layout.bar_pixels + 6, y - 6)], black, 12, text=label))
+    return layout, shapes
+
+
+def render_comparison(
+    observed: Sequence[Path2],
+    truth: Sequence[Path2] | None,
+    predictions: Mapping[str, Sequence[Path2]],
+    title: str = "",
+    unit: str = "",
+    size: int = 640,
+) -> bytes:
+    """A PNG of one scene: each agent's observed path (black, dots), its ground truth when given
+    (grey, dashed) and each model's prediction in the model's colour, a legend and a scale bar."""
+    layout, shapes = _comparison_shapes(observed, truth, predictions, title, unit, size)
+    canvas = Image.new("RGB", (size, layout.height), "white")
+    draw = ImageDraw.Draw(canvas)
+    for shape in shapes:
+        if shape.kind == "text":
+            draw.text(shape.points[0], shape.text, fill=shape.colour)
+        elif shape.kind == "dot":
+            for x, y in shape.points:
+                box = (x - shape.width, y - shape.width, x + shape.width, y + shape.width)
+                if shape.filled:
+                    draw.ellipse(box, fill=shape.colour)
+                else:
+                    draw.ellipse(box, outline=shape.colour, width=1)
+        elif len(shape.points) > 1:
+            width = max(1, round(shape.width))
+            if shape.dashed:  # the first half of each segment
+                for start, end in itertools.pairwise(shape.points):
+                    middle = ((start[0] + end[0]) / 2, (start[1] + end[1]) / 2)
+                    draw.line([start, middle], fill=shape.colour, width=width)
+            else:
+                draw.line(shape.points, fill=shape.colour, width=width)
+    buffer = io.BytesIO()
+    canvas.save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def comparison_svg(
+    observed: Sequence[Path2],
+    truth: Sequence[Path2] | None,
+    predictions: Mapping[str, Sequence[Path2]],
+    title: str = "",
+    unit: str = "",
+    size: int = 640,
+) -> bytes:
+    """`render_comparison`'s picture as SVG: one <g class="model" data-model=NAME> per model holding
+    one polyline (class "predicted") per agent, so a reader or a test can find each model's paths."""
+    layout, shapes = _comparison_shapes(observed, truth, predictions, title, unit, size)
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{size}" height="{layout.height}" '
+        f'viewBox="0 0 {size} {layout.height}" font-family="sans-serif">',
+        '<rect width="100%" height="100%" fill="white"/>',
+    ]
+    group: str | None = None
+    for shape in shapes:
+        if shape.model != group:
+            if group is not None:
+                parts.append("</g>")
+            if shape.model is not None:
+                parts.append(f'<g class="model" data-model="{escape(shape.model)}">')
+            group = shape.model
+        rgb = "rgb({},{},{})".format(*shape.colour)
+        if shape.kind == "text":
+            x, y = shape.points[0]
+            parts.append(
+                f'<text x="{x:.1f}" y="{y + shape.width:.1f}" font-size="{shape.width:g}" fill="{rgb}">'
+                f"{escape(shape.text)}</text>"
+            )
+        elif shape.kind == "dot":
+            fill = rgb if shape.filled else "none"
+            parts.extend(
+                f'<circle cx="{x:.1f}" cy="{y:.1f}" r="{shape.width:g}" fill="{fill}" stroke="{rgb}"/>'
+                for x, y in shape.points
+            )
+        else:
+            points = " ".join(f"{x:.1f},{y:.1f}" for x, y in shape.points)
+            dash = ' stroke-dasharray="5,4"' if shape.dashed else ""
+            parts.append(
+                f'<polyline class="{shape.css}" points="{points}" fill="none" stroke="{rgb}" '
+                f'stroke-width="{shape.width:g}"{dash}/>'
+            )
+    if group is not None:
+        parts.append("</g>")
     parts.append("</svg>")
     return "\n".join(parts).encode()

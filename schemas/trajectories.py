@@ -186,6 +186,46 @@ class PredictionRequest(BaseModel):
         return found
 
 
+MAX_COMPARED_MODELS = 6
+"""models in one comparison picture (media/render.py has a colour for each)"""
+
+
+class PredictionComparisonRequest(BaseModel):
+    """`POST /v1/predictions/compare`: one scene predicted by several models, drawn as one picture."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, protected_namespaces=())
+
+    models: list[Annotated[str, Field(pattern=MODEL_NAME_PATTERN)]] = Field(
+        min_length=1,
+        max_length=MAX_COMPARED_MODELS,
+        description="Model names from `GET /v1/models` (or 'cvm'), each drawn in its own colour.",
+    )
+    scene: Scene
+    horizon: Integer = Field(default=12, ge=1, le=MAX_HORIZON, description="Future steps to predict.")
+    truth: dict[str, list[Point | None]] | None = Field(
+        default=None,
+        description="The ground truth to draw beside the predictions: agent id -> its next positions "
+        "(up to `horizon` of them; null where unseen).",
+    )
+
+    def problems(self) -> list[tuple[str, str]]:
+        """The scene's and the size limits' problems (as a prediction's), repeated models, and truth
+        for agents the scene lacks or longer than the horizon."""
+        found = PredictionRequest(model=self.models[0], scene=self.scene, horizon=self.horizon).problems()
+        if len(set(self.models)) != len(self.models):
+            found.append(("/models", "each model once"))
+        ids = {agent.id for agent in self.scene.agents}
+        for agent, path in (self.truth or {}).items():
+            pointer = "/truth/" + agent.replace("~", "~0").replace("/", "~1")
+            if agent not in ids:
+                found.append((pointer, "no agent of the scene has this id"))
+            elif len(path) > self.horizon:
+                found.append((pointer, f"{len(path)} positions; at most the horizon, {self.horizon}"))
+            elif not _all_finite(path):
+                found.append((pointer, "positions must be finite numbers (use null for unseen)"))
+        return found
+
+
 class PredictedAgent(BaseModel):
     id: str
     predicted: list[Point] = Field(description="`horizon` future [x, y] positions.")

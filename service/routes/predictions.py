@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import uuid
 from itertools import chain
 from typing import Annotated, Any, Literal, cast
@@ -13,7 +14,7 @@ from fastapi import APIRouter, Query, Request, Response
 from core import modelstore, predictwire
 from core.gcpause import gc_paused
 from schemas.problems import FieldError
-from schemas.trajectories import ModelInfo, PredictionRequest, PredictionResponse
+from schemas.trajectories import ModelInfo, PredictionComparisonRequest, PredictionRequest, PredictionResponse
 from service import fastjson
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
@@ -107,6 +108,88 @@ async def predict(
             media_type="application/json",
             background=fastjson.free_after_sending(request, body, content),
         )
+
+
+@router.post(
+    "/compare",
+    operation_id="predictions-compare",
+    dependencies=[JsonBody],
+    response_class=Response,
+    responses={
+        200: {
+            "content": {
+                "image/png": {"schema": {"type": "string", "format": "binary"}},
+                "image/svg+xml": {"schema": {"type": "string"}},
+            },
+            "description": "One picture of the scene: observed paths, the ground truth when given, "
+            "each model's prediction in its own colour, a legend and a scale bar.",
+        },
+        **problem_responses(400, 401, 413, 415, 422, 503),
+    },
+)
+async def compare(
+    body: PredictionComparisonRequest,
+    store: StoreDep,
+    prediction_redis: PredictionRedisDep,
+    settings: SettingsDep,
+    owner: OwnerDep,
+    format: Annotated[Literal["png", "svg"], Query(description="The picture's format.")] = "png",
+) -> Response:
+    """Several models' predictions of one scene side by side, as one PNG (or SVG)."""
+    from media.render import comparison_svg, render_comparison
+
+    problems = body.problems()
+    if problems:
+        errors = [FieldError(pointer=pointer, message=message) for pointer, message in problems]
+        summary = "; ".join(f"{e.pointer}: {e.message}" for e in errors[:5])
+        raise ProblemError(422, f"the comparison is invalid: {summary}", code="invalid_scene", errors=errors)
+    units = {}
+    for index, name in enumerate(body.models):
+        info = None if name == "cvm" else await find_model(store.redis, name, owner)
+        if name != "cvm" and (info is None or info.kind == "forest_policy"):
+            raise ProblemError(
+                422,
+                f"unknown model {name!r}; GET /v1/models lists the trajectory models",
+                code="unknown_model",
+                errors=[FieldError(pointer=f"/models/{index}", message="not a trajectory model's name")],
+            )
+        if info is not None and info.unit:
+            units[name] = info.unit
+    if len(set(units.values())) > 1:
+        raise ProblemError(
+            422,
+            f"the models predict in different units ({units}): compare models of one unit",
+            code="mixed_units",
+            errors=[FieldError(pointer="/models", message="models of one unit")],
+        )
+    request = PredictionRequest(model=body.models[0], scene=body.scene, horizon=body.horizon)
+    positions, _ = _positions(request)
+    asked = [
+        _ask_predictor(
+            prediction_redis,
+            request.model_copy(update={"model": name}),
+            owner,
+            positions,
+            settings.prediction_timeout_s,
+        )
+        for name in body.models
+    ]
+    predictions: dict[str, list] = {}
+    for name, raw in zip(body.models, await asyncio.gather(*asked), strict=True):
+        reply, values = predictwire.decode(raw)
+        if reply["status"] != 200:
+            raise ProblemError(reply["status"], f"{name}: {reply['detail']}", code=reply.get("code"))
+        predictions[name] = values.reshape(len(body.scene.agents), body.horizon, 2).tolist()
+    truth = body.truth
+    futures = None if truth is None else [truth.get(agent.id, []) for agent in body.scene.agents]
+    unit = next(iter(units.values()), "")
+    title = f"{len(body.scene.agents)} agents, {body.horizon} steps predicted by {len(body.models)} models"
+    observed = [agent.positions for agent in body.scene.agents]
+    if format == "svg":
+        return Response(
+            comparison_svg(observed, futures, predictions, title, unit), media_type="image/svg+xml"
+        )
+    return Response(render_comparison(observed, futures, predictions, title, unit), media_type="image/png")
 
 
 UNSEEN = (np.nan, np.nan)

@@ -446,9 +446,26 @@ async function predict(event) {
       results.push({ model, agents: answer.scenes ? answer.scenes[0].agents : answer.agents });
     }
     drawScene(scene, results);
+    await offerComparison(scene, models, body);
   } catch (error) {
     showProblem(form, error);
   }
+}
+
+// The same comparison drawn by the server (POST /v1/predictions/compare), to download as a PNG.
+async function offerComparison(scene, models, body) {
+  const link = $("#trajectory-download");
+  link.hidden = true;
+  const request = { ...body, models: models.slice(0, 6) };
+  if (scene.future) request.truth = Object.fromEntries(scene.agents.map((agent, index) => [agent.id, scene.future[index]]));
+  const picture = await api("/v1/predictions/compare", {
+    method: "POST",
+    body: JSON.stringify(request),
+    headers: { "Content-Type": "application/json" },
+  });
+  if (link.href) URL.revokeObjectURL(link.href);
+  link.href = URL.createObjectURL(picture);
+  link.hidden = false;
 }
 
 function drawScene(scene, results) {

@@ -155,13 +155,19 @@ def test_a_trajectory_prediction_draws_one_path_per_agent(page) -> None:  # type
     scenes = page.evaluate("scenes.length")
     assert scenes >= 1
     agents = page.evaluate("scenes[0].agents.length")
-    page.click("#trajectory-form button[type=submit]")
+    with page.expect_response("**/v1/predictions/compare") as compared:
+        page.click("#trajectory-form button[type=submit]")
     page.wait_for_selector("polyline.predicted[data-model=cvm]")
     assert page.locator("polyline.predicted[data-model=cvm]").count() == agents
     assert page.locator("polyline.observed").count() == agents
     assert page.locator("polyline.truth").count() == agents
     ade = page.inner_text("#trajectory-scores tbody tr:first-child td:nth-child(2)")
     assert float(ade) > 0
+    # the server's picture of the same comparison, offered as a PNG download
+    picture = compared.value
+    assert picture.status == 200 and picture.headers["content-type"] == "image/png"
+    link = page.wait_for_selector("#trajectory-download:not([hidden])")
+    assert (link.get_attribute("href") or "").startswith("blob:")
     screenshots(page, "trajectories")
 
 

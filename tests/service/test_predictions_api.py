@@ -3,6 +3,7 @@ registry, bad scenes, and `trajectory.train` / `trajectory.evaluate` jobs end to
 
 from __future__ import annotations
 
+import re
 import time
 
 import httpx
@@ -155,6 +156,58 @@ def test_decisions_are_refused_for_models_without_them_and_past_their_cap(stack:
     problem = predict(stack, {"model": "fqa-eth-ucy", "scene": crowd, "horizon": 12, "decisions": True})
     assert problem.status_code == 422 and problem.json()["errors"][0]["pointer"] == "/decisions"
     assert predict(stack, {"model": "fqa-eth-ucy", "scene": crowd, "horizon": 12}).status_code == 200
+
+
+def compare(stack: Stack, body: dict, **params: str) -> httpx.Response:
+    predict(stack, {"model": "cvm", "scene": walking_scene(2)})  # the predictor is up
+    return httpx.post(f"{stack.url}/v1/predictions/compare", json=body, params=params, timeout=30)
+
+
+def test_a_comparison_draws_one_path_per_agent_per_model_where_each_model_predicts(stack: Stack):
+    """The SVG's paths, read back into scene coordinates, are each model's own predictions."""
+    scene = walking_scene(4)
+    truth = {f"p{i}": [[i + 0.3 * t, 0.02 * i * t] for t in range(8, 14)] for i in range(4)}
+    models = ["cvm", "fqa-eth-ucy", "fqa-eth-ucy-zara1"]
+    body = {"models": models, "scene": scene, "horizon": 6, "truth": truth}
+    response = compare(stack, body, format="svg")
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"].startswith("image/svg+xml")
+    svg = response.text
+    groups = re.findall(r'<g class="model" data-model="([^"]+)">(.*?)</g>', svg, flags=re.S)
+    assert [name for name, _ in groups] == models
+    assert svg.count('class="truth"') == 4 and svg.count('class="observed"') == 4 and 'class="scale"' in svg
+    assert all(name in svg for name in models)  # the legend names them
+    # the last observed point of agent p1, in pixels, maps the picture back to the scene
+    observed = re.findall(r'class="observed" points="([^"]+)"', svg)
+    for name, group in groups:
+        lines = re.findall(r'class="predicted" points="([^"]+)"', group)
+        assert len(lines) == 4  # one path per agent
+        expected = predict(stack, {"model": name, "scene": scene, "horizon": 6}).json()["agents"]
+        for line, seen, agent in zip(lines, observed, expected, strict=True):
+            points = np.array([[float(v) for v in pair.split(",")] for pair in line.split()])
+            start = np.array([float(v) for v in seen.split()[-1].split(",")])
+            assert np.allclose(points[0], start, atol=0.1) and len(points) == 7  # from the last seen point
+            travelled = np.array(agent["predicted"]) - np.array(
+                scene["agents"][int(agent["id"][1:])]["positions"][-1]
+            )
+            pixels = points[1:] - start
+            scale = np.linalg.norm(pixels[-1]) / max(np.linalg.norm(travelled[-1]), 1e-9)
+            assert np.allclose(pixels * [1, -1], travelled * scale, atol=0.6)  # y grows down in SVG
+    png = compare(stack, body)
+    assert png.status_code == 200 and png.content.startswith(b"\x89PNG")
+
+
+def test_a_comparison_refuses_unknown_or_mixed_unit_models_and_truth_for_no_agent(stack: Stack):
+    scene = walking_scene(3)
+    for body, code, pointer in (
+        ({"models": ["cvm", "nobody"], "scene": scene}, "unknown_model", "/models/1"),
+        ({"models": ["fqa-eth-ucy", "fqa-ngsim"], "scene": scene}, "mixed_units", "/models"),
+        ({"models": ["cvm"], "scene": scene, "truth": {"ghost": [[0, 0]]}}, "invalid_scene", "/truth/ghost"),
+        ({"models": ["cvm", "cvm"], "scene": scene}, "invalid_scene", "/models"),
+    ):
+        response = compare(stack, body)
+        assert response.status_code == 422, response.text
+        assert response.json()["code"] == code and response.json()["errors"][0]["pointer"] == pointer
 
 
 def test_plot_answers_a_png_of_the_scene(stack: Stack):
