@@ -90,13 +90,17 @@ def main() -> None:
             }
             results.append(row)
             print(json.dumps(row), flush=True)
-    print("| input | τ | accuracy | AUROC | always 'no' | thesis accuracy / AUROC | best epoch | s |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| input | τ | accuracy | AUROC | always 'no' | balanced accuracy | thesis accuracy / AUROC "
+        "| best epoch | s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for row in results:
         accuracy, area = THESIS[row["horizon"]]
         print(
             f"| {row['source']} | {row['horizon']} | {100 * row['accuracy']:.2f}% | {row['auroc']:.3f} | "
-            f"{100 * row['base_rate_accuracy']:.2f}% | {accuracy}% / {area} | {row['best_epoch']} "
+            f"{100 * row['base_rate_accuracy']:.2f}% | {100 * row['balanced_accuracy']:.2f}% "
+            f"| {accuracy}% / {area} | {row['best_epoch']} "
             f"| {row['seconds']} |"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)

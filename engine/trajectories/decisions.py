@@ -135,6 +135,10 @@ class ProbeResult:
     auroc: float
     base_rate_accuracy: float
     """the accuracy of always answering 'no collision'"""
+    balanced_accuracy: float
+    """the mean of the true positive and true negative rates, at the threshold that maximises it on
+    validation (with 0.75% positives, the 0.5 threshold answers 'no' almost always)"""
+    threshold: float
     epochs: int
     best_epoch: int
 
@@ -192,11 +196,26 @@ def train_probe(
         if score > best:
             best, best_state, best_epoch = score, copy.deepcopy(classifier.state_dict()), epoch
     classifier.load_state_dict(best_state)
+    threshold = balanced_threshold(*_scores(classifier, val))
     probabilities, labels = _scores(classifier, test)
     return ProbeResult(
         accuracy=float(((probabilities > 0.5) == labels).mean()),
         auroc=auroc(probabilities, labels),
         base_rate_accuracy=float(1 - labels.mean()),
+        balanced_accuracy=balanced_accuracy(probabilities, labels, threshold),
+        threshold=threshold,
         epochs=epochs,
         best_epoch=best_epoch,
     )
+
+
+def balanced_accuracy(scores: np.ndarray, labels: np.ndarray, threshold: float) -> float:
+    """(true positive rate + true negative rate) / 2 of answering 'collision' above `threshold`."""
+    predicted = scores > threshold
+    return float((predicted[labels].mean() + (~predicted[~labels]).mean()) / 2)
+
+
+def balanced_threshold(scores: np.ndarray, labels: np.ndarray) -> float:
+    """The threshold (among the scores' percentiles) with the best balanced accuracy."""
+    candidates = np.unique(np.quantile(scores, np.linspace(0.5, 0.999, 200)))
+    return float(max(candidates, key=lambda threshold: balanced_accuracy(scores, labels, threshold)))

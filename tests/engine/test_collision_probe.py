@@ -68,6 +68,7 @@ def test_the_classifiers_learn_a_signal_with_a_known_answer_and_not_one_without(
     recurrent = train_probe(RecurrentClassifier(1), splits["train"], splits["val"], splits["test"], epochs=4)
     assert window.auroc > 0.9 and recurrent.auroc > 0.85
     assert window.accuracy >= window.base_rate_accuracy - 0.005
+    assert window.balanced_accuracy > 0.85  # near the pairs that touch, at validation's threshold
     test = splits["test"]  # its features dealt to other pairs: no signal left, whatever was learnt
     order = torch.randperm(len(test.features), generator=torch.Generator().manual_seed(2))
     dealt = type(test)(test.features[order], test.valid, test.labels)
