@@ -199,11 +199,13 @@ class PredictionComparisonRequest(BaseModel):
         min_length=1,
         max_length=MAX_COMPARED_MODELS,
         description="Model names from `GET /v1/models` (or 'cvm'), each drawn in its own colour.",
+        json_schema_extra={"uniqueItems": True},
     )
     scene: Scene
     horizon: Integer = Field(default=12, ge=1, le=MAX_HORIZON, description="Future steps to predict.")
-    truth: dict[str, list[Point | None]] | None = Field(
+    truth: dict[str, Annotated[list[Point | None], Field(max_length=MAX_HORIZON)]] | None = Field(
         default=None,
+        max_length=MAX_AGENTS,
         description="The ground truth to draw beside the predictions: agent id -> its next positions "
         "(up to `horizon` of them; null where unseen).",
     )

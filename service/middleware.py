@@ -39,7 +39,15 @@ class BodyTooLargeError(HTTPException):
 
 SMALL_BODY_BYTES = 64 * 1024
 """the body of any request but a submit, an upload or a prediction (a cancel has none)"""
-BIG_BODY_ROUTES = frozenset({("POST", "/v1/jobs"), ("POST", "/v1/forests"), ("POST", "/v1/predictions")})
+BIG_BODY_ROUTES = frozenset(
+    {
+        ("POST", "/v1/jobs"),
+        ("POST", "/v1/forests"),
+        ("POST", "/v1/predictions"),
+        ("POST", "/v1/predictions/compare"),
+    }
+)
+"""a comparison's scene has a prediction's limits, so its route has a prediction's body limit"""
 
 
 def _declared_length(scope: Scope) -> int | None:
@@ -56,9 +64,7 @@ class _CountedExchange:
     """A request's `receive` counted against `limit` (BodyTooLargeError past it; None: uncounted),
     replaying a first message already read, and its `send` watched for the response's status."""
 
-    def __init__(
-        self, receive: Receive, send: Send, limit: int | None, first: Message | None = None
-    ) -> None:
+    def __init__(self, receive: Receive, send: Send, limit: int | None, first: Message | None = None) -> None:
         self._receive, self._send, self.limit, self._first = receive, send, limit, first
         self.received = len(first.get("body", b"")) if first else 0
         self.status = 0

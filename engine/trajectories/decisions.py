@@ -47,7 +47,9 @@ class PairHistories:
 def pair_histories(
     model: FQA | None, simulation: Simulation, indices: np.ndarray | list[int], pair_budget: int = 16_384
 ) -> PairHistories:
-    """The pair histories of the chosen scenes: FQA's decisions with `model`, distances without."""
+    """The pair histories of the chosen scenes: FQA's decisions with `model`, distances without.
+    The distances' valid rows are every pair of present agents; with a dce model (`edge_distance`)
+    the decisions' are only the pairs within it, so intersect the two to compare them row for row."""
     indices = list(indices)
     scenes = scenes_of(simulation, "collisions", indices)
     features, valid, labels = [], [], []
@@ -186,6 +188,8 @@ def train_probe(
         for rows in torch.randperm(len(train.features), generator=generator).split(batch):
             logits = classifier(train.features[rows])
             counted = train.valid[rows] & _rows_with_history(classifier, train)[rows]
+            if not counted.any():  # only self and padding pairs: no loss to take a step on
+                continue
             loss = nn.functional.binary_cross_entropy_with_logits(
                 logits[counted], train.labels[rows][counted].float()
             )
@@ -217,5 +221,5 @@ def balanced_accuracy(scores: np.ndarray, labels: np.ndarray, threshold: float) 
 
 def balanced_threshold(scores: np.ndarray, labels: np.ndarray) -> float:
     """The threshold (among the scores' percentiles) with the best balanced accuracy."""
-    candidates = np.unique(np.quantile(scores, np.linspace(0.5, 0.999, 200)))
+    candidates = np.unique(np.quantile(scores, np.linspace(0.0, 0.999, 400)))
     return float(max(candidates, key=lambda threshold: balanced_accuracy(scores, labels, threshold)))

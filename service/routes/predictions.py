@@ -153,7 +153,7 @@ async def compare(
                 code="unknown_model",
                 errors=[FieldError(pointer=f"/models/{index}", message="not a trajectory model's name")],
             )
-        if info is not None and info.unit:
+        if info is not None:  # cvm predicts in whatever unit the scene is
             units[name] = info.unit
     if len(set(units.values())) > 1:
         raise ProblemError(
@@ -182,7 +182,7 @@ async def compare(
         predictions[name] = values.reshape(len(body.scene.agents), body.horizon, 2).tolist()
     truth = body.truth
     futures = None if truth is None else [truth.get(agent.id, []) for agent in body.scene.agents]
-    unit = next(iter(units.values()), "")
+    unit = next((unit for unit in units.values() if unit), "")
     title = f"{len(body.scene.agents)} agents, {body.horizon} steps predicted by {len(body.models)} models"
     observed = [agent.positions for agent in body.scene.agents]
     if format == "svg":

@@ -270,6 +270,65 @@ INEXPRESSIBLE: dict[str, list[Inexpressible]] = {
             "the request's cost (agents × steps, agents² × steps over all scenes) is bounded: "
             "JSON Schema cannot sum or multiply over arrays",
         ),
+        Inexpressible(
+            422,
+            "invalid_scene",
+            "/decisions",
+            "agent-pair steps of decisions",
+            "the decisions' size (agents² × steps over all scenes) is bounded: a product over arrays",
+        ),
+        Inexpressible(
+            422,
+            "no_decisions",
+            "/decisions",
+            "only FQA models make decisions",
+            "whether a model makes decisions depends on the registered model's kind and config",
+        ),
+    ],
+    "predictions-compare": [
+        Inexpressible(
+            422,
+            "unknown_model",
+            r"/models/\d+",
+            "not a trajectory model",
+            "the models must be registered; trained models come and go",
+        ),
+        Inexpressible(
+            422,
+            "mixed_units",
+            "/models",
+            "models of one unit",
+            "the models' units are the registered models' properties",
+        ),
+        Inexpressible(
+            422,
+            "invalid_scene",
+            "/scene/agents",
+            "the same number of steps",
+            "every agent of a scene has as many steps as the others: lengths cannot be compared",
+        ),
+        Inexpressible(
+            422,
+            "invalid_scene",
+            r"/scene/agents/\d+/id",
+            "duplicate agent id",
+            "agent ids are unique in a scene: uniqueItems compares whole agents, not one field",
+        ),
+        Inexpressible(
+            422,
+            "invalid_scene",
+            "",
+            "agent-steps in one request|agent-pair steps",
+            "the request's cost (agents × steps, agents² × steps) is bounded: a product over arrays",
+        ),
+        Inexpressible(
+            422,
+            "invalid_scene",
+            "/truth/.*",
+            "no agent of the scene has this id|at most the horizon",
+            "truth names the scene's agents and holds at most `horizon` positions: compared with "
+            "other fields",
+        ),
     ],
     "forests-upload": [
         Inexpressible(

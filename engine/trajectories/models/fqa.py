@@ -202,8 +202,12 @@ class FQA(TrajectoryModel):
         valid = torch.stack([pairs for _, pairs in recorded], dim=1)  # [S', T, n, n]
         turns = int(config.rotations)
         if turns > 1:  # the turned copies are K × S scenes of one rollout
-            decisions = decisions.unflatten(0, (turns, -1)).mean(0)
-            valid = valid.unflatten(0, (turns, -1))[0]  # the same pairs in every copy
+            # a pair may count in one copy and not another (edge_distance on diverging rollouts):
+            # the mean over the copies where it counted
+            counted = valid.unflatten(0, (turns, -1))  # [K, S, T, n, n]
+            weights = counted.to(decisions.dtype)[..., None]
+            decisions = (decisions.unflatten(0, (turns, -1)) * weights).sum(0) / weights.sum(0).clamp_min(1)
+            valid = counted.any(0)
         return predicted, decisions, valid
 
     def initial_held(self, positions: torch.Tensor, prepared: Any) -> torch.Tensor:

@@ -9,6 +9,10 @@ samples the edges by Gumbel-softmax (soft, temperature 0.5) and adds the KL to a
 scaled to the MSE's units (NRI's loss is the Gaussian NLL + KL; divided by T / variance it is the
 MSE + KL × variance / T). Evaluation uses each pair's most likely type, so predictions are
 deterministic. The decoder is NRI's RNN decoder on FQA's rollout, predicting the offset.
+
+As in NRI, the encoder sees the steps the teacher-forced rows predict (there, the whole trajectory
+it reconstructs): the thesis's all-steps RMSE, which counts the observed steps' one-step
+predictions, is optimistic for this model; the future-only RMSE and ADE/FDE are not.
 """
 
 from __future__ import annotations
