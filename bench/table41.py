@@ -1,15 +1,16 @@
 """Tables 4.1 and 4.2: every model of the thesis on its datasets, seeds, mean ± sd beside the thesis.
 
 Usage: python bench/table41.py run CELL [CELL ...] [--seeds 0,1,2] [--out FILE] [--checkpoints DIR]
-       python bench/table41.py table [--out FILE]
+       python bench/table41.py table [--out FILE] [--metric rmse|rmse_future|ade|fde]
 
 A CELL is `dataset:row[:option=value,...]` with a row of `ROWS` (`fqa_ngsim:gat_dce`,
 `collisions:gn:epoch_fraction=0.25`); options are `TrainingParams` fields. Each training goes
 through the `trajectory.train` handler (SPEC §4's protocol: at least 50 epochs, patience 10, burn-in)
 on one torch thread and appends one JSON line to FILE (default bench/results/table41.jsonl, checked
 in); a cell and seed already in FILE is skipped, so an interrupted grid resumes. `table` prints the
-Markdown tables from FILE: one row per model, one column per dataset, test RMSE mean ± sd over seeds
-(n), the thesis's number beside it and the wall time per training.
+Markdown tables from FILE: one row per model, one column per dataset, the test metric (the thesis's
+all-steps RMSE by default) mean ± sd over seeds (n), the thesis's number beside it (its RMSE) and the
+wall time per training.
 """
 
 from __future__ import annotations
@@ -130,7 +131,7 @@ def run_cell(cell: str, seed: int, checkpoints: Path | None) -> dict[str, Any]:
     }
 
 
-def table(out: Path) -> str:
+def table(out: Path, metric: str = "rmse") -> str:
     entries = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
     by_cell: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for entry in entries:
@@ -147,7 +148,7 @@ def table(out: Path) -> str:
             if not runs:
                 cells.append(f"— ({thesis})")
                 continue
-            values = [run["metrics"]["test"]["rmse"] for run in runs]
+            values = [run["metrics"]["test"][metric] for run in runs]
             mean = statistics.fmean(values)
             spread = f" ± {statistics.stdev(values):.3f}" if len(values) > 1 else ""
             wall = statistics.fmean(run["wall_seconds"] for run in runs)
@@ -165,9 +166,15 @@ def main() -> None:
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--checkpoints", type=Path, default=None, help="also write each model's .pt here")
+    parser.add_argument(
+        "--metric",
+        default="rmse",
+        choices=["rmse", "rmse_future", "ade", "fde"],
+        help="table: the test metric",
+    )
     args = parser.parse_args()
     if args.command == "table":
-        print(table(args.out))
+        print(table(args.out, args.metric))
         return
     use_settings_folders()
     torch.set_num_threads(1)

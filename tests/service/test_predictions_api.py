@@ -351,6 +351,30 @@ def test_train_registers_a_model_that_predicts_and_evaluates_consistently(client
     assert len(prediction.positions["p1"]) == 5
 
 
+def test_every_baseline_kind_trains_as_a_job_and_is_served_by_the_predictor(client: Client, stack: Stack):
+    """The thesis's baselines go through trajectory.train, the registry and a predictor process as
+    FQA does (their checkpoints' round trip is pinned in tests/engine/test_trajectory_baselines.py)."""
+    kinds = (("slstm", {}), ("nri", {}), ("gn", {"edge_distance": 0.5}), ("gsage", {}), ("gat", {}))
+    for kind, options in kinds:
+        trained = client.train(
+            "charges",
+            kind,
+            name=f"test-{kind}",
+            synthetic_scenes=40,
+            max_epochs=1,
+            min_epochs=0,
+            batch_size=8,
+            model_options=options,
+        )
+        assert trained.kind == kind and trained.epochs == 1 and trained.metrics["val"].rmse > 0
+        info = client.models.get(f"test-{kind}")
+        assert info.kind == kind and info.config.get("edge_distance") == options.get("edge_distance")
+        prediction = predict(stack, {"model": f"test-{kind}", "scene": walking_scene(4), "horizon": 5})
+        assert prediction.status_code == 200, prediction.text
+        paths = np.array([agent["predicted"] for agent in prediction.json()["agents"]])
+        assert paths.shape == (4, 5, 2) and np.isfinite(paths).all()
+
+
 def test_train_refuses_a_shipped_name_and_bad_options(client: Client):
     url = f"{client._core.base_url}/v1/jobs"
     for job_type, bad, code, pointer in (
