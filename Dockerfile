@@ -4,9 +4,10 @@ FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 WORKDIR /app
 
-# CPU-only torch from its own index, pinned as in pyproject.toml; its own dependencies are pinned
-# in the lock with everything else.
-RUN pip install --no-deps --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
+# CPU-only torch from its own index, pinned as in pyproject.toml (compose's gpu profile builds with
+# CUDA's index instead); its own dependencies are pinned in the lock with everything else.
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+RUN pip install --no-deps --index-url ${TORCH_INDEX} torch==2.13.0
 
 # Every other runtime dependency at the exact version and file hashes of requirements.lock
 # (scripts/lock.py; tests/test_deploy.py holds it to pyproject.toml's ranges), so a rebuild months

@@ -1,6 +1,6 @@
 # Production-style deployment: a TLS proxy (nginx, the only published service: 443, and 80 which
-# redirects), the API behind it, Redis (AOF, no eviction), and workers that scale out with
-# `docker-compose up --scale worker=N` (or run `interplay worker` on any machine that reaches Redis).
+# redirects), the API behind it, Redis (AOF, no eviction), and a worker service per workload
+# (solve, train) and predictors, each scaling out with `docker-compose up --scale worker-solve=N`.
 #
 # It refuses to start without two secrets, in the environment or an .env file beside it:
 #   INTERPLAY_API_KEYS            comma-separated owner:key pairs (or bare keys)
@@ -18,6 +18,21 @@ x-interplay-env: &interplay-env
   INTERPLAY_API_KEYS: ${INTERPLAY_API_KEYS:?set INTERPLAY_API_KEYS (comma-separated keys)}
   INTERPLAY_MAX_JOB_SECONDS: ${INTERPLAY_MAX_JOB_SECONDS:-3600}
   INTERPLAY_LOG_FORMAT: json
+
+# What every worker and predictor shares; each service names its command.
+x-worker: &worker
+  build: .
+  secrets:
+    - redis_password
+  environment:
+    <<: *interplay-env
+    INTERPLAY_WORKER_CONCURRENCY: ${INTERPLAY_WORKER_CONCURRENCY:-2}
+  depends_on:
+    redis:
+      condition: service_healthy
+  # Long solves: give a running job time to finish on `docker-compose stop`.
+  stop_grace_period: 2m
+  restart: unless-stopped
 
 services:
   redis:
@@ -115,20 +130,62 @@ services:
       retries: 5
     restart: unless-stopped
 
-  worker:
-    build: .
-    command: ["interplay", "worker"]
-    secrets:
-      - redis_password
+  # One service per workload, each scaled on its own (`--scale worker-solve=4`), or run
+  # `interplay worker --queues solve|train` / `interplay predictor` on any machine that reaches Redis.
+  worker-solve:
+    <<: *worker
+    # Games, forests, coverage and evaluations (minutes at most): never held by a training.
+    command: ["interplay", "worker", "--queues", "solve", "--no-predictor"]
+
+  worker-train:
+    <<: *worker
+    # trajectory.train and policy.train (up to an hour each).
+    command: ["interplay", "worker", "--queues", "train", "--no-predictor"]
     environment:
       <<: *interplay-env
-      INTERPLAY_WORKER_CONCURRENCY: ${INTERPLAY_WORKER_CONCURRENCY:-2}
-    depends_on:
-      redis:
-        condition: service_healthy
-    # Long solves: give a running job time to finish on `docker-compose stop`.
-    stop_grace_period: 2m
-    restart: unless-stopped
+      INTERPLAY_WORKER_CONCURRENCY: ${INTERPLAY_TRAIN_CONCURRENCY:-1}
+
+  predictor:
+    <<: *worker
+    # POST /v1/predictions, answered in milliseconds from the trained models.
+    command: ["interplay", "predictor"]
+    stop_grace_period: 10s
+
+  # `docker-compose --profile gpu up`: training and predictions on an NVIDIA GPU, from an image with
+  # CUDA's torch (INTERPLAY_TORCH_DEVICE auto: the GPU where torch sees one, else the CPU).
+  worker-train-gpu:
+    <<: *worker
+    build:
+      context: .
+      args:
+        TORCH_INDEX: https://download.pytorch.org/whl/cu126
+    profiles: ["gpu"]
+    command: ["interplay", "worker", "--queues", "train", "--no-predictor"]
+    environment:
+      <<: *interplay-env
+      INTERPLAY_WORKER_CONCURRENCY: ${INTERPLAY_TRAIN_CONCURRENCY:-1}
+      INTERPLAY_TORCH_DEVICE: auto
+    deploy: &gpu
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]
+
+  predictor-gpu:
+    <<: *worker
+    build:
+      context: .
+      args:
+        TORCH_INDEX: https://download.pytorch.org/whl/cu126
+    profiles: ["gpu"]
+    command: ["interplay", "predictor"]
+    environment:
+      <<: *interplay-env
+      INTERPLAY_TORCH_DEVICE: auto
+    stop_grace_period: 10s
+    deploy: *gpu
 
 volumes:
   redis-data:

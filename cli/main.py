@@ -25,10 +25,17 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _cmd_worker(args: argparse.Namespace) -> int:
-    from core.celery_app import QUEUE
+    from core.celery_app import QUEUES
     from core.config import get_settings
 
     settings = get_settings()
+    workloads = list(dict.fromkeys((args.queues or settings.worker_queues).split(",")))
+    unknown = sorted(set(workloads) - set(QUEUES))
+    if unknown:
+        print(
+            f"interplay worker: unknown queues {unknown}; the workloads are {sorted(QUEUES)}", file=sys.stderr
+        )
+        return 2
     predictor = None
     if settings.predictor and not args.no_predictor:
         from workers.supervise import PredictorSupervisor
@@ -38,8 +45,9 @@ def _cmd_worker(args: argparse.Namespace) -> int:
     from workers.runtime import WORKER_NAME
 
     concurrency = args.concurrency or settings.worker_concurrency
+    queues = ",".join(QUEUES[name] for name in workloads)
     try:
-        _run_celery(app, WORKER_NAME, QUEUE, args.loglevel, concurrency)
+        _run_celery(app, WORKER_NAME, queues, args.loglevel, concurrency)
     finally:
         if predictor is not None:
             predictor.stop()
@@ -79,7 +87,7 @@ def _cmd_purge_owner(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurrency: int) -> None:
+def _run_celery(app: Any, worker_name: str, queues: str, loglevel: str, concurrency: int) -> None:
     app.worker_main(
         [
             "worker",
@@ -88,7 +96,7 @@ def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurren
             "--concurrency",
             str(concurrency),
             "-Q",
-            queue,
+            queues,
             "-n",
             f"{worker_name}@%h",
             "--pool",
@@ -97,6 +105,19 @@ def _run_celery(app: Any, worker_name: str, queue: str, loglevel: str, concurren
             "--without-mingle",
         ]
     )
+
+
+def _workloads(value: str) -> str:
+    """`--queues`: comma-separated workload names (schemas.job_types.Workload)."""
+    from typing import get_args
+
+    from schemas.job_types import Workload
+
+    known = get_args(Workload)
+    unknown = sorted(set(value.split(",")) - set(known))
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown workloads {unknown}; the workloads are {list(known)}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -110,6 +131,12 @@ def build_parser() -> argparse.ArgumentParser:
     serve.set_defaults(func=_cmd_serve)
     worker = commands.add_parser("worker", help="run a Celery worker against INTERPLAY_REDIS_URL")
     worker.add_argument("--concurrency", type=int)
+    worker.add_argument(
+        "--queues",
+        type=_workloads,
+        help="the workloads to run, comma-separated: solve (games, forests, coverage, evaluations), "
+        "train (trajectory and policy training); default INTERPLAY_WORKER_QUEUES, both",
+    )
     worker.add_argument("--loglevel", default="INFO")
     worker.add_argument(
         "--no-predictor",

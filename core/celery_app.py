@@ -13,7 +13,10 @@ from celery import Celery
 from core.config import Settings
 from core.jobstore import QUEUE_TIERS
 
-QUEUE = "interplay"
+QUEUES = {"solve": "interplay", "train": "interplay.train"}
+"""workload (`JobTypeSpec.queue`) -> its Celery queue. The solve queue keeps the one queue's name of
+releases before workloads, so jobs such a release queued run on the solve workers after an upgrade"""
+QUEUE = QUEUES["solve"]
 
 
 def celery_config(settings: Settings, redis_url: str) -> dict[str, Any]:

@@ -94,6 +94,9 @@ class Settings(BaseSettings):
     """uvicorn processes serving the API in `interplay serve`"""
     worker_concurrency: int = Field(default=2, ge=1)
     """processes per worker (Celery prefork pool)"""
+    worker_queues: str = Field(default="solve,train", pattern=r"^(solve|train)(,(solve|train))*$")
+    """the workloads an `interplay worker` runs (`JobTypeSpec.queue`), comma-separated: a worker of
+    'solve' only is never held by hour-long trainings"""
     worker_torch_threads: int = Field(default=0, ge=0, le=256)
     """torch threads per worker process; 0: the cores this worker may use divided among its pool's
     processes (at least 1). More oversubscribes the cores: a forest DLP test took 50 s on one thread

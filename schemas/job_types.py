@@ -53,6 +53,10 @@ class ModelRef:
     """a setting that, when given, must equal the policy net's pooling (training goes on with its net)"""
 
 
+Workload = Literal["solve", "train"]
+"""the Celery queues jobs are routed to by type (core/celery_app.py `QUEUES` names their lists)"""
+
+
 @dataclass(frozen=True)
 class JobTypeSpec:
     name: str
@@ -77,6 +81,9 @@ class JobTypeSpec:
     """input fields naming a registered model the job uses"""
     registers_model: str | None = None
     """the input field naming the model a training job registers (not a shipped model's name)"""
+    queue: Workload = "solve"
+    """the workload whose workers run it (`interplay worker --queues`): 'train' for the hour-long
+    trainings, so that they never hold every worker a minutes-long solve is waiting for"""
 
     def forest_ids(self, validated: BaseModel) -> list[tuple[str, str]]:
         """(JSON pointer, forest id) of every forest id in `forest_fields`; inline forests are skipped."""
@@ -167,16 +174,19 @@ JOB_TYPES: dict[str, JobTypeSpec] = {
             max_input_bytes=MIB,
             model_refs=(ModelRef("init_model", "forest_policy", pool_field="training.pool"),),
             registers_model="name",
+            queue="train",
         ),
         JobTypeSpec(
             "trajectory.train",
-            "Train a trajectory predictor (FQA, VLSTM) on a dataset; registers the best model by name.",
+            "Train a trajectory predictor (FQA or a thesis baseline: VLSTM, SLSTM, NRI, GN, GSAGE, GAT) "
+            "on a dataset; registers the best model by name.",
             TrajectoryTrainInput,
             TrajectoryTrainOutput,
             soft_time_limit_s=3500,
             time_limit_s=3600,
             model_refs=(ModelRef("init_model", "trajectory"),),
             registers_model="name",
+            queue="train",
         ),
         JobTypeSpec(
             "trajectory.evaluate",

@@ -18,7 +18,7 @@ import socket
 from celery import Celery
 from kombu.serialization import dumps as kombu_dumps
 
-from core.celery_app import QUEUE, make_celery
+from core.celery_app import QUEUES, make_celery
 from core.config import Settings
 from schemas.job_types import JobTypeSpec, time_limits
 
@@ -29,9 +29,10 @@ class TaskMessages:
         self.celery: Celery = make_celery(settings, redis_url)
         self.origin = f"{os.getpid()}@{socket.gethostname()}"
 
-    @property
-    def queue(self) -> str:
-        return QUEUE
+    @staticmethod
+    def queue(spec: JobTypeSpec) -> str:
+        """The Celery queue of `spec`'s workload."""
+        return QUEUES[spec.queue]
 
     def build(self, spec: JobTypeSpec, job_id: str) -> str:
         """The JSON string kombu's Redis transport stores for `send_task(spec.task_name, [job_id])`."""
@@ -51,7 +52,7 @@ class TaskMessages:
         properties = {
             **message.properties,
             "delivery_mode": 2,  # persistent
-            "delivery_info": {"exchange": "", "routing_key": QUEUE},
+            "delivery_info": {"exchange": "", "routing_key": self.queue(spec)},
             "priority": 0,
             "body_encoding": "base64",
             "delivery_tag": job_id,  # one message per job, so the job id is unique (uuid4 costs a syscall)

@@ -64,12 +64,13 @@ class Stack:
             command, env=self.env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
         )
 
-    def start(self, workers: int = 1) -> Stack:
+    def start(self, workers: int = 1, commands: list[list[str]] | None = None) -> Stack:
+        """Redis, the API and `workers` workers (or one per command line of `commands`), ready."""
         _LIVE.add(self)
         self.redis.start()
         self.start_api()
-        for _ in range(workers):
-            self.start_worker()
+        for command in commands if commands is not None else [None] * workers:
+            self.start_worker(command)
         self.wait_ready()
         return self
 

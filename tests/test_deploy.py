@@ -118,10 +118,11 @@ BROKEN_COPIES = {
         "carries no password",
     ),
     "worker without the secret": (
-        '    command: ["interplay", "worker"]\n    secrets:\n      - redis_password\n',
-        '    command: ["interplay", "worker"]\n',
-        "services.worker.environment: INTERPLAY_REDIS_URL carries no password",
+        "  build: .\n  secrets:\n    - redis_password\n  environment:",
+        "  build: .\n  environment:",
+        "services.worker-solve.environment: INTERPLAY_REDIS_URL carries no password",
     ),
+    "unknown worker queue": ('"--queues", "solve"', '"--queues", "solv"', "unknown workloads ['solv']"),
     "protected mode off": ("--protected-mode yes", "--protected-mode no", "protected-mode"),
     "no memory cap": ("--maxmemory ${INTERPLAY_REDIS_MAXMEMORY:-2gb}", "", "no --maxmemory"),
     "healthcheck without the password": (
@@ -307,7 +308,9 @@ def test_the_image_and_make_install_the_locks_by_hash_then_the_project_alone() -
     assert "COPY requirements.lock" in dockerfile
     assert "pip install --require-hashes --no-deps -r requirements.lock" in dockerfile
     assert "pip install --no-deps ." in dockerfile and "pip check" in dockerfile
-    assert re.search(r"pip install --no-deps --index-url \S+/whl/cpu torch==2\.13\.0\b", dockerfile)
+    # torch pinned, from the CPU index unless a build names another (compose's gpu profile: CUDA's)
+    assert re.search(r"ARG TORCH_INDEX=\S+/whl/cpu\n", dockerfile)
+    assert "pip install --no-deps --index-url ${TORCH_INDEX} torch==2.13.0\n" in dockerfile
     assert "ENV INTERPLAY_HOST=0.0.0.0" in dockerfile  # its CMD binds 0.0.0.0: the API checks keys
     makefile = (ROOT / "Makefile").read_text()
     assert "--require-hashes --no-deps -r requirements-dev.lock" in makefile

@@ -145,7 +145,7 @@ async def create_job(
                 submit.input_json,
                 submit.metadata,
                 owner,
-                messages.queue,
+                messages.queue(spec),
                 message,
                 SubmitLimits.from_settings(settings),
                 idempotency,

@@ -6,6 +6,8 @@ import base64
 import json
 from pathlib import Path
 
+import pytest
+
 from cli.embedded import EmbeddedRedis
 from core.config import Settings
 from schemas.job_types import JOB_TYPES
@@ -15,12 +17,18 @@ VOLATILE_HEADERS = {"origin"}
 VOLATILE_PROPERTIES = {"delivery_tag", "reply_to"}
 
 
-def test_built_message_matches_send_task(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("job_type", "queue"), [("matrix.solve", "interplay"), ("trajectory.train", "interplay.train")]
+)
+def test_built_message_matches_send_task_to_its_workloads_queue(
+    tmp_path: Path, job_type: str, queue: str
+) -> None:
     server = EmbeddedRedis(tmp_path).start()
     try:
         settings = Settings(redis_url=server.url, max_job_seconds=100)
         messages = TaskMessages(settings, server.url)
-        spec = JOB_TYPES["matrix.solve"]
+        spec = JOB_TYPES[job_type]
+        assert messages.queue(spec) == queue
         messages.celery.send_task(
             spec.task_name,
             args=["job-1"],
@@ -29,9 +37,10 @@ def test_built_message_matches_send_task(tmp_path: Path) -> None:
             time_limit=100,
             retry=False,
             ignore_result=True,
+            queue=queue,
         )
         client = messages.celery.connection_for_write().channel().client
-        reference = json.loads(client.lpop(messages.queue))
+        reference = json.loads(client.lpop(queue))
         ours = json.loads(messages.build(spec, "job-1"))
     finally:
         server.stop()
