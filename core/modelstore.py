@@ -33,12 +33,19 @@ CHECKOUT_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 def shipped_dir() -> Path:
     """INTERPLAY_MODELS_DIR (the Docker image, installed non-editable), else the checkout's `models/`."""
     return get_settings().models_dir or CHECKOUT_MODELS_DIR
+
+
 PREDICT_QUEUE = PREFIX + "predict"
 PREDICTORS_KEY = PREFIX + "predictors"
 REPLY_TTL_S = 60
+PREDICTOR_STALE_S = 10.0
+"""a predictor whose heartbeat is older than this is gone: the API counts none such as running, and
+the others hand its request in flight to a live one"""
 
 
-REGISTER_SCRIPT = lua_with(CHARGE_LUA + """
+REGISTER_SCRIPT = lua_with(
+    CHARGE_LUA
+    + """
 -- KEYS: the owner's models hash, the checkpoint key, the owner's usage hash;
 -- ARGV: name, record JSON, checkpoint, max models. Charges the owner what the model stores (and
 -- refunds the one it replaces), past its storage quota too: the training it records was admitted.
@@ -52,7 +59,8 @@ redis.call('HSET', KEYS[1], ARGV[1], ARGV[2])
 redis.call('HSET', KEYS[3], 'model:' .. ARGV[1], tostring(charged))
 redis.call('HINCRBY', KEYS[3], 'stored_bytes', charged - earlier)
 return 1
-""").replace("@MODEL_OVERHEAD@", str(MODEL_OVERHEAD_BYTES))
+"""
+).replace("@MODEL_OVERHEAD@", str(MODEL_OVERHEAD_BYTES))
 """register (or replace) an owner's trained model unless that would take it past its quota (one
 script: the count and the write cannot interleave with another registration)"""
 
@@ -81,6 +89,16 @@ def checkpoint_key(owner: str, name: str) -> str:
 
 def reply_key(request_id: str) -> str:
     return f"{PREFIX}predict:reply:{request_id}"
+
+
+def processing_key(predictor: str) -> str:
+    """The request a predictor is answering (BLMOVEd there from the queue, removed once answered)."""
+    return f"{PREFIX}predict:processing:{predictor}"
+
+
+def retried_key(request_id: str) -> str:
+    """Set when a lost predictor's request was handed to another: a request is retried once."""
+    return f"{PREFIX}predict:retried:{request_id}"
 
 
 MANIFESTS = ("manifest.json", "policies.json")

@@ -172,23 +172,69 @@ def answer(
     return header, np.round(futures, 6)
 
 
-def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache) -> None:
+def serve(client: redis.Redis, stop: threading.Event, cache: ModelCache, name: str = "") -> None:
+    """Answer requests until `stop`: each is moved from the queue to this predictor's processing
+    list (BLMOVE, so a predictor killed mid-request leaves it there for `requeue_lost`) and removed
+    once its answer is sent."""
+    processing = modelstore.processing_key(name or "anonymous")
     while not stop.is_set():
         try:
-            item = cast(
-                tuple[bytes, bytes] | None, client.blpop([modelstore.PREDICT_QUEUE], timeout=POP_TIMEOUT_S)
+            message = cast(
+                bytes | None,
+                client.blmove(modelstore.PREDICT_QUEUE, processing, POP_TIMEOUT_S, "LEFT", "LEFT"),
             )
         except redis.RedisError as error:
             log.warning("prediction queue unreachable: %s", error)
             stop.wait(1.0)
             continue
-        if item is None:
+        if message is None:
             continue
         # paused while one request is handled: when requests came as JSON lists (~1M acyclic objects
         # a big batch) its passes made a 1000-window CVM request 252 ms instead of 93 ms; as float64
         # bytes (core.predictwire) it is 34 ms either way, and the pause still costs nothing
         with gc_paused():
-            handle(client, cache, item[1])
+            handle(client, cache, message)
+        try:
+            client.lrem(processing, 1, message)  # type: ignore[arg-type]  # bytes are what redis-py sends
+        except redis.RedisError as error:  # left there: requeue_lost skips a live predictor's list
+            log.warning("could not clear an answered request: %s", error)
+
+
+def requeue_lost(client: redis.Redis, now: float, own: str) -> int:
+    """Hand the requests in flight at predictors whose heartbeat stopped (killed, OOM, a lost
+    machine) back to the front of the queue, once each: one lost a second time is answered 503
+    `predictor_lost` (it may be what kills them). Returns how many were handed back."""
+    requeued = 0
+    for raw in cast(
+        list[bytes],
+        client.zrangebyscore(modelstore.PREDICTORS_KEY, "-inf", now - modelstore.PREDICTOR_STALE_S),
+    ):
+        lost = raw.decode()
+        if lost == own:
+            continue
+        key = modelstore.processing_key(lost)
+        while (message := cast(bytes | None, client.lpop(key))) is not None:
+            try:
+                request, _ = predictwire.decode(message)
+                request_id = str(request["id"])
+            except (ValueError, KeyError, TypeError):
+                continue  # unreadable: handle() would drop it too
+            if client.set(modelstore.retried_key(request_id), 1, nx=True, ex=modelstore.REPLY_TTL_S):
+                client.lpush(modelstore.PREDICT_QUEUE, message)  # first in line: it waited longest
+                requeued += 1
+                log.warning("requeued a request of a lost predictor", extra={"predictor": lost})
+            else:
+                reply = {
+                    "status": 503,
+                    "code": "predictor_lost",
+                    "detail": "two predictors were lost answering this request; it is not retried again",
+                }
+                with client.pipeline(transaction=False) as pipe:
+                    pipe.rpush(modelstore.reply_key(request_id), predictwire.encode(reply))
+                    pipe.expire(modelstore.reply_key(request_id), modelstore.REPLY_TTL_S)
+                    pipe.execute()
+        client.zrem(modelstore.PREDICTORS_KEY, lost)
+    return requeued
 
 
 def handle(client: redis.Redis, cache: ModelCache, message: bytes) -> None:
@@ -236,13 +282,13 @@ def redis_now(client: redis.Redis) -> float:
 
 
 def heartbeat(client: redis.Redis, stop: threading.Event, name: str) -> None:
+    """Every HEARTBEAT_INTERVAL_S: this predictor's time in the registry, and the lost predictors'
+    requests handed back (`requeue_lost`)."""
     while not stop.is_set():
         try:
             now = redis_now(client)
-            with client.pipeline(transaction=False) as pipe:
-                pipe.zadd(modelstore.PREDICTORS_KEY, {name: now})
-                pipe.zremrangebyscore(modelstore.PREDICTORS_KEY, "-inf", now - 3600)
-                pipe.execute()
+            client.zadd(modelstore.PREDICTORS_KEY, {name: now})
+            requeue_lost(client, now, name)
         except redis.RedisError as error:
             log.warning("predictor heartbeat failed: %s", error)
         stop.wait(HEARTBEAT_INTERVAL_S)
@@ -281,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     cache = ModelCache(client, device)
     log.info("predictor ready", extra={"predictor": name, "device": str(device)})
     try:
-        serve(client, stop, cache)
+        serve(client, stop, cache, name)
     finally:
         with contextlib.suppress(redis.RedisError):
             client.zrem(modelstore.PREDICTORS_KEY, name)

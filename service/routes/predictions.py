@@ -22,7 +22,7 @@ from service.problems import ProblemError, problem_responses, store_unavailable
 from service.routes.models import find_model
 
 router = APIRouter(prefix="/v1/predictions", tags=["predictions"], route_class=FastJSONRoute)
-PREDICTOR_WINDOW_S = 10.0
+PREDICTOR_WINDOW_S = modelstore.PREDICTOR_STALE_S
 
 
 @router.post(
