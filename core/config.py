@@ -87,6 +87,10 @@ class Settings(BaseSettings):
     max_job_seconds: float = 3600.0
     """cap on every job type's hard time limit; the broker's visibility timeout is derived from it"""
     max_attempts: int = 3
+    worker_lost_s: float = Field(default=15.0, ge=4, le=60)
+    """a worker whose heartbeat (every 2 s) is older than this is lost: the other workers requeue its
+    running jobs (their next attempt, or failed after `max_attempts`), and cancel and DELETE end them
+    at once"""
     """a job whose worker dies this many times is failed instead of re-run again"""
     debug_jobs: bool = False
     """offer the debug.* job types (fault drills, tests)"""

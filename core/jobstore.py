@@ -40,6 +40,8 @@ from schemas.problems import Problem
 
 PREFIX = "ip:"
 WORKERS_KEY = PREFIX + "workers"
+RUNNING_KEY = PREFIX + "running"
+"""set of the ids of running and canceling jobs: what the reaper looks through for a lost worker's"""
 EXPIRY_KEY = PREFIX + "expiry"
 QUEUE_TIERS = ((4, 3), (20, 6), (100, 9))
 """(active jobs of the owner at submit, from which its message goes to this Celery priority):
@@ -51,6 +53,8 @@ KOMBU_PRIORITY_SEP = "\x06\x16"
 def priority_queues(queue: str) -> list[str]:
     """The lists of `queue`'s lower priorities, in `QUEUE_TIERS` order."""
     return [f"{queue}{KOMBU_PRIORITY_SEP}{priority}" for _, priority in QUEUE_TIERS]
+
+
 IDEMPOTENCY_TTL_S = 24 * 3600
 JSON_FIELDS = ("input", "output", "error", "progress", "metrics", "metadata", "artifacts")
 
@@ -283,7 +287,9 @@ end
 # transition to a finished status releases the active-jobs slot and schedules the deletion in the
 # same step, wherever it happens (a worker's finish, a cancel, an exhausted retry); and every write
 # for a job charges its owner (`charge`, `set_fields`, `push_event`).
-_LUA_HELPERS = CHARGE_LUA + """
+_LUA_HELPERS = (
+    CHARGE_LUA
+    + """
 local function charge(job_key, bytes)
   if bytes == 0 then return end
   if redis.call('HEXISTS', job_key, 'charged') == 0 then
@@ -312,10 +318,21 @@ local function push_event(job_key, event)
   redis.call('RPUSH', job_key .. ':events', event)
   charge(job_key, alloc(string.len(event) + 8))
 end
+-- Whether the worker running this job has not beaten since `lost_before`. One not in the registry
+-- is not taken for lost: it may not have beaten yet, and the reaper removes a lost worker only
+-- after requeuing its jobs.
+local function worker_lost(job_key, lost_before)
+  if not lost_before or lost_before == '' then return false end
+  local worker = redis.call('HGET', job_key, 'worker')
+  if not worker then return false end
+  local beat = redis.call('ZSCORE', PREFIX .. 'workers', worker)
+  return beat ~= false and beat ~= nil and tonumber(beat) < tonumber(lost_before)
+end
 local function ended(job_key)
   local fields = redis.call('HMGET', job_key, 'id', 'owner', 'retention_s')
   if not fields[1] then return end
   redis.call('SREM', PREFIX .. 'active:' .. (fields[2] or ''), fields[1])
+  redis.call('SREM', PREFIX .. 'running', fields[1])
   local now = tonumber(redis.call('TIME')[1])
   redis.call('ZADD', PREFIX .. 'expiry', now + tonumber(fields[3] or '604800'), fields[1])
 end
@@ -359,11 +376,13 @@ local function delete_job(job_id)
   end
   if fields[2] then redis.call('ZREM', PREFIX .. 'jobs:' .. owner, fields[2]) end
   redis.call('SREM', PREFIX .. 'active:' .. owner, job_id)
+  redis.call('SREM', PREFIX .. 'running', job_id)
   redis.call('ZREM', PREFIX .. 'expiry', job_id)
   if artifact_bytes > 0 then redis.call('HINCRBY', usage_of(owner), 'artifact_bytes', -artifact_bytes) end
   charge_owner(owner, -refund)
 end
 """
+)
 
 
 def _lua(body: str, allow_oom: bool = False) -> str:
@@ -475,6 +494,7 @@ end
 attempt = attempt + 1
 set_fields(KEYS[1], {'status', 'running', 'attempt', tostring(attempt), 'started_at', ARGV[1],
                      'worker', ARGV[2], 'worker_pid', ARGV[3]})
+redis.call('SADD', PREFIX .. 'running', redis.call('HGET', KEYS[1], 'id'))
 push_event(KEYS[1], ARGV[6])
 return {'run', tostring(attempt)}
 """)
@@ -512,6 +532,41 @@ if ARGV[3] ~= '' then push_event(KEYS[1], ARGV[3]) end
 return status
 """)
 
+# A lost worker's job back to its queue (`WorkerStore.requeue_lost`), or ended if it was being canceled.
+# KEYS: job, events, kombu's unacked hash, its index, the job's queue.
+# ARGV: job_id, lost worker, message ('' = none left), requeued_event, now, canceled_event,
+#       lost_error_json, failed_event (for a job whose message is gone: it could not run again).
+REQUEUE_LOST_SCRIPT = _lua(
+    allow_oom=True,
+    body="""
+local fields = redis.call('HMGET', KEYS[1], 'status', 'worker')
+if (fields[1] ~= 'running' and fields[1] ~= 'canceling') or fields[2] ~= ARGV[2] then return 'skipped' end
+local restored = 0
+if ARGV[3] ~= '' and redis.call('HDEL', KEYS[3], ARGV[1]) == 1 then
+  redis.call('ZREM', KEYS[4], ARGV[1])
+  restored = 1
+end
+if fields[1] == 'canceling' then
+  set_fields(KEYS[1], {'status', 'canceled', 'completed_at', ARGV[5]})
+  push_event(KEYS[1], ARGV[6])
+  ended(KEYS[1])
+  return 'canceled'
+end
+if restored == 0 then
+  set_fields(KEYS[1], {'status', 'failed', 'error', ARGV[7], 'completed_at', ARGV[5]})
+  push_event(KEYS[1], ARGV[8])
+  ended(KEYS[1])
+  return 'failed'
+end
+-- next in line (kombu pops the right end): the job waited already
+redis.call('RPUSH', KEYS[5], ARGV[3])
+set_fields(KEYS[1], {'status', 'queued'})
+redis.call('SREM', PREFIX .. 'running', ARGV[1])
+push_event(KEYS[1], ARGV[4])
+return 'requeued'
+""",
+)
+
 # KEYS: job, events. ARGV: event_json, attempt. Only the current attempt of a live job may log.
 LOG_SCRIPT = _lua("""
 local status = redis.call('HGET', KEYS[1], 'status')
@@ -521,10 +576,20 @@ push_event(KEYS[1], ARGV[1])
 return 1
 """)
 
-# KEYS: job, events. ARGV: now, canceled_event, canceling_event
-CANCEL_SCRIPT = _lua(allow_oom=True, body="""
+# KEYS: job, events. ARGV: now, canceled_event, canceling_event, lost_before (a heartbeat older than
+# this, on the workers' clock, is a lost worker's), lost_event.
+CANCEL_SCRIPT = _lua(
+    allow_oom=True,
+    body="""
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return 'missing' end
+if (status == 'running' or status == 'canceling') and worker_lost(KEYS[1], ARGV[4]) then
+  -- nobody would see the request: ended here (a redelivered message finds it canceled)
+  set_fields(KEYS[1], {'status', 'canceled', 'completed_at', ARGV[1]})
+  push_event(KEYS[1], ARGV[5])
+  ended(KEYS[1])
+  return 'canceled'
+end
 if status == 'queued' then
   set_fields(KEYS[1], {'status', 'canceled', 'completed_at', ARGV[1]})
   push_event(KEYS[1], ARGV[2])
@@ -537,30 +602,42 @@ if status == 'running' then
   return 'canceling'
 end
 return status
-""")
+""",
+)
 
-# KEYS: job. ARGV: job_id. Deletes a finished job with everything it holds.
-DELETE_SCRIPT = _lua(allow_oom=True, body="""
+# KEYS: job. ARGV: job_id, lost_before. Deletes a finished job, or one whose worker is lost, with
+# everything it holds.
+DELETE_SCRIPT = _lua(
+    allow_oom=True,
+    body="""
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return 'missing' end
-if status ~= 'succeeded' and status ~= 'failed' and status ~= 'canceled' then return status end
+local lost = (status == 'running' or status == 'canceling') and worker_lost(KEYS[1], ARGV[2])
+if status ~= 'succeeded' and status ~= 'failed' and status ~= 'canceled' and not lost then return status end
 delete_job(ARGV[1])
 return 'deleted'
-""")
+""",
+)
 
 # ARGV: job_id. Deletes a job whatever its status, with everything it holds (`core.purge`).
-PURGE_JOB_SCRIPT = _lua(allow_oom=True, body="""
+PURGE_JOB_SCRIPT = _lua(
+    allow_oom=True,
+    body="""
 delete_job(ARGV[1])
 return 1
-""")
+""",
+)
 
 # ARGV: at most this many. Deletes the finished jobs whose retention has passed; returns how many.
-SWEEP_SCRIPT = _lua(allow_oom=True, body="""
+SWEEP_SCRIPT = _lua(
+    allow_oom=True,
+    body="""
 local now = tonumber(redis.call('TIME')[1])
 local due = redis.call('ZRANGEBYSCORE', PREFIX .. 'expiry', '-inf', now, 'LIMIT', 0, tonumber(ARGV[1]))
 for _, job_id in ipairs(due) do delete_job(job_id) end
 return #due
-""")
+""",
+)
 
 # KEYS: job, artifacts, artifact_types. ARGV: name, content_type, data, max_owner_artifact_bytes,
 # refused_event, max_owner_stored_bytes.

@@ -260,7 +260,9 @@ class JobStore:
         more = await self.redis.zrevrangebylex(js.index_key(owner), upper, "-", start=0, num=1)
         return found, (encode_cursor(last_member) if more else None)
 
-    async def cancel(self, job_id: str) -> str:
+    async def cancel(self, job_id: str, worker_lost_s: float = 15.0) -> str:
+        """Cancel: a queued job, or a running one whose worker is lost (no heartbeat for
+        `worker_lost_s`), at once; a running one at its worker's next check."""
         return (
             await self._cancel(
                 keys=[js.job_key(job_id), js.events_key(job_id)],
@@ -268,12 +270,17 @@ class JobStore:
                     js.now_iso(),
                     js.make_event("canceled", "canceled before it started"),
                     js.make_event("canceling", "cancellation requested; the worker stops at its next check"),
+                    time.time() - worker_lost_s,
+                    js.make_event("canceled", "canceled: its worker was lost"),
                 ],
             )
         ).decode()
 
-    async def delete(self, job_id: str) -> str:
-        return _text(await self._delete(keys=[js.job_key(job_id)], args=[job_id]))
+    async def delete(self, job_id: str, worker_lost_s: float = 15.0) -> str:
+        """Delete a finished job, or a running one whose worker is lost."""
+        return _text(
+            await self._delete(keys=[js.job_key(job_id)], args=[job_id, time.time() - worker_lost_s])
+        )
 
     async def sweep(self, limit: int = 500) -> int:
         """Delete finished jobs past their retention; how many were deleted."""

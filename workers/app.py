@@ -79,9 +79,14 @@ def _set_trajectory_folders(**_: object) -> None:
 
 
 def _beat(stop: threading.Event) -> None:
+    """This worker's heartbeat, and the reaper: the jobs of workers lost since go back to their queue."""
+    lost_after = get_settings().worker_lost_s
     while not stop.is_set():
         try:
-            get_store().heartbeat(WORKER_NAME)
+            store = get_store()
+            store.heartbeat(WORKER_NAME)
+            for job_id, outcome in store.requeue_lost(lost_after, WORKER_NAME).items():
+                log.warning("a lost worker's job: %s", outcome, extra={"job_id": job_id})
         except redis.RedisError as error:
             log.warning("heartbeat failed: %s", error)
         stop.wait(HEARTBEAT_INTERVAL_S)

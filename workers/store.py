@@ -12,6 +12,9 @@ from core import jobstore as js
 from core import modelstore
 from schemas.problems import Problem
 
+UNACKED_KEY, UNACKED_INDEX_KEY = "unacked", "unacked_index"
+"""kombu's Redis transport: delivered, unacknowledged messages by delivery tag, and their index"""
+
 
 class WorkerStore:
     def __init__(
@@ -30,6 +33,7 @@ class WorkerStore:
         self._artifact = client.register_script(js.ARTIFACT_SCRIPT)
         self._log = client.register_script(js.LOG_SCRIPT)
         self._register = client.register_script(modelstore.REGISTER_SCRIPT)
+        self._requeue_lost = client.register_script(js.REQUEUE_LOST_SCRIPT)
 
     def start(self, job_id: str, worker: str, pid: int, max_attempts: int) -> tuple[str, int]:
         """Claim the job for a new attempt: ('run', attempt) or why not ('finished', 'canceled', ...)."""
@@ -129,9 +133,7 @@ class WorkerStore:
         )
         return int(stored) == 1
 
-    def register_model(
-        self, name: str, checkpoint: bytes, info: dict[str, Any], owner: str | None
-    ) -> None:
+    def register_model(self, name: str, checkpoint: bytes, info: dict[str, Any], owner: str | None) -> None:
         """Store a trained model's checkpoint and metadata for `owner` (replacing its own earlier one
         of that name), unless that takes the owner past its `max_models` (atomically)."""
         if name in modelstore.shipped_models():
@@ -175,3 +177,60 @@ class WorkerStore:
 
     def leave(self, worker: str) -> None:
         self.redis.zrem(js.WORKERS_KEY, worker)
+
+    def requeue_lost(self, lost_after_s: float, own: str) -> dict[str, str]:
+        """The reaper: each running job of a worker silent for `lost_after_s` goes back to its queue
+        (kombu's unacked message, restored at once rather than after the visibility timeout; its
+        next start is attempt + 1, or failed past the attempts) or ends canceled if it was being
+        canceled; the lost workers leave the registry. Returns job id -> what happened."""
+        now = time.time()
+        lost = {
+            worker.decode()
+            for worker in cast(
+                list[bytes], self.redis.zrangebyscore(js.WORKERS_KEY, "-inf", now - lost_after_s)
+            )
+        } - {own}
+        if not lost:
+            return {}
+        outcomes: dict[str, str] = {}
+        gone = Problem.make(
+            500, "worker_lost", "Worker lost", "the worker running this job was lost and its message with it"
+        )
+        for raw_id in cast(set[bytes], self.redis.smembers(js.RUNNING_KEY)):
+            job_id = raw_id.decode()
+            worker = cast(bytes | None, self.redis.hget(js.job_key(job_id), "worker"))
+            if worker is None or worker.decode() not in lost:
+                continue
+            unacked = cast(bytes | None, self.redis.hget(UNACKED_KEY, job_id))  # delivery tag = job id
+            message, queue = "", ""
+            if unacked is not None:
+                payload, _exchange, queue = json.loads(unacked)
+                payload["headers"]["redelivered"] = True  # as kombu's own restore marks it
+                payload["properties"]["delivery_info"]["redelivered"] = True
+                message = json.dumps(payload)
+            outcome = self._requeue_lost(
+                keys=[
+                    js.job_key(job_id),
+                    js.events_key(job_id),
+                    UNACKED_KEY,
+                    UNACKED_INDEX_KEY,
+                    queue or "none",
+                ],
+                args=[
+                    job_id,
+                    worker.decode(),
+                    message,
+                    js.make_event(
+                        "requeued",
+                        f"its worker {worker.decode()} was lost; queued for its next attempt",
+                        level="warning",
+                    ),
+                    js.now_iso(),
+                    js.make_event("canceled", "canceled while its worker was lost"),
+                    js.dumps(gone.model_dump(exclude_none=True)),
+                    js.make_event("failed", gone.detail, level="error"),
+                ],
+            )
+            outcomes[job_id] = outcome.decode() if isinstance(outcome, bytes) else str(outcome)
+        self.redis.zrem(js.WORKERS_KEY, *lost)
+        return outcomes

@@ -350,11 +350,12 @@ async def get_job(
     response_model=Job,
     responses=problem_responses(401, 404, 409, 422, 503),
 )
-async def cancel_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Response:
-    """Cancel: a queued job at once, a running one at its solver's next check (status `canceling`)."""
+async def cancel_job(job_id: JobId, store: StoreDep, owner: OwnerDep, settings: SettingsDep) -> Response:
+    """Cancel: a queued job (or one whose worker is lost) at once, a running one at its solver's
+    next check (status `canceling`)."""
     await _owned(store, job_id, owner)
     with job_context(job_id):
-        outcome = await store.cancel(job_id)
+        outcome = await store.cancel(job_id, settings.worker_lost_s)
         if outcome in ("succeeded", "failed"):
             raise ProblemError(409, f"the job already {outcome}; nothing to cancel", code="job_finished")
         log.info("cancel requested", extra={"outcome": outcome})
@@ -495,10 +496,10 @@ async def job_artifact(
     response_class=Response,
     responses=problem_responses(401, 404, 409, 422, 503),
 )
-async def delete_job(job_id: JobId, store: StoreDep, owner: OwnerDep) -> Response:
-    """Delete a finished job with its events and artifacts."""
+async def delete_job(job_id: JobId, store: StoreDep, owner: OwnerDep, settings: SettingsDep) -> Response:
+    """Delete a finished job (or one whose worker is lost) with its events and artifacts."""
     await _owned(store, job_id, owner)
-    outcome = await store.delete(job_id)
+    outcome = await store.delete(job_id, settings.worker_lost_s)
     if outcome == "missing":
         raise ProblemError(404, f"no job {job_id!r}", code="job_not_found")
     if outcome != "deleted":
