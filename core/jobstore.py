@@ -41,6 +41,8 @@ from schemas.problems import Problem
 PREFIX = "ip:"
 WORKERS_KEY = PREFIX + "workers"
 RUNNING_KEY = PREFIX + "running"
+FINISHED_KEY = PREFIX + "stats:finished"
+"""hash `type:status` -> jobs ended so (every path that ends a job counts it): `/metrics`' outcomes"""
 """set of the ids of running and canceling jobs: what the reaper looks through for a lost worker's"""
 EXPIRY_KEY = PREFIX + "expiry"
 QUEUE_TIERS = ((4, 3), (20, 6), (100, 9))
@@ -329,8 +331,9 @@ local function worker_lost(job_key, lost_before)
   return beat ~= false and beat ~= nil and tonumber(beat) < tonumber(lost_before)
 end
 local function ended(job_key)
-  local fields = redis.call('HMGET', job_key, 'id', 'owner', 'retention_s')
+  local fields = redis.call('HMGET', job_key, 'id', 'owner', 'retention_s', 'type', 'status')
   if not fields[1] then return end
+  redis.call('HINCRBY', PREFIX .. 'stats:finished', (fields[4] or '') .. ':' .. (fields[5] or ''), 1)
   redis.call('SREM', PREFIX .. 'active:' .. (fields[2] or ''), fields[1])
   redis.call('SREM', PREFIX .. 'running', fields[1])
   local now = tonumber(redis.call('TIME')[1])

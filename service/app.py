@@ -17,6 +17,7 @@ from core.config import Settings, get_settings
 from core.exposure import open_refusal
 from core.logs import configure_logging
 from service import __version__
+from service.metrics import MetricsMiddleware
 from service.middleware import (
     AccessGuardMiddleware,
     AccessLogMiddleware,
@@ -29,7 +30,7 @@ from service.middleware import (
 from service.openapi import build_openapi, operation_id
 from service.problems import install_handlers
 from service.queue import TaskMessages
-from service.routes import docs, forests, jobs, models, page, predictions, system
+from service.routes import docs, forests, jobs, metrics, models, page, predictions, system
 from service.store import ForestStore, JobStore, SubmitLimits
 from service.submit import SubmitParser
 
@@ -100,6 +101,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(models.router)
     app.include_router(predictions.router)
     app.include_router(system.router)
+    app.include_router(metrics.router)
     app.include_router(page.router)
     app.include_router(docs.router)
     app.mount("/static", StaticFiles(directory=page.STATIC_DIR), name="static")
@@ -118,6 +120,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
     # Around everything, so the refusals of the middleware above carry the headers too.
     app.add_middleware(SecurityHeadersMiddleware)
+    # Outside all of it, so every refusal (401, 413, 429) is counted and timed as the client saw it.
+    app.add_middleware(MetricsMiddleware, routes=app.router.routes)
     return app
 
 

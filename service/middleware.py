@@ -282,7 +282,7 @@ class SubmitGateMiddleware:
 
 
 PUBLIC_PATHS = frozenset(
-    {"/", "/v1/health", "/v1/ready", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
+    {"/", "/v1/health", "/v1/ready", "/metrics", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
 )
 """answered without a key: the page, liveness, readiness and the API's own description"""
 PUBLIC_PREFIXES = ("/static/",)

@@ -386,6 +386,8 @@ def test_the_tls_proxy_config_passes_nginx_and_serves_the_api(tmp_path: Path, ke
             assert http.get(f"{base}/v1/jobs").status_code == 401  # the API's keys still decide
             big = http.post(f"{base}/v1/jobs", content=b"x" * (22 * 1024 * 1024))
             assert big.status_code == 413
+            # the operator's numbers: served by the API inside the network, not through the door
+            assert http.get(f"{base}/metrics").status_code == 404
             plain = httpx.get(f"http://127.0.0.1:{http_port}/v1/health", follow_redirects=False)
             assert plain.status_code == 308 and plain.headers["location"].startswith("https://")
     finally:

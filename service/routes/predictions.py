@@ -15,7 +15,7 @@ from core import modelstore, predictwire
 from core.gcpause import gc_paused
 from schemas.problems import FieldError
 from schemas.trajectories import ModelInfo, PredictionComparisonRequest, PredictionRequest, PredictionResponse
-from service import fastjson
+from service import fastjson, metrics
 from service.deps import JsonBody, OwnerDep, PredictionRedisDep, SettingsDep, StoreDep
 from service.fastjson import FastJSONRoute
 from service.problems import ProblemError, problem_responses, store_unavailable
@@ -90,6 +90,7 @@ async def predict(
         if reply["status"] != 200:
             raise ProblemError(reply["status"], reply["detail"], code=reply.get("code"))
         agents = sum(len(scene.agents) for scene in body.all_scenes())
+        metrics.REGISTRY.prediction(float(reply["elapsed_ms"]) / 1000, len(body.all_scenes()))
         predicted = values[: agents * body.horizon * 2].reshape(agents, body.horizon, 2)
         if plot:
             return _plot(body, predicted, reply.get("unit", ""), format)
