@@ -224,9 +224,11 @@ def new_job_fields(
     owner: str,
     index_member: str,
     retention_s: int,
+    request_id: str | None = None,
 ) -> dict[str, str]:
-    """The status hash of a new job (its input goes to `input_key`)."""
-    return {
+    """The status hash of a new job (its input goes to `input_key`); `request_id`: the X-Request-ID
+    of the request that created it, which its worker logs with every line."""
+    fields = {
         "id": job_id,
         "type": job_type,
         "status": "queued",
@@ -241,6 +243,9 @@ def new_job_fields(
         "index_member": index_member,
         "retention_s": str(retention_s),
     }
+    if request_id:
+        fields["request_id"] = request_id
+    return fields
 
 
 def index_member(job_id: str) -> str:

@@ -1,7 +1,8 @@
 """Structured logging: one JSON object per line, carrying the job id wherever one is in scope.
 
 `job_context(job_id)` binds the id for everything logged inside it (a request handler, a Celery
-task), so one job can be followed from the API through the worker with `grep <job id>`.
+task), so one job can be followed from the API through the worker with `grep <job id>`; the
+X-Request-ID of the request that created a job is stored with it and logged by its worker too.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from collections.abc import Iterator
 from datetime import UTC, datetime
 
 current_job_id: contextvars.ContextVar[str | None] = contextvars.ContextVar("job_id", default=None)
+current_request_id: contextvars.ContextVar[str | None] = contextvars.ContextVar("request_id", default=None)
+"""the HTTP request being answered (its X-Request-ID), or the one that created the running job"""
 _STANDARD_ATTRS = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {"message", "asctime"}
 # scheme://user:password@ — the password part of any URL (the Redis URL carries one).
 _URL_PASSWORD = re.compile(r"(?P<head>\b[a-zA-Z][a-zA-Z0-9+.-]*://[^:/?#@\s]*:)[^/?#\s]+@")
@@ -27,12 +30,25 @@ def mask_url(text: str) -> str:
 
 
 @contextlib.contextmanager
-def job_context(job_id: str) -> Iterator[None]:
+def job_context(job_id: str, request_id: str | None = None) -> Iterator[None]:
+    """Bind the job id (and the id of the request that created it) to everything logged inside."""
     token = current_job_id.set(job_id)
+    request_token = current_request_id.set(request_id) if request_id else None
     try:
         yield
     finally:
         current_job_id.reset(token)
+        if request_token is not None:
+            current_request_id.reset(request_token)
+
+
+@contextlib.contextmanager
+def request_context(request_id: str) -> Iterator[None]:
+    token = current_request_id.set(request_id)
+    try:
+        yield
+    finally:
+        current_request_id.reset(token)
 
 
 class JsonFormatter(logging.Formatter):
@@ -51,6 +67,9 @@ class JsonFormatter(logging.Formatter):
         job_id = getattr(record, "job_id", None) or current_job_id.get()
         if job_id:
             entry["job_id"] = job_id
+        request_id = getattr(record, "request_id", None) or current_request_id.get()
+        if request_id:
+            entry["request_id"] = request_id
         for key, value in vars(record).items():
             if key not in _STANDARD_ATTRS and key not in entry and not key.startswith("_"):
                 entry[key] = value

@@ -20,6 +20,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from core.config import Settings
 from core.exposure import is_loopback
+from core.logs import request_context
 from schemas.job_types import offered_job_types
 from schemas.problems import PROBLEM_CONTENT_TYPE, Problem
 from service.problems import quota_problem
@@ -511,7 +512,8 @@ class AccessLogMiddleware:
             await send(message)
 
         try:
-            await self.app(scope, receive, send_with_id)
+            with request_context(request_id):  # every log line of the request, and the job it creates
+                await self.app(scope, receive, send_with_id)
         finally:
             access_log.info(
                 "%s %s %s",

@@ -17,6 +17,7 @@ import redis.asyncio as aioredis
 from core import jobstore as js
 from core import modelstore
 from core.config import Settings
+from core.logs import current_request_id
 from schemas.jobs import Event, Job, JobSummary
 
 
@@ -117,7 +118,9 @@ class JobStore:
         active jobs nothing is written and `QuotaExceededError` says which.
         """
         member = js.index_member(job_id)
-        fields = js.new_job_fields(job_id, job_type, metadata, owner, member, limits.retention_s)
+        fields = js.new_job_fields(
+            job_id, job_type, metadata, owner, member, limits.retention_s, current_request_id.get()
+        )
         claim_key = js.idempotency_key(owner, idempotency[0]) if idempotency else ""
         claim = js.dumps({"job_id": job_id, "body_hash": idempotency[1]}) if idempotency else ""
         input_json = input_ if isinstance(input_, str) else js.dumps(input_)

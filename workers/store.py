@@ -175,6 +175,11 @@ class WorkerStore:
             pipe.zremrangebyscore(js.WORKERS_KEY, "-inf", now - 3600)  # workers gone for an hour
             pipe.execute()
 
+    def request_id(self, job_id: str) -> str | None:
+        """The X-Request-ID of the request that created the job (None for one created before)."""
+        value = cast(bytes | None, self.redis.hget(js.job_key(job_id), "request_id"))
+        return value.decode() if value is not None else None
+
     def leave(self, worker: str) -> None:
         self.redis.zrem(js.WORKERS_KEY, worker)
 

@@ -75,9 +75,14 @@ def _finish(store: WorkerStore, job_id: str, attempt: int, status: str, **fields
 
 def execute(task: Task, job_id: str) -> None:
     job_type = task.name.removeprefix("interplay.")
-    with job_context(job_id):
+    store = get_store()
+    try:
+        request_id = store.request_id(job_id)
+    except redis.RedisError:
+        request_id = None  # _run meets the outage and hands the message back
+    with job_context(job_id, request_id):
         try:
-            _run(task, get_store(), WORKER_NAME, job_id, job_type)
+            _run(task, store, WORKER_NAME, job_id, job_type)
         except redis.RedisError as error:
             # The store is unreachable: hand the message back so the job runs once Redis is back,
             # instead of acknowledging it and leaving the job stuck.

@@ -69,3 +69,24 @@ def test_metrics_count_requests_queues_outcomes_and_heartbeats(make_stack) -> No
     beating = [v for (name, _), v in before.items() if name == "interplay_worker_heartbeat_age_seconds"]
     assert len(beating) == 1 and 0 <= beating[0] < 5
     assert not [name for name, _ in after if name == "interplay_worker_heartbeat_age_seconds"]  # it left
+
+
+def test_a_jobs_request_id_follows_it_into_its_workers_log(make_stack) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    stack: Stack = make_stack(env={"INTERPLAY_LOG_LEVEL": "INFO"})
+    stack.start(workers=1)
+    rps = {"type": "matrix.solve", "input": {"payoff": [[0, -1, 1], [1, 0, -1], [-1, 1, 0]]}}
+    headers = {"Prefer": "wait=30", "X-Request-ID": "trace-4242"}
+    answer = httpx.post(f"{stack.url}/v1/jobs", json=rps, headers=headers, timeout=40)
+    assert answer.status_code == 200 and answer.headers["x-request-id"] == "trace-4242"
+    job_id = answer.json()["id"]
+    lines = [
+        json.loads(line)
+        for path in stack.log_dir.glob("*.log")
+        for line in path.read_text().splitlines()
+        if line.startswith("{") and job_id in line
+    ]
+    by_component = {entry["component"] for entry in lines}
+    assert {"api", "worker"} <= by_component, by_component
+    assert all(entry.get("request_id") == "trace-4242" for entry in lines if entry.get("job_id") == job_id)
