@@ -109,6 +109,9 @@ class Settings(BaseSettings):
     """where trajectory training and the predictor run their models: 'auto' (CUDA where torch sees
     a GPU, else the CPU), 'cpu', 'cuda' or 'cuda:N'; an explicit CUDA device that is not there stops
     the worker at start (engine/trajectories/device.py)"""
+    prediction_backlog: int = Field(default=200, ge=1)
+    """prediction requests waiting for a predictor beyond which a new one is refused at once (503
+    `prediction_backlog`, Retry-After) rather than queued to time out"""
     prediction_timeout_s: float = 30.0
     """POST /v1/predictions waits this long for a predictor before answering 503: above what the
     largest batch allowed (MAX_PAIR_STEPS, 10M agent-pair steps) takes FQA on one core (BENCHMARKS.md)"""

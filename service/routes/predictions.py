@@ -84,7 +84,9 @@ async def predict(
             code="no_decisions",
             errors=[FieldError(pointer="/decisions", message="only FQA models make decisions")],
         )
-    raw = await _ask_predictor(prediction_redis, body, owner, positions, settings.prediction_timeout_s)
+    raw = await _ask_predictor(
+        prediction_redis, body, owner, positions, settings.prediction_timeout_s, settings.prediction_backlog
+    )
     with gc_paused():
         reply, values = predictwire.decode(raw)
         if reply["status"] != 200:
@@ -172,6 +174,7 @@ async def compare(
             owner,
             positions,
             settings.prediction_timeout_s,
+            settings.prediction_backlog,
         )
         for name in body.models
     ]
@@ -291,10 +294,16 @@ def _plot(body: PredictionRequest, predicted: np.ndarray, unit: str, format: str
 
 
 async def _ask_predictor(
-    client: aioredis.Redis, body: PredictionRequest, owner: str, positions: np.ndarray, timeout_s: float
+    client: aioredis.Redis,
+    body: PredictionRequest,
+    owner: str,
+    positions: np.ndarray,
+    timeout_s: float,
+    backlog: int = 200,
 ) -> bytes:
     """Push the request for any predictor and wait for its answer on a private reply list (both
-    `core.predictwire` messages: the positions and the predictions travel as float64 bytes)."""
+    `core.predictwire` messages: the positions and the predictions travel as float64 bytes). With
+    `backlog` requests already waiting, refuse at once: it would only wait out its timeout."""
     request_id = uuid.uuid4().hex
     request = {
         "id": request_id,
@@ -310,7 +319,17 @@ async def _ask_predictor(
         seconds, microseconds = await client.time()  # the shared clock (machines' clocks may differ)
         now = seconds + microseconds / 1e6
         request["deadline"] = now + timeout_s
-        alive = await client.zcount(modelstore.PREDICTORS_KEY, now - PREDICTOR_WINDOW_S, "+inf")
+        async with client.pipeline(transaction=False) as pipe:
+            pipe.zcount(modelstore.PREDICTORS_KEY, now - PREDICTOR_WINDOW_S, "+inf")
+            pipe.llen(modelstore.PREDICT_QUEUE)
+            alive, waiting = await pipe.execute()
+        if alive and waiting >= backlog:
+            raise ProblemError(
+                503,
+                f"{waiting} prediction requests are waiting for the predictors already; try again shortly",
+                code="prediction_backlog",
+                headers={"Retry-After": "1"},
+            )
         if not alive:
             raise ProblemError(
                 503,

@@ -439,3 +439,22 @@ def test_training_reports_each_epoch_and_cancels_mid_epoch(client: Client):
         assert time.monotonic() - started < 30
         time.sleep(0.1)
     assert client.jobs.get(job.id).status == "canceled"
+
+
+def test_a_prediction_past_the_backlog_is_refused_at_once(make_stack):
+    """With `INTERPLAY_PREDICTION_BACKLOG` requests waiting, the next is 503 prediction_backlog with
+    Retry-After at once, not after the prediction timeout (a predictor is alive, but not popping)."""
+    from core import modelstore
+
+    stack = make_stack({"INTERPLAY_PREDICTION_BACKLOG": "2", "INTERPLAY_PREDICTION_TIMEOUT_S": "20"})
+    stack.start(workers=1)
+    client = stack.redis_client()
+    seconds, _ = client.time()
+    client.zadd(modelstore.PREDICTORS_KEY, {"stalled": seconds + 30})  # alive for the API's window
+    client.rpush(modelstore.PREDICT_QUEUE, b"waiting-1", b"waiting-2")
+    started = time.monotonic()
+    response = httpx.post(
+        f"{stack.url}/v1/predictions", json={"model": "cvm", "scene": walking_scene(3)}, timeout=30
+    )
+    assert response.status_code == 503 and response.json()["code"] == "prediction_backlog"
+    assert response.headers["retry-after"] == "1" and time.monotonic() - started < 2
