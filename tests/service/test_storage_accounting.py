@@ -42,7 +42,9 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EmbeddedRedis]:
 @pytest.fixture
 def sync(server: EmbeddedRedis) -> Iterator[redis.Redis]:
     client = redis.Redis.from_url(server.url)
-    client.flushall(asynchronous=False)  # Valkey flushes lazily by default: the memory tests need it gone
+    # SYNC spelled out: a plain FLUSHALL is lazy under Valkey's default (lazyfree-lazy-user-flush), and
+    # a previous case's memory freed after `before` is read made a gain negative
+    client.execute_command("FLUSHALL", "SYNC")
     yield client
     client.close()
 
