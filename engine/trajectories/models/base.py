@@ -69,10 +69,16 @@ class TrajectoryModel(nn.Module):
 
     @property
     def inertial(self) -> bool:
-        """Whether `step` returns Δv on top of constant velocity (else the whole offset)."""
-        return True
+        """Whether `step` returns Δv on top of constant velocity (else the whole offset): the
+        config's `inertia` where it has one (the thesis's offset baselines), else True."""
+        return bool(getattr(self.config, "inertia", True))
 
     def initial_state(self, agents: int, like: torch.Tensor) -> Any:
+        """Zero (h, c) for a model whose `cell` is an LSTMCell (FQA and the LSTM baselines), else None."""
+        cell = getattr(self, "cell", None)
+        if isinstance(cell, nn.LSTMCell):
+            zeros = like.new_zeros(agents, cell.hidden_size)
+            return zeros, zeros
         return None
 
     def step(

@@ -124,10 +124,6 @@ class FQA(TrajectoryModel):
             nn.init.zeros_(_linear(self.delta_v, 2).weight)
             nn.init.zeros_(_linear(self.delta_v, 2).bias)
 
-    def initial_state(self, agents: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        zeros = like.new_zeros(agents, self.config.hidden)
-        return zeros, zeros
-
     def step(
         self,
         state: Any,

@@ -71,13 +71,6 @@ class GN(TrajectoryModel):
         self.decode_edge_out = nn.Linear(c.latent, c.edge_state)
         self.decode_node = _mlp([c.node_state + c.edge_state + c.global_state, c.latent, 2])
 
-    @property
-    def inertial(self) -> bool:
-        return self.config.inertia
-
-    def initial_state(self, agents: int, like: torch.Tensor) -> None:
-        return None  # built at the first step, which knows the batch's scenes
-
     def step(
         self,
         state: Any,
@@ -89,7 +82,7 @@ class GN(TrajectoryModel):
     ) -> tuple[Any, torch.Tensor]:
         c = self.config
         scenes, slots = batch.scenes, batch.slots
-        if state is None:
+        if state is None:  # built at the first step, which knows the batch's scenes
             state = (
                 position.new_zeros(batch.agents, c.node_state),
                 position.new_zeros(scenes, slots, slots, c.edge_state),

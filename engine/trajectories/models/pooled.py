@@ -45,10 +45,6 @@ class PooledInteraction(TrajectoryModel):
         self.update = _mlp([2 + config.hidden + config.attention, 48, config.hidden])
         self.delta_v = _mlp([config.hidden, 16, 2])
 
-    def initial_state(self, agents: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        zeros = like.new_zeros(agents, self.config.hidden)
-        return zeros, zeros
-
     def pool(self, embedded: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
         """[S, n, E] sender embeddings, [S, n_s, n_r] weights -> [S, n_r, E]."""
         raise NotImplementedError

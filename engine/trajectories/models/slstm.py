@@ -47,14 +47,6 @@ class SLSTM(TrajectoryModel):
         self.cell = nn.LSTMCell(2 * c.embedding, c.hidden)
         self.out = nn.Linear(c.hidden, 2)
 
-    @property
-    def inertial(self) -> bool:
-        return self.config.inertia
-
-    def initial_state(self, agents: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        zeros = like.new_zeros(agents, self.config.hidden)
-        return zeros, zeros
-
     def social_tensor(
         self, hidden: torch.Tensor, position: torch.Tensor, present: torch.Tensor, batch: SceneBatch
     ) -> torch.Tensor:

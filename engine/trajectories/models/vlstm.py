@@ -44,14 +44,6 @@ class VLSTM(TrajectoryModel):
         self.cell = nn.LSTMCell(self.config.embedding, self.config.hidden)
         self.out = nn.Linear(self.config.hidden, 2)
 
-    @property
-    def inertial(self) -> bool:
-        return self.config.inertia
-
-    def initial_state(self, agents: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        zeros = like.new_zeros(agents, self.config.hidden)
-        return zeros, zeros
-
     def step(
         self,
         state: Any,
