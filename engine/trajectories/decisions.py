@@ -156,15 +156,15 @@ def _scores(
                 for start in range(0, len(histories.features), batch)
             ]
         )
-    rows = histories.valid & _rows_with_history(classifier, histories)
+    rows = _scored_rows(histories)
     return torch.sigmoid(logits[rows]).numpy(), histories.labels[rows].numpy()
 
 
-def _rows_with_history(classifier: nn.Module, histories: PairHistories) -> torch.Tensor:
-    """[P, T] rows that have τ rows of history (all, for the recurrent one): every classifier is
-    scored on the same rows, from step τ_max - 1 on."""
-    rows = torch.zeros_like(histories.valid)
-    rows[:, max(HORIZONS) - 1 :] = True
+def _scored_rows(histories: PairHistories) -> torch.Tensor:
+    """[P, T] the valid rows with τ_max rows of history: every classifier (the recurrent one too)
+    is trained and scored on the same rows, from step τ_max - 1 on."""
+    rows = histories.valid.clone()
+    rows[:, : max(HORIZONS) - 1] = False
     return rows
 
 
@@ -183,11 +183,12 @@ def train_probe(
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(classifier.parameters(), lr=learning_rate)
     best, best_state, best_epoch = -1.0, copy.deepcopy(classifier.state_dict()), 0
+    scored = _scored_rows(train)  # once, not per batch
     for epoch in range(1, epochs + 1):
         classifier.train()
         for rows in torch.randperm(len(train.features), generator=generator).split(batch):
             logits = classifier(train.features[rows])
-            counted = train.valid[rows] & _rows_with_history(classifier, train)[rows]
+            counted = scored[rows]
             if not counted.any():  # only self and padding pairs: no loss to take a step on
                 continue
             loss = nn.functional.binary_cross_entropy_with_logits(
